@@ -1,0 +1,40 @@
+"""``uam-sitl``: the one command of the plant package.
+
+Subcommands (each implemented in its own module, which provides ``add_arguments(parser)`` and
+``run(args) -> int``):
+
+- ``up``        start a Zenoh router and N vehicle stacks (``uam_sitl.launcher``)
+- ``router``    a Zenoh router alone, a Python session in router mode (``uam_sitl.router``)
+- ``reproduce`` the paper's Section 4 in-process, no sockets (``uam_sitl.reproduce``)
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+SUBCOMMANDS = {
+    "up": ("uam_sitl.launcher", "start the router and N vehicle stacks (plant, autopilot, arm controller)"),
+    "router": ("uam_sitl.router", "run a Zenoh router (Python session in router mode)"),
+    "reproduce": ("uam_sitl.reproduce", "reproduce the paper's Section 4 in-process and print the indices"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="uam-sitl", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name, (module, helptext) in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=helptext, description=helptext)
+        importlib.import_module(module).add_arguments(p)
+        p.set_defaults(_module=module)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(importlib.import_module(args._module).run(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

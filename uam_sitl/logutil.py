@@ -1,0 +1,60 @@
+"""Logging and shutdown shared by every process: line-buffered logs flushed on SIGINT/SIGTERM."""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+import threading
+
+
+def setup_logging(name: str, level: str = "INFO", logfile: str | None = None) -> logging.Logger:
+    """Root logging to stderr (and ``logfile``); every record is flushed as it is written."""
+    fmt = logging.Formatter(f"%(asctime)s {name} %(levelname)s %(name)s: %(message)s")
+    root = logging.getLogger()
+    root.handlers.clear()
+    handlers: list[logging.Handler] = [logging.StreamHandler(sys.stderr)]
+    if logfile:
+        handlers.append(logging.FileHandler(logfile, mode="a"))
+    for h in handlers:
+        h.setFormatter(fmt)
+        root.addHandler(h)
+    root.setLevel(getattr(logging, level.upper(), logging.INFO))
+    return logging.getLogger(name)
+
+
+def flush_logs() -> None:
+    for h in logging.getLogger().handlers:
+        try:
+            h.flush()
+        except Exception:  # noqa: BLE001 - flushing must never raise at shutdown
+            pass
+
+
+class StopFlag:
+    """Set by SIGINT/SIGTERM; the main loop polls ``is_set()`` or waits on it, then exits cleanly."""
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+        self.signal_name: str | None = None
+
+    def install(self) -> "StopFlag":
+        """Install handlers (main thread only)."""
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, _frame) -> None:
+        self.signal_name = signal.Signals(signum).name
+        logging.getLogger("shutdown").info("received %s, stopping", self.signal_name)
+        flush_logs()
+        self._event.set()
+
+    def set(self) -> None:
+        self._event.set()
+
+    def is_set(self) -> bool:
+        return self._event.is_set()
+
+    def wait(self, timeout: float | None = None) -> bool:
+        return self._event.wait(timeout)
