@@ -7,11 +7,12 @@ function and the autopilot's ``estimate_from_odometry``, so SITL and in-process 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from . import frames
+from . import frames, geo
 from .state import PlantState
 
 
@@ -43,4 +44,212 @@ def odometry_from_state(state: PlantState) -> Odometry:
         q_ned_frd=quat.astype(f32),
         velocity_ned=frames.vec_ned_from_model(dq[0:3]).astype(f32),
         rates_frd=frames.vec_ned_from_model(omega_flu).astype(f32),
+    )
+
+
+# =====================================================================================================
+# HIL sensors: what the PX4 simulator API's HIL_SENSOR, HIL_GPS and HIL_STATE_QUATERNION carry.
+#
+# Pure functions of the plant state (model frame NWU/FLU in, MAVLink NED/FRD out, through ``frames``).
+# Noise is optional: pass a ``SensorNoise`` and a local ``numpy.random.Generator``; with either one None
+# (the default) the readings are exact. ODOMETRY and the ground truth never get noise.
+# =====================================================================================================
+
+G0 = 9.80665  # m/s^2, standard gravity used by the ISA barometric formula
+
+# Earth magnetic field at the default home (Zurich, WMM: ~0.48 G, declination ~+3 deg, inclination
+# ~63 deg), world NED, gauss. A fixed field: the plant does not model its variation with position.
+EARTH_FIELD_NED_GAUSS = (0.21523, 0.00771, 0.42741)
+
+# International Standard Atmosphere, troposphere
+ISA_P0_PA = 101325.0
+ISA_T0_K = 288.15
+ISA_LAPSE_K_PER_M = 0.0065
+ISA_R_J_PER_KG_K = 287.05287  # specific gas constant of dry air
+_ISA_EXPONENT = G0 / (ISA_R_J_PER_KG_K * ISA_LAPSE_K_PER_M)
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """Standard deviations of white Gaussian sensor noise (used only when a Generator is given).
+
+    Values of the order of PX4's SITL sensor models."""
+
+    accel_mps2: float = 0.02  # m/s^2 per axis
+    gyro_radps: float = 0.002  # rad/s per axis
+    mag_gauss: float = 0.002  # gauss per axis
+    baro_hpa: float = 0.012  # hPa (~0.1 m)
+    gps_pos_m: float = 0.3  # m, horizontal and vertical
+    gps_vel_mps: float = 0.05  # m/s per axis
+
+
+@dataclass(frozen=True)
+class Imu:
+    """accel_frd: specific force (m/s^2, body FRD; a level vehicle at rest reads [0, 0, -g]).
+    gyro_frd: body angular rate (rad/s, FRD)."""
+
+    time_us: int
+    accel_frd: np.ndarray
+    gyro_frd: np.ndarray
+
+
+@dataclass(frozen=True)
+class Baro:
+    """pressure_hpa: static pressure (hPa, ISA); altitude_m: pressure altitude AMSL (m);
+    temperature_c: ISA air temperature (deg C)."""
+
+    time_us: int
+    pressure_hpa: float
+    altitude_m: float
+    temperature_c: float
+
+
+@dataclass(frozen=True)
+class GpsFix:
+    """A GPS fix in HIL_GPS units: lat/lon degE7, alt mm AMSL, velocities cm/s NED, ground speed cm/s,
+    course over ground cdeg (0..35999; 65535 when not moving), eph/epv as HDOP/VDOP x 100."""
+
+    time_us: int
+    lat_e7: int
+    lon_e7: int
+    alt_mm: int
+    vn_cms: int
+    ve_cms: int
+    vd_cms: int
+    vel_cms: int
+    cog_cdeg: int
+    eph: int = 70
+    epv: int = 100
+    satellites: int = 12
+    fix_type: int = 3  # 3D fix
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """HIL_STATE_QUATERNION content: attitude q_ned_frd [w, x, y, z] (body FRD -> world NED), body
+    rates (rad/s, FRD), position lat/lon degE7 + alt mm AMSL, velocity cm/s NED, specific force in
+    body FRD in milli-g (int)."""
+
+    time_us: int
+    q_ned_frd: np.ndarray
+    rates_frd: np.ndarray
+    lat_e7: int
+    lon_e7: int
+    alt_mm: int
+    vel_ned_cms: tuple
+    accel_frd_mg: tuple
+
+
+def _r_ned_frd(state: PlantState) -> np.ndarray:
+    """Rotation body FRD -> world NED of the state."""
+    roll, pitch, yaw = frames.euler_ned_from_model(state.q[3:6])
+    return frames.rotation_zyx(roll, pitch, yaw)
+
+
+def _noisy(value: np.ndarray, std: float, rng) -> np.ndarray:
+    return value + rng.normal(0.0, std, size=value.shape)
+
+
+def _use_noise(noise, rng) -> bool:
+    return noise is not None and rng is not None
+
+
+def specific_force_frd(state: PlantState, g: float = G0) -> np.ndarray:
+    """Specific force (m/s^2, body FRD): R^T (a - g_vec), what an accelerometer measures.
+
+    ``g`` is the model's gravity (m/s^2). World acceleration from ``state.ddq`` (model NWU)."""
+    a_ned = frames.vec_ned_from_model(state.ddq[0:3])
+    g_ned = np.array([0.0, 0.0, g])
+    return _r_ned_frd(state).T @ (a_ned - g_ned)
+
+
+def body_rates_frd(state: PlantState) -> np.ndarray:
+    """Body angular rate (rad/s, FRD) from the Euler-angle rates of the state."""
+    q, dq = state.q, state.dq
+    omega_flu = frames.euler_rates_to_body_rates_matrix(q[3], q[4]) @ dq[3:6]
+    return frames.vec_ned_from_model(omega_flu)
+
+
+def imu_from_state(state: PlantState, *, g: float = G0, noise: SensorNoise | None = None,
+                   rng: np.random.Generator | None = None) -> Imu:
+    """Accelerometer + gyro reading (body FRD, m/s^2 and rad/s)."""
+    acc = specific_force_frd(state, g)
+    gyro = body_rates_frd(state)
+    if _use_noise(noise, rng):
+        acc = _noisy(acc, noise.accel_mps2, rng)
+        gyro = _noisy(gyro, noise.gyro_radps, rng)
+    return Imu(state.time_us, acc, gyro)
+
+
+def mag_from_state(state: PlantState, *, field_ned=EARTH_FIELD_NED_GAUSS, noise: SensorNoise | None = None,
+                   rng: np.random.Generator | None = None) -> np.ndarray:
+    """Magnetometer reading (gauss, body FRD): the fixed earth field ``field_ned`` rotated into the body."""
+    mag = _r_ned_frd(state).T @ np.asarray(field_ned, dtype=float)
+    if _use_noise(noise, rng):
+        mag = _noisy(mag, noise.mag_gauss, rng)
+    return mag
+
+
+def isa_pressure_hpa(altitude_m: float) -> float:
+    """ISA static pressure (hPa) at ``altitude_m`` AMSL (troposphere)."""
+    return ISA_P0_PA * (1.0 - ISA_LAPSE_K_PER_M * altitude_m / ISA_T0_K) ** _ISA_EXPONENT / 100.0
+
+
+def isa_altitude_m(pressure_hpa: float) -> float:
+    """Inverse of :func:`isa_pressure_hpa`: pressure altitude AMSL (m)."""
+    return ISA_T0_K / ISA_LAPSE_K_PER_M * (1.0 - (pressure_hpa * 100.0 / ISA_P0_PA) ** (1.0 / _ISA_EXPONENT))
+
+
+def baro_from_state(state: PlantState, *, home: geo.Home = geo.DEFAULT_HOME, noise: SensorNoise | None = None,
+                    rng: np.random.Generator | None = None) -> Baro:
+    """Barometer: ISA pressure at the vehicle's altitude AMSL (home altitude + model z up)."""
+    alt = home.alt_m + float(state.q[2])
+    p = isa_pressure_hpa(alt)
+    if _use_noise(noise, rng):
+        p = float(p + rng.normal(0.0, noise.baro_hpa))
+    temp_c = ISA_T0_K - ISA_LAPSE_K_PER_M * alt - 273.15
+    return Baro(state.time_us, p, isa_altitude_m(p), temp_c)
+
+
+def _cms(v: float) -> int:
+    """m/s -> cm/s, rounded and clamped to int16 (HIL_* velocity fields)."""
+    return max(-32767, min(32767, int(round(v * 100.0))))
+
+
+def gps_from_state(state: PlantState, *, home: geo.Home = geo.DEFAULT_HOME, noise: SensorNoise | None = None,
+                   rng: np.random.Generator | None = None) -> GpsFix:
+    """GPS fix: lat/lon/alt from ``home`` + NED position (flat earth, ``geo``), NED velocity in cm/s."""
+    pos = frames.vec_ned_from_model(state.q[0:3])
+    vel = frames.vec_ned_from_model(state.dq[0:3])
+    if _use_noise(noise, rng):
+        pos = _noisy(pos, noise.gps_pos_m, rng)
+        vel = _noisy(vel, noise.gps_vel_mps, rng)
+    lat, lon, alt = geo.geodetic_from_ned(home, *pos)
+    ground = math.hypot(vel[0], vel[1])
+    if ground > 0.05:
+        cog = int(round(math.degrees(math.atan2(vel[1], vel[0])) * 100.0)) % 36000
+    else:
+        cog = 65535  # unknown
+    return GpsFix(
+        time_us=state.time_us,
+        lat_e7=geo.to_e7(lat), lon_e7=geo.to_e7(lon), alt_mm=int(round(alt * 1000.0)),
+        vn_cms=_cms(vel[0]), ve_cms=_cms(vel[1]), vd_cms=_cms(vel[2]),
+        vel_cms=min(65534, int(round(ground * 100.0))), cog_cdeg=cog,
+    )
+
+
+def ground_truth_from_state(state: PlantState, *, home: geo.Home = geo.DEFAULT_HOME, g: float = G0) -> GroundTruth:
+    """Exact attitude quaternion (NED/FRD), body rates, position and velocity (HIL_STATE_QUATERNION)."""
+    roll, pitch, yaw = frames.euler_ned_from_model(state.q[3:6])
+    pos = frames.vec_ned_from_model(state.q[0:3])
+    vel = frames.vec_ned_from_model(state.dq[0:3])
+    lat, lon, alt = geo.geodetic_from_ned(home, *pos)
+    acc_mg = specific_force_frd(state, g) / G0 * 1000.0
+    return GroundTruth(
+        time_us=state.time_us,
+        q_ned_frd=frames.quaternion_from_euler(roll, pitch, yaw),
+        rates_frd=body_rates_frd(state),
+        lat_e7=geo.to_e7(lat), lon_e7=geo.to_e7(lon), alt_mm=int(round(alt * 1000.0)),
+        vel_ned_cms=(_cms(vel[0]), _cms(vel[1]), _cms(vel[2])),
+        accel_frd_mg=tuple(max(-32767, min(32767, int(round(a)))) for a in acc_mg),
     )
