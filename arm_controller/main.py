@@ -1,0 +1,73 @@
+"""``uam-arm --instance I``: the arm controller process (Zenoh only, no MAVLink).
+
+Options: ``--config FILE`` (sections ``[arm]`` and ``[control]``), ``--controller ismc|smc|pid``,
+``--log-file``, ``--log-level`` and the common address options (``uam_sitl.instance``). Runs until
+SIGINT/SIGTERM, then closes its Zenoh session and flushes its log.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from uam_sitl.config import ConfigError, load_config, with_overrides
+from uam_sitl.instance import add_endpoint_arguments, endpoints_from_args
+from uam_sitl.logutil import StopFlag, flush_logs, setup_logging
+
+from .config import CONTROLLERS, ArmConfig
+
+STATUS_PERIOD_S = 10.0  # wall-clock period of the counters line in the log
+
+
+def build_joint_law(controller: str, config_path=None):
+    """The joint control law (``autopilot.control.joint.JointController``) for ``controller``, with the
+    ``[control]`` section of ``config_path`` (gains, internal model, limits) over the paper's defaults."""
+    from autopilot.control.config import ControlConfig
+    from autopilot.control.joint import JointController
+    from uam_sitl.model.dynamics import RobotModel
+    from uam_sitl.model.params import preset
+
+    ccfg = with_overrides(load_config(config_path, ControlConfig, "control"), "--controller", controller=controller)
+    return JointController(ccfg, RobotModel(ccfg.model, preset(ccfg.params)))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="uam-arm", description="UAM arm controller: arm state -> joint torques (Zenoh)")
+    add_endpoint_arguments(p)
+    p.add_argument("--config", default=None, help="TOML file (sections [arm], [control])")
+    p.add_argument("--controller", choices=CONTROLLERS, default=None, help="joint law (default: config, else ismc)")
+    p.add_argument("--log-file", default=None, help="also log to this file")
+    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    ep = endpoints_from_args(args)
+    log = setup_logging(f"arm-{ep.sysid}", args.log_level, args.log_file)
+    try:
+        cfg = with_overrides(load_config(args.config, ArmConfig, "arm"), "--controller", controller=args.controller)
+        law = build_joint_law(cfg.controller, args.config)
+    except ConfigError as exc:
+        log.error("bad configuration: %s", exc)
+        print(f"uam-arm: {exc}", file=sys.stderr)
+        flush_logs()
+        return 2
+    stop = StopFlag().install()
+
+    from .node import ArmNode
+
+    node = ArmNode(cfg, ep, law)
+    try:
+        with node:
+            while not stop.wait(STATUS_PERIOD_S):
+                log.info("counters %s", node.counters)
+    finally:
+        log.info("arm controller %d stopped (%s); counters %s", ep.sysid, stop.signal_name or "exit", node.counters)
+        logging.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,372 @@
+"""The arm controller's Zenoh node: answers every arm state with one joint torque.
+
+Transport and ordering only; the control law is ``autopilot.control.joint.JointController`` (or any
+object with the same ``update`` method), the target handling is ``arm_controller.targets``.
+
+Keys (``uam_sitl.instance.Endpoints``), payloads (``uam_sitl.codec``):
+
+- in:  ``uam/S/arm/state`` (plant), ``uam/S/arm/setpoint`` and ``uam/S/vehicle/state`` (autopilot),
+  the autopilot's liveliness token ``uam/S/alive/autopilot``;
+- out: ``uam/S/arm/torque`` with ``time_us`` = the answered state's, liveliness token ``uam/S/alive/arm``.
+
+Ordering (ARCHITECTURE.md, "Time step and ordering"): the torque answering the arm state of t_k uses
+the vehicle state and the setpoints stamped before t_k, i.e. those of t_{k-1}. They are normally
+already here; while the autopilot is alive and they are missing, the worker waits for them under the
+wall-clock bound ``input_timeout_s``, then goes on with the newest and counts a late input. After a
+timeout it does not wait again until the autopilot publishes again (a stalled autopilot costs one
+timeout, not one per step).
+
+Threads: the Zenoh callbacks decode and hand over; one worker thread computes and publishes, so a
+callback never blocks the Zenoh receive thread that delivers the inputs it would wait for.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import math
+import queue
+import threading
+import time
+from typing import Callable, Protocol
+
+from uam_sitl.codec import ArmSetpoint, ArmState, ArmTorque, CodecError, VehicleState
+from uam_sitl.instance import Endpoints
+
+from .config import ArmConfig
+from .targets import JointTargets, apply_setpoint
+
+log = logging.getLogger("arm_controller.node")
+
+
+class JointLaw(Protocol):
+    """What the node needs of the joint control law (``autopilot.control.joint.JointController``)."""
+
+    def update(self, t_us: int, arm_state: ArmState, vehicle_state: VehicleState | None,
+               arm_setpoint: ArmSetpoint) -> tuple[float, float]:
+        """Joint motor torques (N m) at sim time ``t_us``; ``vehicle_state`` None: hold the joints."""
+
+
+COUNTERS = (
+    "arm_states",          # arm states received (decoded)
+    "torques",             # torques published
+    "vehicle_states",      # vehicle states received
+    "setpoints",           # setpoints received
+    "garbled_arm_state",   # payloads that did not decode, per key
+    "garbled_vehicle_state",
+    "garbled_setpoint",
+    "clamped_targets",     # joint targets outside the range, clamped
+    "nan_targets",         # joint targets NaN, ignored (joint keeps its target)
+    "late_vehicle_state",  # vehicle state of t_{k-1} not there within input_timeout_s
+    "late_setpoint",       # setpoint of t_{k-1} not there within input_timeout_s
+    "no_vehicle_state",    # torques computed without a vehicle state (joints held)
+    "duplicate_arm_state",  # an arm state with the same time as the previous one
+    "time_reset",          # sim time went back (plant restarted): history cleared
+    "law_errors",          # the law raised or returned a non-finite torque (zero torque sent)
+)
+
+
+class _Limited:
+    """Log the first few occurrences of a problem, then every ``every``-th (bad input must not flood)."""
+
+    def __init__(self, first: int = 5, every: int = 1000) -> None:
+        self.first, self.every = first, every
+
+    def should(self, count: int) -> bool:
+        return count <= self.first or count % self.every == 0
+
+
+class ArmNode:
+    """One arm controller. The constructor does no I/O; ``open()`` (or ``with``) starts it.
+
+    ``law`` is the joint control law; ``session_factory(router) -> zenoh.Session`` opens the session
+    (default ``uam_sitl.bus.open_session``). ``counters`` counts every event of ``COUNTERS``.
+    """
+
+    def __init__(self, config: ArmConfig, endpoints: Endpoints, law: JointLaw, *,
+                 session_factory: Callable | None = None) -> None:
+        self.config = config
+        self.endpoints = endpoints
+        self.law = law
+        self.counters: dict[str, int] = {name: 0 for name in COUNTERS}
+        self._session_factory = session_factory
+        self._session = None
+        self._entities: list = []
+        self._publisher = None
+        self._cond = threading.Condition()
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._worker: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._limited = _Limited()
+        # state guarded by _cond
+        self._vehicle_states: collections.deque = collections.deque(maxlen=config.history)
+        self._setpoints: collections.deque = collections.deque(maxlen=config.history)
+        self._last_sp_time: int | None = None  # newest setpoint time received
+        self._targets = JointTargets()
+        self._prev_time: int | None = None     # t_{k-1}: time of the previous arm state answered
+        self._prev2_time: int | None = None    # t_{k-2}
+        self._autopilot_alive = False
+        self._vs_stalled = False               # a wait timed out; don't wait until new input arrives
+        self._sp_stalled = False
+        self.on_torque: Callable[[ArmTorque], None] | None = None  # hook for tests and telemetry
+
+    # --- life cycle ------------------------------------------------------------------------------------
+    def open(self) -> "ArmNode":
+        """Open the Zenoh session, declare publisher, subscribers and the liveliness token, start the worker."""
+        import zenoh
+
+        from uam_sitl.bus import open_session
+
+        factory = self._session_factory or open_session
+        ep = self.endpoints
+        self._session = factory(ep.zenoh_router)
+        s = self._session
+        self._publisher = s.declare_publisher(ep.key_arm_torque, congestion_control=zenoh.CongestionControl.BLOCK,
+                                              express=True)
+        self._entities = [
+            s.declare_subscriber(ep.key_vehicle_state, self._on_vehicle_state),
+            s.declare_subscriber(ep.key_arm_setpoint, self._on_setpoint),
+            s.liveliness().declare_subscriber(ep.key_alive("autopilot"), self._on_autopilot_liveliness,
+                                              history=True),
+            s.declare_subscriber(ep.key_arm_state, self._on_arm_state),
+            s.liveliness().declare_token(ep.key_alive("arm")),
+        ]
+        self._stop.clear()
+        self._worker = threading.Thread(target=self._run_worker, name="arm-worker", daemon=True)
+        self._worker.start()
+        log.info("arm controller %d up: %s -> %s, controller %s, q1 [%.3f, %.3f], q2 [%.3f, %.3f] rad",
+                 ep.sysid, ep.key_arm_state, ep.key_arm_torque, self.config.controller,
+                 self.config.q1_min, self.config.q1_max, self.config.q2_min, self.config.q2_max)
+        return self
+
+    def close(self) -> None:
+        """Stop the worker, undeclare everything and close the session (idempotent)."""
+        self._stop.set()
+        self._queue.put(None)
+        with self._cond:
+            self._cond.notify_all()
+        if self._worker is not None:
+            self._worker.join(timeout=2.0)
+            self._worker = None
+        for ent in reversed(self._entities):
+            try:
+                ent.undeclare()
+            except Exception:  # noqa: BLE001 - closing must go on
+                pass
+        self._entities = []
+        if self._publisher is not None:
+            try:
+                self._publisher.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
+            self._publisher = None
+        if self._session is not None:
+            self._session.close()
+            self._session = None
+            log.info("arm controller %d closed; counters %s", self.endpoints.sysid, self.counters)
+
+    def __enter__(self) -> "ArmNode":
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def autopilot_alive(self) -> bool:
+        return self._autopilot_alive
+
+    @property
+    def targets(self) -> JointTargets:
+        return self._targets
+
+    # --- Zenoh callbacks (Zenoh threads: decode, store, hand over; never block) -------------------------
+    def _garbled(self, what: str, key: str, exc: Exception) -> None:
+        name = f"garbled_{what}"
+        with self._cond:
+            self.counters[name] += 1
+            n = self.counters[name]
+        if self._limited.should(n):
+            log.warning("dropped a payload on %s that does not decode (%s); %d so far", key, exc, n)
+
+    def _on_arm_state(self, sample) -> None:
+        try:
+            st = ArmState.decode(sample.payload.to_bytes())
+        except CodecError as exc:
+            self._garbled("arm_state", self.endpoints.key_arm_state, exc)
+            return
+        self._queue.put(st)
+
+    def _on_vehicle_state(self, sample) -> None:
+        try:
+            vs = VehicleState.decode(sample.payload.to_bytes())
+        except CodecError as exc:
+            self._garbled("vehicle_state", self.endpoints.key_vehicle_state, exc)
+            return
+        self.push_vehicle_state(vs)
+
+    def _on_setpoint(self, sample) -> None:
+        try:
+            sp = ArmSetpoint.decode(sample.payload.to_bytes())
+        except CodecError as exc:
+            self._garbled("setpoint", self.endpoints.key_arm_setpoint, exc)
+            return
+        self.push_setpoint(sp)
+
+    def _on_autopilot_liveliness(self, sample) -> None:
+        import zenoh
+
+        alive = sample.kind == zenoh.SampleKind.PUT
+        with self._cond:
+            changed = alive != self._autopilot_alive
+            self._autopilot_alive = alive
+            if not alive:  # its last state goes stale: hold the joints until it is back
+                self._vehicle_states.clear()
+            self._cond.notify_all()
+        if changed:
+            log.log(logging.INFO if alive else logging.WARNING, "autopilot %s",
+                    "alive" if alive else "gone: holding the joints")
+
+    # --- inputs (also the entry points of the in-process tests) ------------------------------------------
+    def push_vehicle_state(self, vs: VehicleState) -> None:
+        with self._cond:
+            self.counters["vehicle_states"] += 1
+            self._vehicle_states.append(vs)
+            self._vs_stalled = False
+            self._cond.notify_all()
+
+    def push_setpoint(self, sp: ArmSetpoint) -> None:
+        with self._cond:
+            self.counters["setpoints"] += 1
+            self._setpoints.append(sp)
+            self._last_sp_time = sp.time_us
+            self._sp_stalled = False
+            self._cond.notify_all()
+
+    def set_autopilot_alive(self, alive: bool) -> None:
+        with self._cond:
+            self._autopilot_alive = alive
+            if not alive:
+                self._vehicle_states.clear()
+            self._cond.notify_all()
+
+    # --- the work --------------------------------------------------------------------------------------
+    def _run_worker(self) -> None:
+        while not self._stop.is_set():
+            st = self._queue.get()
+            if st is None:
+                continue
+            torque = self.answer(st)
+            pub = self._publisher
+            if pub is not None and not self._stop.is_set():
+                try:
+                    pub.put(torque.encode())
+                except Exception as exc:  # noqa: BLE001 - a closing session must not kill the worker
+                    log.warning("torque put failed: %s", exc)
+                    continue
+                with self._cond:
+                    self.counters["torques"] += 1
+            if self.on_torque is not None:
+                self.on_torque(torque)
+
+    def _vs_ready(self, prev: int) -> bool:
+        return bool(self._vehicle_states) and self._vehicle_states[-1].time_us >= prev
+
+    def _sp_ready(self, prev: int, prev2: int | None) -> bool:
+        # Wait for the setpoint of t_{k-1} only if the autopilot streams one per step (one of t_{k-2}
+        # arrived); an autopilot that publishes only on change is never waited for.
+        last = self._last_sp_time
+        return last is None or prev2 is None or last >= prev or last < prev2
+
+    def _wait_inputs(self, prev: int, prev2: int | None) -> None:
+        """Wait (under ``_cond``) for the inputs stamped t_{k-1} = ``prev``; count the late ones."""
+        deadline = None
+        while not self._stop.is_set() and self._autopilot_alive:
+            need_vs = not self._vs_stalled and bool(self._vehicle_states) and not self._vs_ready(prev)
+            need_sp = not self._sp_stalled and not self._sp_ready(prev, prev2)
+            if not (need_vs or need_sp):
+                return
+            now = time.monotonic()
+            if deadline is None:
+                deadline = now + self.config.input_timeout_s
+            if now >= deadline:
+                if need_vs:
+                    self._vs_stalled = True
+                    self.counters["late_vehicle_state"] += 1
+                    n = self.counters["late_vehicle_state"]
+                    if self._limited.should(n):
+                        log.warning("vehicle state of t=%d us not here within %.3f s: using the newest (%d late)",
+                                    prev, self.config.input_timeout_s, n)
+                if need_sp:
+                    self._sp_stalled = True
+                    self.counters["late_setpoint"] += 1
+                    n = self.counters["late_setpoint"]
+                    if self._limited.should(n):
+                        log.warning("arm setpoint of t=%d us not here within %.3f s: using the newest (%d late)",
+                                    prev, self.config.input_timeout_s, n)
+                return
+            self._cond.wait(deadline - now)
+
+    def _reset_history(self, t_us: int) -> None:
+        self.counters["time_reset"] += 1
+        log.warning("sim time went back to %d us (previous %s): plant restarted, history cleared",
+                    t_us, self._prev_time)
+        self._vehicle_states.clear()
+        self._setpoints.clear()
+        self._last_sp_time = None
+        self._prev_time = self._prev2_time = None
+
+    def _select(self, st: ArmState) -> VehicleState | None:
+        """Under ``_cond``: apply the setpoints stamped before ``st`` and pick its vehicle state."""
+        t = st.time_us
+        while self._setpoints and self._setpoints[0].time_us < t:
+            sp = self._setpoints.popleft()
+            self._targets, clamped = apply_setpoint(self._targets, sp, self.config)
+            nan = [j for j, v in (("q1", sp.q1), ("q2", sp.q2)) if math.isnan(v)]
+            if nan:
+                self.counters["nan_targets"] += len(nan)
+            if clamped:
+                self.counters["clamped_targets"] += len(clamped)
+                n = self.counters["clamped_targets"]
+                if self._limited.should(n):
+                    log.warning("arm setpoint t=%d us: %s outside the joint range, clamped to q1=%.4f q2=%.4f rad "
+                                "(requested q1=%.4f q2=%.4f); %d so far", sp.time_us, ",".join(clamped),
+                                self._targets.q1, self._targets.q2, sp.q1, sp.q2, n)
+        vs = None
+        for cand in reversed(self._vehicle_states):
+            if cand.time_us < t:
+                vs = cand
+                break
+        if vs is not None and t - vs.time_us > self.config.max_vehicle_state_age_us:
+            vs = None
+        return vs
+
+    def answer(self, st: ArmState) -> ArmTorque:
+        """The torque answering arm state ``st`` (time_us = st.time_us); waits for late inputs."""
+        with self._cond:
+            self.counters["arm_states"] += 1
+            if self._prev_time is not None:
+                if st.time_us < self._prev_time:
+                    self._reset_history(st.time_us)
+                elif st.time_us == self._prev_time:
+                    self.counters["duplicate_arm_state"] += 1
+            if self._prev_time is not None and st.time_us > self._prev_time:
+                self._wait_inputs(self._prev_time, self._prev2_time)
+            vs = self._select(st)
+            if vs is None:
+                self.counters["no_vehicle_state"] += 1
+            if self._prev_time is None or st.time_us > self._prev_time:
+                self._prev2_time, self._prev_time = self._prev_time, st.time_us
+            setpoint = self._targets.as_setpoint(st.time_us)
+        try:
+            tau1, tau2 = self.law.update(st.time_us, st, vs, setpoint)
+            tau1, tau2 = float(tau1), float(tau2)
+            if not (math.isfinite(tau1) and math.isfinite(tau2)):
+                raise ValueError(f"non-finite torque ({tau1}, {tau2})")
+        except Exception as exc:  # noqa: BLE001 - the plant must get an answer every step
+            with self._cond:
+                self.counters["law_errors"] += 1
+                n = self.counters["law_errors"]
+            if self._limited.should(n):
+                log.error("joint law failed at t=%d us (%s): sending zero torque; %d so far", st.time_us, exc, n)
+            tau1 = tau2 = 0.0
+        return ArmTorque(st.time_us, tau1, tau2)
