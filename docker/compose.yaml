@@ -1,0 +1,60 @@
+# uam-sitl in containers: one service per process of vehicle instance 0 (sysid 1), one image for all.
+#   docker compose -f docker/compose.yaml up --build            # router, plant, autopilot, arm controller
+#   docker compose -f docker/compose.yaml --profile gcs up      # ... and the ground station flying the paper
+# Services reach each other by service name; a ground station on the host (QGroundControl, MAVProxy,
+# MAVSDK) talks to the autopilot through the published UDP ports (see docker/README.md).
+name: uam-sitl
+
+x-uam: &uam
+  image: uam-sitl:latest
+  build:
+    context: ..
+    dockerfile: docker/Dockerfile
+  restart: "no"
+  stop_grace_period: 5s   # every process exits within 5 s of SIGTERM with its log flushed
+  init: true
+  volumes:
+    - runs:/home/uam/runs
+
+services:
+  router:
+    <<: *uam
+    command: ["uam-sitl", "router", "--listen", "tcp/0.0.0.0:7447"]
+    expose: ["7447"]
+
+  sim:
+    <<: *uam
+    # the PX4 simulator API server listens on 4560 on every interface of its container
+    command: ["uam-sim", "--instance", "0", "--host", "0.0.0.0", "--zenoh", "tcp/router:7447",
+              "--speed", "${UAM_SPEED:-1}", "--disturbance", "${UAM_DISTURBANCE:-none}",
+              "--log-file", "/home/uam/runs/sim-0.log"]
+    expose: ["4560"]
+    depends_on: [router]
+
+  autopilot:
+    <<: *uam
+    # plant at sim:4560; the GCS link is bound to 18570 and the offboard API link to 14580, published
+    # below: a ground station on the host that sends to them first is answered on the same socket.
+    command: ["uam-autopilot", "--instance", "0", "--host", "sim", "--zenoh", "tcp/router:7447",
+              "--controller", "${UAM_CONTROLLER:-ismc}", "--state-dir", "/home/uam/runs/autopilot-0",
+              "--log-file", "/home/uam/runs/autopilot-0.log"]
+    ports:
+      - "18570:18570/udp"   # MAVLink GCS link (QGroundControl: UDP link to 127.0.0.1:18570)
+      - "14580:14580/udp"   # MAVLink offboard API link (MAVSDK: udpout://127.0.0.1:14580)
+    depends_on: [router, sim]
+
+  arm:
+    <<: *uam
+    command: ["uam-arm", "--instance", "0", "--zenoh", "tcp/router:7447",
+              "--controller", "${UAM_CONTROLLER:-ismc}", "--log-file", "/home/uam/runs/arm-0.log"]
+    depends_on: [router]
+
+  gcs:
+    <<: *uam
+    profiles: ["gcs"]
+    # flies the paper's sequence against the autopilot above; results under the runs volume
+    command: ["uam-gcs", "paper", "--out", "/home/uam/runs/gcs"]
+    depends_on: [autopilot, arm]
+
+volumes:
+  runs:
