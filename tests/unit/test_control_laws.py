@@ -1,0 +1,140 @@
+"""Control laws, anti-windup, reference shaping and the parameter table (no plant needed)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from autopilot.control import config as cc
+from autopilot.control.laws import IsmcLaw, PidLaw, SmcLaw, make_law, sat
+from autopilot.control.shaping import Shaper, min_jerk, quintic_coefficients
+
+
+def double_integrator(law, e0, steps=3000, dt=1e-3):
+    """Exact computed torque on a unit double integrator: x'' = v, reference 0 (e = -x)."""
+    x, xd = np.array([e0]), np.zeros(1)
+    out = []
+    for _ in range(steps):
+        v = law.accel(-x, -xd, np.zeros(1), dt)
+        out.append((x[0], law.last_s[0]))
+        xd = xd + v * dt
+        x = x + xd * dt
+    return np.array(out)
+
+
+def test_ismc_matches_formula():
+    g = cc.IsmcGains()
+    law = IsmcLaw(g, 2)
+    e, de = np.array([0.3, -1.0]), np.array([0.1, 0.2])
+    v = law.accel(e, de, np.array([0.5, 0.0]), 0.01)
+    I = e * 0.01
+    s = g.k1 * e + g.k2 * I + de
+    expect = np.array([0.5, 0.0]) + g.k1 * de + g.k2 * e + g.W * s + g.Q * np.clip(s / g.lam, -1, 1)
+    assert np.allclose(v, expect) and np.allclose(law.last_s, s)
+
+
+def test_smc_is_ismc_without_integral_and_pid_formula():
+    g = cc.IsmcGains()
+    smc = SmcLaw(g, 1)
+    for _ in range(10):
+        v = smc.accel(np.array([0.2]), np.array([0.0]), np.zeros(1), 0.01)
+    s = g.k1 * 0.2
+    assert smc.integral[0] == 0.0
+    assert v[0] == pytest.approx(g.W * s + g.Q * min(1.0, s / g.lam))
+    p = cc.PidGains()
+    pid = PidLaw(p, 1)
+    v = pid.accel(np.array([0.2]), np.array([-0.1]), np.array([1.0]), 0.5)
+    assert v[0] == pytest.approx(1.0 + p.kp * 0.2 + p.ki * 0.1 + p.kd * -0.1)
+
+
+def test_lyapunov_decreases_outside_boundary_layer_double_integrator():
+    for kind in ("ismc", "smc"):
+        law = make_law(kind, cc.IsmcGains(), cc.PidGains(), 1)
+        out = double_integrator(law, 1.0)
+        V = 0.5 * out[:, 1] ** 2
+        outside = np.abs(out[1:-1, 1]) > law.gains.lam
+        assert outside.sum() > 10
+        assert np.all(np.diff(V)[1:][outside] < 0)  # from the second tick on (first one sets s)
+        assert abs(out[-1, 0]) < 0.05  # and the error converges
+
+
+def test_anti_windup_clamps_and_conditional_integration():
+    law = IsmcLaw(cc.IsmcGains(), 1, integral_limit=0.5)
+    for _ in range(10000):  # a persistent error the limited output cannot remove
+        v = law.accel(np.array([1.0]), np.array([0.0]), np.zeros(1), 0.01, limit=2.0)
+    assert v[0] == pytest.approx(2.0)
+    assert law.last_clipped[0]
+    # conditional integration stopped it after the first tick: far below the clamp
+    assert law.integral[0] == pytest.approx(0.01)
+    # without an output limit the hard clamp bounds it
+    law2 = PidLaw(cc.PidGains(), 1, integral_limit=0.5)
+    for _ in range(1000):
+        law2.accel(np.array([1.0]), np.array([0.0]), np.zeros(1), 0.01)
+    assert law2.integral[0] == pytest.approx(0.5)
+    # the opposite error unwinds even while clipped
+    law.accel(np.array([-1.0]), np.array([0.0]), np.zeros(1), 0.01, limit=2.0)
+    assert law.integral[0] == pytest.approx(0.0, abs=1e-12)
+    # freeze from a saturation further down the chain
+    law3 = IsmcLaw(cc.IsmcGains(), 1)
+    law3.accel(np.array([1.0]), np.array([0.0]), np.zeros(1), 0.01)
+    law3.accel(np.array([1.0]), np.array([0.0]), np.zeros(1), 0.01, freeze=np.array([True]))
+    assert law3.integral[0] == pytest.approx(0.01)
+
+
+def test_set_gains_keeps_integral():
+    law = IsmcLaw(cc.IsmcGains(), 1)
+    law.accel(np.array([1.0]), np.array([0.0]), np.zeros(1), 0.1)
+    law.set_gains(cc.IsmcGains(k1=9.0))
+    assert law.integral[0] == pytest.approx(0.1) and law.gains.k1 == 9.0
+
+
+def test_sat():
+    assert np.array_equal(sat(np.array([-3.0, 0.2, 5.0])), [-1.0, 0.2, 1.0])
+
+
+def test_min_jerk_boundary_conditions_and_raw_steps():
+    c = quintic_coefficients(0.2, 0.5, -1.0, 1.0, 1.5)
+    p = np.polynomial.Polynomial(c)
+    assert p(0) == pytest.approx(0.2) and p.deriv()(0) == pytest.approx(0.5)
+    assert p.deriv(2)(0) == pytest.approx(-1.0)
+    assert p(1.5) == pytest.approx(1.0) and abs(p.deriv()(1.5)) < 1e-12 and abs(p.deriv(2)(1.5)) < 1e-12
+    assert min_jerk(0.0, 1.0, 1.0, 0.5) == pytest.approx((0.5, 1.875, 0.0))
+    sh = Shaper(2, 1.0)
+    sh.set_target(1_000_000, [1.0, math.nan])
+    pos, vel, acc = sh.sample(1_500_000)
+    assert pos == pytest.approx([0.5, 0.0]) and vel[0] == pytest.approx(1.875)
+    # retarget mid-way: continuous position and velocity
+    sh.set_target(1_500_000, [2.0, 1.0])
+    pos2, vel2, _ = sh.sample(1_500_000)
+    assert pos2[0] == pytest.approx(0.5) and vel2[0] == pytest.approx(1.875)
+    assert sh.sample(2_500_000)[0] == pytest.approx([2.0, 1.0])
+    raw = Shaper(1, 0.0)
+    raw.set_target(10, [3.0])
+    assert raw.sample(10)[0][0] == 3.0 and raw.sample(9)[0][0] == 3.0  # jumps at once
+    with pytest.raises(ValueError):
+        Shaper(1, -1.0)
+
+
+def test_parameter_table_maps_to_config():
+    names = {p.name for p in cc.PARAMETERS}
+    for required in ("UAM_CTRL", "ISMC_K1", "ISMC_K2", "ISMC_W", "ISMC_Q", "ISMC_LAMBDA",
+                     "PID_KP", "PID_KI", "PID_KD"):
+        assert required in names
+    assert all(len(n) <= 16 for n in names) and len(names) == len(cc.PARAMETERS)
+    defaults = cc.param_values(cc.ControlConfig())
+    for p in cc.PARAMETERS:
+        assert defaults[p.name] == p.default and p.min <= p.default <= p.max
+    assert defaults["ISMC_K1"] == 5.0 and defaults["PID_KD"] == 4.5 and defaults["UAM_CTRL"] == 0
+    cfg = cc.config_with_params(cc.ControlConfig(), {"UAM_CTRL": 1, "ISMC_W": 25.0, "ATT_PID_KP": 99})
+    assert cfg.controller == "smc" and cfg.ismc.W == 25.0 and cfg.att_pid.kp == 99.0
+    assert cfg.ismc.k1 == 5.0  # the rest untouched
+    with pytest.raises(KeyError):
+        cc.config_with_params(cfg, {"NOPE": 1})
+    with pytest.raises(ValueError, match="outside"):
+        cc.config_with_params(cfg, {"UAM_CTRL": 3})
+    with pytest.raises(ValueError, match="integer"):
+        cc.config_with_params(cfg, {"UAM_CTRL": 0.5})
+    with pytest.raises(ValueError, match="finite"):
+        cc.config_with_params(cfg, {"ISMC_K1": float("nan")})
+    with pytest.raises(ValueError):
+        cc.ControlConfig(controller="lqr")
