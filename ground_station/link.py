@@ -1,0 +1,335 @@
+"""A small MAVLink 2 client of one vehicle over UDP (pymavlink encoder/decoder, plain socket).
+
+The ground station listens (``udpin``) on the GCS port; the autopilot sends there and answers on the
+socket a packet came in on, so the client replies to the address the vehicle's HEARTBEAT came from.
+
+Every wait here is *on the message stream*: :meth:`VehicleLink.wait_for` reads messages until one
+matches, bounded by a wall-clock deadline, and raises :class:`LinkTimeout` naming what it waited for.
+There is no sleep and no silent fallback. Every received message is handed to the listeners (the
+recorder) and written to the ``.tlog`` before anyone looks at it.
+
+Bad input (undecodable bytes, messages of other systems) is dropped, counted in :attr:`counters`
+and logged; the link keeps going.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import select
+import socket
+import struct
+import time
+from typing import Callable, Iterable
+
+from uam_sitl.mav import COMP_AUTOPILOT, GCS_COMPID, GCS_SYSID, mavlink, new_mavlink, px4_custom_mode
+
+log = logging.getLogger("gcs.link")
+
+# SYS_STATUS bits a flight needs: gyro, accel, mag, GPS present and healthy, prearm check healthy.
+REQUIRED_SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                    | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_GPS)
+PREARM_BIT = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+
+INT_PARAM_TYPES = (mavlink.MAV_PARAM_TYPE_UINT8, mavlink.MAV_PARAM_TYPE_INT8, mavlink.MAV_PARAM_TYPE_UINT16,
+                   mavlink.MAV_PARAM_TYPE_INT16, mavlink.MAV_PARAM_TYPE_UINT32, mavlink.MAV_PARAM_TYPE_INT32)
+
+
+class LinkError(RuntimeError):
+    """The vehicle refused something or the protocol went wrong; the message says what."""
+
+
+class LinkTimeout(LinkError):
+    """A bounded wait ended without the expected message."""
+
+
+def encode_param_value(value: float | int, param_type: int) -> float:
+    """The float PARAM_SET/PARAM_VALUE carry: integers byte-wise as PX4 does (int32 bits in the float)."""
+    if param_type in INT_PARAM_TYPES:
+        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+    return float(value)
+
+
+def decode_param_value(value: float, param_type: int) -> float | int:
+    """Inverse of :func:`encode_param_value`."""
+    if param_type in INT_PARAM_TYPES:
+        return struct.unpack("<i", struct.pack("<f", value))[0]
+    return float(value)
+
+
+def sensors_healthy(msg) -> bool:
+    """True when a SYS_STATUS shows every required sensor present+healthy and the prearm check ok."""
+    present = msg.onboard_control_sensors_present
+    health = msg.onboard_control_sensors_health
+    return (present & REQUIRED_SENSORS) == REQUIRED_SENSORS and (health & REQUIRED_SENSORS) == REQUIRED_SENSORS \
+        and bool(health & PREARM_BIT)
+
+
+def tlog_record(wall_time_us: int, msgbuf: bytes) -> bytes:
+    """One .tlog record as MAVProxy writes it: big-endian uint64 wall time (us) + the raw frame."""
+    return struct.pack(">Q", wall_time_us) + bytes(msgbuf)
+
+
+class VehicleLink:
+    """MAVLink client of vehicle ``sysid``, listening on UDP ``host:port``.
+
+    The constructor does no I/O; :meth:`open` binds the socket (or use it as a context manager).
+    ``listeners`` are called with every accepted message of the vehicle, in arrival order.
+    """
+
+    def __init__(self, host: str, port: int, sysid: int, config, *, tlog_path=None) -> None:
+        self.host = host
+        self.port = port
+        self.sysid = sysid
+        self.config = config
+        self.tlog_path = tlog_path
+        self.listeners: list[Callable] = []
+        self.counters = {"rx": 0, "tx": 0, "bad_data": 0, "other_system": 0, "retries": 0}
+        self.last_heartbeat = None
+        self.last_rx_wall = None
+        self._sock: socket.socket | None = None
+        self._peer = None
+        self._tlog = None
+        self._mav = None
+        self._backlog: list = []  # received but not yet looked at by a wait (see wait_for)
+
+    # --- life cycle --------------------------------------------------------------------------
+    def open(self) -> "VehicleLink":
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self.config.socket_rcvbuf_bytes)
+        try:
+            sock.bind((self.host, self.port))
+        except OSError as exc:
+            sock.close()
+            raise LinkError(f"cannot listen on udp {self.host}:{self.port}: {exc}") from exc
+        sock.setblocking(False)
+        self._sock = sock
+        self._mav = new_mavlink(GCS_SYSID, GCS_COMPID)
+        if self.tlog_path is not None:
+            self._tlog = open(self.tlog_path, "wb")
+        log.info("listening on udp %s:%d for system %d", self.host, self.port, self.sysid)
+        return self
+
+    def close(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+        if self._tlog is not None:
+            self._tlog.close()
+            self._tlog = None
+
+    def __enter__(self) -> "VehicleLink":
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # --- receive -----------------------------------------------------------------------------
+    def _accept(self, data: bytes, addr) -> list:
+        out = []
+        msgs = self._mav.parse_buffer(data) or []
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                self.counters["bad_data"] += 1
+                if self.counters["bad_data"] <= 10 or self.counters["bad_data"] % 1000 == 0:
+                    log.warning("dropped undecodable bytes from %s (%d so far)", addr, self.counters["bad_data"])
+                continue
+            if msg.get_srcSystem() != self.sysid:
+                self.counters["other_system"] += 1
+                if self.counters["other_system"] == 1:
+                    log.warning("ignoring messages of system %d (expecting %d)", msg.get_srcSystem(), self.sysid)
+                continue
+            self.counters["rx"] += 1
+            if self._tlog is not None:
+                self._tlog.write(tlog_record(time.time_ns() // 1000, msg.get_msgbuf()))
+            if msg.get_srcComponent() == COMP_AUTOPILOT:
+                if self._peer is None:
+                    log.info("vehicle %d talks from %s:%d", self.sysid, *addr)
+                self._peer = addr
+                if msg.get_type() == "HEARTBEAT":
+                    self.last_heartbeat = msg
+            for listener in self.listeners:
+                listener(msg)
+            out.append(msg)
+        return out
+
+    def poll(self, timeout_s: float) -> list:
+        """Messages received within ``timeout_s`` (wall): waits for the first datagram, then drains."""
+        if self._sock is None:
+            raise LinkError("link not open")
+        ready, _, _ = select.select([self._sock], [], [], max(0.0, timeout_s))
+        if not ready:
+            return []
+        out = []
+        for _ in range(10_000):
+            try:
+                data, addr = self._sock.recvfrom(65535)
+            except BlockingIOError:
+                break
+            self.last_rx_wall = time.monotonic()
+            out.extend(self._accept(data, addr))
+        return out
+
+    def next_messages(self, timeout_s: float) -> list:
+        """Messages not yet looked at: the backlog left by :meth:`wait_for`, else a :meth:`poll`."""
+        if self._backlog:
+            out, self._backlog = self._backlog, []
+            return out
+        return self.poll(timeout_s)
+
+    def wait_for(self, predicate: Callable, timeout_s: float, what: str):
+        """The first message for which ``predicate(msg)`` is true, within ``timeout_s`` wall seconds.
+
+        Messages after the match in the same batch stay in the backlog for the next wait."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise LinkTimeout(f"no {what} from system {self.sysid} within {timeout_s:g} s")
+            batch = self.next_messages(min(remaining, 0.1))
+            for i, msg in enumerate(batch):
+                if predicate(msg):
+                    self._backlog = batch[i + 1:] + self._backlog
+                    return msg
+
+    # --- send --------------------------------------------------------------------------------
+    def send(self, msg) -> None:
+        if self._peer is None:
+            raise LinkError("no vehicle heard yet: wait for its HEARTBEAT before sending")
+        buf = msg.pack(self._mav)
+        self._sock.sendto(buf, self._peer)
+        self.counters["tx"] += 1
+        if self._tlog is not None:
+            self._tlog.write(tlog_record(time.time_ns() // 1000, buf))
+
+    # --- vehicle state -----------------------------------------------------------------------
+    def wait_heartbeat(self):
+        """The vehicle's first HEARTBEAT from component 1."""
+        msg = self.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == COMP_AUTOPILOT,
+                            self.config.heartbeat_timeout_s, "HEARTBEAT (component 1)")
+        log.info("vehicle %d: heartbeat, type %d autopilot %d", self.sysid, msg.type, msg.autopilot)
+        return msg
+
+    def wait_healthy(self):
+        """A SYS_STATUS with every required sensor healthy and the prearm check passed."""
+        return self.wait_for(lambda m: m.get_type() == "SYS_STATUS" and sensors_healthy(m),
+                             self.config.health_timeout_s, "healthy SYS_STATUS (sensors + prearm)")
+
+    def armed(self) -> bool:
+        hb = self.last_heartbeat
+        return bool(hb and hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    def wait_heartbeat_state(self, *, armed: bool | None = None, custom_mode: int | None = None,
+                             timeout_s: float | None = None, what: str = "state"):
+        def ok(m):
+            if m.get_type() != "HEARTBEAT" or m.get_srcComponent() != COMP_AUTOPILOT:
+                return False
+            if armed is not None and bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) != armed:
+                return False
+            return custom_mode is None or m.custom_mode == custom_mode
+        return self.wait_for(ok, timeout_s or self.config.mode_timeout_s, f"HEARTBEAT showing {what}")
+
+    # --- commands ----------------------------------------------------------------------------
+    def command(self, command: int, *params: float, name: str | None = None):
+        """COMMAND_LONG with up to 7 params; retried until a COMMAND_ACK; raises unless ACCEPTED."""
+        name = name or f"command {command}"
+        p = list(params) + [0.0] * (7 - len(params))
+        timeout = self.config.command_ack_timeout_s
+        for attempt in range(self.config.retries):
+            if attempt:
+                self.counters["retries"] += 1
+                log.warning("%s: no COMMAND_ACK, retry %d", name, attempt)
+            self.send(mavlink.MAVLink_command_long_message(self.sysid, COMP_AUTOPILOT, command, attempt, *p))
+            try:
+                ack = self.wait_for(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command,
+                                    timeout, f"COMMAND_ACK of {name}")
+            except LinkTimeout:
+                continue
+            while ack.result == mavlink.MAV_RESULT_IN_PROGRESS:
+                ack = self.wait_for(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command,
+                                    self.config.command_in_progress_timeout_s, f"final COMMAND_ACK of {name}")
+            if ack.result != mavlink.MAV_RESULT_ACCEPTED:
+                result = mavlink.enums["MAV_RESULT"].get(ack.result)
+                raise LinkError(f"{name} refused: {result.name if result else ack.result}")
+            return ack
+        raise LinkTimeout(f"no COMMAND_ACK of {name} after {self.config.retries} tries")
+
+    def set_mode(self, mode_name_: str, main_mode: int, sub_mode: int = 0) -> None:
+        """DO_SET_MODE (PX4 custom mode), confirmed by the HEARTBEAT."""
+        self.command(mavlink.MAV_CMD_DO_SET_MODE, float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+                     float(main_mode), float(sub_mode), name=f"DO_SET_MODE {mode_name_}")
+        self.wait_heartbeat_state(custom_mode=px4_custom_mode(main_mode, sub_mode), what=mode_name_)
+
+    def arm(self, arm: bool = True):
+        """COMPONENT_ARM_DISARM; returns the COMMAND_ACK (the HEARTBEAT is checked by the caller)."""
+        return self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0,
+                            name="ARM" if arm else "DISARM")
+
+    def set_message_interval(self, msg_id: int, interval_us: int) -> None:
+        self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(msg_id), float(interval_us),
+                     name=f"SET_MESSAGE_INTERVAL {msg_id}")
+
+    # --- parameters --------------------------------------------------------------------------
+    def _param_exchange(self, name: str, make_msg: Callable, check: Callable | None = None):
+        pid = name.encode("ascii")
+        for attempt in range(self.config.retries):
+            if attempt:
+                self.counters["retries"] += 1
+            self.send(make_msg(pid))
+            try:
+                msg = self.wait_for(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name,
+                                    self.config.command_ack_timeout_s, f"PARAM_VALUE {name}")
+            except LinkTimeout:
+                continue
+            value = decode_param_value(msg.param_value, msg.param_type)
+            if check is not None and not check(value):
+                raise LinkError(f"parameter {name}: vehicle kept {value!r} (refused the set)")
+            return value
+        raise LinkTimeout(f"no PARAM_VALUE {name} after {self.config.retries} tries")
+
+    def read_param(self, name: str) -> float | int:
+        """PARAM_REQUEST_READ by name."""
+        return self._param_exchange(name, lambda pid: mavlink.MAVLink_param_request_read_message(
+            self.sysid, COMP_AUTOPILOT, pid, -1))
+
+    def set_param(self, name: str, value: float | int, param_type: int) -> float | int:
+        """PARAM_SET, checked against the PARAM_VALUE the vehicle answers with."""
+        encoded = encode_param_value(value, param_type)
+
+        def same(v):
+            return v == value if param_type in INT_PARAM_TYPES else math.isclose(v, value, rel_tol=1e-6, abs_tol=1e-9)
+        return self._param_exchange(name, lambda pid: mavlink.MAVLink_param_set_message(
+            self.sysid, COMP_AUTOPILOT, pid, encoded, param_type), same)
+
+    # --- mission -----------------------------------------------------------------------------
+    def upload_mission(self, items: Iterable) -> None:
+        """Upload MISSION_ITEM_INT ``items`` (seq 0..n-1) with the INT protocol; raises unless ACCEPTED."""
+        items = list(items)
+        count_msg = mavlink.MAVLink_mission_count_message(self.sysid, COMP_AUTOPILOT, len(items),
+                                                          mavlink.MAV_MISSION_TYPE_MISSION)
+        last_sent = count_msg
+        self.send(count_msg)
+        tries = 0
+        while True:
+            try:
+                msg = self.wait_for(lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"),
+                                    self.config.command_ack_timeout_s, "MISSION_REQUEST_INT / MISSION_ACK")
+            except LinkTimeout:
+                tries += 1
+                if tries >= self.config.retries:
+                    raise LinkTimeout(f"mission upload: vehicle stopped answering after {tries} tries") from None
+                self.counters["retries"] += 1
+                self.send(last_sent)
+                continue
+            if msg.get_type() == "MISSION_ACK":
+                if msg.type != mavlink.MAV_MISSION_ACCEPTED:
+                    result = mavlink.enums["MAV_MISSION_RESULT"].get(msg.type)
+                    raise LinkError(f"mission upload refused: {result.name if result else msg.type}")
+                log.info("mission of %d items accepted", len(items))
+                return
+            if not 0 <= msg.seq < len(items):
+                raise LinkError(f"mission upload: vehicle asked for item {msg.seq} of {len(items)}")
+            tries = 0
+            last_sent = items[msg.seq]
+            self.send(last_sent)

@@ -1,0 +1,247 @@
+"""``uam-gcs paper``: fly the paper's Section 4 through MAVLink and write the results.
+
+    uam-gcs paper [--case 1|2|both] [--controller ismc|smc|pid|all] [--spawn] [--speed 1|F|max]
+                  [--out DIR] [--instance I] [address options] [--config FILE]
+
+Without ``--spawn`` it flies the vehicle of a stack that is already running; the disturbance is the
+plant's option, and the arm controller's law its own, so start that stack to match the flight:
+``uam-sitl up --controller ismc`` for case 1 (``--disturbance paper`` for case 2), then
+``uam-gcs paper --case 1 --controller ismc``. With ``--spawn`` it starts a fresh stack per
+(case, controller) with ``uam_sitl.launcher.Stack`` on free ports (``--speed max`` by default) and
+stops it afterwards, also on failure.
+
+Outputs under ``--out`` (default ``runs/<timestamp>/``): ``case<C>_<ctrl>.tlog`` (MAVLink log, both
+directions), ``case<C>_<ctrl>.csv`` (the recorded series, see ``ground_station.recorder.COLUMNS``),
+``indices.json`` (the paper's table layout), ``fig_*.png``, ``run.json`` (wall times, counters,
+peak memory of the spawned processes) and, with --spawn, each stack's process logs in
+``stack-case<C>-<ctrl>/``. Exit code 0 when every flight succeeded, 1 otherwise, 2 on bad options.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import socket
+import sys
+import time
+from pathlib import Path
+
+from autopilot.control.config import CONTROLLERS
+from uam_sitl.config import ConfigError, load_config
+from uam_sitl.instance import add_endpoint_arguments, endpoints_from_args
+from uam_sitl.logutil import flush_logs, setup_logging
+
+from .config import GcsConfig
+
+log = logging.getLogger("gcs")
+
+CASES = {"1": (1,), "2": (2,), "both": (1, 2)}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="uam-gcs", description="Ground station of uam-sitl")
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("paper", help="fly the paper's Section 4 scenario and write indices, tlogs, plots",
+                       description=__doc__.split("\n\n")[1] if __doc__ else None)
+    p.add_argument("--case", choices=tuple(CASES), default="both", help="1 no disturbance, 2 disturbance, both")
+    p.add_argument("--controller", choices=CONTROLLERS + ("all",), default="all")
+    p.add_argument("--spawn", action="store_true", help="start a fresh stack per flight (uam_sitl.launcher.Stack)")
+    p.add_argument("--speed", default=None, help="with --spawn: sim speed 1, a factor F or max (default max)")
+    p.add_argument("--out", default=None, help="output folder (default runs/<timestamp>/)")
+    p.add_argument("--listen", default=None,
+                   help="address the GCS UDP port is bound to (default 127.0.0.1 with --spawn, else 0.0.0.0)")
+    p.add_argument("--config", default=None, help="TOML file ([gcs] section; also given to spawned stacks)")
+    p.add_argument("--ready-timeout", type=float, default=60.0, help="with --spawn: wall s for a stack to come up")
+    p.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_endpoint_arguments(p)
+    return parser
+
+
+def free_ports(n_udp_offsets: int = 1, tries: int = 200) -> tuple[int, int]:
+    """(port_offset, zenoh_port) such that every port of instance 0 and the router port are free now."""
+    from uam_sitl.instance import endpoints
+
+    for _ in range(tries):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            base = s.getsockname()[1]
+        offset = base - 14550
+        if offset < 0 or base + 4100 > 65000:
+            continue
+        ep = endpoints(0, port_offset=offset)
+        wanted = [("udp", ep.gcs_port), ("udp", ep.gcs_local_port), ("udp", ep.api_port), ("udp", ep.api_local_port),
+                  ("tcp", ep.sim_port), ("tcp", ep.gcs_port + 7)]
+        if all(_bindable(kind, port) for kind, port in wanted):
+            return offset, ep.gcs_port + 7
+    raise RuntimeError("no free block of ports found on 127.0.0.1")
+
+
+def _bindable(kind: str, port: int) -> bool:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM if kind == "udp" else socket.SOCK_STREAM)
+    try:
+        s.bind(("127.0.0.1", port))
+        return True
+    except OSError:
+        return False
+    finally:
+        s.close()
+
+
+def peak_rss_mb(pid: int) -> float | None:
+    """VmHWM (peak resident set) of process ``pid`` in MB, from /proc (None if unavailable)."""
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
+
+
+class _Progress:
+    """tqdm bar of sim seconds of one flight (no-op when disabled)."""
+
+    def __init__(self, desc: str, enabled: bool) -> None:
+        self.bar = None
+        if enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=50.0, desc=desc, unit="sim s", leave=True,
+                            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.0f} sim s [{elapsed}]")
+
+    def __call__(self, sim_s: float) -> None:
+        if self.bar is not None:
+            self.bar.n = round(sim_s, 2)
+            self.bar.refresh()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_info: dict) -> dict:
+    """One flight (starting its own stack with --spawn); returns its recorded series."""
+    from .link import VehicleLink
+    from .paper import fly_paper
+
+    name = f"case{case}_{controller}"
+    info: dict = {"case": case, "controller": controller}
+    run_info["flights"][name] = info
+    stack = None
+    started = time.monotonic()
+    try:
+        if args.spawn:
+            from uam_sitl.launcher import Stack, StackOptions
+
+            offset, zenoh_port = free_ports()
+            stack = Stack(StackOptions(instances=1, controller=controller,
+                                       disturbance="paper" if case == 2 else "none",
+                                       speed=str(args.speed or "max"), config=args.config,
+                                       run_dir=str(out / f"stack-case{case}-{controller}"),
+                                       port_offset=offset, zenoh_port=zenoh_port))
+            stack.start()
+            stack.wait_ready(args.ready_timeout)
+            ep = stack.endpoints(0)
+            listen = args.listen or ep.host
+        else:
+            ep = endpoints_from_args(args)
+            listen = args.listen or "0.0.0.0"
+        info["startup_wall_s"] = time.monotonic() - started
+        progress = _Progress(f"case {case} {controller.upper()}", not args.no_progress)
+        try:
+            with VehicleLink(listen, ep.gcs_port, ep.sysid, cfg, tlog_path=out / f"{name}.tlog") as link:
+                t_fly = time.monotonic()
+                flight = fly_paper(link, case, controller, cfg, progress=progress)
+                info["flight_wall_s"] = time.monotonic() - t_fly
+        finally:
+            progress.close()
+        if stack is not None:
+            info["peak_rss_mb"] = {c.name: peak_rss_mb(c.pid) for c in stack.children.values() if c.running()}
+        info["counters"] = flight.counters
+        info["t0_us"] = flight.t0_us
+        info["shaping_s"] = flight.shaping_s
+        series = flight.series()
+        info["samples"] = int(len(series["t_us"]))
+        info["gaps"] = flight.recorder.counters["gaps"]
+        return {"series": series, "shaping_s": flight.shaping_s}
+    finally:
+        if stack is not None:
+            codes = stack.stop()
+            info["exit_codes"] = codes
+        info["total_wall_s"] = time.monotonic() - started
+
+
+def run_paper(args) -> int:
+    from .plots import plot_case
+    from .report import flight_indices, format_table, write_indices_json, write_series_csv
+
+    try:
+        cfg = load_config(args.config, GcsConfig, "gcs")
+    except ConfigError as exc:
+        print(f"uam-gcs: {exc}", file=sys.stderr)
+        return 2
+    if args.speed is not None and not args.spawn:
+        print("uam-gcs: --speed needs --spawn (the running stack's plant sets its own speed)", file=sys.stderr)
+        return 2
+    if args.speed is not None:
+        from uam_sitl.launcher import _check_speed
+
+        try:
+            _check_speed(args.speed)
+        except ValueError as exc:
+            print(f"uam-gcs: --speed: {exc}", file=sys.stderr)
+            return 2
+    if args.out:
+        out = Path(args.out)
+    else:
+        from uam_sitl.launcher import default_run_dir
+
+        out = default_run_dir()
+    out.mkdir(parents=True, exist_ok=True)
+    cases = CASES[args.case]
+    controllers = CONTROLLERS if args.controller == "all" else (args.controller,)
+    run_info: dict = {"flights": {}, "gcs_pid": os.getpid()}
+    t_all = time.monotonic()
+    results: dict = {}
+    failures = []
+    for case in cases:
+        flights = {}
+        for ctrl in controllers:
+            try:
+                rec = fly_one(args, cfg, out, case, ctrl, run_info)
+            except Exception as exc:  # noqa: BLE001 - one failed flight is reported, the others still fly
+                log.error("case %d %s failed: %s", case, ctrl, exc, exc_info=log.isEnabledFor(logging.DEBUG))
+                print(f"uam-gcs: case {case} {ctrl}: FAILED: {exc}", file=sys.stderr)
+                run_info["flights"][f"case{case}_{ctrl}"]["error"] = str(exc)
+                failures.append((case, ctrl))
+                continue
+            write_series_csv(out / f"case{case}_{ctrl}.csv", rec["series"])
+            results[(case, ctrl)] = flight_indices(rec["series"], rec["shaping_s"])
+            flights[ctrl] = rec["series"]
+        if flights:
+            plot_case(out, case, flights)
+    if results:
+        write_indices_json(out / "indices.json", results)
+        print(format_table(results))
+    run_info["total_wall_s"] = time.monotonic() - t_all
+    run_info["gcs_peak_rss_mb"] = peak_rss_mb(os.getpid())
+    (out / "run.json").write_text(json.dumps(run_info, indent=2, sort_keys=True, default=str) + "\n")
+    print(f"outputs in {out}")
+    flush_logs()
+    return 1 if failures else 0
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    setup_logging("gcs", args.log_level)
+    if args.command == "paper":
+        return run_paper(args)
+    return 2  # pragma: no cover - argparse requires a command
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,209 @@
+"""The paper's flight (Section 4) flown through MAVLink: mission building (pure) and the flight itself.
+
+The scenario (``uam_sitl.scenario.paper_targets``, NED) becomes a mission in MAV_FRAME_LOCAL_NED:
+
+    WP(0, 0, -1, yaw 30 deg) -> NAV_DELAY 10 s -> WP(0, 1, -1) -> NAV_DELAY 10 s -> WP(1, 1, -1)
+    -> NAV_DELAY 10 s -> DO_SET_ACTUATOR(q1 target, NaN) -> NAV_DELAY 10 s
+    -> DO_SET_ACTUATOR(NaN, q2 target) -> NAV_DELAY 10 s
+
+Waypoints carry a large acceptance radius so that each is "reached" on the tick it starts: the
+delays alone set the timing, which therefore runs on the vehicle's sim time at any speed. Joint
+targets are normalised to -1..1 over the joint ranges ``ARM_Qn_MIN``/``ARM_Qn_MAX`` read from the
+vehicle's parameters (INTERFACES.md, "Arm commands").
+
+The flight selects the controller (parameter ``UAM_CTRL``), uploads the mission, sets AUTO.MISSION
+while disarmed and arms: the mission starts on the arming tick. The sequence start ``t0`` is the sim
+time of that tick, taken from the telemetry (see :func:`sequence_start`). It records until
+MISSION_CURRENT reports COMPLETE and 50 s of sim time have passed, then lands and waits for the disarm.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+from autopilot.control.config import CONTROLLERS
+from uam_sitl.mav import PX4_MODES, mavlink
+from uam_sitl.scenario import DURATION_US, Target, paper_targets
+
+from .recorder import Recorder
+
+log = logging.getLogger("gcs.paper")
+
+LOCAL_XY_SCALE = 1e4  # MISSION_ITEM_INT, local frames: x/y in metres * 1e4 (MAVLink spec)
+
+# Streams recorded at the step rate (SET_MESSAGE_INTERVAL), by message id.
+RECORDED_MESSAGES = (
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE,
+    mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+    mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,
+)
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """Joint ranges (rad) that DO_SET_ACTUATOR's -1..1 map onto (parameters ARM_Q1_MIN ... ARM_Q2_MAX)."""
+
+    q1_min: float
+    q1_max: float
+    q2_min: float
+    q2_max: float
+
+
+@dataclass(frozen=True)
+class MissionItemSpec:
+    """One mission item before encoding; ``x``/``y`` in metres (local NED), ``z`` metres down."""
+
+    command: int
+    param1: float = 0.0
+    param2: float = 0.0
+    param3: float = 0.0
+    param4: float = 0.0
+    x: float = 0.0
+    y: float = 0.0
+    z: float = 0.0
+    frame: int = mavlink.MAV_FRAME_LOCAL_NED
+
+
+def normalise(q: float, q_min: float, q_max: float) -> float:
+    """Joint angle ``q`` (rad) -> -1..1 over [q_min, q_max]; outside the range is an error."""
+    if not (math.isfinite(q_min) and math.isfinite(q_max) and q_max > q_min):
+        raise ValueError(f"joint range [{q_min}, {q_max}] is not a valid interval")
+    if not q_min <= q <= q_max:
+        raise ValueError(f"joint target {q} rad outside the joint range [{q_min}, {q_max}]")
+    return 2.0 * (q - q_min) / (q_max - q_min) - 1.0
+
+
+def build_mission(targets: list[Target], limits: JointLimits, *, acceptance_radius_m: float,
+                  duration_us: int = DURATION_US) -> list[MissionItemSpec]:
+    """The scenario as mission items: for each step a waypoint if the pose target changed (always for
+    the first), a DO_SET_ACTUATOR if a joint target changed (NaN for the unchanged joint), then a
+    NAV_DELAY up to the next step (the last one up to ``duration_us``). Pure function."""
+    if not targets or targets[0].time_us != 0:
+        raise ValueError("the scenario must start with a target at t = 0")
+    items: list[MissionItemSpec] = []
+    previous = None
+    for i, t in enumerate(targets):
+        pose = (t.x, t.y, t.z, t.yaw)
+        if previous is None or pose != (previous.x, previous.y, previous.z, previous.yaw):
+            items.append(MissionItemSpec(mavlink.MAV_CMD_NAV_WAYPOINT, 0.0, acceptance_radius_m, 0.0,
+                                         math.degrees(t.yaw), t.x, t.y, t.z))
+        q1_changed = previous is not None and t.q1 != previous.q1
+        q2_changed = previous is not None and t.q2 != previous.q2
+        if previous is None and (t.q1 != 0.0 or t.q2 != 0.0):
+            q1_changed = q2_changed = True
+        if q1_changed or q2_changed:
+            p1 = normalise(t.q1, limits.q1_min, limits.q1_max) if q1_changed else math.nan
+            p2 = normalise(t.q2, limits.q2_min, limits.q2_max) if q2_changed else math.nan
+            items.append(MissionItemSpec(mavlink.MAV_CMD_DO_SET_ACTUATOR, p1, p2, math.nan, math.nan,
+                                         math.nan, math.nan, 0.0, frame=mavlink.MAV_FRAME_MISSION))
+        end_us = targets[i + 1].time_us if i + 1 < len(targets) else duration_us
+        if end_us <= t.time_us:
+            raise ValueError(f"scenario times must increase (step {i} at {t.time_us} us, next {end_us} us)")
+        items.append(MissionItemSpec(mavlink.MAV_CMD_NAV_DELAY, (end_us - t.time_us) / 1e6, -1.0, -1.0, -1.0,
+                                     frame=mavlink.MAV_FRAME_MISSION))
+        previous = t
+    return items
+
+
+def _int_xy(v: float) -> int:
+    return 0 if not math.isfinite(v) else int(round(v * LOCAL_XY_SCALE))
+
+
+def mission_messages(items: list[MissionItemSpec], sysid: int, compid: int = 1) -> list:
+    """MISSION_ITEM_INT messages (seq 0..n-1) of ``items`` for vehicle ``sysid``."""
+    return [mavlink.MAVLink_mission_item_int_message(
+        sysid, compid, seq, it.frame, it.command, 1 if seq == 0 else 0, 1,
+        it.param1, it.param2, it.param3, it.param4, _int_xy(it.x), _int_xy(it.y),
+        it.z if math.isfinite(it.z) else 0.0, mavlink.MAV_MISSION_TYPE_MISSION) for seq, it in enumerate(items)]
+
+
+def sequence_start(arm_ack_time_us: int | None) -> int:
+    """t0: the sim time of the arming tick.
+
+    ``arm_ack_time_us`` is the stamp of the first telemetry message that followed the arm
+    COMMAND_ACK on the link (UDP keeps order on one socket; the autopilot handles a command between
+    two steps and stamps the next step's telemetry with the tick the mission started on)."""
+    if arm_ack_time_us is None:
+        raise RuntimeError("no timestamped telemetry after the arm COMMAND_ACK: cannot place the sequence start")
+    return int(arm_ack_time_us)
+
+
+@dataclass
+class Flight:
+    """One recorded flight: case, controller, the sequence start (sim us) and the recorder."""
+
+    case: int
+    controller: str
+    t0_us: int
+    recorder: Recorder
+    shaping_s: float
+    limits: JointLimits
+    counters: dict = field(default_factory=dict)
+
+    def series(self) -> dict:
+        return self.recorder.series(self.t0_us)
+
+
+def read_joint_limits(link) -> JointLimits:
+    return JointLimits(*(float(link.read_param(n)) for n in ("ARM_Q1_MIN", "ARM_Q1_MAX", "ARM_Q2_MIN", "ARM_Q2_MAX")))
+
+
+def fly_paper(link, case: int, controller: str, config, *, progress=None) -> Flight:
+    """Fly the paper's sequence with ``controller`` on the vehicle behind ``link`` (an open
+    :class:`~ground_station.link.VehicleLink`). ``progress(sim_s)`` is called as sim time advances.
+    Every wait is bounded (``config``: :class:`~ground_station.config.GcsConfig`)."""
+    if controller not in CONTROLLERS:
+        raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)}, got {controller!r}")
+    recorder = Recorder()
+    link.listeners.append(recorder)
+    link.wait_heartbeat()
+    link.wait_healthy()
+    if link.armed():
+        raise RuntimeError("vehicle is already armed: the paper's flight starts from the ground, disarmed")
+
+    link.set_param("UAM_CTRL", CONTROLLERS.index(controller), mavlink.MAV_PARAM_TYPE_INT32)
+    shaping_s = float(link.read_param("UAM_SHAPE_T"))
+    limits = read_joint_limits(link)
+    items = build_mission(paper_targets(), limits, acceptance_radius_m=config.acceptance_radius_m)
+    link.upload_mission(mission_messages(items, link.sysid))
+    for msg_id in RECORDED_MESSAGES:
+        link.set_message_interval(msg_id, config.telemetry_interval_us)
+    link.set_mode("AUTO.MISSION", *PX4_MODES["AUTO.MISSION"])
+
+    recorder.recording = True
+    link.arm(True)
+    after_ack = _next_stamp(link, recorder, config)
+    t0 = sequence_start(after_ack)
+    log.info("case %d %s: armed, sequence starts at sim t = %.3f s", case, controller, t0 / 1e6)
+
+    end_us = t0 + DURATION_US
+    deadline = time.monotonic() + config.flight_timeout_s
+    while not (recorder.mission_complete() and (recorder.latest_time_us or 0) >= end_us):
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"mission not complete within {config.flight_timeout_s:g} s wall "
+                               f"(sim t = {((recorder.latest_time_us or t0) - t0) / 1e6:.2f} s of the sequence)")
+        before = link.last_rx_wall
+        link.next_messages(0.2)
+        if link.last_rx_wall == before and before is not None and time.monotonic() - before > config.stall_timeout_s:
+            raise TimeoutError(f"no telemetry for {config.stall_timeout_s:g} s: vehicle stalled or gone")
+        if progress is not None and recorder.latest_time_us is not None:
+            progress(min(DURATION_US, max(0, recorder.latest_time_us - t0)) / 1e6)
+    recorder.recording = False
+    log.info("case %d %s: mission complete, landing", case, controller)
+
+    link.command(mavlink.MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan, math.nan, name="NAV_LAND")
+    link.wait_heartbeat_state(armed=False, timeout_s=config.land_timeout_s, what="disarmed after landing")
+    link.listeners.remove(recorder)
+    return Flight(case, controller, t0, recorder, shaping_s, limits,
+                  counters={"link": dict(link.counters), "recorder": dict(recorder.counters)})
+
+
+def _next_stamp(link, recorder: Recorder, config) -> int | None:
+    """Sim time stamp (us) of the first LOCAL_POSITION_NED/ATTITUDE received after now."""
+    found = link.wait_for(lambda m: m.get_type() in ("LOCAL_POSITION_NED", "ATTITUDE"),
+                          config.stall_timeout_s, "telemetry after arming")
+    return int(found.time_boot_ms) * 1000

@@ -1,0 +1,144 @@
+"""Telemetry -> time series: what the ground station records of one flight.
+
+The recorder is a listener of :class:`ground_station.link.VehicleLink`: it sees every message of the
+vehicle in arrival order and keeps, by the vehicle's sim time (``time_boot_ms``), the streams the
+indices and the plots need:
+
+- LOCAL_POSITION_NED: x, y, z (NED, m) and vx, vy, vz (m/s)
+- ATTITUDE: roll, pitch, yaw (NED/FRD, rad)
+- POSITION_TARGET_LOCAL_NED: the shaped reference the autopilot tracks, x/y/z (NED, m) and yaw (rad)
+- NAMED_VALUE_FLOAT ``q1``, ``q2``, ``q1_sp``, ``q2_sp``: joint angles and their references (rad)
+- MISSION_CURRENT: seq and mission_state
+
+:meth:`Recorder.series` aligns them on the LOCAL_POSITION_NED time grid of the sequence window and adds
+the raw scenario targets. Samples are stored by sim time, so a message that repeats a time replaces
+the earlier one (counted in ``counters['duplicate']``); a missing sample is counted in
+``counters['gaps']`` and the last value before it is used.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from uam_sitl.scenario import DURATION_US, paper_targets, target_at
+
+# Column order of the series and of the CSV. Units: t_s sim seconds since the sequence started;
+# positions NED metres; angles radians (attitude NED/FRD, joints as the model defines them).
+MEASURED = ("x", "y", "z", "roll", "pitch", "yaw", "q1", "q2")
+REFERENCE = ("x_ref", "y_ref", "z_ref", "yaw_ref", "q1_ref", "q2_ref")
+TARGET = ("x_tgt", "y_tgt", "z_tgt", "yaw_tgt", "q1_tgt", "q2_tgt")
+COLUMNS = ("t_us", "t_s") + MEASURED + REFERENCE + TARGET
+
+JOINT_NAMES = {"q1": "q1", "q2": "q2", "q1_sp": "q1_ref", "q2_sp": "q2_ref"}
+
+
+def _name(raw) -> str:
+    if isinstance(raw, (bytes, bytearray)):
+        raw = raw.decode("ascii", errors="replace")
+    return raw.split("\x00", 1)[0]
+
+
+class Recorder:
+    """Collects the recorded streams of one vehicle; constructor does no I/O."""
+
+    def __init__(self) -> None:
+        self.position: dict[int, tuple] = {}  # time_us -> (x, y, z, vx, vy, vz)
+        self.attitude: dict[int, tuple] = {}  # time_us -> (roll, pitch, yaw)
+        self.target: dict[int, tuple] = {}  # time_us -> (x, y, z, yaw) shaped reference
+        self.joints: dict[str, dict[int, float]] = {k: {} for k in JOINT_NAMES.values()}
+        self.mission_current: tuple[int, int] | None = None  # (seq, mission_state), latest
+        self.latest_time_us: int | None = None
+        self.recording = False
+        self.counters = {"messages": 0, "duplicate": 0, "gaps": 0, "nonfinite": 0}
+
+    def _put(self, table: dict, time_us: int, value) -> None:
+        if time_us in table:
+            self.counters["duplicate"] += 1
+        table[time_us] = value
+        if self.latest_time_us is None or time_us > self.latest_time_us:
+            self.latest_time_us = time_us
+
+    def __call__(self, msg) -> None:
+        """Listener entry point: one received MAVLink message."""
+        kind = msg.get_type()
+        if kind == "MISSION_CURRENT":
+            self.mission_current = (msg.seq, getattr(msg, "mission_state", 0))
+            return
+        if not self.recording:
+            if hasattr(msg, "time_boot_ms") and kind in ("LOCAL_POSITION_NED", "ATTITUDE"):
+                t = int(msg.time_boot_ms) * 1000
+                if self.latest_time_us is None or t > self.latest_time_us:
+                    self.latest_time_us = t
+            return
+        self.counters["messages"] += 1
+        if kind == "LOCAL_POSITION_NED":
+            self._put(self.position, msg.time_boot_ms * 1000, (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz))
+        elif kind == "ATTITUDE":
+            self._put(self.attitude, msg.time_boot_ms * 1000, (msg.roll, msg.pitch, msg.yaw))
+        elif kind == "POSITION_TARGET_LOCAL_NED":
+            self._put(self.target, msg.time_boot_ms * 1000, (msg.x, msg.y, msg.z, msg.yaw))
+        elif kind == "NAMED_VALUE_FLOAT":
+            column = JOINT_NAMES.get(_name(msg.name))
+            if column is not None:
+                if not math.isfinite(msg.value):
+                    self.counters["nonfinite"] += 1
+                self._put(self.joints[column], msg.time_boot_ms * 1000, msg.value)
+
+    def mission_complete(self) -> bool:
+        from uam_sitl.mav import mavlink
+
+        return self.mission_current is not None and self.mission_current[1] == mavlink.MISSION_STATE_COMPLETE
+
+    def series(self, t0_us: int, duration_us: int = DURATION_US, targets=None) -> dict[str, np.ndarray]:
+        """The recorded flight on the position time grid of [t0, t0 + duration], as arrays (COLUMNS).
+
+        ``t_us`` is sim time since the sequence started (int64 us), ``t_s`` the same in seconds.
+        Other streams are sampled at the same sim time (the last value at or before it)."""
+        targets = targets or paper_targets()
+        times = sorted(t for t in self.position if t0_us <= t <= t0_us + duration_us)
+        if not times:
+            raise ValueError(f"no LOCAL_POSITION_NED recorded in the sequence window from t0 = {t0_us} us")
+        lookups = {
+            "attitude": (self.attitude, (math.nan,) * 3),
+            "target": (self.target, (math.nan,) * 4),
+            **{k: (self.joints[k], math.nan) for k in self.joints},
+        }
+        sorted_keys = {k: sorted(tab) for k, (tab, _) in lookups.items()}
+        cursors = {k: -1 for k in lookups}
+        out = {c: [] for c in COLUMNS}
+        gaps = 0
+        for t in times:
+            row = {}
+            for key, (table, empty) in lookups.items():
+                keys = sorted_keys[key]
+                i = cursors[key]
+                while i + 1 < len(keys) and keys[i + 1] <= t:
+                    i += 1
+                cursors[key] = i
+                if i < 0:
+                    row[key] = empty
+                    gaps += 1
+                else:
+                    if keys[i] != t:
+                        gaps += 1
+                    row[key] = table[keys[i]]
+            x, y, z = self.position[t][:3]
+            roll, pitch, yaw = row["attitude"]
+            xr, yr, zr, yawr = row["target"]
+            seq_t = t - t0_us
+            tgt = target_at(seq_t, targets)
+            values = {
+                "t_us": seq_t, "t_s": seq_t / 1e6, "x": x, "y": y, "z": z,
+                "roll": roll, "pitch": pitch, "yaw": yaw, "q1": row["q1"], "q2": row["q2"],
+                "x_ref": xr, "y_ref": yr, "z_ref": zr, "yaw_ref": yawr,
+                "q1_ref": row["q1_ref"], "q2_ref": row["q2_ref"],
+                "x_tgt": tgt.x, "y_tgt": tgt.y, "z_tgt": tgt.z, "yaw_tgt": tgt.yaw,
+                "q1_tgt": tgt.q1, "q2_tgt": tgt.q2,
+            }
+            for c in COLUMNS:
+                out[c].append(values[c])
+        self.counters["gaps"] = gaps
+        arrays = {c: np.asarray(v, dtype=np.int64 if c == "t_us" else float) for c, v in out.items()}
+        return arrays

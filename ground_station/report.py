@@ -1,0 +1,124 @@
+"""What a run of ``uam-gcs paper`` writes: the indices (JSON, terminal table) and the time series (CSV).
+
+The indices come from ``uam_sitl.indices.compute_indices``, the same function ``uam-sitl reproduce``
+uses. Its input per channel (``uam_sitl.scenario.CHANNELS``: x, y, z, yaw, q1, q2) is
+``(t_us, actual, shaped reference, raw target)``:
+
+- actual: LOCAL_POSITION_NED x/y/z (NED m), ATTITUDE yaw (NED rad), NAMED_VALUE_FLOAT q1/q2 (rad);
+- raw target: the scenario's target in force at each sample's sequence time;
+- shaped reference: the raw target passed through the autopilot's own reference shaper
+  (``autopilot.control.shaping.Shaper``, minimum jerk over ``UAM_SHAPE_T`` s read from the vehicle),
+  starting at rest at the first recorded sample - the reference the controller tracked.
+
+``indices.json`` has exactly the layout of the paper's tables in ``paper_tables.json``:
+``{"table2_case1_no_disturbance" | "table3_case2_disturbance": {"ismc"|"smc"|"pid": {index: value}}}``,
+only the cases and controllers that were flown, nothing run-dependent (two runs compare equal).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from autopilot.control.shaping import Shaper
+from uam_sitl.indices import INDEX_NAMES, compute_indices
+from uam_sitl.scenario import CHANNELS, paper_tables
+
+from .recorder import COLUMNS
+
+CASE_KEYS = {1: "table2_case1_no_disturbance", 2: "table3_case2_disturbance"}
+
+
+def shaped_reference(t_us: np.ndarray, raw: np.ndarray, initial: float, shaping_s: float) -> np.ndarray:
+    """The shaped reference of one channel: ``raw`` (sampled at ``t_us``) through a Shaper of
+    ``shaping_s`` seconds starting at rest at ``initial``; targets change at the samples where ``raw``
+    changes (pure function)."""
+    shaper = Shaper(1, shaping_s, [initial])
+    out = np.empty(len(t_us))
+    for i, (t, r) in enumerate(zip(t_us, raw)):
+        shaper.set_target(int(t), [r])
+        out[i] = shaper.sample(int(t))[0][0]
+    return out
+
+
+def indices_input(series: dict, shaping_s: float) -> dict:
+    """{channel: (t_us, actual, shaped, raw)} for ``compute_indices`` from a recorded series."""
+    t = series["t_us"]
+    out = {}
+    for name, _attr, _kind in CHANNELS:
+        actual = series[name]
+        raw = series[f"{name}_tgt"]
+        start = float(actual[0]) if math.isfinite(actual[0]) else float(raw[0])
+        out[name] = (t, actual, shaped_reference(t, raw, start, shaping_s), raw)
+    return out
+
+
+def flight_indices(series: dict, shaping_s: float) -> dict:
+    """The six indices of one flight (``uam_sitl.indices`` definitions)."""
+    return compute_indices(indices_input(series, shaping_s))
+
+
+def indices_document(results: dict) -> dict:
+    """indices.json content from ``{(case, controller): indices}`` in the paper's table layout."""
+    doc: dict = {}
+    for (case, controller), values in sorted(results.items()):
+        if case not in CASE_KEYS:
+            raise ValueError(f"unknown case {case!r}")
+        missing = [k for k in INDEX_NAMES if k not in values]
+        if missing:
+            raise ValueError(f"case {case} {controller}: missing indices {', '.join(missing)}")
+        doc.setdefault(CASE_KEYS[case], {})[controller] = {k: float(values[k]) for k in INDEX_NAMES}
+    return doc
+
+
+def write_indices_json(path, results: dict) -> dict:
+    doc = indices_document(results)
+    Path(path).write_text(json.dumps(doc, indent=2, sort_keys=True) + "\n")
+    return doc
+
+
+def write_series_csv(path, series: dict) -> None:
+    """One row per recorded sample, columns ``recorder.COLUMNS`` (units in its docstring)."""
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(COLUMNS)
+        n = len(series["t_us"])
+        for i in range(n):
+            w.writerow([int(series["t_us"][i]) if c == "t_us" else repr(float(series[c][i])) for c in COLUMNS])
+
+
+def read_series_csv(path) -> dict:
+    """Inverse of :func:`write_series_csv`."""
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    return {c: np.array([int(r[c]) if c == "t_us" else float(r[c]) for r in rows],
+                        dtype=np.int64 if c == "t_us" else float) for c in COLUMNS}
+
+
+def format_table(results: dict, paper: dict | None = None) -> str:
+    """A terminal table: per case, one row per index, our value beside the paper's, per controller."""
+    paper = paper or paper_tables()
+    units = paper.get("indices_units", {})
+    lines = []
+    doc = indices_document(results)
+    for case, key in CASE_KEYS.items():
+        if key not in doc:
+            continue
+        controllers = list(doc[key])
+        lines.append(f"Case {case} ({key}): ours / paper")
+        header = f"{'index':<30}" + "".join(f"{c.upper():>22}" for c in controllers)
+        lines.append(header)
+        lines.append("-" * len(header))
+        for name in INDEX_NAMES:
+            cells = []
+            for c in controllers:
+                ours = doc[key][c][name]
+                theirs = paper.get(key, {}).get(c, {}).get(name)
+                cells.append(f"{ours:>11.4g} / {theirs if theirs is not None else '-':<8}")
+            lines.append(f"{name + ' (' + units.get(name, '') + ')':<30}" + "".join(f"{s:>22}" for s in cells))
+        lines.append("")
+    return "\n".join(lines)
