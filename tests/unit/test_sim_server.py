@@ -1,0 +1,242 @@
+"""SimServer's lockstep loop in a thread, with a stand-in plant and a scripted pymavlink autopilot on
+loopback TCP (no Zenoh). The subprocess tests with the real plant are tests/integration/test_sim_*.py."""
+
+import math
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from uam_sitl import instance
+from uam_sitl.mav import mavlink, new_mavlink
+from uam_sitl.sim_link import SimLink, actuator_command_from_message, encode_step, odometry_from_message, \
+    SensorSetup, BadActuatorError
+from uam_sitl.sim_main import SimConfig, SimServer, parse_speed
+from uam_sitl import sensors
+from uam_sitl.state import PlantState
+
+pytestmark = pytest.mark.timeout(30)
+
+STEP_US = 10_000
+
+
+def rest_state(t_us=0, q=None, dq=None):
+    return PlantState(time_us=t_us, q=np.zeros(8) if q is None else np.asarray(q, float),
+                      dq=np.zeros(8) if dq is None else np.asarray(dq, float), ddq=np.zeros(8),
+                      rotor_speed=np.zeros(4), rotor_thrust=np.zeros(4), joint_torque=np.zeros(2),
+                      disturbance=np.zeros(8), on_ground=True)
+
+
+class StandInPlant:
+    """Advances time by STEP_US per step and records the commands it was given."""
+
+    def __init__(self):
+        self.state = rest_state()
+        self.commands = []
+
+    def step(self, motors, torques):
+        self.commands.append((self.state.time_us, tuple(motors), tuple(torques)))
+        self.state = rest_state(self.state.time_us + STEP_US)
+        return self.state
+
+
+class Autopilot:
+    """A scripted autopilot: a raw TCP socket and a pymavlink parser."""
+
+    def __init__(self, port):
+        self.sock = socket.create_connection(("127.0.0.1", port), timeout=5)
+        self.mav = new_mavlink(1, 1)
+        self.pending = []
+
+    def next_sensor(self, timeout=5.0):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            while self.pending:
+                m = self.pending.pop(0)
+                if m.get_type() == "HIL_SENSOR":
+                    return m
+            self.sock.settimeout(max(0.01, end - time.monotonic()))
+            data = self.sock.recv(65536)
+            if not data:
+                raise ConnectionError("plant closed the connection")
+            self.pending.extend(self.mav.parse_buffer(data) or [])
+        raise TimeoutError("no HIL_SENSOR")
+
+    def synced_sensor(self, quiet=0.05):
+        """Reply to the first HIL_SENSOR, then read the free-run backlog until the plant goes quiet: in
+        lockstep it then waits for the answer to the last HIL_SENSOR, which is returned."""
+        self.reply(self.next_sensor().time_usec)
+        last = self.next_sensor()
+        while True:
+            try:
+                last = self.next_sensor(timeout=quiet)
+            except (TimeoutError, socket.timeout):
+                return last
+
+    def reply(self, t_us, motors=(0.5, 0.5, 0.5, 0.5), flags=1):
+        controls = list(motors) + [0.0] * (16 - len(motors))
+        self.sock.sendall(self.mav.hil_actuator_controls_encode(t_us, controls, 0, flags).pack(self.mav))
+
+    def close(self):
+        self.sock.close()
+
+
+@pytest.fixture
+def server():
+    plant = StandInPlant()
+    ep = instance.endpoints(0, sim_port=0)
+    srv = SimServer(SimConfig(speed="max", lockstep_timeout_s=0.2, free_run_speed=5.0), ep, plant)
+    srv.open()
+    stop = threading.Event()
+    th = threading.Thread(target=srv.run, args=(stop,), daemon=True)
+    th.start()
+    try:
+        yield srv, plant
+    finally:
+        stop.set()
+        th.join(5)
+        srv.close()
+        assert not th.is_alive()
+
+
+def test_lockstep_one_step_per_reply(server):
+    srv, plant = server
+    ap = Autopilot(srv.link.port)
+    try:
+        t = ap.synced_sensor().time_usec
+        n0 = len(plant.commands)
+        # from here on: exactly one step per reply, each HIL_SENSOR one step after the last
+        for _ in range(50):
+            ap.reply(t, motors=(0.75, 0.75, 0.75, 0.75))
+            t_next = ap.next_sensor().time_usec
+            assert t_next == t + STEP_US
+            t = t_next
+        assert srv.lockstep
+        assert srv.counters["late_replies"] == 0
+        assert len(plant.commands) - n0 == 50
+        assert [c[0] for c in plant.commands[n0:]] == list(range(t - 50 * STEP_US, t, STEP_US))
+        assert all(c[1] == (0.75, 0.75, 0.75, 0.75) for c in plant.commands[n0:])
+    finally:
+        ap.close()
+
+
+def test_late_reply_held_and_counted(server):
+    srv, plant = server
+    ap = Autopilot(srv.link.port)
+    try:
+        t = ap.synced_sensor().time_usec
+        ap.reply(t, motors=(0.625, 0.625, 0.625, 0.625))
+        t = ap.next_sensor().time_usec
+        # stop replying: the plant goes on after the bound, holding the last command
+        t2 = ap.next_sensor(timeout=3).time_usec
+        assert t2 == t + STEP_US
+        assert srv.counters["late_replies"] >= 1
+        assert plant.commands[-1][1] == (0.625, 0.625, 0.625, 0.625)
+    finally:
+        ap.close()
+
+
+def test_nan_and_garbage_survive(server):
+    srv, plant = server
+    ap = Autopilot(srv.link.port)
+    try:
+        t = ap.synced_sensor().time_usec
+        ap.reply(t, motors=(0.25, 0.25, 0.25, 0.25))
+        t = ap.next_sensor().time_usec
+        bad_crc = bytearray(ap.mav.heartbeat_encode(2, 12, 0, 0, 0).pack(ap.mav))
+        bad_crc[-1] ^= 0xFF
+        ap.sock.sendall(b"garbage, no magic byte" * 20 + bytes(bad_crc))  # complete junk: eats no frame
+        ap.reply(t, motors=(math.nan, 0.5, 0.5, 0.5))  # rejected, answers the step: hold 0.25
+        t2 = ap.next_sensor().time_usec
+        assert t2 == t + STEP_US
+        ap.reply(t2, motors=(1.5, -0.2, 0.5, math.inf))  # inf: rejected too
+        t3 = ap.next_sensor().time_usec
+        ap.reply(t3, motors=(1.5, -0.2, 0.5, 0.5))  # clamped
+        ap.next_sensor()
+        c = srv.counters
+        assert c["bad_actuator"] == 2
+        assert c["clamped_actuator"] == 1
+        assert c["bad_frames"] >= 1
+        assert all(np.isfinite(m).all() and min(m) >= 0 and max(m) <= 1 for _, m, _ in plant.commands)
+        assert (1.0, 0.0, 0.5, 0.5) in [m for _, m, _ in plant.commands]
+    finally:
+        ap.close()
+
+
+def test_disconnect_free_runs_and_reconnects(server):
+    srv, plant = server
+    ap = Autopilot(srv.link.port)
+    ap.synced_sensor()
+    assert srv.lockstep
+    ap.close()
+    end = time.monotonic() + 5
+    while srv.link.connected and time.monotonic() < end:
+        time.sleep(0.01)
+    t_disc = srv.time_us
+    time.sleep(0.2)
+    assert not srv.lockstep
+    assert srv.time_us > t_disc  # free-running
+    ap2 = Autopilot(srv.link.port)
+    try:
+        t = ap2.synced_sensor().time_usec
+        ap2.reply(t)
+        assert ap2.next_sensor().time_usec == t + STEP_US
+        assert srv.counters["connections"] == 2 and srv.counters["disconnects"] == 1
+    finally:
+        ap2.close()
+
+
+def test_encode_step_order_and_odometry_round_trip():
+    mav = new_mavlink(1, 51)
+    st = rest_state(123_000, q=[1, 2, 3, 0.1, -0.2, 0.3, 0.4, 0.5], dq=[0.5, -0.4, 0.3, 0.02, 0.01, -0.03, 0, 0])
+    data = encode_step(mav, st, SensorSetup(), with_gps=True)
+    msgs = new_mavlink(1, 1).parse_buffer(data)
+    assert [m.get_type() for m in msgs] == ["ODOMETRY", "HIL_STATE_QUATERNION", "HIL_GPS", "HIL_SENSOR"]
+    assert all(m.time_usec == 123_000 for m in msgs)
+    odo = odometry_from_message(msgs[0])
+    ref = sensors.odometry_from_state(st)
+    assert msgs[0].child_frame_id == mavlink.MAV_FRAME_BODY_FRD
+    np.testing.assert_allclose(odo.position_ned, ref.position_ned, atol=1e-6)
+    np.testing.assert_allclose(odo.q_ned_frd, ref.q_ned_frd, atol=1e-7)
+    np.testing.assert_allclose(odo.velocity_ned, ref.velocity_ned, atol=1e-6)
+    np.testing.assert_allclose(odo.rates_frd, ref.rates_frd, atol=1e-7)
+    assert msgs[3].id == 0 and msgs[3].fields_updated & 0b111 == 0b111
+    no_gps = new_mavlink(1, 1).parse_buffer(encode_step(mav, st, SensorSetup(), with_gps=False))
+    assert [m.get_type() for m in no_gps] == ["ODOMETRY", "HIL_STATE_QUATERNION", "HIL_SENSOR"]
+
+
+def test_actuator_validation():
+    mav = new_mavlink(1, 1)
+    m = mav.hil_actuator_controls_encode(5, [0.2, 1.2, -1.0, 0.5] + [0.0] * 12, 0, 1)
+    cmd = actuator_command_from_message(m)
+    assert cmd.motors == (0.2, 1.0, 0.0, 0.5) and cmd.clamped and cmd.lockstep and cmd.time_us == 5
+    with pytest.raises(BadActuatorError):
+        actuator_command_from_message(mav.hil_actuator_controls_encode(5, [math.nan] + [0.0] * 15, 0, 1))
+
+
+def test_speed_and_config_validation():
+    assert parse_speed("max") == math.inf and parse_speed("2.5") == 2.5
+    for bad in ("0", "-1", "fast", "nan"):
+        with pytest.raises(ValueError, match="speed"):
+            parse_speed(bad)
+    with pytest.raises(ValueError, match="lockstep_timeout_s"):
+        SimConfig(lockstep_timeout_s=0)
+
+
+def test_second_connection_is_rejected(server):
+    srv, _ = server
+    ap = Autopilot(srv.link.port)
+    try:
+        ap.next_sensor()
+        other = socket.create_connection(("127.0.0.1", srv.link.port), timeout=5)
+        other.settimeout(5)
+        try:
+            assert other.recv(100) == b""  # closed by the plant
+        finally:
+            other.close()
+        assert srv.counters["rejected_connections"] == 1
+        ap.next_sensor()  # the first one still served
+    finally:
+        ap.close()
