@@ -1,0 +1,111 @@
+"""Report outputs: indices.json in exactly the paper_tables.json layout, computed by uam_sitl.indices;
+CSV round trip; the terminal table; the plots are written as PNG files."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from ground_station import plots, report
+from ground_station.recorder import COLUMNS
+from uam_sitl import indices
+from uam_sitl.scenario import paper_tables, target_at
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def synthetic_series(lag_s: float = 0.3, offset: float = 0.0, step_us: int = 10_000) -> dict:
+    """A flight that follows each raw target with a first-order lag (sim time since t0)."""
+    t = np.arange(0, 50_000_001, step_us, dtype=np.int64)
+    s = {c: np.zeros(len(t)) for c in COLUMNS}
+    s["t_us"], s["t_s"] = t, t / 1e6
+    state = {"x": 0.0, "y": 0.0, "z": 0.0, "yaw": 0.0, "q1": 0.0, "q2": 0.0}
+    a = step_us * 1e-6 / lag_s
+    for i, ti in enumerate(t):
+        tgt = target_at(int(ti))
+        for ch in state:
+            raw = getattr(tgt, ch)
+            s[f"{ch}_tgt"][i] = raw
+            s[ch][i] = state[ch] + (offset if ch in ("x", "q1") else 0.0)
+            state[ch] += a * (raw - state[ch])
+    s["yaw_ref"] = s["yaw_tgt"].copy()
+    return s
+
+
+def test_flight_indices_are_uam_sitl_indices_of_the_shaped_input():
+    s = synthetic_series()
+    ours = report.flight_indices(s, shaping_s=1.0)
+    inp = report.indices_input(s, 1.0)
+    assert set(inp) == {"x", "y", "z", "yaw", "q1", "q2"}
+    assert ours == indices.compute_indices(inp)
+    # raw steps (shaping 0): the shaped reference is the raw target itself
+    t, actual, shaped, raw = report.indices_input(s, 0.0)["y"]
+    assert np.array_equal(shaped, raw)
+    # a steady offset on x and q1 shows up in the steady-state errors
+    off = report.flight_indices(synthetic_series(offset=0.05), shaping_s=1.0)
+    assert off["steady_state_position_error"] == pytest.approx(0.05, abs=1e-3)
+    assert off["steady_state_joint_error"] == pytest.approx(0.05, abs=1e-3)
+
+
+def test_shaped_reference_is_min_jerk_from_rest():
+    t = np.arange(0, 3_000_001, 10_000, dtype=np.int64)
+    raw = np.where(t >= 1_000_000, 1.0, 0.0)
+    ref = report.shaped_reference(t, raw, 0.0, 1.0)
+    assert ref[t < 1_000_000].max() == 0.0
+    assert ref[t == 1_500_000][0] == pytest.approx(0.5)  # minimum jerk is half way at half time
+    assert ref[t >= 2_000_000].min() == pytest.approx(1.0)
+    assert np.all(np.diff(ref) >= -1e-12)
+
+
+def test_indices_json_has_exactly_the_paper_schema(tmp_path):
+    paper = paper_tables()
+    s = synthetic_series()
+    one = report.flight_indices(s, 1.0)
+    results = {(case, c): one for case in (1, 2) for c in ("ismc", "smc", "pid")}
+    doc = report.write_indices_json(tmp_path / "indices.json", results)
+    loaded = json.loads((tmp_path / "indices.json").read_text())
+    assert loaded == doc
+    assert set(loaded) == {"table2_case1_no_disturbance", "table3_case2_disturbance"}
+    for key in loaded:
+        assert set(loaded[key]) == set(paper[key])
+        for ctrl in loaded[key]:
+            assert set(loaded[key][ctrl]) == set(paper[key][ctrl])
+            assert all(isinstance(v, float) and math.isfinite(v) for v in loaded[key][ctrl].values())
+
+
+def test_indices_json_only_holds_what_was_flown():
+    one = report.flight_indices(synthetic_series(), 1.0)
+    doc = report.indices_document({(1, "ismc"): one})
+    assert list(doc) == ["table2_case1_no_disturbance"] and list(doc["table2_case1_no_disturbance"]) == ["ismc"]
+    with pytest.raises(ValueError, match="missing indices"):
+        report.indices_document({(1, "ismc"): {"overshoot": 1.0}})
+    with pytest.raises(ValueError, match="unknown case"):
+        report.indices_document({(3, "ismc"): one})
+
+
+def test_csv_round_trip(tmp_path):
+    s = synthetic_series()
+    report.write_series_csv(tmp_path / "f.csv", s)
+    back = report.read_series_csv(tmp_path / "f.csv")
+    assert set(back) == set(COLUMNS)
+    for c in COLUMNS:
+        assert np.array_equal(back[c], s[c]), c
+    assert (tmp_path / "f.csv").read_text().splitlines()[0] == ",".join(COLUMNS)
+
+
+def test_table_shows_ours_beside_the_papers():
+    one = report.flight_indices(synthetic_series(), 1.0)
+    text = report.format_table({(2, "pid"): one})
+    assert "table3_case2_disturbance" in text and "PID" in text
+    assert "/ 23.5" in text  # the paper's PID overshoot of case 2 beside ours
+    assert f"{one['overshoot']:.4g}" in text
+
+
+def test_plots_are_written(tmp_path):
+    flights = {"ismc": synthetic_series(0.2), "smc": synthetic_series(0.4), "pid": synthetic_series(0.8)}
+    files = plots.plot_case(tmp_path, 1, flights)
+    assert len(files) == 3
+    for f in files:
+        data = f.read_bytes()
+        assert data.startswith(PNG_MAGIC) and len(data) > 10_000
