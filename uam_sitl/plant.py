@@ -1,0 +1,373 @@
+"""The simulated vehicle: rigid-body model + rotors + ground contact + disturbance, stepped in sim time.
+
+``Plant(config).step(motor_commands, joint_torques)`` advances one ``step_us`` with the commands held
+constant (zero-order hold) by fixed-step RK4 in ``substeps`` sub-steps. The state integrated is
+[q (8), dq (8), omega_rotor (4)]: model frame (world NWU z-up, body FLU, ZYX Euler, see
+uam_sitl/frames.py), rotor speeds in rad/s. The motor lag is integrated in the same RK4 stages.
+The whole step (sub-steps, RK4 stages, model, rotors, contact) is one numba call.
+
+Generalised force in flight: u = [R e_z T, W^T tau_body, tau_joint] + disturbance, with the rotor
+thrust T and body moments tau_body = A[1:] @ thrusts from ``uam_sitl.model.rotors.wrench_matrix``.
+
+Ground contact (flat ground, rigid landing gear): z = 0 is the resting height of the body origin (the
+gear keeps the hanging arm clear of the ground). On the ground the base (x, y, z, phi, theta, psi) is
+held still and only the joints move (driven by their torques and gravity); at the start of every
+sub-step the plant lifts off when the free 8-DOF dynamics would accelerate it upward (thrust above
+weight). A body origin that comes down to z < 0 touches down inelastically: z = 0, base velocities
+zero, roll and pitch levelled (the gear settles flat), yaw kept. With q = 0, dq = 0 and motors off
+the state is exactly stationary (bit for bit).
+
+Bad commands (non-finite, out of range, wrong shape) are clamped or rejected, counted in
+``counters`` and logged; the plant keeps going. Deterministic: same inputs, same outputs, bit for bit.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from . import disturbance as dist_mod
+from .model.dynamics import mass_and_bias, model_id, solve_spd
+from .model.params import preset, UAMParams
+from .model.rotors import RotorConfig, rotor_config_vector
+from .state import PlantState
+
+log = logging.getLogger(__name__)
+
+N_STATE = 20  # q (8), dq (8), rotor speeds (4)
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Plant options (TOML section ``[sim]`` or part of it; defaults are the SITL defaults).
+
+    model: "full" (3-D multibody, SITL default) | "paper" (planar).
+    params: UAMParams preset, "physical" (default) | "paper" (Table 1 as printed, see model/params.py).
+    step_us: one step of sim time (us); commands are held over it.
+    substeps: RK4 sub-steps per step (4 at 10 ms: 2.5 ms, accurate to ~1e-6 m over a 10 s flight).
+    disturbance: "none" | "paper" (uam_sitl/disturbance.py), applied from the first lift-off on.
+    joint_torque_limit: |tau_joint| limit of the arm's motors (N m); larger commands are clamped.
+    rotors: rotor constants (uam_sitl/model/rotors.py).
+    initial_q, initial_dq: initial state (model frame); z = 0 means resting on the ground, z > 0
+        airborne (then the base velocities are kept).
+    initial_rotor_speed: rad/s (4).
+    noise_seed: seed of the optional sensor noise (the sensors use it; the physics is noise-free).
+    """
+
+    model: str = "full"
+    params: str = "physical"
+    step_us: int = 10_000
+    substeps: int = 4
+    disturbance: str = "none"
+    joint_torque_limit: float = 1.0
+    rotors: RotorConfig = field(default_factory=RotorConfig)
+    initial_q: tuple[float, ...] = (0.0,) * 8
+    initial_dq: tuple[float, ...] = (0.0,) * 8
+    initial_rotor_speed: tuple[float, ...] = (0.0,) * 4
+    noise_seed: int = 0
+
+    def __post_init__(self):
+        model_id(self.model)
+        preset(self.params)
+        dist_mod.check_kind(self.disturbance)
+        if not (isinstance(self.step_us, int) and self.step_us > 0):
+            raise ValueError(f"step_us must be a positive integer (us), got {self.step_us!r}")
+        if not (isinstance(self.substeps, int) and self.substeps >= 1):
+            raise ValueError(f"substeps must be an integer >= 1, got {self.substeps!r}")
+        if not (math.isfinite(self.joint_torque_limit) and self.joint_torque_limit > 0):
+            raise ValueError(f"joint_torque_limit must be > 0 (N m), got {self.joint_torque_limit!r}")
+        for name, n in (("initial_q", 8), ("initial_dq", 8), ("initial_rotor_speed", 4)):
+            v = getattr(self, name)
+            if len(v) != n or not all(math.isfinite(float(a)) for a in v):
+                raise ValueError(f"{name} must be {n} finite numbers, got {v!r}")
+        if self.initial_q[2] < 0:
+            raise ValueError(f"initial_q: z = {self.initial_q[2]} is below the ground (z >= 0)")
+        if abs(self.initial_q[4]) >= math.pi / 2:
+            raise ValueError("initial_q: |theta| must be below 90 deg (gimbal lock)")
+
+    @property
+    def uam_params(self) -> UAMParams:
+        return preset(self.params)
+
+
+# ----------------------------------------------------------------------------- compiled kernel
+
+@njit(cache=True)
+def _generalised_input(q, w, tau_j, dist, rp):
+    """Generalised force (8,) of rotor speeds w (rad/s), joint torques and disturbance."""
+    kf, km = rp[0], rp[1]
+    T = 0.0
+    tx = 0.0
+    ty = 0.0
+    tz = 0.0
+    for i in range(4):
+        wi2 = w[i] * w[i]
+        ti = kf * wi2
+        T += ti
+        tx += rp[5 + 3 * i] * ti
+        ty -= rp[4 + 3 * i] * ti
+        tz -= rp[6 + 3 * i] * km * wi2
+    cf, sf = math.cos(q[3]), math.sin(q[3])
+    ct, st = math.cos(q[4]), math.sin(q[4])
+    cp, sp = math.cos(q[5]), math.sin(q[5])
+    u = dist.copy()
+    # world force R e_z T
+    u[0] += (cp * st * cf + sp * sf) * T
+    u[1] += (sp * st * cf - cp * sf) * T
+    u[2] += ct * cf * T
+    # u_E = W^T tau_body, W = [[1, 0, -st], [0, cf, sf ct], [0, -sf, cf ct]]
+    u[3] += tx
+    u[4] += cf * ty - sf * tz
+    u[5] += -st * tx + sf * ct * ty + cf * ct * tz
+    u[6] += tau_j[0]
+    u[7] += tau_j[1]
+    return u
+
+
+@njit(cache=True)
+def _free_accel(mid, x, tau_j, dist, p, rp):
+    """Accelerations (8,) of the free 8-DOF vehicle."""
+    q = x[0:8]
+    dq = x[8:16]
+    w = x[16:20]
+    D, h = mass_and_bias(mid, q, dq, p)
+    u = _generalised_input(q, w, tau_j, dist, rp)
+    return solve_spd(D, u - h)
+
+
+@njit(cache=True)
+def _ground_accel(mid, x, tau_j, dist, p, rp):
+    """Accelerations with the base held: only q1, q2 move (2x2 block of D)."""
+    q = x[0:8]
+    dq = x[8:16].copy()
+    dq[0:6] = 0.0
+    D, h = mass_and_bias(mid, q, dq, p)
+    r6 = tau_j[0] + dist[6] - h[6]
+    r7 = tau_j[1] + dist[7] - h[7]
+    a, b, d = D[6, 6], D[6, 7], D[7, 7]
+    det = a * d - b * b
+    ddq = np.zeros(8)
+    ddq[6] = (d * r6 - b * r7) / det
+    ddq[7] = (a * r7 - b * r6) / det
+    return ddq
+
+
+@njit(cache=True)
+def _rhs(mid, x, on_ground, w_cmd, tau_j, dist, p, rp):
+    """State derivative (20,): [dq, ddq, omega_rotor']."""
+    dx = np.empty(20)
+    if on_ground:
+        ddq = _ground_accel(mid, x, tau_j, dist, p, rp)
+        dx[0:6] = 0.0
+        dx[6:8] = x[14:16]
+    else:
+        ddq = _free_accel(mid, x, tau_j, dist, p, rp)
+        dx[0:8] = x[8:16]
+    dx[8:16] = ddq
+    inv_tau = 1.0 / rp[3]
+    for i in range(4):
+        dx[16 + i] = (w_cmd[i] - x[16 + i]) * inv_tau
+    return dx
+
+
+@njit(cache=True)
+def plant_rhs(mid, x, on_ground, w_cmd, tau_j, dist, p, rp):
+    """Public compiled right-hand side (the reference integrator of the tests uses it)."""
+    return _rhs(mid, x, on_ground, w_cmd, tau_j, dist, p, rp)
+
+
+@njit(cache=True)
+def plant_step_kernel(mid, x0, on_ground, w_cmd, tau_j, dist, p, rp, dt, substeps):
+    """Advance x (20,) by dt seconds in ``substeps`` RK4 sub-steps with inputs held.
+
+    Returns (x (20,), on_ground, ddq at the end (8,), index of the first sub-step at whose start the
+    vehicle lifted off or -1, number of lift-offs, number of touchdowns).
+    """
+    x = x0.copy()
+    h = dt / substeps
+    liftoff = -1
+    n_lift = 0
+    n_touch = 0
+    for k in range(substeps):
+        if on_ground:
+            a = _free_accel(mid, x, tau_j, dist, p, rp)
+            if a[2] > 0.0:
+                on_ground = False
+                n_lift += 1
+                if liftoff < 0:
+                    liftoff = k
+        k1 = _rhs(mid, x, on_ground, w_cmd, tau_j, dist, p, rp)
+        k2 = _rhs(mid, x + (0.5 * h) * k1, on_ground, w_cmd, tau_j, dist, p, rp)
+        k3 = _rhs(mid, x + (0.5 * h) * k2, on_ground, w_cmd, tau_j, dist, p, rp)
+        k4 = _rhs(mid, x + h * k3, on_ground, w_cmd, tau_j, dist, p, rp)
+        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        if on_ground:
+            for i in range(8, 14):
+                x[i] = 0.0
+        elif x[2] < 0.0 and x[10] < 0.0:
+            # inelastic touchdown: on the ground, base still, levelled
+            x[2] = 0.0
+            x[3] = 0.0
+            x[4] = 0.0
+            for i in range(8, 14):
+                x[i] = 0.0
+            on_ground = True
+            n_touch += 1
+    if on_ground:
+        ddq = _ground_accel(mid, x, tau_j, dist, p, rp)
+    else:
+        ddq = _free_accel(mid, x, tau_j, dist, p, rp)
+    return x, on_ground, ddq, liftoff, n_lift, n_touch
+
+
+# ----------------------------------------------------------------------------- the plant
+
+class Plant:
+    """The vehicle. ``step()`` advances one ``config.step_us``; ``state`` is the current PlantState.
+
+    Construction does no I/O (the numba kernels compile or load from cache on first import).
+    """
+
+    COUNTER_NAMES = ("steps", "motor_nonfinite", "motor_out_of_range", "joint_nonfinite",
+                     "joint_torque_clamped", "commands_rejected", "liftoffs", "touchdowns")
+
+    def __init__(self, config: PlantConfig | None = None):
+        self.config = config if config is not None else PlantConfig()
+        cfg = self.config
+        self._mid = model_id(cfg.model)
+        self._p = cfg.uam_params.model_vector()
+        self._rp = rotor_config_vector(cfg.rotors)
+        self._omega_max = cfg.rotors.omega_max
+        self._kf = cfg.rotors.kf
+        self._dt = cfg.step_us * 1e-6
+        self._tau_lim = cfg.joint_torque_limit
+        self._dist_kind = cfg.disturbance
+        self.counters: dict[str, int] = {k: 0 for k in self.COUNTER_NAMES}
+        self.reset()
+
+    def reset(self) -> PlantState:
+        """Back to the configured initial state at time 0 (counters kept)."""
+        cfg = self.config
+        x = np.zeros(N_STATE)
+        x[0:8] = cfg.initial_q
+        x[8:16] = cfg.initial_dq
+        x[16:20] = cfg.initial_rotor_speed
+        self._on_ground = bool(x[2] == 0.0)
+        if self._on_ground:
+            x[8:14] = 0.0
+        self._x = x
+        self._time_us = 0
+        self._airborne_since_us = None if self._on_ground else 0
+        self._motor = np.zeros(4)
+        self._tau = np.zeros(2)
+        self._dist = np.zeros(8)
+        ddq = self._accel()
+        self._state = self._make_state(ddq)
+        return self._state
+
+    def _accel(self) -> np.ndarray:
+        """Accelerations (8,) of the current state under the held inputs."""
+        dx = plant_rhs(self._mid, self._x, self._on_ground, self._motor * self._omega_max, self._tau,
+                       self._dist, self._p, self._rp)
+        return dx[8:16].copy()
+
+    @property
+    def state(self) -> PlantState:
+        return self._state
+
+    @property
+    def time_us(self) -> int:
+        return self._time_us
+
+    # -- input checking: clamp / reject, count, log
+
+    def _count(self, name: str, detail: str) -> None:
+        n = self.counters[name] = self.counters[name] + 1
+        if n == 1 or n % 1000 == 0:
+            log.warning("plant: %s (%s; %d so far)", name.replace("_", " "), detail, n)
+
+    def _clean_motor(self, motor_commands) -> np.ndarray:
+        try:
+            m = [float(v) for v in motor_commands]
+        except (TypeError, ValueError):
+            m = []
+        if len(m) != 4:
+            self._count("commands_rejected", f"motor commands {motor_commands!r} are not 4 numbers; last held")
+            return self._motor
+        out = self._motor.copy()
+        for i, v in enumerate(m):
+            if not math.isfinite(v):
+                self._count("motor_nonfinite", f"motor {i + 1} = {v}; last value held")
+                continue
+            if v < 0.0 or v > 1.0:
+                self._count("motor_out_of_range", f"motor {i + 1} = {v}; clamped to 0..1")
+                v = min(max(v, 0.0), 1.0)
+            out[i] = v
+        return out
+
+    def _clean_joint(self, joint_torques) -> np.ndarray:
+        try:
+            t = [float(v) for v in joint_torques]
+        except (TypeError, ValueError):
+            t = []
+        if len(t) != 2:
+            self._count("commands_rejected", f"joint torques {joint_torques!r} are not 2 numbers; last held")
+            return self._tau
+        out = self._tau.copy()
+        lim = self._tau_lim
+        for i, v in enumerate(t):
+            if not math.isfinite(v):
+                self._count("joint_nonfinite", f"joint {i + 1} torque = {v}; last value held")
+                continue
+            if v > lim or v < -lim:
+                self._count("joint_torque_clamped", f"joint {i + 1} torque = {v} N m; clamped to +-{lim}")
+                v = min(max(v, -lim), lim)
+            out[i] = v
+        return out
+
+    def step(self, motor_commands=(0.0, 0.0, 0.0, 0.0), joint_torques=(0.0, 0.0)) -> PlantState:
+        """Advance one step_us with ``motor_commands`` (4, 0..1, PX4 quad-X order) and
+        ``joint_torques`` (2, N m) held; returns the state at the new time."""
+        self._motor = self._clean_motor(motor_commands)
+        self._tau = self._clean_joint(joint_torques)
+        if self._dist_kind != "none" and self._airborne_since_us is not None:
+            t_s = (self._time_us - self._airborne_since_us) * 1e-6
+            self._dist = dist_mod.generalised_disturbance(self._dist_kind, t_s, self._x[0:8])
+        x, on_ground, ddq, liftoff, n_lift, n_touch = plant_step_kernel(
+            self._mid, self._x, self._on_ground, self._motor * self._omega_max, self._tau, self._dist,
+            self._p, self._rp, self._dt, self.config.substeps)
+        self.counters["liftoffs"] += n_lift
+        self.counters["touchdowns"] += n_touch
+        if liftoff >= 0:
+            if self._airborne_since_us is None:
+                self._airborne_since_us = self._time_us + (liftoff * self.config.step_us) // self.config.substeps
+                log.info("plant: lift-off at t = %d us", self._airborne_since_us)
+        if not np.all(np.isfinite(x)):
+            raise FloatingPointError(f"plant state became non-finite at t = {self._time_us} us "
+                                     "(|theta| reached 90 deg?)")
+        self._x = x
+        self._on_ground = bool(on_ground)
+        self._time_us += self.config.step_us
+        self.counters["steps"] += 1
+        self._state = self._make_state(ddq)
+        return self._state
+
+    def _make_state(self, ddq) -> PlantState:
+        x = self._x
+        w = x[16:20].copy()
+        return PlantState(
+            time_us=self._time_us,
+            q=x[0:8].copy(),
+            dq=x[8:16].copy(),
+            ddq=ddq,
+            rotor_speed=w,
+            rotor_thrust=self._kf * w * w,
+            joint_torque=self._tau.copy(),
+            disturbance=self._dist.copy(),
+            on_ground=self._on_ground,
+            airborne_since_us=self._airborne_since_us,
+        )
