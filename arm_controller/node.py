@@ -171,6 +171,11 @@ class ArmNode:
     def __exit__(self, *exc) -> None:
         self.close()
 
+    def torque_matched(self) -> bool:
+        """True once a subscriber of ``uam/S/arm/torque`` (the plant) is connected to this node."""
+        pub = self._publisher
+        return pub is not None and bool(pub.matching_status.matching)
+
     @property
     def autopilot_alive(self) -> bool:
         return self._autopilot_alive
