@@ -220,7 +220,7 @@ def run_paper(args) -> int:
                 failures.append((case, ctrl))
                 continue
             write_series_csv(out / f"case{case}_{ctrl}.csv", rec["series"])
-            results[(case, ctrl)] = flight_indices(rec["series"], rec["shaping_s"])
+            results[(case, ctrl)] = flight_indices(rec["series"])
             flights[ctrl] = rec["series"]
         if flights:
             plot_case(out, case, flights)

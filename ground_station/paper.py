@@ -13,7 +13,8 @@ vehicle's parameters (INTERFACES.md, "Arm commands").
 
 The flight selects the controller (parameter ``UAM_CTRL``), uploads the mission, sets AUTO.MISSION
 while disarmed and arms: the mission starts on the arming tick. The sequence start ``t0`` is the sim
-time of that tick, taken from the telemetry (see :func:`sequence_start`). It records until
+time of that tick: first estimated from the telemetry that follows the arm COMMAND_ACK, then placed
+exactly from the recorded raw targets (``Recorder.find_sequence_start``). It records until
 MISSION_CURRENT reports COMPLETE and 50 s of sim time have passed, then lands and waits for the disarm.
 """
 
@@ -25,6 +26,7 @@ import time
 from dataclasses import dataclass, field
 
 from autopilot.control.config import CONTROLLERS
+from autopilot.control.reference import normalise_joint
 from uam_sitl.mav import PX4_MODES, mavlink
 from uam_sitl.scenario import DURATION_US, Target, paper_targets
 
@@ -41,6 +43,8 @@ RECORDED_MESSAGES = (
     mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
     mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,
 )
+MISSION_CURRENT_INTERVAL_US = 100_000  # 10 Hz sim time: the end of the mission is seen promptly
+END_MARGIN_US = 200_000  # record this much past the estimated end so the exact window is complete
 
 
 @dataclass(frozen=True)
@@ -69,12 +73,13 @@ class MissionItemSpec:
 
 
 def normalise(q: float, q_min: float, q_max: float) -> float:
-    """Joint angle ``q`` (rad) -> -1..1 over [q_min, q_max]; outside the range is an error."""
+    """Joint angle ``q`` (rad) -> -1..1 over [q_min, q_max] (float32, as DO_SET_ACTUATOR carries it;
+    the autopilot's ``normalise_joint``); outside the range is an error."""
     if not (math.isfinite(q_min) and math.isfinite(q_max) and q_max > q_min):
         raise ValueError(f"joint range [{q_min}, {q_max}] is not a valid interval")
     if not q_min <= q <= q_max:
         raise ValueError(f"joint target {q} rad outside the joint range [{q_min}, {q_max}]")
-    return 2.0 * (q - q_min) / (q_max - q_min) - 1.0
+    return normalise_joint(q, q_min, q_max)
 
 
 def build_mission(targets: list[Target], limits: JointLimits, *, acceptance_radius_m: float,
@@ -145,7 +150,7 @@ class Flight:
     counters: dict = field(default_factory=dict)
 
     def series(self) -> dict:
-        return self.recorder.series(self.t0_us)
+        return self.recorder.series(self.t0_us, self.shaping_s)
 
 
 def read_joint_limits(link) -> JointLimits:
@@ -172,15 +177,15 @@ def fly_paper(link, case: int, controller: str, config, *, progress=None) -> Fli
     link.upload_mission(mission_messages(items, link.sysid))
     for msg_id in RECORDED_MESSAGES:
         link.set_message_interval(msg_id, config.telemetry_interval_us)
+    link.set_message_interval(mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, MISSION_CURRENT_INTERVAL_US)
     link.set_mode("AUTO.MISSION", *PX4_MODES["AUTO.MISSION"])
 
     recorder.recording = True
     link.arm(True)
-    after_ack = _next_stamp(link, recorder, config)
-    t0 = sequence_start(after_ack)
-    log.info("case %d %s: armed, sequence starts at sim t = %.3f s", case, controller, t0 / 1e6)
+    t0 = sequence_start(_next_stamp(link, recorder, config))
+    log.info("case %d %s: armed, sequence starts at sim t ~ %.3f s", case, controller, t0 / 1e6)
 
-    end_us = t0 + DURATION_US
+    end_us = t0 + DURATION_US + END_MARGIN_US
     deadline = time.monotonic() + config.flight_timeout_s
     while not (recorder.mission_complete() and (recorder.latest_time_us or 0) >= end_us):
         if time.monotonic() > deadline:
@@ -193,13 +198,23 @@ def fly_paper(link, case: int, controller: str, config, *, progress=None) -> Fli
         if progress is not None and recorder.latest_time_us is not None:
             progress(min(DURATION_US, max(0, recorder.latest_time_us - t0)) / 1e6)
     recorder.recording = False
+    exact = recorder.find_sequence_start(t0, config.telemetry_interval_us)
+    counters = {}
+    if exact is None:
+        counters["t0_from_ack"] = 1
+        log.warning("case %d %s: raw-target switch not seen cleanly; sequence start taken from the arm ACK "
+                    "(t0 = %d us, may be off by a step)", case, controller, t0)
+    else:
+        if exact != t0:
+            log.info("case %d %s: sequence start %d us (ACK estimate %d us)", case, controller, exact, t0)
+        t0 = exact
     log.info("case %d %s: mission complete, landing", case, controller)
 
     link.command(mavlink.MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan, math.nan, name="NAV_LAND")
     link.wait_heartbeat_state(armed=False, timeout_s=config.land_timeout_s, what="disarmed after landing")
     link.listeners.remove(recorder)
     return Flight(case, controller, t0, recorder, shaping_s, limits,
-                  counters={"link": dict(link.counters), "recorder": dict(recorder.counters)})
+                  counters={"link": dict(link.counters), "recorder": dict(recorder.counters), **counters})
 
 
 def _next_stamp(link, recorder: Recorder, config) -> int | None:

@@ -6,12 +6,16 @@ indices and the plots need:
 
 - LOCAL_POSITION_NED: x, y, z (NED, m) and vx, vy, vz (m/s)
 - ATTITUDE: roll, pitch, yaw (NED/FRD, rad)
-- POSITION_TARGET_LOCAL_NED: the shaped reference the autopilot tracks, x/y/z (NED, m) and yaw (rad)
-- NAMED_VALUE_FLOAT ``q1``, ``q2``, ``q1_sp``, ``q2_sp``: joint angles and their references (rad)
+- POSITION_TARGET_LOCAL_NED: the raw target in force, x/y/z (NED, m) and yaw (rad)
+- NAMED_VALUE_FLOAT ``q1``, ``q2``, ``q1_sp``, ``q2_sp``: joint angles and their shaped references (rad)
 - MISSION_CURRENT: seq and mission_state
 
 :meth:`Recorder.series` aligns them on the LOCAL_POSITION_NED time grid of the sequence window and adds
-the raw scenario targets. Samples are stored by sim time, so a message that repeats a time replaces
+the raw scenario targets (``*_tgt``) and the shaped references (``*_ref``): the joints' as the
+autopilot reports them (``q1_sp``, ``q2_sp``), the vehicle's (x, y, z, yaw) recomputed with the
+autopilot's own shaper (``autopilot.control.shaping.Shaper``, minimum jerk over ``UAM_SHAPE_T``),
+from rest at the first sample, with the targets switching at the scenario's times.
+:func:`find_sequence_start` places the sequence start exactly from the observed raw targets. Samples are stored by sim time, so a message that repeats a time replaces
 the earlier one (counted in ``counters['duplicate']``); a missing sample is counted in
 ``counters['gaps']`` and the last value before it is used.
 """
@@ -22,6 +26,7 @@ import math
 
 import numpy as np
 
+from autopilot.control.shaping import Shaper
 from uam_sitl.scenario import DURATION_US, paper_targets, target_at
 
 # Column order of the series and of the CSV. Units: t_s sim seconds since the sequence started;
@@ -29,7 +34,9 @@ from uam_sitl.scenario import DURATION_US, paper_targets, target_at
 MEASURED = ("x", "y", "z", "roll", "pitch", "yaw", "q1", "q2")
 REFERENCE = ("x_ref", "y_ref", "z_ref", "yaw_ref", "q1_ref", "q2_ref")
 TARGET = ("x_tgt", "y_tgt", "z_tgt", "yaw_tgt", "q1_tgt", "q2_tgt")
-COLUMNS = ("t_us", "t_s") + MEASURED + REFERENCE + TARGET
+OBSERVED_TARGET = ("x_pt", "y_pt", "z_pt", "yaw_pt")  # POSITION_TARGET_LOCAL_NED as received
+COLUMNS = ("t_us", "t_s") + MEASURED + REFERENCE + TARGET + OBSERVED_TARGET
+TARGET_MATCH_TOL = 1e-4  # m / rad: a float32 POSITION_TARGET equals a scenario target within this
 
 JOINT_NAMES = {"q1": "q1", "q2": "q2", "q1_sp": "q1_ref", "q2_sp": "q2_ref"}
 
@@ -91,11 +98,13 @@ class Recorder:
 
         return self.mission_current is not None and self.mission_current[1] == mavlink.MISSION_STATE_COMPLETE
 
-    def series(self, t0_us: int, duration_us: int = DURATION_US, targets=None) -> dict[str, np.ndarray]:
+    def series(self, t0_us: int, shaping_s: float = 0.0, duration_us: int = DURATION_US,
+               targets=None) -> dict[str, np.ndarray]:
         """The recorded flight on the position time grid of [t0, t0 + duration], as arrays (COLUMNS).
 
         ``t_us`` is sim time since the sequence started (int64 us), ``t_s`` the same in seconds.
-        Other streams are sampled at the same sim time (the last value at or before it)."""
+        Other streams are sampled at the same sim time (the last value at or before it).
+        ``shaping_s``: the autopilot's minimum-jerk time (parameter UAM_SHAPE_T) for ``*_ref``."""
         targets = targets or paper_targets()
         times = sorted(t for t in self.position if t0_us <= t <= t0_us + duration_us)
         if not times:
@@ -132,7 +141,8 @@ class Recorder:
             values = {
                 "t_us": seq_t, "t_s": seq_t / 1e6, "x": x, "y": y, "z": z,
                 "roll": roll, "pitch": pitch, "yaw": yaw, "q1": row["q1"], "q2": row["q2"],
-                "x_ref": xr, "y_ref": yr, "z_ref": zr, "yaw_ref": yawr,
+                "x_pt": xr, "y_pt": yr, "z_pt": zr, "yaw_pt": yawr,
+                "x_ref": math.nan, "y_ref": math.nan, "z_ref": math.nan, "yaw_ref": math.nan,
                 "q1_ref": row["q1_ref"], "q2_ref": row["q2_ref"],
                 "x_tgt": tgt.x, "y_tgt": tgt.y, "z_tgt": tgt.z, "yaw_tgt": tgt.yaw,
                 "q1_tgt": tgt.q1, "q2_tgt": tgt.q2,
@@ -141,4 +151,44 @@ class Recorder:
                 out[c].append(values[c])
         self.counters["gaps"] = gaps
         arrays = {c: np.asarray(v, dtype=np.int64 if c == "t_us" else float) for c, v in out.items()}
+        for name in ("x", "y", "z", "yaw"):
+            arrays[f"{name}_ref"] = shaped_reference(arrays["t_us"], arrays[f"{name}_tgt"], float(arrays[name][0]),
+                                                     shaping_s)
         return arrays
+
+    def find_sequence_start(self, estimate_us: int, step_us: int, targets=None,
+                            search_us: int = 1_000_000) -> int | None:
+        """The exact sim time of the sequence start, from the observed raw targets.
+
+        The mission switches targets at exact sim times (NAV_DELAY runs on sim time), so the first
+        POSITION_TARGET_LOCAL_NED showing the scenario's second target, minus that target's time, is
+        the start. Only a switch within ``search_us`` of where ``estimate_us`` puts it counts, and
+        only if the sample ``step_us`` before it was received (so no sample was lost); else None."""
+        targets = targets or paper_targets()
+        if len(targets) < 2:
+            return None
+        second = targets[1]
+        want = (second.x, second.y, second.z, second.yaw)
+        expected = estimate_us + second.time_us
+        times = sorted(t for t in self.target if abs(t - expected) <= search_us)
+        for i, t in enumerate(times):
+            if all(abs(a - b) <= TARGET_MATCH_TOL for a, b in zip(self.target[t], want)):
+                if i == 0 or t - times[i - 1] > step_us:
+                    return None
+                return t - second.time_us
+        return None
+
+
+def shaped_reference(t_us: np.ndarray, raw: np.ndarray, initial: float, shaping_s: float) -> np.ndarray:
+    """The shaped reference of one channel: ``raw`` (sampled at ``t_us``) through a Shaper of
+    ``shaping_s`` seconds starting at rest at ``initial``; targets change at the samples where ``raw``
+    changes (pure function)."""
+    shaper = Shaper(1, shaping_s, [initial])
+    out = np.empty(len(t_us))
+    last = None
+    for i, (t, r) in enumerate(zip(t_us, raw)):
+        if r != last:
+            shaper.set_target(int(t), [r])
+            last = r
+        out[i] = shaper.sample(int(t))[0][0]
+    return out

@@ -6,9 +6,8 @@ uses. Its input per channel (``uam_sitl.scenario.CHANNELS``: x, y, z, yaw, q1, q
 
 - actual: LOCAL_POSITION_NED x/y/z (NED m), ATTITUDE yaw (NED rad), NAMED_VALUE_FLOAT q1/q2 (rad);
 - raw target: the scenario's target in force at each sample's sequence time;
-- shaped reference: the raw target passed through the autopilot's own reference shaper
-  (``autopilot.control.shaping.Shaper``, minimum jerk over ``UAM_SHAPE_T`` s read from the vehicle),
-  starting at rest at the first recorded sample - the reference the controller tracked.
+- shaped reference: the reference the controller tracked (``ground_station.recorder``: the joints'
+  as the autopilot reports them, the vehicle's through the autopilot's own shaper).
 
 ``indices.json`` has exactly the layout of the paper's tables in ``paper_tables.json``:
 ``{"table2_case1_no_disturbance" | "table3_case2_disturbance": {"ismc"|"smc"|"pid": {index: value}}}``,
@@ -19,12 +18,10 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 
-from autopilot.control.shaping import Shaper
 from uam_sitl.indices import INDEX_NAMES, compute_indices
 from uam_sitl.scenario import CHANNELS, paper_tables
 
@@ -33,33 +30,15 @@ from .recorder import COLUMNS
 CASE_KEYS = {1: "table2_case1_no_disturbance", 2: "table3_case2_disturbance"}
 
 
-def shaped_reference(t_us: np.ndarray, raw: np.ndarray, initial: float, shaping_s: float) -> np.ndarray:
-    """The shaped reference of one channel: ``raw`` (sampled at ``t_us``) through a Shaper of
-    ``shaping_s`` seconds starting at rest at ``initial``; targets change at the samples where ``raw``
-    changes (pure function)."""
-    shaper = Shaper(1, shaping_s, [initial])
-    out = np.empty(len(t_us))
-    for i, (t, r) in enumerate(zip(t_us, raw)):
-        shaper.set_target(int(t), [r])
-        out[i] = shaper.sample(int(t))[0][0]
-    return out
-
-
-def indices_input(series: dict, shaping_s: float) -> dict:
+def indices_input(series: dict) -> dict:
     """{channel: (t_us, actual, shaped, raw)} for ``compute_indices`` from a recorded series."""
     t = series["t_us"]
-    out = {}
-    for name, _attr, _kind in CHANNELS:
-        actual = series[name]
-        raw = series[f"{name}_tgt"]
-        start = float(actual[0]) if math.isfinite(actual[0]) else float(raw[0])
-        out[name] = (t, actual, shaped_reference(t, raw, start, shaping_s), raw)
-    return out
+    return {name: (t, series[name], series[f"{name}_ref"], series[f"{name}_tgt"]) for name, _a, _k in CHANNELS}
 
 
-def flight_indices(series: dict, shaping_s: float) -> dict:
+def flight_indices(series: dict) -> dict:
     """The six indices of one flight (``uam_sitl.indices`` definitions)."""
-    return compute_indices(indices_input(series, shaping_s))
+    return compute_indices(indices_input(series))
 
 
 def indices_document(results: dict) -> dict:

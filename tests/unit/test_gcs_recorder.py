@@ -5,18 +5,20 @@ import math
 import numpy as np
 import pytest
 
-from ground_station.recorder import COLUMNS, Recorder
+from ground_station.recorder import COLUMNS, Recorder, shaped_reference
 from uam_sitl.mav import mavlink
 from uam_sitl.scenario import paper_targets
 
 STEP_MS = 10
 
 
-def feed(rec, t_ms, x=0.0, yaw=0.0, q1=0.0, with_attitude=True):
+def feed(rec, t_ms, x=0.0, yaw=0.0, q1=0.0, with_attitude=True, target=(0.0, 1.0, -1.0, 0.5), with_target=True):
     rec(mavlink.MAVLink_local_position_ned_message(t_ms, x, 0.5, -1.0, 0.0, 0.0, 0.0))
     if with_attitude:
         rec(mavlink.MAVLink_attitude_message(t_ms, 0.01, -0.02, yaw, 0.0, 0.0, 0.0))
-    rec(mavlink.MAVLink_position_target_local_ned_message(t_ms, 1, 0, 0.0, 1.0, -1.0, 0, 0, 0, 0, 0, 0, 0.5, 0))
+    if with_target:
+        rec(mavlink.MAVLink_position_target_local_ned_message(t_ms, 1, 0, *target[:3], 0, 0, 0, 0, 0, 0,
+                                                              target[3], 0))
     rec(mavlink.MAVLink_named_value_float_message(t_ms, b"q1", q1))
     rec(mavlink.MAVLink_named_value_float_message(t_ms, b"q1_sp", 0.25))
     rec(mavlink.MAVLink_named_value_float_message(t_ms, b"q2", -q1))
@@ -31,7 +33,7 @@ def test_series_aligns_streams_on_sim_time_and_adds_scenario_targets():
     t0_ms = 1000
     for k in range(0, 1201):  # 12 s of 10 ms steps
         feed(rec, t0_ms + k * STEP_MS, x=0.001 * k, yaw=0.5, q1=0.1)
-    s = rec.series(t0_ms * 1000)
+    s = rec.series(t0_ms * 1000, shaping_s=1.0)
     assert set(s) == set(COLUMNS)
     assert s["t_us"][0] == 0 and s["t_us"][-1] == 12_000_000
     assert np.all(np.diff(s["t_us"]) == STEP_MS * 1000)
@@ -39,7 +41,12 @@ def test_series_aligns_streams_on_sim_time_and_adds_scenario_targets():
     assert s["t_s"][-1] == pytest.approx(12.0)
     assert s["x"][100] == pytest.approx(0.1, abs=1e-6)
     assert np.allclose(s["yaw"], 0.5) and np.allclose(s["q1"], 0.1) and np.allclose(s["q2"], -0.1)
-    assert np.allclose(s["q1_ref"], 0.25) and np.allclose(s["y_ref"], 1.0)
+    assert np.allclose(s["q1_ref"], 0.25) and np.allclose(s["y_pt"], 1.0) and np.allclose(s["yaw_pt"], 0.5)
+    # the vehicle's shaped reference: minimum jerk from the first sample towards the scenario target
+    assert s["y_ref"][0] == 0.5 and s["y_ref"][50] == pytest.approx(0.25)  # from y = 0.5 to the target 0
+    assert s["y_ref"][999] == 0.0 and s["y_ref"][1000] == 0.0
+    assert s["y_ref"][1050] == pytest.approx(0.5) and s["y_ref"][1100] == pytest.approx(1.0)
+    assert s["z_ref"][0] == -1.0 and s["yaw_ref"][0] == 0.5 and s["yaw_ref"][100] == pytest.approx(math.pi / 6)
     # raw targets from the scenario by sequence time: y steps to 1 m at 10 s
     targets = paper_targets()
     assert s["y_tgt"][999] == targets[0].y and s["y_tgt"][1000] == targets[1].y == 1.0
@@ -94,3 +101,39 @@ def test_mission_complete_from_mission_current():
     assert not rec.mission_complete()
     rec(mavlink.MAVLink_mission_current_message(9, 10, mavlink.MISSION_STATE_COMPLETE))
     assert rec.mission_complete()
+
+
+def test_shaped_reference_is_min_jerk_from_rest():
+    t = np.arange(0, 3_000_001, 10_000, dtype=np.int64)
+    raw = np.where(t >= 1_000_000, 1.0, 0.0)
+    ref = shaped_reference(t, raw, 0.0, 1.0)
+    assert ref[t < 1_000_000].max() == 0.0
+    assert ref[t == 1_500_000][0] == pytest.approx(0.5)  # minimum jerk is half way at half time
+    assert ref[t >= 2_000_000].min() == pytest.approx(1.0)
+    assert np.all(np.diff(ref) >= -1e-12)
+    assert np.array_equal(shaped_reference(t, raw, 0.0, 0.0), raw)  # 0 s: raw steps
+
+
+def flight_with_targets(t0_ms, drop_ms=None):
+    rec = Recorder()
+    rec.recording = True
+    first, second = paper_targets()[:2]
+    for k in range(0, 1300):
+        t_ms = t0_ms - 500 + k * STEP_MS
+        tgt = second if t_ms >= t0_ms + 10_000 else first
+        feed(rec, t_ms, target=(tgt.x, tgt.y, tgt.z, tgt.yaw), with_target=t_ms != drop_ms)
+    return rec
+
+
+def test_sequence_start_from_the_observed_target_switch():
+    rec = flight_with_targets(2_340)
+    # the ACK estimate may be a step or two off: the switch at 10 s places t0 exactly
+    assert rec.find_sequence_start(2_360_000, 10_000) == 2_340_000
+    assert rec.find_sequence_start(2_330_000, 10_000) == 2_340_000
+
+
+def test_sequence_start_unknown_when_the_switch_sample_was_lost():
+    rec = flight_with_targets(2_340, drop_ms=2_340 + 10_000)
+    assert rec.find_sequence_start(2_340_000, 10_000) is None
+    rec = flight_with_targets(2_340, drop_ms=2_340 + 10_000 - STEP_MS)
+    assert rec.find_sequence_start(2_340_000, 10_000) is None

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ground_station import plots, report
-from ground_station.recorder import COLUMNS
+from ground_station.recorder import COLUMNS, shaped_reference
 from uam_sitl import indices
 from uam_sitl.scenario import paper_tables, target_at
 
@@ -29,39 +29,29 @@ def synthetic_series(lag_s: float = 0.3, offset: float = 0.0, step_us: int = 10_
             s[f"{ch}_tgt"][i] = raw
             s[ch][i] = state[ch] + (offset if ch in ("x", "q1") else 0.0)
             state[ch] += a * (raw - state[ch])
-    s["yaw_ref"] = s["yaw_tgt"].copy()
+    for ch in state:
+        s[f"{ch}_ref"] = shaped_reference(t, s[f"{ch}_tgt"], 0.0, 1.0)
     return s
 
 
-def test_flight_indices_are_uam_sitl_indices_of_the_shaped_input():
+def test_flight_indices_are_uam_sitl_indices_of_the_recorded_columns():
     s = synthetic_series()
-    ours = report.flight_indices(s, shaping_s=1.0)
-    inp = report.indices_input(s, 1.0)
+    ours = report.flight_indices(s)
+    inp = report.indices_input(s)
     assert set(inp) == {"x", "y", "z", "yaw", "q1", "q2"}
+    t, actual, shaped, raw = inp["y"]
+    assert actual is s["y"] and shaped is s["y_ref"] and raw is s["y_tgt"] and t is s["t_us"]
     assert ours == indices.compute_indices(inp)
-    # raw steps (shaping 0): the shaped reference is the raw target itself
-    t, actual, shaped, raw = report.indices_input(s, 0.0)["y"]
-    assert np.array_equal(shaped, raw)
     # a steady offset on x and q1 shows up in the steady-state errors
-    off = report.flight_indices(synthetic_series(offset=0.05), shaping_s=1.0)
+    off = report.flight_indices(synthetic_series(offset=0.05))
     assert off["steady_state_position_error"] == pytest.approx(0.05, abs=1e-3)
     assert off["steady_state_joint_error"] == pytest.approx(0.05, abs=1e-3)
-
-
-def test_shaped_reference_is_min_jerk_from_rest():
-    t = np.arange(0, 3_000_001, 10_000, dtype=np.int64)
-    raw = np.where(t >= 1_000_000, 1.0, 0.0)
-    ref = report.shaped_reference(t, raw, 0.0, 1.0)
-    assert ref[t < 1_000_000].max() == 0.0
-    assert ref[t == 1_500_000][0] == pytest.approx(0.5)  # minimum jerk is half way at half time
-    assert ref[t >= 2_000_000].min() == pytest.approx(1.0)
-    assert np.all(np.diff(ref) >= -1e-12)
 
 
 def test_indices_json_has_exactly_the_paper_schema(tmp_path):
     paper = paper_tables()
     s = synthetic_series()
-    one = report.flight_indices(s, 1.0)
+    one = report.flight_indices(s)
     results = {(case, c): one for case in (1, 2) for c in ("ismc", "smc", "pid")}
     doc = report.write_indices_json(tmp_path / "indices.json", results)
     loaded = json.loads((tmp_path / "indices.json").read_text())
@@ -75,7 +65,7 @@ def test_indices_json_has_exactly_the_paper_schema(tmp_path):
 
 
 def test_indices_json_only_holds_what_was_flown():
-    one = report.flight_indices(synthetic_series(), 1.0)
+    one = report.flight_indices(synthetic_series())
     doc = report.indices_document({(1, "ismc"): one})
     assert list(doc) == ["table2_case1_no_disturbance"] and list(doc["table2_case1_no_disturbance"]) == ["ismc"]
     with pytest.raises(ValueError, match="missing indices"):
@@ -95,7 +85,7 @@ def test_csv_round_trip(tmp_path):
 
 
 def test_table_shows_ours_beside_the_papers():
-    one = report.flight_indices(synthetic_series(), 1.0)
+    one = report.flight_indices(synthetic_series())
     text = report.format_table({(2, "pid"): one})
     assert "table3_case2_disturbance" in text and "PID" in text
     assert "/ 23.5" in text  # the paper's PID overshoot of case 2 beside ours
