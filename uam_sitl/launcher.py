@@ -512,3 +512,16 @@ def run(args) -> int:
         log.info("stack stopped (%s): exit codes %s", stop.signal_name or "exit", codes)
         flush_logs()
     return 0
+
+
+def main(argv=None) -> int:
+    """``python -m uam_sitl.launcher``: the same as ``uam-sitl up``."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="uam-sitl up", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
