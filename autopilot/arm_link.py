@@ -1,0 +1,128 @@
+"""The autopilot's side of the onboard bus (Zenoh): arm setpoints out, joint state in, liveliness.
+
+Keys come from ``uam_sitl.instance.Endpoints`` and payloads from ``uam_sitl.codec`` only:
+
+* publishes ``uam/S/arm/setpoint`` (``codec.ArmSetpoint``, rad) and ``uam/S/vehicle/state``
+  (``codec.VehicleState``, model frame) once per plant step;
+* subscribes ``uam/S/arm/state`` (``codec.ArmState``): the newest one is :attr:`ArmLink.arm_state`
+  (coupling terms, NAMED_VALUE_FLOAT q1/q2);
+* declares the liveliness token ``uam/S/alive/autopilot`` and watches ``uam/S/alive/arm``; changes are
+  queued and handed out by :meth:`ArmLink.take_alive_news` in the autopilot's loop.
+
+Zenoh callbacks run on Zenoh's threads: they only decode, store the newest value and append to a
+queue. A payload that does not decode is dropped, counted (``bad_arm_state``) and logged. The
+constructor does no I/O; :meth:`open` opens the session, :meth:`close` closes it (PITFALLS.md).
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import threading
+
+from uam_sitl import bus, codec
+from uam_sitl.instance import Endpoints
+
+log = logging.getLogger("autopilot.arm_link")
+
+ARM_PROCESS = "arm"
+OWN_PROCESS = "autopilot"
+
+
+class ArmLink:
+    """Zenoh session, publishers, subscriber and liveliness of one autopilot (see module docstring)."""
+
+    def __init__(self, ep: Endpoints) -> None:
+        self.ep = ep
+        self._session = None
+        self._pub_setpoint = None
+        self._pub_vehicle = None
+        self._entities: list = []
+        self._lock = threading.Lock()
+        self._alive_news: collections.deque = collections.deque()
+        self._arm_state: codec.ArmState | None = None
+        self.counters = {"arm_states": 0, "bad_arm_state": 0, "published": 0, "publish_errors": 0,
+                         "arm_alive_changes": 0}
+
+    # --- lifecycle -----------------------------------------------------------------------------------
+    def open(self) -> "ArmLink":
+        import zenoh
+
+        self._session = bus.open_session(self.ep.zenoh_router)
+        try:
+            s = self._session
+            self._pub_setpoint = s.declare_publisher(self.ep.key_arm_setpoint, express=True)
+            self._pub_vehicle = s.declare_publisher(self.ep.key_vehicle_state, express=True)
+            self._entities += [self._pub_setpoint, self._pub_vehicle]
+            self._entities.append(s.declare_subscriber(self.ep.key_arm_state, self._on_arm_state))
+            self._entities.append(s.liveliness().declare_token(self.ep.key_alive(OWN_PROCESS)))
+            self._entities.append(s.liveliness().declare_subscriber(
+                self.ep.key_alive(ARM_PROCESS), self._on_arm_alive, history=True))
+            self._put_kind = zenoh.SampleKind.PUT
+        except Exception:
+            self.close()
+            raise
+        log.info("zenoh: connected towards %s; arm state %s, alive %s", self.ep.zenoh_router,
+                 self.ep.key_arm_state, self.ep.key_alive(ARM_PROCESS))
+        return self
+
+    def close(self) -> None:
+        for e in reversed(self._entities):
+            try:
+                e.undeclare()
+            except Exception:  # noqa: BLE001 - closing the session below frees them anyway
+                pass
+        self._entities = []
+        if self._session is not None:
+            try:
+                self._session.close()
+            finally:
+                self._session = None
+
+    # --- callbacks (Zenoh threads) ---------------------------------------------------------------------
+    def _on_arm_state(self, sample) -> None:
+        try:
+            st = codec.ArmState.decode(sample.payload.to_bytes())
+        except codec.CodecError as exc:
+            with self._lock:
+                self.counters["bad_arm_state"] += 1
+                n = self.counters["bad_arm_state"]
+            if n <= 10 or n % 1000 == 0:
+                log.warning("dropped arm state payload (%d so far): %s", n, exc)
+            return
+        with self._lock:
+            self._arm_state = st
+            self.counters["arm_states"] += 1
+
+    def _on_arm_alive(self, sample) -> None:
+        alive = sample.kind == self._put_kind
+        with self._lock:
+            self._alive_news.append(alive)
+            self.counters["arm_alive_changes"] += 1
+        log.info("arm controller %s (%s)", "alive" if alive else "LOST", sample.key_expr)
+
+    # --- loop side ------------------------------------------------------------------------------------------
+    @property
+    def arm_state(self) -> codec.ArmState | None:
+        """Newest joint state received (None before the first)."""
+        return self._arm_state
+
+    def take_alive_news(self) -> list[bool]:
+        """Arm controller liveliness changes since the last call, in order (True = alive)."""
+        with self._lock:
+            news = list(self._alive_news)
+            self._alive_news.clear()
+        return news
+
+    def publish(self, vehicle_state: codec.VehicleState, arm_setpoint: codec.ArmSetpoint) -> None:
+        """Publish one step's vehicle state and arm setpoint (never raises: counted instead)."""
+        if self._session is None:
+            return
+        try:
+            self._pub_vehicle.put(vehicle_state.encode())
+            self._pub_setpoint.put(arm_setpoint.encode())
+            self.counters["published"] += 1
+        except Exception as exc:  # noqa: BLE001 - the flight goes on without the bus
+            self.counters["publish_errors"] += 1
+            if self.counters["publish_errors"] <= 10:
+                log.warning("zenoh publish failed: %s", exc)

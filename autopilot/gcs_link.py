@@ -1,0 +1,218 @@
+"""The autopilot's UDP MAVLink links to ground stations and offboard APIs (INTERFACES.md, "Ports").
+
+Two links per instance, each one UDP socket:
+
+* ``gcs``: bound to local ``18570 + i``, sends to the ground station at ``14550``;
+* ``api``: bound to local ``14580 + i``, sends to the offboard API client (MAVSDK) at ``14540 + i``.
+
+A packet is answered on the socket it came in on. Every address that sends us a valid MAVLink message
+becomes a *peer* of that link: answers go to the sender, broadcasts (telemetry, STATUSTEXT) go to the
+link's configured remote and to its live peers, so a client that sends first is served as well as one
+that only listens.
+
+Robust parsing: every datagram is parsed on its own with a fresh parser state (a garbled datagram
+cannot spoil the next one). Bad CRCs, malformed frames, unknown message ids and random bytes are
+counted in :attr:`UdpLink.counters` and otherwise ignored. No I/O in the constructor: :meth:`open`.
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+import socket
+from dataclasses import dataclass
+
+from uam_sitl.instance import Endpoints
+from uam_sitl.mav import COMP_AUTOPILOT, mavlink, new_mavlink
+
+log = logging.getLogger("autopilot.gcs_link")
+
+MAX_DATAGRAM = 65535
+MAX_PEERS = 8  # remembered senders per link (oldest forgotten first)
+PEER_TIMEOUT_WALL_S = 10.0  # a peer silent this long (wall time) no longer gets broadcasts
+MAX_DATAGRAMS_PER_READ = 256  # bound the work of one read so the plant step is never starved
+
+
+@dataclass(frozen=True)
+class Received:
+    """One valid MAVLink message and where it came from (``link`` name, sender ``addr``)."""
+
+    msg: object
+    link: "UdpLink"
+    addr: tuple
+
+
+class UdpLink:
+    """One UDP MAVLink link: a bound socket, a default remote and the peers that spoke to it.
+
+    ``local`` and ``remote`` are ``(host, port)``; ``sysid``/``compid`` are ours (component 1).
+    """
+
+    def __init__(self, name: str, local: tuple, remote: tuple, sysid: int, compid: int = COMP_AUTOPILOT,
+                 *, max_peers: int = MAX_PEERS, peer_timeout_wall_s: float = PEER_TIMEOUT_WALL_S) -> None:
+        self.name = name
+        self.local = (str(local[0]), int(local[1]))
+        self.remote = (str(remote[0]), int(remote[1]))
+        self.sysid = sysid
+        self.compid = compid
+        self.max_peers = max_peers
+        self.peer_timeout_wall_s = peer_timeout_wall_s
+        self._sock: socket.socket | None = None
+        self._tx = new_mavlink(sysid, compid)  # encoder: our ids and this link's sequence numbers
+        self._rx = new_mavlink(sysid, compid)  # parser, reset before every datagram
+        self._peers: dict[tuple, float] = {}  # addr -> last wall time heard
+        self.counters = {
+            "rx_datagrams": 0, "rx_messages": 0, "rx_bad_crc": 0, "rx_bad_frame": 0, "rx_unknown_msg": 0,
+            "rx_errors": 0, "tx_messages": 0, "tx_errors": 0,
+        }
+
+    # --- lifecycle ------------------------------------------------------------------------------
+    def open(self) -> "UdpLink":
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            sock.bind(self.local)
+        except OSError as exc:
+            sock.close()
+            raise OSError(exc.errno, f"{self.name} link: cannot bind UDP {self.local[0]}:{self.local[1]}: "
+                                     f"{exc.strerror}") from exc
+        sock.setblocking(False)
+        self._sock = sock
+        log.info("%s link: local udp %s:%d, remote %s:%d", self.name, *self.local, *self.remote)
+        return self
+
+    def close(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def fileno(self) -> int:
+        if self._sock is None:
+            raise ValueError(f"{self.name} link is not open")
+        return self._sock.fileno()
+
+    @property
+    def is_open(self) -> bool:
+        return self._sock is not None
+
+    # --- receive ----------------------------------------------------------------------------------
+    def _reset_parser(self) -> None:
+        rx = self._rx
+        rx.buf = bytearray()
+        rx.buf_index = 0
+        rx.expected_length = mavlink.HEADER_LEN_V1 + 2
+        rx.have_prefix_error = False
+
+    def parse_datagram(self, data: bytes) -> list:
+        """The valid MAVLink messages in one datagram; everything else is counted and dropped."""
+        self._reset_parser()
+        out = []
+        try:
+            msgs = self._rx.parse_buffer(data) or []
+        except Exception as exc:  # noqa: BLE001 - a datagram must never take the process down
+            self.counters["rx_errors"] += 1
+            log.debug("%s link: unparsable datagram (%s)", self.name, exc)
+            return out
+        for m in msgs:
+            if isinstance(m, mavlink.MAVLink_bad_data):
+                reason = str(getattr(m, "reason", ""))
+                self.counters["rx_bad_crc" if "CRC" in reason else "rx_bad_frame"] += 1
+                log.debug("%s link: dropped bad frame: %s", self.name, reason)
+            elif isinstance(m, mavlink.MAVLink_unknown):
+                self.counters["rx_unknown_msg"] += 1
+            else:
+                out.append(m)
+        return out
+
+    def receive(self, wall_s: float) -> list[Received]:
+        """Read the pending datagrams (at most ``MAX_DATAGRAMS_PER_READ``) and return their messages."""
+        out: list[Received] = []
+        if self._sock is None:
+            return out
+        for _ in range(MAX_DATAGRAMS_PER_READ):
+            try:
+                data, addr = self._sock.recvfrom(MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as exc:  # e.g. ECONNREFUSED from an ICMP port-unreachable of an earlier send
+                if exc.errno not in (errno.ECONNREFUSED, errno.EAGAIN):
+                    self.counters["rx_errors"] += 1
+                    log.debug("%s link: recvfrom: %s", self.name, exc)
+                continue
+            self.counters["rx_datagrams"] += 1
+            msgs = self.parse_datagram(data)
+            if not msgs:
+                continue
+            self.counters["rx_messages"] += len(msgs)
+            self._note_peer(addr, wall_s)
+            out.extend(Received(m, self, addr) for m in msgs)
+        return out
+
+    def _note_peer(self, addr: tuple, wall_s: float) -> None:
+        if addr not in self._peers and len(self._peers) >= self.max_peers:
+            oldest = min(self._peers, key=self._peers.get)
+            del self._peers[oldest]
+        self._peers[addr] = wall_s
+
+    def destinations(self, wall_s: float | None = None) -> list[tuple]:
+        """Where a broadcast goes: the remote and the peers heard within the peer timeout."""
+        dests = [self.remote]
+        for addr, seen in list(self._peers.items()):
+            if wall_s is not None and wall_s - seen > self.peer_timeout_wall_s:
+                del self._peers[addr]
+                continue
+            if addr != self.remote:
+                dests.append(addr)
+        return dests
+
+    # --- send ---------------------------------------------------------------------------------------
+    def pack(self, msg) -> bytes:
+        """Encode ``msg`` as MAVLink 2 from our system/component with this link's sequence number."""
+        buf = msg.pack(self._tx)
+        self._tx.seq = (self._tx.seq + 1) % 256
+        return buf
+
+    def send(self, msg, addr: tuple | None = None, *, wall_s: float | None = None) -> None:
+        """Send ``msg`` to ``addr``, or broadcast it (remote + live peers) when ``addr`` is None."""
+        if self._sock is None:
+            return
+        buf = self.pack(msg)
+        for dest in ([addr] if addr is not None else self.destinations(wall_s)):
+            try:
+                self._sock.sendto(buf, dest)
+                self.counters["tx_messages"] += 1
+            except OSError as exc:  # nobody listening, buffer full: telemetry is best effort
+                self.counters["tx_errors"] += 1
+                log.debug("%s link: sendto %s: %s", self.name, dest, exc)
+
+
+class GcsLinks:
+    """The ``gcs`` and ``api`` links of one instance (see the module docstring)."""
+
+    def __init__(self, ep: Endpoints, *, bind_host: str | None = None) -> None:
+        host = ep.host
+        local_host = bind_host or host
+        self.gcs = UdpLink("gcs", (local_host, ep.gcs_local_port), (host, ep.gcs_port), ep.sysid)
+        self.api = UdpLink("api", (local_host, ep.api_local_port), (host, ep.api_port), ep.sysid)
+        self.links = (self.gcs, self.api)
+
+    def open(self) -> "GcsLinks":
+        try:
+            for link in self.links:
+                link.open()
+        except OSError:
+            self.close()
+            raise
+        return self
+
+    def close(self) -> None:
+        for link in self.links:
+            link.close()
+
+    def broadcast(self, msg, wall_s: float | None = None) -> None:
+        for link in self.links:
+            link.send(msg, wall_s=wall_s)
+
+    @property
+    def counters(self) -> dict:
+        return {f"{link.name}.{k}": v for link in self.links for k, v in link.counters.items()}

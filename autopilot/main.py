@@ -1,0 +1,368 @@
+"""``uam-autopilot --instance I``: the autopilot process (plant link, GCS links, Zenoh arm link).
+
+:class:`Autopilot` wires the socket-free flight logic (``autopilot.vehicle.Vehicle``) to its faces:
+
+* the plant (``autopilot.plant_link``, TCP client to 4560 + i) drives the steps: for each
+  HIL_SENSOR(t_k) the vehicle steps on the newest ODOMETRY (or HIL_STATE_QUATERNION with
+  ``--state-source hil_state``), the vehicle state and arm setpoint go out on Zenoh
+  (``autopilot.arm_link``), then exactly one HIL_ACTUATOR_CONTROLS(t_k) goes back; then the telemetry
+  due at t_k is sent;
+* the GCS and API UDP links (``autopilot.gcs_link``) are served in the same ``select`` loop: commands
+  (``autopilot.command_handler``), parameters (``autopilot.param_protocol``), missions
+  (``autopilot.mission_protocol``), HEARTBEAT / TIMESYNC / REQUEST_DATA_STREAM (``autopilot.telemetry``);
+* wall-clock work every loop turn: HEARTBEAT at 1 Hz, ``Vehicle.check_links`` (GCS heartbeat loss),
+  arm controller liveliness news, mission re-requests, paced parameter lists, vehicle events ->
+  STATUSTEXT / MISSION_CURRENT / MISSION_ITEM_REACHED.
+
+The constructor does no I/O; :meth:`Autopilot.open` binds and connects, :meth:`Autopilot.run` loops
+until the stop flag is set, :meth:`Autopilot.close` releases everything. Counters of every part are
+logged at exit (:meth:`Autopilot.counters`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import select
+import sys
+import time
+
+from uam_sitl import logutil
+from uam_sitl.config import ConfigError, load_config
+from uam_sitl.instance import Endpoints, add_endpoint_arguments, endpoints_from_args
+from uam_sitl.mav import COMP_AUTOPILOT, mavlink
+
+from . import telemetry as tm
+from .arm_link import ArmLink
+from .command_handler import CommandHandler, addressed_to_us
+from .config import AutopilotConfig, load_autopilot_config
+from .control.config import CONTROLLERS, ControlConfig
+from .estimator import estimate_from_odometry
+from .gcs_link import GcsLinks
+from .mission_protocol import MissionProtocol
+from .params import ParamStore
+from .param_protocol import ParamProtocol
+from .plant_link import PlantLink, SensorStep, odometry_from_hil_state
+from .vehicle import Vehicle
+
+log = logging.getLogger("autopilot")
+
+M = mavlink
+LOOP_TIMEOUT_WALL_S = 0.02  # longest select wait: bounds the latency of wall-clock work
+CHECK_LINKS_WALL_S = 0.1  # Vehicle.check_links period (GCS heartbeat loss is judged in wall seconds)
+PLANT_STALE_WALL_S = 1.5  # no step for this long: SYS_STATUS goes out with the heartbeat (wall time)
+STATE_SOURCES = ("odometry", "hil_state")
+GCS_TYPES = (M.MAV_TYPE_GCS, M.MAV_TYPE_ONBOARD_CONTROLLER)
+
+
+class Autopilot:
+    """One vehicle's autopilot process (see the module docstring).
+
+    ep: the instance's addresses; config: ``AutopilotConfig``; params: a loaded ``ParamStore``;
+    zenoh: use the arm bus (False: no arm state, no arm setpoints, no liveliness);
+    state_source: ``odometry`` (full precision, default) or ``hil_state`` (HIL_STATE_QUATERNION);
+    vehicle: inject a ready Vehicle (tests, benchmarks); controller_factory, control_config (the
+    ``[control]`` section): passed to the Vehicle.
+    """
+
+    def __init__(self, ep: Endpoints, config: AutopilotConfig, params: ParamStore, *, zenoh: bool = True,
+                 state_source: str = "odometry", vehicle: Vehicle | None = None, controller_factory=None,
+                 control_config: ControlConfig | None = None) -> None:
+        if state_source not in STATE_SOURCES:
+            raise ValueError(f"state_source must be one of {STATE_SOURCES}, got {state_source!r}")
+        self.ep = ep
+        self.config = config
+        self.params = params
+        self.state_source = state_source
+        self.vehicle = vehicle if vehicle is not None else Vehicle(
+            config, params, controller_factory=controller_factory, control_config=control_config)
+        self.plant = PlantLink(ep.host, ep.sim_port, ep.sysid)
+        self.links = GcsLinks(ep)
+        self.arm_link = ArmLink(ep) if zenoh else None
+        self.telemetry = tm.Telemetry(ep.sysid, tuple(link.name for link in self.links.links))
+        self.time_us = 0
+        self._odometry = None
+        self._arm_setpoint = None
+        self._motors = (0.0, 0.0, 0.0, 0.0)
+        self._last_step_wall = -1e9
+        self._next_check_wall = 0.0
+        self.commands = CommandHandler(self.vehicle, self.telemetry, self.snapshot, lambda: self.time_us,
+                                       self._reply, self.statustext, ep.sysid)
+        self.param_proto = ParamProtocol(params, self._reply, self.statustext)
+        self.mission_proto = MissionProtocol(self.vehicle.mission, self._reply, self.broadcast, self.statustext,
+                                             self._mission_current_msg, lambda: self.time_us)
+        self.counters = {"steps": 0, "steps_without_state": 0, "stale_state": 0, "bad_hil_state": 0,
+                         "step_errors": 0, "rx_own_echo": 0, "rx_unhandled": 0, "timesync": 0,
+                         "statustexts": 0}
+
+    # --- lifecycle ------------------------------------------------------------------------------------
+    def open(self) -> "Autopilot":
+        self.links.open()
+        if self.arm_link is not None:
+            try:
+                self.arm_link.open()
+            except Exception:
+                self.links.close()
+                raise
+        log.info("autopilot sysid %d: plant tcp %s:%d, gcs udp %d->%d, api udp %d->%d, zenoh %s",
+                 self.ep.sysid, self.ep.host, self.ep.sim_port, self.ep.gcs_local_port, self.ep.gcs_port,
+                 self.ep.api_local_port, self.ep.api_port, self.ep.zenoh_router if self.arm_link else "off")
+        return self
+
+    def close(self) -> None:
+        self.plant.close()
+        self.links.close()
+        if self.arm_link is not None:
+            self.arm_link.close()
+
+    def all_counters(self) -> dict:
+        out = {f"autopilot.{k}": v for k, v in self.counters.items()}
+        for name, part in (("plant", self.plant), ("commands", self.commands), ("params", self.param_proto),
+                           ("mission", self.mission_proto), ("telemetry", self.telemetry),
+                           ("arm_link", self.arm_link)):
+            if part is not None:
+                out.update({f"{name}.{k}": v for k, v in part.counters.items()})
+        out.update(self.links.counters)
+        return out
+
+    # --- sending helpers ------------------------------------------------------------------------------
+    def _reply(self, reply, msg) -> None:
+        reply.link.send(msg, reply.addr)
+
+    def broadcast(self, msg) -> None:
+        self.links.broadcast(msg, time.monotonic())
+
+    def statustext(self, severity: int, text: str) -> None:
+        self.counters["statustexts"] += 1
+        log.info("STATUSTEXT[%d] %s", severity, text)
+        for m in self.telemetry.statustext(severity, text):
+            self.broadcast(m)
+
+    def _mission_current_msg(self):
+        return tm.mission_current_message(self.vehicle.status)
+
+    def snapshot(self) -> tm.Snapshot:
+        errors = sum(link.counters["rx_bad_crc"] + link.counters["rx_bad_frame"] + link.counters["rx_errors"]
+                     for link in self.links.links)
+        return tm.Snapshot(
+            time_us=self.time_us, status=self.vehicle.status, odometry=self._odometry, hil_gps=self.plant.hil_gps,
+            arm_state=self.arm_link.arm_state if self.arm_link is not None else None,
+            arm_setpoint=self._arm_setpoint, motors=self._motors, home=self.config.home, link_errors=errors)
+
+    # --- the plant step -------------------------------------------------------------------------------
+    def _state_for(self, step: SensorStep):
+        if self.state_source == "hil_state":
+            if step.hil_state is None:
+                return None
+            try:
+                return odometry_from_hil_state(step.hil_state, self.config.home)
+            except ValueError as exc:
+                self.counters["bad_hil_state"] += 1
+                log.warning("dropped HIL_STATE_QUATERNION: %s", exc)
+                return None
+        return step.odometry
+
+    def on_step(self, step: SensorStep, wall_s: float) -> None:
+        """One plant step: vehicle, bus, exactly one HIL_ACTUATOR_CONTROLS, then telemetry."""
+        t = step.time_us
+        self.time_us = t
+        self._last_step_wall = wall_s
+        odo = self._state_for(step)
+        armed = False
+        motors = (0.0, 0.0, 0.0, 0.0)
+        if odo is None:
+            self.counters["steps_without_state"] += 1
+        else:
+            if odo.time_us != t:
+                self.counters["stale_state"] += 1
+            self._odometry = odo
+            try:
+                arm = self.arm_link.arm_state if self.arm_link is not None else None
+                out = self.vehicle.step(t, estimate_from_odometry(odo), arm)
+                if self.arm_link is not None:
+                    self.arm_link.publish(out.vehicle_state, out.arm_setpoint)
+                self._arm_setpoint = out.arm_setpoint
+                motors = out.motor_commands
+                armed = bool(self.vehicle.status.armed)
+            except Exception:  # noqa: BLE001 - answer the step even when the logic failed
+                self.counters["step_errors"] += 1
+                if self.counters["step_errors"] <= 10:
+                    log.exception("vehicle step failed at t=%d us; motors off", t)
+        self.plant.send_actuators(t, motors, armed)
+        self._motors = tuple(float(m) for m in motors) if armed else (0.0, 0.0, 0.0, 0.0)
+        self.counters["steps"] += 1
+        self._send_streams(t, wall_s)
+        self._forward_events()
+
+    def _send_streams(self, time_us: int, wall_s: float) -> None:
+        snap = None
+        for link in self.links.links:
+            due = self.telemetry.due(link.name, time_us)
+            if not due:
+                continue
+            if snap is None:
+                snap = self.snapshot()
+            for mid in due:
+                for m in tm.Telemetry.build(mid, snap):
+                    link.send(m, wall_s=wall_s)
+                    self.telemetry.counters["stream_messages"] += 1
+
+    def _forward_events(self) -> None:
+        for ev in self.vehicle.drain_events():
+            kind = type(ev).__name__
+            if kind == "StatusText":
+                self.statustext(ev.severity, ev.text)
+            elif kind == "MissionItemReached":
+                self.broadcast(M.MAVLink_mission_item_reached_message(ev.seq))
+            elif kind == "MissionCurrent":
+                in_mission = 1 if self.vehicle.status.mode == "AUTO.MISSION" else 0
+                self.broadcast(M.MAVLink_mission_current_message(max(0, ev.seq), ev.total, ev.state, in_mission))
+            else:
+                log.info("vehicle event %s", ev)
+
+    # --- GCS messages -----------------------------------------------------------------------------------
+    def dispatch(self, rec, wall_s: float) -> None:
+        msg = rec.msg
+        if msg.get_srcSystem() == self.ep.sysid and msg.get_srcComponent() == COMP_AUTOPILOT:
+            self.counters["rx_own_echo"] += 1
+            return
+        t = msg.get_type()
+        if t == "HEARTBEAT":
+            if msg.type in GCS_TYPES:
+                self.vehicle.gcs_heartbeat(wall_s)
+            return
+        if t == "TIMESYNC":
+            answer = tm.timesync_reply(msg, self.time_us)
+            if answer is not None:
+                self.counters["timesync"] += 1
+                self._reply(rec, answer)
+            return
+        if t == "REQUEST_DATA_STREAM":
+            if addressed_to_us(msg, self.ep.sysid):
+                self.telemetry.request_data_stream(rec.link.name, int(msg.req_stream_id), int(msg.req_message_rate),
+                                                   int(msg.start_stop))
+            return
+        if t.startswith("PARAM_"):
+            if addressed_to_us(msg, self.ep.sysid) and self.param_proto.handle(msg, rec):
+                return
+        elif t.startswith("MISSION_"):
+            if addressed_to_us(msg, self.ep.sysid) and self.mission_proto.handle(rec, wall_s):
+                return
+        elif self.commands.handle(rec, wall_s):
+            self._forward_events()
+            return
+        self.counters["rx_unhandled"] += 1
+
+    # --- wall-clock work --------------------------------------------------------------------------------
+    def housekeeping(self, wall_s: float) -> None:
+        for connected in self.plant.take_link_news():
+            self.vehicle.set_plant_connected(connected)
+        if self.arm_link is not None:
+            for alive in self.arm_link.take_alive_news():
+                self.vehicle.set_arm_controller_alive(alive, self.time_us)
+        if wall_s >= self._next_check_wall:
+            self._next_check_wall = wall_s + CHECK_LINKS_WALL_S
+            self.vehicle.check_links(wall_s)
+        if self.telemetry.heartbeat_due(wall_s):
+            status = self.vehicle.status
+            self.broadcast(tm.heartbeat(status))
+            if wall_s - self._last_step_wall > PLANT_STALE_WALL_S:  # no sim time: keep health visible
+                snap = self.snapshot()
+                for m in tm.sys_status(snap) + tm.extended_sys_state(snap):
+                    self.broadcast(m)
+        self.mission_proto.poll(wall_s)
+        self.param_proto.poll(wall_s)
+        self._forward_events()
+
+    def poll_once(self, timeout_s: float = LOOP_TIMEOUT_WALL_S) -> None:
+        """One loop turn: connect, wait for input (at most ``timeout_s``), serve it, wall-clock work."""
+        wall = time.monotonic()
+        self.plant.poll_connect(wall)
+        fds = [link for link in self.links.links if link.is_open]
+        if self.plant.connected:
+            fds.append(self.plant)
+        if self.param_proto.busy:
+            timeout_s = min(timeout_s, 0.002)
+        timeout_s = min(timeout_s, self.telemetry.seconds_to_heartbeat(wall))
+        try:
+            readable, _, _ = select.select(fds, [], [], timeout_s)
+        except InterruptedError:
+            readable = []
+        wall = time.monotonic()
+        if self.plant in readable:
+            for step in self.plant.read():
+                self.on_step(step, wall)
+        for link in self.links.links:
+            if link in readable:
+                for rec in link.receive(wall):
+                    self.dispatch(rec, wall)
+        self.housekeeping(time.monotonic())
+
+    def run(self, stop_flag) -> None:
+        """Loop until ``stop_flag.is_set()`` (checked at least every ``LOOP_TIMEOUT_WALL_S``)."""
+        while not stop_flag.is_set():
+            self.poll_once()
+
+
+# --- command line ------------------------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="uam-autopilot", description="the UAM autopilot (PX4-like MAVLink vehicle)")
+    add_endpoint_arguments(p)
+    p.add_argument("--config", default=None, help="TOML file; sections [autopilot] and [control]")
+    p.add_argument("--controller", default=None, choices=CONTROLLERS,
+                   help="set parameter UAM_CTRL at start (0 ismc, 1 smc, 2 pid)")
+    p.add_argument("--state-dir", default=None,
+                   help="directory of params.json (default $XDG_STATE_HOME/uam-sitl/instance-I)")
+    p.add_argument("--state-source", default="odometry", choices=STATE_SOURCES,
+                   help="state estimate from ODOMETRY (full precision, default) or HIL_STATE_QUATERNION")
+    p.add_argument("--no-zenoh", action="store_true", help="no arm bus (no arm state/setpoints/liveliness)")
+    p.add_argument("--log-file", default=None, help="also log to this file")
+    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    logutil.setup_logging("uam-autopilot", args.log_level, args.log_file)
+    try:
+        ep = endpoints_from_args(args)
+        config: AutopilotConfig = load_autopilot_config(args.config)
+        control_config = load_config(args.config, ControlConfig, "control")
+    except (ConfigError, ValueError) as exc:
+        log.error("bad configuration: %s", exc)
+        print(f"uam-autopilot: bad configuration: {exc}", file=sys.stderr)
+        return 2
+    params = ParamStore.for_instance(args.instance, args.state_dir)
+    params.load()
+    if args.controller is not None:
+        accepted, _, reason = params.set("UAM_CTRL", CONTROLLERS.index(args.controller))
+        if not accepted:
+            log.error("--controller %s: %s", args.controller, reason)
+            return 2
+    log.info("parameters: %s", params.path)
+    stop = logutil.StopFlag().install()
+    try:
+        ap = Autopilot(ep, config, params, zenoh=not args.no_zenoh, state_source=args.state_source,
+                       control_config=control_config)
+    except (ConfigError, ValueError) as exc:
+        log.error("bad configuration: %s", exc)
+        return 2
+    try:
+        ap.open()
+    except OSError as exc:
+        log.error("cannot start: %s", exc)
+        ap.close()
+        logutil.flush_logs()
+        return 1
+    try:
+        ap.run(stop)
+    finally:
+        ap.close()
+        log.info("stopped (%s); counters: %s", stop.signal_name or "exit",
+                 " ".join(f"{k}={v}" for k, v in sorted(ap.all_counters().items()) if v))
+        logutil.flush_logs()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
