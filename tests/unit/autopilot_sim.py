@@ -1,0 +1,81 @@
+"""Test harness: the real plant (``uam_sitl.plant.Plant``), the arm's joint controller and a
+:class:`~autopilot.vehicle.Vehicle`, stepped in-process in the lockstep order of docs/ARCHITECTURE.md
+(no sockets). Used by the ``test_autopilot_*`` tests."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from autopilot.config import AutopilotConfig
+from autopilot.control.config import ControlConfig
+from autopilot.control.joint import JointController
+from autopilot.estimator import estimate_from_odometry
+from autopilot.params import ParamStore
+from autopilot.vehicle import Vehicle
+from uam_sitl import codec
+from uam_sitl.model.dynamics import RobotModel
+from uam_sitl.plant import Plant, PlantConfig
+from uam_sitl.sensors import odometry_from_state
+
+STEP_US = 10_000
+
+
+class Sim:
+    """Plant + vehicle + joint controller; ``run(seconds)`` steps and records every step."""
+
+    def __init__(self, vehicle: Vehicle | None = None, *, params: ParamStore | None = None,
+                 config: AutopilotConfig | None = None, control: ControlConfig | None = None):
+        self.control = control or ControlConfig()
+        self.params = params or ParamStore()
+        self.vehicle = vehicle or Vehicle(config or AutopilotConfig(arm_alive_at_start=True), self.params,
+                                          control_config=self.control)
+        self.plant = Plant(PlantConfig(step_us=STEP_US))
+        self.joint = JointController(self.control, RobotModel(self.control.model, self.control.params), STEP_US)
+        self.state = self.plant.state
+        self.prev_vs = None
+        self.prev_sp = None
+        self.log: list[tuple] = []  # (t_us, mode, armed, ned position, raw target NED, arm setpoint)
+        self.events: list = []
+        self.out = None
+
+    @property
+    def t_us(self) -> int:
+        return self.state.time_us
+
+    def ned(self) -> np.ndarray:
+        q = self.state.q
+        return np.array([q[0], -q[1], -q[2]])
+
+    def step(self) -> None:
+        st = self.state
+        t = st.time_us
+        est = estimate_from_odometry(odometry_from_state(st))
+        arm = codec.ArmState(t, float(st.q[6]), float(st.q[7]), float(st.dq[6]), float(st.dq[7]),
+                             float(st.joint_torque[0]), float(st.joint_torque[1]))
+        out = self.vehicle.step(t, est, arm)
+        self.out = out
+        tau = (0.0, 0.0)
+        sp = self.prev_sp if self.prev_sp is not None else codec.ArmSetpoint(t, 0.0, 0.0)
+        tau = self.joint.update(t, arm, self.prev_vs, sp)
+        self.prev_vs, self.prev_sp = out.vehicle_state, out.arm_setpoint
+        self.events.extend(self.vehicle.drain_events())
+        self.log.append((t, self.vehicle.mode, self.vehicle.armed, self.ned(), out.position_target.pos,
+                         (out.arm_setpoint.q1, out.arm_setpoint.q2)))
+        self.state = self.plant.step(out.motor_commands, np.asarray(tau, dtype=float))
+
+    def run(self, seconds: float, until=None) -> bool:
+        """Step ``seconds`` of sim time or until ``until(sim)`` is true (then True)."""
+        for _ in range(round(seconds * 1e6 / STEP_US)):
+            self.step()
+            if until is not None and until(self):
+                return True
+        return False
+
+    def command(self, cmd: int, *params: float, frame=None):
+        p = list(params) + [0.0] * (7 - len(params))
+        res = self.vehicle.command(cmd, tuple(p), self.t_us, frame=frame)
+        self.events.extend(self.vehicle.drain_events())
+        return res
+
+    def texts(self) -> list[str]:
+        return [e.text for e in self.events if type(e).__name__ == "StatusText"]
