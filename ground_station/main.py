@@ -23,7 +23,6 @@ import argparse
 import json
 import logging
 import os
-import socket
 import sys
 import time
 from pathlib import Path
@@ -58,36 +57,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_endpoint_arguments(p)
     return parser
-
-
-def free_ports(n_udp_offsets: int = 1, tries: int = 200) -> tuple[int, int]:
-    """(port_offset, zenoh_port) such that every port of instance 0 and the router port are free now."""
-    from uam_sitl.instance import endpoints
-
-    for _ in range(tries):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.bind(("127.0.0.1", 0))
-            base = s.getsockname()[1]
-        offset = base - 14550
-        if offset < 0 or base + 4100 > 65000:
-            continue
-        ep = endpoints(0, port_offset=offset)
-        wanted = [("udp", ep.gcs_port), ("udp", ep.gcs_local_port), ("udp", ep.api_port), ("udp", ep.api_local_port),
-                  ("tcp", ep.sim_port), ("tcp", ep.gcs_port + 7)]
-        if all(_bindable(kind, port) for kind, port in wanted):
-            return offset, ep.gcs_port + 7
-    raise RuntimeError("no free block of ports found on 127.0.0.1")
-
-
-def _bindable(kind: str, port: int) -> bool:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM if kind == "udp" else socket.SOCK_STREAM)
-    try:
-        s.bind(("127.0.0.1", port))
-        return True
-    except OSError:
-        return False
-    finally:
-        s.close()
 
 
 def peak_rss_mb(pid: int) -> float | None:
@@ -136,8 +105,9 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
     try:
         if args.spawn:
             from uam_sitl.launcher import Stack, StackOptions
+            from uam_sitl.testing import free_port_offset  # port blocks reserved across processes
 
-            offset, zenoh_port = free_ports()
+            offset, zenoh_port = free_port_offset(1)
             stack = Stack(StackOptions(instances=1, controller=controller,
                                        disturbance="paper" if case == 2 else "none",
                                        speed=str(args.speed or "max"), config=args.config,

@@ -8,7 +8,6 @@ axis is sim seconds since the sequence started. Heights are drawn up (-z of NED)
 
 from __future__ import annotations
 
-import importlib
 from pathlib import Path
 
 import matplotlib
@@ -89,27 +88,15 @@ def plot_joints(path, case: int, flights: dict) -> Path:
     return _save(fig, path)
 
 
-def plot_disturbance(path, duration_s: float = 50.0) -> Path | None:
-    """Figure 8: the plant's ``paper`` disturbance, drawn by ``uam_sitl.disturbance`` (its one
-    definition). Returns None if that module offers no plot function."""
-    try:
-        mod = importlib.import_module("uam_sitl.disturbance")
-    except ImportError:
-        return None
-    fn = getattr(mod, "plot_disturbance", None)
-    if fn is None:
-        return None
-    result = fn(str(path), duration_s) if _takes_path(fn) else fn(duration_s)
-    if hasattr(result, "savefig"):
-        return _save(result, path)
-    return Path(path)
+def plot_disturbance(path, duration_s: float = 50.0) -> Path:
+    """Figure 8: the plant's ``paper`` disturbance, drawn by ``uam_sitl.disturbance.plot_disturbance``
+    (its one definition; time since lift-off)."""
+    from uam_sitl.disturbance import plot_disturbance as draw
 
-
-def _takes_path(fn) -> bool:
-    import inspect
-
-    params = list(inspect.signature(fn).parameters)
-    return bool(params) and params[0] in ("path", "out", "filename", "file")
+    fig = plt.figure(figsize=(9, 7))
+    draw(fig, "paper", t_end_s=duration_s)
+    fig.suptitle("Case 2: external disturbance (paper Fig. 8)")
+    return _save(fig, path)
 
 
 def _save(fig, path) -> Path:
@@ -127,7 +114,5 @@ def plot_case(out_dir, case: int, flights: dict) -> list[Path]:
              plot_pose(out_dir / f"fig_case{case}_pose.png", case, flights),
              plot_joints(out_dir / f"fig_case{case}_joints.png", case, flights)]
     if case == 2:
-        d = plot_disturbance(out_dir / "fig_case2_disturbance.png")
-        if d is not None:
-            files.append(d)
+        files.append(plot_disturbance(out_dir / "fig_case2_disturbance.png"))
     return files

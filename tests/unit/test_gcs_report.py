@@ -96,6 +96,9 @@ def test_plots_are_written(tmp_path):
     flights = {"ismc": synthetic_series(0.2), "smc": synthetic_series(0.4), "pid": synthetic_series(0.8)}
     files = plots.plot_case(tmp_path, 1, flights)
     assert len(files) == 3
-    for f in files:
+    files2 = plots.plot_case(tmp_path, 2, flights)
+    assert len(files2) == 4 and files2[-1].name == "fig_case2_disturbance.png"
+    assert {f.name for f in files}.isdisjoint(f.name for f in files2)
+    for f in files + files2:
         data = f.read_bytes()
         assert data.startswith(PNG_MAGIC) and len(data) > 10_000
