@@ -253,3 +253,54 @@ def ground_truth_from_state(state: PlantState, *, home: geo.Home = geo.DEFAULT_H
         vel_ned_cms=(_cms(vel[0]), _cms(vel[1]), _cms(vel[2])),
         accel_frd_mg=tuple(max(-32767, min(32767, int(round(a)))) for a in acc_mg),
     )
+
+
+@dataclass(frozen=True)
+class HilFrame:
+    """Everything one step's MAVLink messages carry, computed once per step (the plant's hot path).
+
+    Same values as the single functions above (tests check it), float64: pos_ned (m), q_ned_frd
+    [w, x, y, z], vel_frd (m/s, body FRD: ODOMETRY's twist), rates_frd (rad/s), truth (GroundTruth),
+    imu, mag_frd (gauss), baro, gps (None when not asked for)."""
+
+    time_us: int
+    pos_ned: np.ndarray
+    q_ned_frd: np.ndarray
+    vel_frd: np.ndarray
+    rates_frd: np.ndarray
+    truth: GroundTruth
+    imu: Imu
+    mag_frd: np.ndarray
+    baro: Baro
+    gps: GpsFix | None
+
+
+def hil_frame_from_state(state: PlantState, *, home: geo.Home = geo.DEFAULT_HOME, g: float = G0,
+                         with_gps: bool = True, field_ned=EARTH_FIELD_NED_GAUSS,
+                         noise: SensorNoise | None = None, rng: np.random.Generator | None = None) -> HilFrame:
+    """One step's sensor frame: the rotation and the frame conversions done once for all messages."""
+    q, dq = state.q, state.dq
+    roll, pitch, yaw = frames.euler_ned_from_model(q[3:6])
+    r = frames.rotation_zyx(roll, pitch, yaw)
+    rt = r.T
+    quat = frames.quaternion_from_euler(roll, pitch, yaw)
+    pos = frames.vec_ned_from_model(q[0:3])
+    vel = frames.vec_ned_from_model(dq[0:3])
+    rates = frames.vec_ned_from_model(frames.euler_rates_to_body_rates_matrix(q[3], q[4]) @ dq[3:6])
+    acc = rt @ (frames.vec_ned_from_model(state.ddq[0:3]) - np.array([0.0, 0.0, g]))
+    lat, lon, alt = geo.geodetic_from_ned(home, pos[0], pos[1], pos[2])
+    lat_e7, lon_e7, alt_mm = geo.to_e7(lat), geo.to_e7(lon), int(round(alt * 1000.0))
+    acc_mg = acc * (1000.0 / G0)
+    truth = GroundTruth(state.time_us, quat, rates, lat_e7, lon_e7, alt_mm,
+                        (_cms(vel[0]), _cms(vel[1]), _cms(vel[2])),
+                        tuple(max(-32767, min(32767, int(round(a)))) for a in acc_mg))
+    mag = rt @ np.asarray(field_ned, dtype=float)
+    acc_m, gyro_m = acc, rates
+    if _use_noise(noise, rng):
+        acc_m = _noisy(acc, noise.accel_mps2, rng)
+        gyro_m = _noisy(rates, noise.gyro_radps, rng)
+        mag = _noisy(mag, noise.mag_gauss, rng)
+    baro = baro_from_state(state, home=home, noise=noise, rng=rng)
+    gps = gps_from_state(state, home=home, noise=noise, rng=rng) if with_gps else None
+    return HilFrame(state.time_us, pos, quat, rt @ vel, rates, truth, Imu(state.time_us, acc_m, gyro_m), mag,
+                    baro, gps)

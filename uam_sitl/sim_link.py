@@ -68,35 +68,27 @@ class SensorSetup:
 
 def encode_step(mav, state: PlantState, setup: SensorSetup, *, with_gps: bool) -> bytes:
     """The bytes of one step's messages, all stamped ``state.time_us``: ODOMETRY, HIL_STATE_QUATERNION,
-    HIL_GPS (when ``with_gps``), HIL_SENSOR last. ``mav`` packs (sequence numbers, ids)."""
+    HIL_GPS (when ``with_gps``), HIL_SENSOR last. ``mav`` packs (sequence numbers, ids).
+
+    ODOMETRY's float32 fields round the float64 values exactly as ``sensors.odometry_from_state`` does."""
     t = state.time_us
-    odo = sensors.odometry_from_state(state)
-    r_ned_frd = frames.rotation_zyx(*frames.euler_ned_from_model(state.q[3:6]))
-    v_frd = r_ned_frd.T @ frames.vec_ned_from_model(state.dq[0:3])
+    f = sensors.hil_frame_from_state(state, home=setup.home, g=setup.g, with_gps=with_gps, noise=setup.noise,
+                                     rng=setup.rng)
+    p, q, v, w = f.pos_ned.tolist(), f.q_ned_frd.tolist(), f.vel_frd.tolist(), f.rates_frd.tolist()
     out = bytearray(mav.odometry_encode(
-        t, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
-        float(odo.position_ned[0]), float(odo.position_ned[1]), float(odo.position_ned[2]),
-        [float(c) for c in odo.q_ned_frd],
-        float(v_frd[0]), float(v_frd[1]), float(v_frd[2]),
-        float(odo.rates_frd[0]), float(odo.rates_frd[1]), float(odo.rates_frd[2]),
-        _UNKNOWN_COV, _UNKNOWN_COV, 0, _ESTIMATOR_MOCAP, 100).pack(mav))
-    gt = sensors.ground_truth_from_state(state, home=setup.home, g=setup.g)
+        t, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, p[0], p[1], p[2], q, v[0], v[1], v[2],
+        w[0], w[1], w[2], _UNKNOWN_COV, _UNKNOWN_COV, 0, _ESTIMATOR_MOCAP, 100).pack(mav))
+    gt = f.truth
     out += mav.hil_state_quaternion_encode(
-        t, [float(c) for c in gt.q_ned_frd], float(gt.rates_frd[0]), float(gt.rates_frd[1]),
-        float(gt.rates_frd[2]), gt.lat_e7, gt.lon_e7, gt.alt_mm, *gt.vel_ned_cms, 0, 0,
-        *gt.accel_frd_mg).pack(mav)
-    if with_gps:
-        fix = sensors.gps_from_state(state, home=setup.home, noise=setup.noise, rng=setup.rng)
+        t, q, w[0], w[1], w[2], gt.lat_e7, gt.lon_e7, gt.alt_mm, *gt.vel_ned_cms, 0, 0, *gt.accel_frd_mg).pack(mav)
+    fix = f.gps
+    if fix is not None:
         out += mav.hil_gps_encode(
             t, fix.fix_type, fix.lat_e7, fix.lon_e7, fix.alt_mm, fix.eph, fix.epv, fix.vel_cms,
             fix.vn_cms, fix.ve_cms, fix.vd_cms, fix.cog_cdeg, fix.satellites, 0, 0).pack(mav)
-    imu = sensors.imu_from_state(state, g=setup.g, noise=setup.noise, rng=setup.rng)
-    mag = sensors.mag_from_state(state, noise=setup.noise, rng=setup.rng)
-    baro = sensors.baro_from_state(state, home=setup.home, noise=setup.noise, rng=setup.rng)
+    acc, gyro, mag, baro = f.imu.accel_frd.tolist(), f.imu.gyro_frd.tolist(), f.mag_frd.tolist(), f.baro
     out += mav.hil_sensor_encode(
-        t, float(imu.accel_frd[0]), float(imu.accel_frd[1]), float(imu.accel_frd[2]),
-        float(imu.gyro_frd[0]), float(imu.gyro_frd[1]), float(imu.gyro_frd[2]),
-        float(mag[0]), float(mag[1]), float(mag[2]),
+        t, acc[0], acc[1], acc[2], gyro[0], gyro[1], gyro[2], mag[0], mag[1], mag[2],
         baro.pressure_hpa, 0.0, baro.altitude_m, baro.temperature_c, HIL_SENSOR_FIELDS, 0).pack(mav)
     return bytes(out)
 
@@ -242,6 +234,10 @@ class SimLink:
             self.counters["connections"] += 1
             log.info("autopilot connected from %s", self.peer)
             accepted = True
+
+    def drop_client(self, why: str) -> None:
+        """Close the autopilot's connection (if any); the server goes on listening."""
+        self._drop_client(why)
 
     def _drop_client(self, why: str) -> None:
         if self._sock is None:

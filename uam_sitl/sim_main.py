@@ -144,7 +144,8 @@ class SimServer:
         self.torques = np.zeros(2)
         self._opened = False
         self._counters = {k: 0 for k in ("steps", "lockstep_starts", "late_replies", "stale_replies",
-                                         "late_torque")}
+                                         "late_torque", "torque_in_lockstep",
+                                         "plant_failures")}
 
     # --- lifecycle -----------------------------------------------------------------------------------------
     def open(self) -> "SimServer":
@@ -259,6 +260,7 @@ class SimServer:
                         log_limited(log, n, "no arm torque for t=%d us within %.3f s: holding the last torque",
                                     t_k, timeout)
                     else:
+                        self._counters["torque_in_lockstep"] += 1
                         self.torques = np.array([torque.tau1, torque.tau2])
                 elif bus is not None:
                     self._take_latest_torque()
@@ -278,7 +280,10 @@ class SimServer:
                     self._take_latest_torque()
 
             # 3. integrate to t_{k+1}
-            state = self.plant.step(self.motors, self.torques)
+            try:
+                state = self.plant.step(self.motors, self.torques)
+            except FloatingPointError as exc:
+                state = self._recover(exc)
             step_i += 1
             self._counters["steps"] = step_i
 
@@ -298,6 +303,18 @@ class SimServer:
                 next_status = now + cfg.status_period_s
                 log.info("sim time %.1f s, %s, counters %s", state.time_us / 1e6,
                          "lockstep" if self.lockstep else "free-run", self.counters)
+
+    def _recover(self, exc: Exception):
+        """The physics failed (a non-finite state, e.g. a vehicle tumbled through 90 deg pitch): log it,
+        count it, put the vehicle back to its initial state at t = 0 and drop the autopilot, whose
+        clock would otherwise jump back (it reconnects and starts over)."""
+        n = self._count("plant_failures")
+        log.error("plant failure (%d so far): %s; resetting the vehicle to its initial state", n, exc)
+        self._enter_free_run("plant reset")
+        self.link.drop_client("plant reset")
+        self.motors = np.zeros(4)
+        self.torques = np.zeros(2)
+        return self.plant.reset()
 
     def _wait_reply(self, t_k: int, deadline: float):
         """The actuator reply stamped ``t_k`` (ActuatorCommand or RejectedCommand), or None when none
@@ -409,12 +426,7 @@ def main(argv=None) -> int:
 
 def plant_gravity(plant_cfg) -> float:
     """The plant's gravity (m/s^2), which the accelerometer must read at rest."""
-    try:
-        from .model.params import preset
-
-        return float(preset(plant_cfg.params).g)
-    except Exception:  # noqa: BLE001 - a config without a params preset: standard gravity
-        return sensors.G0
+    return float(plant_cfg.uam_params.g)
 
 
 if __name__ == "__main__":
