@@ -16,8 +16,10 @@ wall-clock bound ``input_timeout_s``, then goes on with the newest and counts a 
 timeout it does not wait again until the autopilot publishes again (a stalled autopilot costs one
 timeout, not one per step).
 
-Threads: the Zenoh callbacks decode and hand over; one worker thread computes and publishes, so a
-callback never blocks the Zenoh receive thread that delivers the inputs it would wait for.
+Threads: when the inputs are already here and nothing is queued, the arm-state callback answers on
+the Zenoh thread (the common case: no hand-over latency). Otherwise it hands the state to one worker
+thread that waits, so a callback never blocks the Zenoh receive thread that delivers the inputs it
+would wait for. Answers go out in arm-state order either way.
 """
 
 from __future__ import annotations
@@ -108,6 +110,8 @@ class ArmNode:
         self._autopilot_alive = False
         self._vs_stalled = False               # a wait timed out; don't wait until new input arrives
         self._sp_stalled = False
+        self._busy = False                     # an answer is being computed (inline or by the worker)
+        self._pending = 0                      # arm states handed to the worker, not yet answered
         self.on_torque: Callable[[ArmTorque], None] | None = None  # hook for tests and telemetry
 
     # --- life cycle ------------------------------------------------------------------------------------
@@ -199,7 +203,21 @@ class ArmNode:
         except CodecError as exc:
             self._garbled("arm_state", self.endpoints.key_arm_state, exc)
             return
-        self._queue.put(st)
+        with self._cond:
+            inline = self._pending == 0 and not self._busy and self._ready_now(st)
+            if inline:
+                self._busy = True
+            else:
+                self._pending += 1
+        if not inline:
+            self._queue.put(st)
+            return
+        try:  # fast path: inputs here, nothing queued: answer on this thread (no hand-over latency)
+            self._publish(self.answer(st))
+        finally:
+            with self._cond:
+                self._busy = False
+                self._cond.notify_all()
 
     def _on_vehicle_state(self, sample) -> None:
         try:
@@ -260,18 +278,38 @@ class ArmNode:
             st = self._queue.get()
             if st is None:
                 continue
-            torque = self.answer(st)
-            pub = self._publisher
-            if pub is not None and not self._stop.is_set():
-                try:
-                    pub.put(torque.encode())
-                except Exception as exc:  # noqa: BLE001 - a closing session must not kill the worker
-                    log.warning("torque put failed: %s", exc)
-                    continue
+            with self._cond:
+                while self._busy:  # an inline answer of an earlier state is still going
+                    self._cond.wait()
+                self._busy = True
+            try:
+                self._publish(self.answer(st))
+            finally:
                 with self._cond:
-                    self.counters["torques"] += 1
-            if self.on_torque is not None:
-                self.on_torque(torque)
+                    self._busy = False
+                    self._pending -= 1
+                    self._cond.notify_all()
+
+    def _publish(self, torque: ArmTorque) -> None:
+        pub = self._publisher
+        if pub is not None and not self._stop.is_set():
+            try:
+                pub.put(torque.encode())
+            except Exception as exc:  # noqa: BLE001 - a closing session must not kill the worker
+                log.warning("torque put failed: %s", exc)
+                return
+            with self._cond:
+                self.counters["torques"] += 1
+        if self.on_torque is not None:
+            self.on_torque(torque)
+
+    def _ready_now(self, st: ArmState) -> bool:
+        """Under ``_cond``: True if answering ``st`` needs no wait (so a Zenoh thread may do it)."""
+        prev = self._prev_time
+        if prev is None or st.time_us <= prev or not self._autopilot_alive:
+            return True
+        need_vs, need_sp = self._missing_inputs(prev, self._prev2_time)
+        return not (need_vs or need_sp)
 
     def _vs_ready(self, prev: int) -> bool:
         return bool(self._vehicle_states) and self._vehicle_states[-1].time_us >= prev
@@ -282,12 +320,17 @@ class ArmNode:
         last = self._last_sp_time
         return last is None or prev2 is None or last >= prev or last < prev2
 
+    def _missing_inputs(self, prev: int, prev2: int | None) -> tuple[bool, bool]:
+        """(vehicle state of t_{k-1} missing, setpoint of t_{k-1} missing) -- those worth waiting for."""
+        need_vs = not self._vs_stalled and bool(self._vehicle_states) and not self._vs_ready(prev)
+        need_sp = not self._sp_stalled and not self._sp_ready(prev, prev2)
+        return need_vs, need_sp
+
     def _wait_inputs(self, prev: int, prev2: int | None) -> None:
         """Wait (under ``_cond``) for the inputs stamped t_{k-1} = ``prev``; count the late ones."""
         deadline = None
         while not self._stop.is_set() and self._autopilot_alive:
-            need_vs = not self._vs_stalled and bool(self._vehicle_states) and not self._vs_ready(prev)
-            need_sp = not self._sp_stalled and not self._sp_ready(prev, prev2)
+            need_vs, need_sp = self._missing_inputs(prev, prev2)
             if not (need_vs or need_sp):
                 return
             now = time.monotonic()
