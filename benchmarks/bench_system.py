@@ -21,7 +21,7 @@ import threading
 import time
 from pathlib import Path
 
-from benchmarks.common import free_port, peak_rss_mb, percentile, process_name
+from benchmarks.common import free_port, peak_rss_mb, percentile
 
 INSTANCES = (1, 2, 4)
 STEP_US = 10_000
@@ -131,32 +131,39 @@ def _measure_rtt(session, ep, rounds, arm_proc, ArmState, ArmTorque) -> dict:
 # --- N vehicles: wall time per simulated second ------------------------------------------------------
 
 def _sim_time_s(link, timeout_s: float = 5.0) -> float:
-    """The vehicle's clock (s) from its next message with time_boot_ms."""
+    """The vehicle's clock now (s): the newest time_boot_ms after draining what is queued on ``link``."""
+    newest = None
+    drain_until = time.monotonic() + 0.5
+    while time.monotonic() < drain_until:
+        msg = link.recv_match(blocking=False)
+        if msg is None:
+            break
+        if getattr(msg, "time_boot_ms", 0):
+            newest = msg.time_boot_ms
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         msg = link.recv_match(type=["SYSTEM_TIME", "ATTITUDE", "LOCAL_POSITION_NED"], blocking=True, timeout=0.5)
         if msg is not None and getattr(msg, "time_boot_ms", 0):
-            return msg.time_boot_ms / 1000.0
+            return max(msg.time_boot_ms, newest or 0) / 1000.0
+    if newest is not None:
+        return newest / 1000.0
     raise TimeoutError("no telemetry with time_boot_ms")
 
 
 def stack_scaling(n: int, window_s: float) -> dict:
     """Wall seconds per simulated second with ``n`` vehicles at --speed max (median over vehicles)."""
-    from uam_sitl.launcher import Stack
-    from uam_sitl.testing import free_port_offset, mavlink_connection
+    from uam_sitl.testing import open_mavlink, running_stack
 
     with tempfile.TemporaryDirectory(prefix="uam-bench-") as tmp:
-        stack = Stack(instances=n, speed="max", run_dir=tmp, port_offset=free_port_offset(n))
-        with stack:
-            stack.wait_ready(60)
-            links = [mavlink_connection(stack, i) for i in range(n)]
+        with running_stack(instances=n, speed="max", run_dir=tmp, log_level="WARNING") as stack:
+            links = [open_mavlink(stack, i) for i in range(n)]
             try:
                 t0 = [_sim_time_s(l) for l in links]
                 w0 = time.perf_counter()
                 time.sleep(window_s)
                 t1 = [_sim_time_s(l) for l in links]
                 wall = time.perf_counter() - w0
-                rss = {f"{process_name(p.args)}": peak_rss_mb(p.pid) for p in stack.processes()} if n == 1 else {}
+                rss = {c.name: peak_rss_mb(c.pid) for c in stack.children.values()} if n == 1 else {}
             finally:
                 for l in links:
                     l.close()

@@ -205,14 +205,3 @@ def peak_rss_mb(pid: int) -> float | None:
 def wall_clock() -> float:
     """Monotonic wall time in seconds (for benchmarks only; the stack itself runs on sim time)."""
     return time.perf_counter()
-
-
-def process_name(cmdline: list[str]) -> str:
-    """Short name of a child from its command line (``uam-sim``, ``router``, ...)."""
-    for arg in cmdline:
-        base = os.path.basename(str(arg))
-        if base.startswith("uam-") and base != "uam-sitl":
-            return base
-        if base in ("router", "up"):
-            return base
-    return os.path.basename(str(cmdline[0])) if cmdline else "?"
