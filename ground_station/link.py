@@ -65,6 +65,18 @@ def sensors_healthy(msg) -> bool:
         and bool(health & PREARM_BIT)
 
 
+def missing_health(msg) -> list[str]:
+    """Names of the required SYS_STATUS bits that ``msg`` does not show present+healthy."""
+    names = {mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO: "gyro", mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL: "accel",
+             mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG: "mag", mavlink.MAV_SYS_STATUS_SENSOR_GPS: "GPS"}
+    out = [f"{n} {'unhealthy' if msg.onboard_control_sensors_present & bit else 'absent'}"
+           for bit, n in names.items()
+           if not (msg.onboard_control_sensors_present & msg.onboard_control_sensors_health & bit)]
+    if not msg.onboard_control_sensors_health & PREARM_BIT:
+        out.append("prearm check")
+    return out
+
+
 def tlog_record(wall_time_us: int, msgbuf: bytes) -> bytes:
     """One .tlog record as MAVProxy writes it: big-endian uint64 wall time (us) + the raw frame."""
     return struct.pack(">Q", wall_time_us) + bytes(msgbuf)
@@ -212,9 +224,20 @@ class VehicleLink:
         return msg
 
     def wait_healthy(self):
-        """A SYS_STATUS with every required sensor healthy and the prearm check passed."""
-        return self.wait_for(lambda m: m.get_type() == "SYS_STATUS" and sensors_healthy(m),
-                             self.config.health_timeout_s, "healthy SYS_STATUS (sensors + prearm)")
+        """A SYS_STATUS with every required sensor healthy and the prearm check passed; the timeout
+        error names what the last SYS_STATUS still lacked."""
+        last = []
+
+        def ok(m):
+            if m.get_type() != "SYS_STATUS":
+                return False
+            last[:] = [m]
+            return sensors_healthy(m)
+        try:
+            return self.wait_for(ok, self.config.health_timeout_s, "healthy SYS_STATUS (sensors + prearm)")
+        except LinkTimeout as exc:
+            detail = f"; last SYS_STATUS lacks: {', '.join(missing_health(last[0]))}" if last else "; no SYS_STATUS at all"
+            raise LinkTimeout(f"{exc}{detail}") from None
 
     def armed(self) -> bool:
         hb = self.last_heartbeat
