@@ -1,12 +1,19 @@
-"""Message rates (issue 6, item 3): HEARTBEAT on wall time, telemetry on sim time.
+"""Timing of the messaging (issue 6, items 3 and 4): rates and latency.
 
+Rates: HEARTBEAT on wall time, telemetry on sim time.
 - ``--speed 1``: HEARTBEAT at 1 Hz +-10 % of wall time; each stream at its default rate
   (``autopilot.telemetry.DEFAULT_RATES_HZ``) in sim time; SET_MESSAGE_INTERVAL changes a rate, 0 restores
   the default, -1 stops the stream.
-- ``--speed 4``: the sim-time rates hold (the vehicle's clock runs 4x faster, so do the streams).
+- ``--speed 4``: the sim-time rates hold (the vehicle's clock runs faster, so do the streams).
+Sim-time periods are read from the messages' own ``time_boot_ms`` stamps (the plant's clock).
 
-Sim-time periods are read from the messages' own ``time_boot_ms`` stamps, which the autopilot takes
-from the plant's clock.
+Latency, measured here and reported (``record_property`` and the test output); only a generous sanity
+bound is asserted, the targets are the benchmarks' (``python -m benchmarks``):
+- COMMAND_LONG -> COMMAND_ACK round trip over loopback at ``--speed 1``;
+- Zenoh state -> torque: per step, the arrival of ``uam/S/arm/torque`` minus the arrival of
+  ``uam/S/arm/state`` of the same sim time at an observer on the router (the arm controller's answer).
+
+The ``--speed 1`` tests share one stack (module fixture), started as ``uam-sitl up`` starts it.
 """
 
 from __future__ import annotations
@@ -18,8 +25,26 @@ import pytest
 
 from autopilot.telemetry import DEFAULT_RATES_HZ
 from uam_sitl.mav import mavlink
+from uam_sitl.testing import mavlink_connection, running_stack
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+
+SANITY_BOUND_S = 0.5  # a healthy stack is ~1000x faster; this only catches a stuck one
+ROUNDS = 40
+
+
+@pytest.fixture(scope="module")
+def stack1(tmp_path_factory):
+    """One vehicle at --speed 1 for the whole module; stopped at the end, pass or fail."""
+    with running_stack(speed="1", run_dir=str(tmp_path_factory.mktemp("speed1"))) as stack:
+        yield stack
+
+
+@pytest.fixture
+def conn1(stack1):
+    """A fresh MAVLink connection on the shared stack (HEARTBEAT seen); closed after the test."""
+    with mavlink_connection(stack1, 0) as conn:
+        yield conn
 
 STAMPED = {  # streams that carry time_boot_ms
     "ATTITUDE": mavlink.MAVLINK_MSG_ID_ATTITUDE,
@@ -72,10 +97,8 @@ def drain(conn) -> None:
         pass
 
 
-def test_heartbeat_on_wall_time_and_streams_on_sim_time_at_speed_1(sitl_stack, mavlink_link):
-    stack = sitl_stack(speed="1")
-    sysid = stack.endpoints(0).sysid
-    conn = mavlink_link(stack, 0)
+def test_heartbeat_on_wall_time_and_streams_on_sim_time_at_speed_1(stack1, conn1):
+    conn, sysid = conn1, stack1.endpoints(0).sysid
     msgs = collect(conn, sysid, 5.5)
     beats = [w for w, m in msgs if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1]
     assert len(beats) >= 5
@@ -91,10 +114,8 @@ def test_heartbeat_on_wall_time_and_streams_on_sim_time_at_speed_1(sitl_stack, m
         assert expected - 2 <= len(stamps) <= expected + 1, (name, len(stamps), expected)
 
 
-def test_set_message_interval_changes_restores_and_stops_a_stream(sitl_stack, mavlink_link):
-    stack = sitl_stack(speed="1")
-    sysid = stack.endpoints(0).sysid
-    conn = mavlink_link(stack, 0)
+def test_set_message_interval_changes_restores_and_stops_a_stream(stack1, conn1):
+    conn, sysid = conn1, stack1.endpoints(0).sysid
     att = mavlink.MAVLINK_MSG_ID_ATTITUDE
     assert set_interval(conn, sysid, att, 200_000) == mavlink.MAV_RESULT_ACCEPTED
     drain(conn)
@@ -114,6 +135,48 @@ def test_set_message_interval_changes_restores_and_stops_a_stream(sitl_stack, ma
     lpos = stamps_ms(msgs, "LOCAL_POSITION_NED")
     assert lpos and lpos[-1] - lpos[0] >= 1000, "telemetry stopped altogether"
     assert stamps_ms(msgs, "ATTITUDE") == [], "ATTITUDE still streamed after interval -1"
+
+
+# --- latency ---------------------------------------------------------------------------------------------
+
+def command_round_trip_s(conn, sysid: int) -> float:
+    """One MAV_CMD_REQUEST_MESSAGE(AUTOPILOT_VERSION) -> its COMMAND_ACK, wall seconds."""
+    t0 = time.perf_counter()
+    conn.mav.command_long_send(sysid, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                               mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
+    while time.perf_counter() - t0 < 5.0:
+        ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
+        if ack is not None and ack.command == mavlink.MAV_CMD_REQUEST_MESSAGE:
+            assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+            return time.perf_counter() - t0
+    raise AssertionError("no COMMAND_ACK within 5 s")
+
+
+def test_command_ack_round_trip(stack1, conn1, record_property):
+    conn, sysid = conn1, stack1.endpoints(0).sysid
+    rtts = [command_round_trip_s(conn, sysid) for _ in range(ROUNDS)]
+    median_ms = statistics.median(rtts) * 1e3
+    worst_ms = max(rtts) * 1e3
+    record_property("command_ack_rtt_median_ms", median_ms)
+    print(f"COMMAND_ACK round trip over {ROUNDS}: median {median_ms:.3f} ms, max {worst_ms:.3f} ms")
+    assert len(rtts) == ROUNDS
+    assert median_ms / 1e3 < SANITY_BOUND_S
+
+
+def test_zenoh_state_to_torque_round_trip(stack1, zenoh_tap, record_property):
+    ep = stack1.endpoints(0)
+    tap = zenoh_tap(stack1, [ep.key_arm_state, ep.key_arm_torque])
+    tap.wait_for(lambda t: len(t.times(ep.key_arm_torque)) >= 300, 30, "300 torques")
+    states = tap.arrivals(ep.key_arm_state)
+    torques = tap.arrivals(ep.key_arm_torque)
+    common = sorted(set(states) & set(torques))
+    assert len(common) >= 250, "torques do not answer the observed states"
+    delays = [torques[t] - states[t] for t in common]
+    median_us = statistics.median(delays) * 1e6
+    record_property("zenoh_state_torque_median_us", median_us)
+    print(f"Zenoh state -> torque over {len(delays)} steps: median {median_us:.1f} us, "
+          f"max {max(delays) * 1e6:.1f} us")
+    assert median_us / 1e6 < SANITY_BOUND_S
 
 
 def test_sim_time_rates_hold_at_speed_4(sitl_stack, mavlink_link):
