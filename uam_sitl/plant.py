@@ -48,7 +48,8 @@ class PlantConfig:
     model: "full" (3-D multibody, SITL default) | "paper" (planar).
     params: UAMParams preset, "physical" (default) | "paper" (Table 1 as printed, see model/params.py).
     step_us: one step of sim time (us); commands are held over it.
-    substeps: RK4 sub-steps per step (4 at 10 ms: 2.5 ms, accurate to ~1e-6 m over a 10 s flight).
+    substeps: RK4 sub-steps per step (2 at 10 ms: 5 ms steps, 5e-6 m from the exact solution over the
+        test's 10 s flight; 4: 3e-7 m).
     disturbance: "none" | "paper" (uam_sitl/disturbance.py), applied from the first lift-off on.
     joint_torque_limit: |tau_joint| limit of the arm's motors (N m); larger commands are clamped.
     rotors: rotor constants (uam_sitl/model/rotors.py).
@@ -61,7 +62,7 @@ class PlantConfig:
     model: str = "full"
     params: str = "physical"
     step_us: int = 10_000
-    substeps: int = 4
+    substeps: int = 2
     disturbance: str = "none"
     joint_torque_limit: float = 1.0
     rotors: RotorConfig = field(default_factory=RotorConfig)
@@ -224,6 +225,57 @@ def plant_step_kernel(mid, x0, on_ground, w_cmd, tau_j, dist, p, rp, dt, substep
     return x, on_ground, ddq, liftoff, n_lift, n_touch
 
 
+N_PACKED = 42  # [x (20), ddq (8), rotor thrust (4), joint torque (2), disturbance (8)]
+
+
+@njit(cache=True)
+def _step_packed(mid, x0, on_ground, w_cmd, tau_j, dist, p, rp, dt, substeps):
+    """``plant_step_kernel`` with its results packed in one fresh array (one allocation per step).
+
+    Returns (packed (42,), on_ground, first lift-off sub-step or -1, n lift-offs, n touchdowns, finite).
+    """
+    x, on_ground, ddq, liftoff, n_lift, n_touch = plant_step_kernel(
+        mid, x0, on_ground, w_cmd, tau_j, dist, p, rp, dt, substeps)
+    out = np.empty(N_PACKED)
+    finite = True
+    for i in range(20):
+        out[i] = x[i]
+        if not np.isfinite(x[i]):
+            finite = False
+    out[20:28] = ddq
+    for i in range(4):
+        out[28 + i] = rp[0] * x[16 + i] * x[16 + i]
+    out[32:34] = tau_j
+    out[34:42] = dist
+    return out, on_ground, liftoff, n_lift, n_touch, finite
+
+
+@njit(cache=True)
+def _clean(a, last, lo, hi):
+    """Commands ``a`` with non-finite values replaced by ``last`` and the rest clipped to [lo, hi].
+
+    Returns (clean (n,), number non-finite, number out of range).
+    """
+    n = a.shape[0]
+    out = np.empty(n)
+    n_bad = 0
+    n_clip = 0
+    for i in range(n):
+        v = a[i]
+        if not np.isfinite(v):
+            out[i] = last[i]
+            n_bad += 1
+        elif v < lo:
+            out[i] = lo
+            n_clip += 1
+        elif v > hi:
+            out[i] = hi
+            n_clip += 1
+        else:
+            out[i] = v
+    return out, n_bad, n_clip
+
+
 # ----------------------------------------------------------------------------- the plant
 
 class Plant:
@@ -244,6 +296,8 @@ class Plant:
         self._omega_max = cfg.rotors.omega_max
         self._kf = cfg.rotors.kf
         self._dt = cfg.step_us * 1e-6
+        self._step_us = cfg.step_us
+        self._substeps = cfg.substeps
         self._tau_lim = cfg.joint_torque_limit
         self._dist_kind = cfg.disturbance
         self.counters: dict[str, int] = {k: 0 for k in self.COUNTER_NAMES}
@@ -285,48 +339,43 @@ class Plant:
 
     # -- input checking: clamp / reject, count, log
 
-    def _count(self, name: str, detail: str) -> None:
-        n = self.counters[name] = self.counters[name] + 1
-        if n == 1 or n % 1000 == 0:
+    def _count(self, name: str, detail: str, k: int = 1) -> None:
+        before = self.counters[name]
+        n = self.counters[name] = before + k
+        if before == 0 or n // 1000 != before // 1000:
             log.warning("plant: %s (%s; %d so far)", name.replace("_", " "), detail, n)
 
-    def _clean_motor(self, motor_commands) -> np.ndarray:
+    def _as_vector(self, values, n: int, what: str):
         try:
-            m = [float(v) for v in motor_commands]
+            a = np.asarray(values, dtype=np.float64)
         except (TypeError, ValueError):
-            m = []
-        if len(m) != 4:
-            self._count("commands_rejected", f"motor commands {motor_commands!r} are not 4 numbers; last held")
+            a = None
+        if a is None or a.shape != (n,):
+            self._count("commands_rejected", f"{what} {values!r} are not {n} numbers; last held")
+            return None
+        return a
+
+    def _clean_motor(self, motor_commands) -> np.ndarray:
+        a = self._as_vector(motor_commands, 4, "motor commands")
+        if a is None:
             return self._motor
-        out = self._motor.copy()
-        for i, v in enumerate(m):
-            if not math.isfinite(v):
-                self._count("motor_nonfinite", f"motor {i + 1} = {v}; last value held")
-                continue
-            if v < 0.0 or v > 1.0:
-                self._count("motor_out_of_range", f"motor {i + 1} = {v}; clamped to 0..1")
-                v = min(max(v, 0.0), 1.0)
-            out[i] = v
+        out, n_bad, n_clip = _clean(a, self._motor, 0.0, 1.0)
+        if n_bad:
+            self._count("motor_nonfinite", f"motor commands {a.tolist()}; last value held", n_bad)
+        if n_clip:
+            self._count("motor_out_of_range", f"motor commands {a.tolist()}; clamped to 0..1", n_clip)
         return out
 
     def _clean_joint(self, joint_torques) -> np.ndarray:
-        try:
-            t = [float(v) for v in joint_torques]
-        except (TypeError, ValueError):
-            t = []
-        if len(t) != 2:
-            self._count("commands_rejected", f"joint torques {joint_torques!r} are not 2 numbers; last held")
+        a = self._as_vector(joint_torques, 2, "joint torques")
+        if a is None:
             return self._tau
-        out = self._tau.copy()
         lim = self._tau_lim
-        for i, v in enumerate(t):
-            if not math.isfinite(v):
-                self._count("joint_nonfinite", f"joint {i + 1} torque = {v}; last value held")
-                continue
-            if v > lim or v < -lim:
-                self._count("joint_torque_clamped", f"joint {i + 1} torque = {v} N m; clamped to +-{lim}")
-                v = min(max(v, -lim), lim)
-            out[i] = v
+        out, n_bad, n_clip = _clean(a, self._tau, -lim, lim)
+        if n_bad:
+            self._count("joint_nonfinite", f"joint torques {a.tolist()} N m; last value held", n_bad)
+        if n_clip:
+            self._count("joint_torque_clamped", f"joint torques {a.tolist()} N m; clamped to +-{lim}", n_clip)
         return out
 
     def step(self, motor_commands=(0.0, 0.0, 0.0, 0.0), joint_torques=(0.0, 0.0)) -> PlantState:
@@ -337,23 +386,24 @@ class Plant:
         if self._dist_kind != "none" and self._airborne_since_us is not None:
             t_s = (self._time_us - self._airborne_since_us) * 1e-6
             self._dist = dist_mod.generalised_disturbance(self._dist_kind, t_s, self._x[0:8])
-        x, on_ground, ddq, liftoff, n_lift, n_touch = plant_step_kernel(
+        out, on_ground, liftoff, n_lift, n_touch, finite = _step_packed(
             self._mid, self._x, self._on_ground, self._motor * self._omega_max, self._tau, self._dist,
-            self._p, self._rp, self._dt, self.config.substeps)
-        self.counters["liftoffs"] += n_lift
-        self.counters["touchdowns"] += n_touch
-        if liftoff >= 0:
-            if self._airborne_since_us is None:
-                self._airborne_since_us = self._time_us + (liftoff * self.config.step_us) // self.config.substeps
-                log.info("plant: lift-off at t = %d us", self._airborne_since_us)
-        if not np.all(np.isfinite(x)):
+            self._p, self._rp, self._dt, self._substeps)
+        if not finite:
             raise FloatingPointError(f"plant state became non-finite at t = {self._time_us} us "
                                      "(|theta| reached 90 deg?)")
-        self._x = x
-        self._on_ground = bool(on_ground)
-        self._time_us += self.config.step_us
+        if n_lift or n_touch:
+            self.counters["liftoffs"] += n_lift
+            self.counters["touchdowns"] += n_touch
+            if liftoff >= 0 and self._airborne_since_us is None:
+                self._airborne_since_us = self._time_us + (liftoff * self.config.step_us) // self._substeps
+                log.info("plant: lift-off at t = %d us", self._airborne_since_us)
+        self._x = out[0:20].copy()
+        self._on_ground = on_ground
+        self._time_us += self._step_us
         self.counters["steps"] += 1
-        self._state = self._make_state(ddq)
+        self._state = PlantState(self._time_us, out[0:8], out[8:16], out[20:28], out[16:20], out[28:32],
+                                 out[32:34], out[34:42], on_ground, self._airborne_since_us)
         return self._state
 
     def _make_state(self, ddq) -> PlantState:
