@@ -14,6 +14,7 @@ and logged; the link keeps going.
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
 import select
@@ -99,6 +100,7 @@ class VehicleLink:
         self.counters = {"rx": 0, "tx": 0, "bad_data": 0, "other_system": 0, "retries": 0}
         self.last_heartbeat = None
         self.last_rx_wall = None
+        self.statustexts: collections.deque = collections.deque(maxlen=20)  # latest operator messages
         self._sock: socket.socket | None = None
         self._peer = None
         self._tlog = None
@@ -161,6 +163,9 @@ class VehicleLink:
                 self._peer = addr
                 if msg.get_type() == "HEARTBEAT":
                     self.last_heartbeat = msg
+                elif msg.get_type() == "STATUSTEXT":
+                    self.statustexts.append(msg.text)
+                    log.info("vehicle %d says: %s", self.sysid, msg.text)
             for listener in self.listeners:
                 listener(msg)
             out.append(msg)

@@ -23,6 +23,7 @@ import argparse
 import json
 import logging
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -205,9 +206,16 @@ def run_paper(args) -> int:
     return 1 if failures else 0
 
 
+def _exit_on_sigterm(signum, _frame) -> None:
+    """SIGTERM ends the run like Ctrl-C: the exception unwinds through every ``finally``, so spawned
+    stacks are stopped and logs flushed."""
+    raise SystemExit(128 + signum)
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging("gcs", args.log_level)
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
     if args.command == "paper":
         return run_paper(args)
     return 2  # pragma: no cover - argparse requires a command

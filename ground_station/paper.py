@@ -26,8 +26,10 @@ import time
 from dataclasses import dataclass, field
 
 from autopilot.control.config import CONTROLLERS
-from autopilot.control.reference import normalise_joint
+from autopilot.control.reference import denormalise_joint, normalise_joint
 from uam_sitl.mav import PX4_MODES, mavlink
+import dataclasses
+
 from uam_sitl.scenario import DURATION_US, Target, paper_targets
 
 from .recorder import Recorder
@@ -114,6 +116,17 @@ def build_mission(targets: list[Target], limits: JointLimits, *, acceptance_radi
     return items
 
 
+def flown_targets(limits: JointLimits, targets: list[Target] | None = None) -> list[Target]:
+    """The scenario's targets as the vehicle receives them: joint targets after DO_SET_ACTUATOR's
+    float32 normalisation over the joint ranges (what ``uam-sitl reproduce`` uses too)."""
+    out = []
+    for t in targets or paper_targets():
+        q1 = denormalise_joint(normalise(t.q1, limits.q1_min, limits.q1_max), limits.q1_min, limits.q1_max)
+        q2 = denormalise_joint(normalise(t.q2, limits.q2_min, limits.q2_max), limits.q2_min, limits.q2_max)
+        out.append(dataclasses.replace(t, q1=q1, q2=q2))
+    return out
+
+
 def _int_xy(v: float) -> int:
     return 0 if not math.isfinite(v) else int(round(v * LOCAL_XY_SCALE))
 
@@ -150,7 +163,8 @@ class Flight:
     counters: dict = field(default_factory=dict)
 
     def series(self) -> dict:
-        return self.recorder.series(self.t0_us, self.shaping_s)
+        """The recorded sequence (``Recorder.series``) against the targets as flown."""
+        return self.recorder.series(self.t0_us, self.shaping_s, targets=flown_targets(self.limits))
 
 
 def read_joint_limits(link) -> JointLimits:
@@ -183,6 +197,7 @@ def fly_paper(link, case: int, controller: str, config, *, progress=None) -> Fli
     recorder.recording = True
     link.arm(True)
     t0 = sequence_start(_next_stamp(link, recorder, config))
+    link.wait_heartbeat_state(armed=True, what="armed")
     log.info("case %d %s: armed, sequence starts at sim t ~ %.3f s", case, controller, t0 / 1e6)
 
     end_us = t0 + DURATION_US + END_MARGIN_US
@@ -195,6 +210,7 @@ def fly_paper(link, case: int, controller: str, config, *, progress=None) -> Fli
         link.next_messages(0.2)
         if link.last_rx_wall == before and before is not None and time.monotonic() - before > config.stall_timeout_s:
             raise TimeoutError(f"no telemetry for {config.stall_timeout_s:g} s: vehicle stalled or gone")
+        _check_flying(link, recorder, t0)
         if progress is not None and recorder.latest_time_us is not None:
             progress(min(DURATION_US, max(0, recorder.latest_time_us - t0)) / 1e6)
     recorder.recording = False
@@ -215,6 +231,18 @@ def fly_paper(link, case: int, controller: str, config, *, progress=None) -> Fli
     link.listeners.remove(recorder)
     return Flight(case, controller, t0, recorder, shaping_s, limits,
                   counters={"link": dict(link.counters), "recorder": dict(recorder.counters), **counters})
+
+
+def _check_flying(link, recorder: Recorder, t0_us: int) -> None:
+    """Raise if the vehicle gave up the mission: disarmed, or the mission paused/left."""
+    sim_s = ((recorder.latest_time_us or t0_us) - t0_us) / 1e6
+    texts = "; ".join(link.statustexts) or "none"
+    if not link.armed():
+        raise RuntimeError(f"vehicle disarmed during the mission at sequence t = {sim_s:.2f} s "
+                           f"(vehicle messages: {texts})")
+    state = recorder.mission_current[1] if recorder.mission_current else None
+    if state == mavlink.MISSION_STATE_PAUSED:
+        raise RuntimeError(f"mission paused by the vehicle at sequence t = {sim_s:.2f} s (vehicle messages: {texts})")
 
 
 def _next_stamp(link, recorder: Recorder, config) -> int | None:

@@ -73,3 +73,13 @@ def test_sequence_start_requires_telemetry():
     assert sequence_start(1_230_000) == 1_230_000
     with pytest.raises(RuntimeError):
         sequence_start(None)
+
+
+def test_flown_targets_carry_the_float32_rounding_of_do_set_actuator():
+    from ground_station.paper import flown_targets
+
+    flown = flown_targets(LIMITS)
+    paper = paper_targets()
+    assert [(f.time_us, f.x, f.y, f.z, f.yaw) for f in flown] == [(p.time_us, p.x, p.y, p.z, p.yaw) for p in paper]
+    assert flown[3].q1 != paper[3].q1 and flown[3].q1 == pytest.approx(paper[3].q1, abs=1e-6)
+    assert flown[0].q1 == 0.0 and flown[4].q2 == pytest.approx(math.pi / 4, abs=1e-6)
