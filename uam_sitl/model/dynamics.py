@@ -164,8 +164,8 @@ class RobotModel:
         return gen_mass_and_bias_fast(self.id, q, dq, self.p)
 
     def energy(self, q, dq) -> tuple[float, float]:
-        """(kinetic, potential) energy in J; potential is zero with the body origin at z = 0 and the
-        link centres at the body origin's height."""
+        """(kinetic, potential) energy in J; potential V = g sum(m_i z_i) over the body and the two
+        link centres (world z, zero at z = 0)."""
         T, V = _energy(self.id, _vec(q, N_DOF, "q"), _vec(dq, N_DOF, "dq"), self.p)
         return float(T), float(V)
 
