@@ -69,5 +69,25 @@ def main(argv=None) -> int:
     return 0
 
 
+def exit_process(code: int) -> None:
+    """Leave the process at once, logs and stdio flushed, skipping interpreter finalisation: its
+    garbage collection of zenoh objects was seen to spin for seconds after the session was closed
+    (processes then ran into the launcher's SIGKILL)."""
+    import os
+
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except Exception:  # noqa: BLE001
+            pass
+    os._exit(code)
+
+
+def run_main() -> None:
+    """Console-script entry (``uam-arm``): :func:`main`, then :func:`exit_process`."""
+    exit_process(main())
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run_main()

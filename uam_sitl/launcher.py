@@ -169,10 +169,12 @@ def default_run_dir(base: str | os.PathLike = "runs") -> Path:
 
 def _guarded_argv(module: str, args: list, parent_pid: int) -> list:
     """``python -c`` that sets PR_SET_PDEATHSIG = SIGTERM, exits if the parent is already gone, then
-    runs ``module`` as ``__main__`` with ``args`` (one interpreter, no extra exec)."""
+    runs ``module`` as ``__main__`` with ``args`` (one interpreter, no extra exec). SIGUSR1 makes the
+    child dump every thread's Python stack into its log (``kill -USR1 PID`` on a hung process)."""
     code = (
-        "import ctypes, os, runpy, sys\n"
+        "import ctypes, faulthandler, os, runpy, signal, sys\n"
         f"ctypes.CDLL(None, use_errno=True).prctl(1, {int(signal.SIGTERM)}, 0, 0, 0)\n"
+        "faulthandler.register(signal.SIGUSR1, all_threads=True)\n"
         f"os.getppid() == {parent_pid} or sys.exit(3)\n"
         f"sys.argv = [{module!r}] + sys.argv[1:]\n"
         f"runpy.run_module({module!r}, run_name='__main__', alter_sys=True)\n"

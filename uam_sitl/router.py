@@ -61,6 +61,10 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
+    import os
     import sys
 
-    sys.exit(main())
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)  # no interpreter finalisation: see arm_controller.main.exit_process
