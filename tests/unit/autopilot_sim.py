@@ -8,16 +8,28 @@ import numpy as np
 
 from autopilot.config import AutopilotConfig
 from autopilot.control.config import ControlConfig
-from autopilot.control.joint import JointController
 from autopilot.estimator import estimate_from_odometry
 from autopilot.params import ParamStore
 from autopilot.vehicle import Vehicle
 from uam_sitl import codec
-from uam_sitl.model.dynamics import RobotModel
 from uam_sitl.plant import Plant, PlantConfig
 from uam_sitl.sensors import odometry_from_state
 
 STEP_US = 10_000
+
+
+class JointPD:
+    """A plain joint PD standing in for the arm controller (its own tests cover the real one): the
+    tests here are about the flight logic, which only publishes the joint setpoints."""
+
+    def __init__(self, kp=(2.0,1.0), kd=(0.3,0.1), limit=1.0):
+        self.kp, self.kd, self.limit = np.asarray(kp), np.asarray(kd), limit
+
+    def update(self, _t_us, arm, _vehicle_state, sp):
+        q, dq = np.array([arm.q1, arm.q2]), np.array([arm.dq1, arm.dq2])
+        target = np.array([sp.q1, sp.q2])
+        target = np.where(np.isfinite(target), target, q)
+        return tuple(np.clip(self.kp * (target - q) - self.kd * dq, -self.limit, self.limit))
 
 
 class Sim:
@@ -30,7 +42,7 @@ class Sim:
         self.vehicle = vehicle or Vehicle(config or AutopilotConfig(arm_alive_at_start=True), self.params,
                                           control_config=self.control)
         self.plant = Plant(PlantConfig(step_us=STEP_US))
-        self.joint = JointController(self.control, RobotModel(self.control.model, self.control.params), STEP_US)
+        self.joint = JointPD()
         self.state = self.plant.state
         self.prev_vs = None
         self.prev_sp = None
