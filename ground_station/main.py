@@ -125,11 +125,12 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
         progress = _Progress(f"case {case} {controller.upper()}", not args.no_progress)
         try:
             with VehicleLink(listen, ep.gcs_port, ep.sysid, cfg, tlog_path=out / f"{name}.tlog") as link:
-                t_fly = time.monotonic()
                 flight = fly_paper(link, case, controller, cfg, progress=progress)
-                info["flight_wall_s"] = time.monotonic() - t_fly
         finally:
             progress.close()
+        info["flight_wall_s"] = flight.wall_s["flight"]  # arm -> mission complete
+        info["setup_wall_s"] = flight.wall_s["setup"]
+        info["land_wall_s"] = flight.wall_s["land"]
         if stack is not None:
             info["peak_rss_mb"] = {c.name: peak_rss_mb(c.pid) for c in stack.children.values() if c.running()}
         info["counters"] = flight.counters

@@ -161,6 +161,7 @@ class Flight:
     shaping_s: float
     limits: JointLimits
     counters: dict = field(default_factory=dict)
+    wall_s: dict = field(default_factory=dict)  # wall seconds: setup (to arming), flight (arm -> complete), land
 
     def series(self) -> dict:
         """The recorded sequence (``Recorder.series``) against the targets as flown."""
@@ -179,6 +180,7 @@ def fly_paper(link, case: int, controller: str, config, *, progress=None) -> Fli
         raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)}, got {controller!r}")
     recorder = Recorder()
     link.listeners.append(recorder)
+    t_setup = time.monotonic()
     link.wait_heartbeat()
     link.wait_healthy()
     if link.armed():
@@ -195,6 +197,7 @@ def fly_paper(link, case: int, controller: str, config, *, progress=None) -> Fli
     link.set_mode("AUTO.MISSION", *PX4_MODES["AUTO.MISSION"])
 
     recorder.recording = True
+    t_arm = time.monotonic()
     link.arm(True)
     t0 = sequence_start(_next_stamp(link, recorder, config))
     link.wait_heartbeat_state(armed=True, what="armed")
@@ -214,6 +217,7 @@ def fly_paper(link, case: int, controller: str, config, *, progress=None) -> Fli
         if progress is not None and recorder.latest_time_us is not None:
             progress(min(DURATION_US, max(0, recorder.latest_time_us - t0)) / 1e6)
     recorder.recording = False
+    t_done = time.monotonic()
     exact = recorder.find_sequence_start(t0, config.telemetry_interval_us)
     counters = {}
     if exact is None:
@@ -229,8 +233,10 @@ def fly_paper(link, case: int, controller: str, config, *, progress=None) -> Fli
     link.command(mavlink.MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan, math.nan, name="NAV_LAND")
     link.wait_heartbeat_state(armed=False, timeout_s=config.land_timeout_s, what="disarmed after landing")
     link.listeners.remove(recorder)
+    wall = {"setup": t_arm - t_setup, "flight": t_done - t_arm, "land": time.monotonic() - t_done}
     return Flight(case, controller, t0, recorder, shaping_s, limits,
-                  counters={"link": dict(link.counters), "recorder": dict(recorder.counters), **counters})
+                  counters={"link": dict(link.counters), "recorder": dict(recorder.counters), **counters},
+                  wall_s=wall)
 
 
 def _check_flying(link, recorder: Recorder, t0_us: int) -> None:
