@@ -34,6 +34,7 @@ from .sim_link import ActuatorCommand, RejectedCommand, SensorSetup, SimLink, en
 log = logging.getLogger("uam_sitl.sim")
 
 SECTION = "sim"
+WAIT_SLICE_S = 0.1  # a lockstep wait looks at the stop flag this often (wall clock, s)
 
 
 def parse_speed(text: str) -> float:
@@ -240,10 +241,12 @@ class SimServer:
             # 2. the answers to t_k
             if self.lockstep:
                 deadline = clock() + timeout
-                reply = self._wait_reply(t_k, deadline)
+                reply = self._wait_reply(t_k, deadline, stop)
                 if not link.connected:
                     self._enter_free_run("autopilot disconnected")
                     self.motors = np.zeros(4)
+                elif reply is None and stop.is_set():
+                    break
                 elif reply is None:
                     n = self._count("late_replies")
                     log_limited(log, n, "no HIL_ACTUATOR_CONTROLS for t=%d us within %.3f s: holding the "
@@ -254,7 +257,9 @@ class SimServer:
                         self._enter_free_run("autopilot cleared the lockstep flag")
                 # a RejectedCommand answers the step too: hold the last command and go on
                 if bus is not None and self.lockstep and bus.expects_torque:
-                    torque = bus.wait_torque(t_k, deadline)
+                    torque = self._wait_torque(t_k, deadline, stop)
+                    if torque is None and stop.is_set():
+                        break
                     if torque is None:
                         n = self._count("late_torque")
                         log_limited(log, n, "no arm torque for t=%d us within %.3f s: holding the last torque",
@@ -316,14 +321,15 @@ class SimServer:
         self.torques = np.zeros(2)
         return self.plant.reset()
 
-    def _wait_reply(self, t_k: int, deadline: float):
+    def _wait_reply(self, t_k: int, deadline: float, stop):
         """The actuator reply stamped ``t_k`` (ActuatorCommand or RejectedCommand), or None when none
-        came before ``deadline`` or the autopilot disconnected. Replies to other steps are counted."""
+        came before ``deadline``, the autopilot disconnected or ``stop`` was set (looked at every
+        ``WAIT_SLICE_S``). Replies to other steps are counted."""
         link, clock = self.link, self._clock
         while True:
             remaining = deadline - clock()
             found = None
-            for cmd in link.poll(max(0.0, remaining)):
+            for cmd in link.poll(min(WAIT_SLICE_S, max(0.0, remaining))):
                 if cmd.time_us == t_k:
                     found = cmd
                 else:
@@ -334,8 +340,20 @@ class SimServer:
                 if isinstance(found, RejectedCommand):
                     log.debug("step t=%d answered with a rejected command: holding", t_k)
                 return found
-            if not link.connected or remaining <= 0:
+            if not link.connected or remaining <= 0 or stop.is_set():
                 return None
+
+    def _wait_torque(self, t_k: int, deadline: float, stop):
+        """The arm torque stamped ``t_k``, or None at ``deadline`` or when ``stop`` is set."""
+        clock = self._clock
+        while True:
+            latest = self.arm_bus.latest_torque()
+            if latest is not None and latest.time_us > t_k:
+                return None  # a newer answer is there already: the one for t_k will not come
+            end = min(deadline, clock() + WAIT_SLICE_S)
+            torque = self.arm_bus.wait_torque(t_k, end)
+            if torque is not None or end >= deadline or stop.is_set() or not self.arm_bus.expects_torque:
+                return torque
 
     def _take_latest_torque(self) -> None:
         latest = self.arm_bus.latest_torque()
@@ -382,6 +400,29 @@ def configure(args):
 
 
 def main(argv=None) -> int:
+    """``uam-sim``. With ``argv`` None (the console script, ``python -m``) the process is left with
+    ``os._exit`` once logs and stdio are flushed, skipping interpreter finalisation: garbage collection
+    of zenoh objects there was seen to spin for seconds after the session was closed (as in
+    ``arm_controller.main.exit_process``). With an ``argv`` list it returns the exit code."""
+    code = _main(argv)
+    if argv is None:
+        _exit_process(code)
+    return code
+
+
+def _exit_process(code: int) -> None:
+    import os
+
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except Exception:  # noqa: BLE001 - leaving anyway
+            pass
+    os._exit(code)
+
+
+def _main(argv) -> int:
     args = build_parser().parse_args(argv)
     logger = setup_logging(f"sim{args.instance}", args.log_level, args.log_file)
     try:

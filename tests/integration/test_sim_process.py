@@ -356,3 +356,47 @@ def test_arm_bus_lockstep_torque_and_garbled_payload(start_sim):
         if peer is not None:
             peer.close()
         router.close()
+
+
+def test_arm_absent_no_wait_then_silent_arm_is_late(start_sim):
+    endpoint = f"tcp/127.0.0.1:{free_port('tcp')}"
+    ep = instance.endpoints(0, zenoh_router=endpoint)
+    router = bus.open_session(endpoint, mode="router")
+    peer = None
+    arm = None
+    try:
+        sim = start_sim("--speed", "max", "--lockstep-timeout", "0.3", zenoh=endpoint)
+        peer = bus.open_session(endpoint)
+        with autopilot(sim.port) as ap:
+            # no arm controller on the bus: lockstep on the MAVLink reply alone, torque held at 0
+            t = ap.sync(quiet_s=0.15).time_usec
+            for _ in range(20):
+                ap.reply(t)
+                m = ap.sensor()
+                assert m.time_usec == t + STEP_US
+                t = m.time_usec
+            # an arm controller that is alive but never answers: each step waits out the bound, counted
+            arm = ScriptedArm(peer, ep)
+            arm.answer = False
+            end = time.monotonic() + 20
+            while time.monotonic() < end and len(arm.states) < 3:
+                ap.reply(t)
+                t = ap.sensor().time_usec
+            assert len(arm.states) >= 3
+            for _ in range(3):
+                ap.reply(t)
+                m = ap.sensor()
+                assert m.time_usec == t + STEP_US  # the plant went on without the torque
+                t = m.time_usec
+        assert sim.terminate() == 0
+        c = read_counters(sim.log_path)
+        assert c["late_replies"] == 0
+        assert c["late_torque"] >= 3
+        assert c["torque_in_lockstep"] == 0
+        assert "no arm torque" in sim.log_path.read_text()
+    finally:
+        if arm is not None:
+            arm.close()
+        if peer is not None:
+            peer.close()
+        router.close()

@@ -240,3 +240,41 @@ def test_second_connection_is_rejected(server):
         ap.next_sensor()  # the first one still served
     finally:
         ap.close()
+
+
+def test_stop_interrupts_a_long_lockstep_wait():
+    srv = SimServer(SimConfig(speed="max", lockstep_timeout_s=60.0, free_run_speed=5.0),
+                    instance.endpoints(0, sim_port=0), StandInPlant())
+    srv.open()
+    stop = threading.Event()
+    th = threading.Thread(target=srv.run, args=(stop,), daemon=True)
+    th.start()
+    ap = Autopilot(srv.link.port)
+    try:
+        ap.synced_sensor()
+        assert srv.lockstep  # now waiting (up to 60 s) for a reply that will not come
+        stop.set()
+        th.join(5)  # bounded: the wait looks at the stop flag every WAIT_SLICE_S
+        assert not th.is_alive()
+        assert srv.counters["late_replies"] == 0  # it stopped, it did not time out
+    finally:
+        stop.set()
+        ap.close()
+        th.join(5)
+        srv.close()
+
+
+def test_replies_without_lockstep_flag_are_used_in_free_run(server):
+    srv, plant = server
+    ap = Autopilot(srv.link.port)
+    try:
+        for _ in range(5):
+            m = ap.next_sensor()
+            ap.reply(m.time_usec, motors=(0.125, 0.25, 0.375, 0.5), flags=0)
+        end = time.monotonic() + 5
+        while (0.125, 0.25, 0.375, 0.5) not in [c[1] for c in plant.commands] and time.monotonic() < end:
+            time.sleep(0.01)
+        assert (0.125, 0.25, 0.375, 0.5) in [c[1] for c in plant.commands]
+        assert not srv.lockstep and srv.counters["lockstep_starts"] == 0
+    finally:
+        ap.close()
