@@ -237,14 +237,37 @@ def generate() -> str:
     return "".join(parts).rstrip() + "\n"
 
 
+def clear_numba_cache() -> int:
+    """Delete the numba cache files of uam_sitl (returns how many).
+
+    numba invalidates a cached function only when its own source file changes, not when a function
+    it calls does: the plant's and dynamics' kernels inline the generated code, so a regenerated
+    ``_generated.py`` must not meet their old cache entries.
+    """
+    pkg = Path(__file__).resolve().parents[1]
+    n = 0
+    for cache_dir in (pkg / "__pycache__", pkg / "model" / "__pycache__"):
+        for pattern in ("*.nbi", "*.nbc"):
+            for f in cache_dir.glob(pattern):
+                f.unlink(missing_ok=True)
+                n += 1
+    return n
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="Regenerate uam_sitl/model/_generated.py from the sympy derivation.")
     ap.add_argument("--out", type=Path, default=GENERATED_PATH, help="output file (default: %(default)s)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     text = generate()
-    args.out.write_text(text)
-    print(f"wrote {args.out} ({len(text.splitlines())} lines) in {time.perf_counter() - t0:.1f} s")
+    old = args.out.read_text() if args.out.exists() else None
+    if text != old:
+        args.out.write_text(text)
+        n = clear_numba_cache() if args.out == GENERATED_PATH else 0
+        print(f"wrote {args.out} ({len(text.splitlines())} lines) in {time.perf_counter() - t0:.1f} s; "
+              f"cleared {n} numba cache files")
+    else:
+        print(f"{args.out} is up to date ({time.perf_counter() - t0:.1f} s)")
     return 0
 
 
