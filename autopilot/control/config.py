@@ -17,6 +17,8 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 
+from uam_sitl.model.rotors import RotorConfig
+
 CONTROLLERS = ("ismc", "smc", "pid")  # index = value of parameter UAM_CTRL
 
 
@@ -72,7 +74,7 @@ class ControlLimits:
     max_tilt_rad: float = 0.6
     max_accel_xy: float = 6.0
     max_accel_z: float = 6.0
-    max_joint_torque: float = 2.0
+    max_joint_torque: float = 1.0
     integral_limit_pos: float = 2.0
     integral_limit_att: float = 1.0
     integral_limit_joint: float = 2.0
@@ -90,6 +92,8 @@ class ControlConfig:
         ("paper" | "physical"), separate from the plant's so that model mismatch can be studied
     shaping_s: minimum-jerk transition time of the setpoint path (s); 0 = raw steps
     limits: saturations and integrator bounds
+    rotors: the autopilot's own idea of its rotors (geometry, thrust curve) for the allocation;
+        the plant has its own (``uam_sitl.plant.PlantConfig``)
     """
 
     controller: str = "ismc"
@@ -99,8 +103,12 @@ class ControlConfig:
     att_pid: PidGains = field(default_factory=lambda: PidGains(kp=140.0, ki=15.0, kd=20.0))
     model: str = "full"
     params: str = "physical"
-    shaping_s: float = 1.0
+    shaping_s: float = 2.0
     limits: ControlLimits = field(default_factory=ControlLimits)
+    rotors: RotorConfig = field(default_factory=RotorConfig)
+    attitude_feedforward: int = 1
+    motor_lag_compensation: bool = True
+    joint_feedforward: str = "translational"
 
     def __post_init__(self):
         if self.controller not in CONTROLLERS:
@@ -109,6 +117,10 @@ class ControlConfig:
             raise ValueError(f"model must be 'paper' or 'full', got {self.model!r}")
         if self.params not in ("paper", "physical"):
             raise ValueError(f"params must be 'paper' or 'physical', got {self.params!r}")
+        if self.joint_feedforward not in ("full", "translational", "none"):
+            raise ValueError(f"joint_feedforward must be full, translational or none, got {self.joint_feedforward!r}")
+        if self.attitude_feedforward not in (0, 1, 2):
+            raise ValueError(f"attitude_feedforward must be 0, 1 or 2, got {self.attitude_feedforward!r}")
         if not (math.isfinite(self.shaping_s) and self.shaping_s >= 0.0):
             raise ValueError(f"shaping_s must be >= 0 s, got {self.shaping_s!r}")
 
