@@ -7,7 +7,7 @@ joint torques are recorded per step. The benchmark then replays that recorded co
 fresh ``Plant`` (default config: full model, physical preset, 10 ms steps, the test's accuracy) and
 times it. numba compile / cache load time is measured separately and excluded (warm-up first).
 
-    python -m benchmarks.bench_plant
+    python -m benchmarks.bench_plant [--cold]
 """
 
 from __future__ import annotations
@@ -110,7 +110,26 @@ def replay(config: PlantConfig, motors, joints) -> Plant:
     return plant
 
 
-def run(duration_s: float = 50.0, repeats: int = 3) -> dict:
+def cold_compile_s() -> float:
+    """Wall time of a fresh interpreter importing the plant and taking one step with an empty numba
+    cache (a temporary NUMBA_CACHE_DIR): the first run after a clone or a regeneration."""
+    import os
+    import subprocess
+    import sys
+    import tempfile
+
+    code = "from uam_sitl.plant import Plant; Plant().step((0.5,) * 4, (0.0, 0.0))"
+    with tempfile.TemporaryDirectory() as tmp:
+        env = dict(os.environ, NUMBA_CACHE_DIR=tmp)
+        t = time.perf_counter()
+        subprocess.run([sys.executable, "-c", code], env=env, check=True, timeout=600)
+        return time.perf_counter() - t
+
+
+def run(duration_s: float = 50.0, repeats: int = 3, quick: bool = False) -> dict:
+    """Figures of the plant benchmark (``quick``: one timed replay instead of ``repeats``)."""
+    if quick:
+        repeats = 1
     t0 = time.perf_counter()
     warm = Plant(PlantConfig())
     warm.step((0.5,) * 4, (0.0, 0.0))
@@ -129,7 +148,7 @@ def run(duration_s: float = 50.0, repeats: int = 3) -> dict:
         "realtime_ratio": {"value": duration_s / wall, "unit": "x", "target": ">= 100"},
         "wall_s_per_50s": {"value": wall * 50.0 / duration_s, "unit": "s", "target": "<= 0.5"},
         "step_us": {"value": wall / n * 1e6, "unit": "us"},
-        "warmup_s": {"value": warmup_s, "unit": "s"},
+        "warmup_s": {"value": warmup_s, "unit": "s"},  # import + first step, numba cache warm
         "note": (f"full model, physical preset, step {config.step_us} us x {config.substeps} RK4 "
                  f"substeps, {n} steps replayed; final x, y, z = "
                  f"{final.q[0]:.3f}, {final.q[1]:.3f}, {final.q[2]:.3f} m"),
@@ -137,7 +156,14 @@ def run(duration_s: float = 50.0, repeats: int = 3) -> dict:
 
 
 def main() -> None:
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cold", action="store_true", help="also measure the cold numba compile (~30 s)")
+    args = ap.parse_args()
     res = run()
+    if args.cold:
+        res["cold_compile_s"] = {"value": cold_compile_s(), "unit": "s"}
     for k, v in res.items():
         if isinstance(v, dict):
             print(f"{k:16s} {v['value']:12.4g} {v.get('unit', ''):3s} {v.get('target', '')}")
