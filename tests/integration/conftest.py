@@ -278,15 +278,18 @@ def vehicle_link(stack, instance: int = 0, which: str = "api"):
     return VehicleLink("127.0.0.1", port, ep.sysid, GcsConfig(heartbeat_timeout_s=30, health_timeout_s=30)).open()
 
 
-def start_paper_mission(link) -> None:
-    """Upload the paper's mission, select AUTO.MISSION and arm (the mission starts on the arming tick),
-    as ``uam-gcs paper`` does, without waiting for the flight."""
+def start_paper_mission(link, targets=None, duration_us: int | None = None) -> None:
+    """Upload the paper's mission (or one built the same way from ``targets``, NED), select
+    AUTO.MISSION and arm: the mission starts on the arming tick, as ``uam-gcs paper`` does it, without
+    waiting for the flight."""
     from ground_station.paper import build_mission, mission_messages, read_joint_limits
-    from uam_sitl.scenario import paper_targets
+    from uam_sitl.scenario import DURATION_US, paper_targets
 
     link.wait_heartbeat()
     link.wait_healthy()
-    items = build_mission(paper_targets(), read_joint_limits(link), acceptance_radius_m=link.config.acceptance_radius_m)
+    items = build_mission(targets or paper_targets(), read_joint_limits(link),
+                          acceptance_radius_m=link.config.acceptance_radius_m,
+                          duration_us=duration_us or DURATION_US)
     link.upload_mission(mission_messages(items, link.sysid))
     link.set_mode("AUTO.MISSION", *PX4_MODES["AUTO.MISSION"])
     link.arm(True)
