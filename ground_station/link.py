@@ -283,11 +283,14 @@ class VehicleLink:
             return ack
         raise LinkTimeout(f"no COMMAND_ACK of {name} after {self.config.retries} tries")
 
-    def set_mode(self, mode_name_: str, main_mode: int, sub_mode: int = 0) -> None:
-        """DO_SET_MODE (PX4 custom mode), confirmed by the HEARTBEAT."""
+    def set_mode(self, mode_name_: str, main_mode: int, sub_mode: int = 0, *, confirm: bool = True) -> None:
+        """DO_SET_MODE (PX4 custom mode); with ``confirm`` also waits for a HEARTBEAT showing it (1 Hz
+        wall: up to a second). Without, the ACCEPTED ACK is the vehicle's word and the caller checks
+        the HEARTBEATs that follow."""
         self.command(mavlink.MAV_CMD_DO_SET_MODE, float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
                      float(main_mode), float(sub_mode), name=f"DO_SET_MODE {mode_name_}")
-        self.wait_heartbeat_state(custom_mode=px4_custom_mode(main_mode, sub_mode), what=mode_name_)
+        if confirm:
+            self.wait_heartbeat_state(custom_mode=px4_custom_mode(main_mode, sub_mode), what=mode_name_)
 
     def arm(self, arm: bool = True):
         """COMPONENT_ARM_DISARM; returns the COMMAND_ACK (the HEARTBEAT is checked by the caller)."""

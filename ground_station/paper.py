@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 from autopilot.control.config import CONTROLLERS
 from autopilot.control.reference import denormalise_joint, normalise_joint
-from uam_sitl.mav import PX4_MODES, mavlink
+from uam_sitl.mav import PX4_MODES, mavlink, mode_name, px4_custom_mode
 import dataclasses
 
 from uam_sitl.scenario import DURATION_US, Target, paper_targets
@@ -194,13 +194,15 @@ def fly_paper(link, case: int, controller: str, config, *, progress=None) -> Fli
     for msg_id in RECORDED_MESSAGES:
         link.set_message_interval(msg_id, config.telemetry_interval_us)
     link.set_message_interval(mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, MISSION_CURRENT_INTERVAL_US)
-    link.set_mode("AUTO.MISSION", *PX4_MODES["AUTO.MISSION"])
+    # ACKs confirm mode and arming at once; the HEARTBEATs after them (1 Hz wall) are checked in flight
+    link.set_mode("AUTO.MISSION", *PX4_MODES["AUTO.MISSION"], confirm=False)
 
     recorder.recording = True
+    recorder.mission_current = None  # only the mission state reported from now on counts
     t_arm = time.monotonic()
     link.arm(True)
+    link.last_heartbeat = None  # HEARTBEATs from now on were sent after the arming (one socket: in order)
     t0 = sequence_start(_next_stamp(link, recorder, config))
-    link.wait_heartbeat_state(armed=True, what="armed")
     log.info("case %d %s: armed, sequence starts at sim t ~ %.3f s", case, controller, t0 / 1e6)
 
     end_us = t0 + DURATION_US + END_MARGIN_US
@@ -239,16 +241,26 @@ def fly_paper(link, case: int, controller: str, config, *, progress=None) -> Fli
                   wall_s=wall)
 
 
+START_GRACE_US = 1_000_000  # sim time after arming by which MISSION_CURRENT must show the mission running
+
+
 def _check_flying(link, recorder: Recorder, t0_us: int) -> None:
-    """Raise if the vehicle gave up the mission: disarmed, or the mission paused/left."""
-    sim_s = ((recorder.latest_time_us or t0_us) - t0_us) / 1e6
+    """Raise if the vehicle is not flying the mission: a HEARTBEAT after arming shows it disarmed or
+    in another mode, the mission paused, or it has not started 1 s (sim) after arming."""
+    sim_us = (recorder.latest_time_us or t0_us) - t0_us
     texts = "; ".join(link.statustexts) or "none"
-    if not link.armed():
-        raise RuntimeError(f"vehicle disarmed during the mission at sequence t = {sim_s:.2f} s "
-                           f"(vehicle messages: {texts})")
+    where = f"at sequence t = {sim_us / 1e6:.2f} s (vehicle messages: {texts})"
+    hb = link.last_heartbeat
+    if hb is not None and not link.armed():
+        raise RuntimeError(f"vehicle disarmed during the mission {where}")
     state = recorder.mission_current[1] if recorder.mission_current else None
     if state == mavlink.MISSION_STATE_PAUSED:
-        raise RuntimeError(f"mission paused by the vehicle at sequence t = {sim_s:.2f} s (vehicle messages: {texts})")
+        raise RuntimeError(f"mission paused by the vehicle {where}")
+    if state != mavlink.MISSION_STATE_COMPLETE and hb is not None \
+            and hb.custom_mode != px4_custom_mode(*PX4_MODES["AUTO.MISSION"]):
+        raise RuntimeError(f"vehicle left AUTO.MISSION (now {mode_name(hb.custom_mode)}) {where}")
+    if sim_us > START_GRACE_US and state not in (mavlink.MISSION_STATE_ACTIVE, mavlink.MISSION_STATE_COMPLETE):
+        raise RuntimeError(f"mission not running 1 s after arming (mission_state {state}) {where}")
 
 
 def _next_stamp(link, recorder: Recorder, config) -> int | None:
