@@ -259,48 +259,76 @@ def ground_truth_from_state(state: PlantState, *, home: geo.Home = geo.DEFAULT_H
 class HilFrame:
     """Everything one step's MAVLink messages carry, computed once per step (the plant's hot path).
 
-    Same values as the single functions above (tests check it), float64: pos_ned (m), q_ned_frd
-    [w, x, y, z], vel_frd (m/s, body FRD: ODOMETRY's twist), rates_frd (rad/s), truth (GroundTruth),
-    imu, mag_frd (gauss), baro, gps (None when not asked for)."""
+    The same values as the single functions above (tests check it), as tuples of Python floats
+    (MAVLink NED/FRD): pos_ned (m), q_ned_frd [w, x, y, z], vel_frd (m/s, body FRD: ODOMETRY's twist),
+    rates_frd (rad/s, exact), accel_frd / gyro_frd (the IMU's reading, m/s^2 and rad/s, noisy if
+    asked), mag_frd (gauss), baro, gps (None when not asked for), and the ground truth in
+    HIL_STATE_QUATERNION's integers: lat_e7, lon_e7, alt_mm, vel_ned_cms, accel_frd_mg."""
 
     time_us: int
-    pos_ned: np.ndarray
-    q_ned_frd: np.ndarray
-    vel_frd: np.ndarray
-    rates_frd: np.ndarray
-    truth: GroundTruth
-    imu: Imu
-    mag_frd: np.ndarray
+    pos_ned: tuple
+    q_ned_frd: tuple
+    vel_frd: tuple
+    rates_frd: tuple
+    accel_frd: tuple
+    gyro_frd: tuple
+    mag_frd: tuple
     baro: Baro
     gps: GpsFix | None
+    lat_e7: int
+    lon_e7: int
+    alt_mm: int
+    vel_ned_cms: tuple
+    accel_frd_mg: tuple
+
+
+def _rt_mul(r, v):
+    """R^T v for a row-major 3x3 ``r`` (9-tuple) and a 3-vector ``v``."""
+    return (r[0] * v[0] + r[3] * v[1] + r[6] * v[2],
+            r[1] * v[0] + r[4] * v[1] + r[7] * v[2],
+            r[2] * v[0] + r[5] * v[1] + r[8] * v[2])
 
 
 def hil_frame_from_state(state: PlantState, *, home: geo.Home = geo.DEFAULT_HOME, g: float = G0,
                          with_gps: bool = True, field_ned=EARTH_FIELD_NED_GAUSS,
                          noise: SensorNoise | None = None, rng: np.random.Generator | None = None) -> HilFrame:
-    """One step's sensor frame: the rotation and the frame conversions done once for all messages."""
-    q, dq = state.q, state.dq
-    roll, pitch, yaw = frames.euler_ned_from_model(q[3:6])
-    r = frames.rotation_zyx(roll, pitch, yaw)
-    rt = r.T
-    quat = frames.quaternion_from_euler(roll, pitch, yaw)
-    pos = frames.vec_ned_from_model(q[0:3])
-    vel = frames.vec_ned_from_model(dq[0:3])
-    rates = frames.vec_ned_from_model(frames.euler_rates_to_body_rates_matrix(q[3], q[4]) @ dq[3:6])
-    acc = rt @ (frames.vec_ned_from_model(state.ddq[0:3]) - np.array([0.0, 0.0, g]))
+    """One step's sensor frame in plain float arithmetic (no small numpy arrays: ~10 us instead of
+    ~50 us). The formulas are those of ``frames`` (rotation_zyx, quaternion_from_euler, the NWU/NED
+    flip, euler_rates_to_body_rates_matrix) written out; the unit tests hold them equal."""
+    x, y, z, phi, theta, psi = state.q[0:6].tolist()
+    dx, dy, dz, dphi, dtheta, dpsi = state.dq[0:6].tolist()
+    ax, ay, az = state.ddq[0:3].tolist()
+    # NED/FRD attitude: roll = phi, pitch = -theta, yaw = -psi (frames.euler_ned_from_model)
+    cr, sr = math.cos(phi), math.sin(phi)
+    cp, sp = math.cos(-theta), math.sin(-theta)
+    cy, sy = math.cos(-psi), math.sin(-psi)
+    r = (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr,  # frames.rotation_zyx, row-major
+         sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr,
+         -sp, cp * sr, cp * cr)
+    chr_, shr = math.cos(phi / 2), math.sin(phi / 2)
+    chp, shp = math.cos(-theta / 2), math.sin(-theta / 2)
+    chy, shy = math.cos(-psi / 2), math.sin(-psi / 2)
+    quat = (chr_ * chp * chy + shr * shp * shy, shr * chp * chy - chr_ * shp * shy,
+            chr_ * shp * chy + shr * chp * shy, chr_ * chp * shy - shr * shp * chy)
+    pos = (x, -y, -z)
+    vel = (dx, -dy, -dz)
+    # body rates: omega_flu = W(phi, theta) [dphi, dtheta, dpsi], then FLU -> FRD
+    cf, sf, ct, st = cr, sr, math.cos(theta), math.sin(theta)
+    rates = (dphi - st * dpsi, -(cf * dtheta + sf * ct * dpsi), -(-sf * dtheta + cf * ct * dpsi))
+    acc = _rt_mul(r, (ax, -ay, -az - g))
+    mag = _rt_mul(r, field_ned)
     lat, lon, alt = geo.geodetic_from_ned(home, pos[0], pos[1], pos[2])
-    lat_e7, lon_e7, alt_mm = geo.to_e7(lat), geo.to_e7(lon), int(round(alt * 1000.0))
-    acc_mg = acc * (1000.0 / G0)
-    truth = GroundTruth(state.time_us, quat, rates, lat_e7, lon_e7, alt_mm,
-                        (_cms(vel[0]), _cms(vel[1]), _cms(vel[2])),
-                        tuple(max(-32767, min(32767, int(round(a)))) for a in acc_mg))
-    mag = rt @ np.asarray(field_ned, dtype=float)
+    acc_mg = tuple(max(-32767, min(32767, int(round(a * (1000.0 / G0))))) for a in acc)
     acc_m, gyro_m = acc, rates
     if _use_noise(noise, rng):
-        acc_m = _noisy(acc, noise.accel_mps2, rng)
-        gyro_m = _noisy(rates, noise.gyro_radps, rng)
-        mag = _noisy(mag, noise.mag_gauss, rng)
-    baro = baro_from_state(state, home=home, noise=noise, rng=rng)
-    gps = gps_from_state(state, home=home, noise=noise, rng=rng) if with_gps else None
-    return HilFrame(state.time_us, pos, quat, rt @ vel, rates, truth, Imu(state.time_us, acc_m, gyro_m), mag,
-                    baro, gps)
+        acc_m = tuple(_noisy(np.array(acc), noise.accel_mps2, rng).tolist())
+        gyro_m = tuple(_noisy(np.array(rates), noise.gyro_radps, rng).tolist())
+        mag = tuple(_noisy(np.array(mag), noise.mag_gauss, rng).tolist())
+    return HilFrame(
+        time_us=state.time_us, pos_ned=pos, q_ned_frd=quat, vel_frd=_rt_mul(r, vel), rates_frd=rates,
+        accel_frd=acc_m, gyro_frd=gyro_m, mag_frd=mag,
+        baro=baro_from_state(state, home=home, noise=noise, rng=rng),
+        gps=gps_from_state(state, home=home, noise=noise, rng=rng) if with_gps else None,
+        lat_e7=geo.to_e7(lat), lon_e7=geo.to_e7(lon), alt_mm=int(round(alt * 1000.0)),
+        vel_ned_cms=(_cms(vel[0]), _cms(vel[1]), _cms(vel[2])), accel_frd_mg=acc_mg,
+    )

@@ -74,19 +74,18 @@ def encode_step(mav, state: PlantState, setup: SensorSetup, *, with_gps: bool) -
     t = state.time_us
     f = sensors.hil_frame_from_state(state, home=setup.home, g=setup.g, with_gps=with_gps, noise=setup.noise,
                                      rng=setup.rng)
-    p, q, v, w = f.pos_ned.tolist(), f.q_ned_frd.tolist(), f.vel_frd.tolist(), f.rates_frd.tolist()
+    p, q, v, w = f.pos_ned, list(f.q_ned_frd), f.vel_frd, f.rates_frd
     out = bytearray(mav.odometry_encode(
         t, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, p[0], p[1], p[2], q, v[0], v[1], v[2],
         w[0], w[1], w[2], _UNKNOWN_COV, _UNKNOWN_COV, 0, _ESTIMATOR_MOCAP, 100).pack(mav))
-    gt = f.truth
     out += mav.hil_state_quaternion_encode(
-        t, q, w[0], w[1], w[2], gt.lat_e7, gt.lon_e7, gt.alt_mm, *gt.vel_ned_cms, 0, 0, *gt.accel_frd_mg).pack(mav)
+        t, q, w[0], w[1], w[2], f.lat_e7, f.lon_e7, f.alt_mm, *f.vel_ned_cms, 0, 0, *f.accel_frd_mg).pack(mav)
     fix = f.gps
     if fix is not None:
         out += mav.hil_gps_encode(
             t, fix.fix_type, fix.lat_e7, fix.lon_e7, fix.alt_mm, fix.eph, fix.epv, fix.vel_cms,
             fix.vn_cms, fix.ve_cms, fix.vd_cms, fix.cog_cdeg, fix.satellites, 0, 0).pack(mav)
-    acc, gyro, mag, baro = f.imu.accel_frd.tolist(), f.imu.gyro_frd.tolist(), f.mag_frd.tolist(), f.baro
+    acc, gyro, mag, baro = f.accel_frd, f.gyro_frd, f.mag_frd, f.baro
     out += mav.hil_sensor_encode(
         t, acc[0], acc[1], acc[2], gyro[0], gyro[1], gyro[2], mag[0], mag[1], mag[2],
         baro.pressure_hpa, 0.0, baro.altitude_m, baro.temperature_c, HIL_SENSOR_FIELDS, 0).pack(mav)

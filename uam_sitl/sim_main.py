@@ -213,6 +213,8 @@ class SimServer:
         cfg, link, bus = self.config, self.link, self.arm_bus
         clock = self._clock
         timeout = cfg.lockstep_timeout_s
+        speed = cfg.speed_factor
+        free_speed = speed if math.isfinite(speed) else cfg.free_run_speed
         state = self.plant.state
         next_gps_us = state.time_us
         pace_factor = None
@@ -293,8 +295,7 @@ class SimServer:
             self._counters["steps"] = step_i
 
             # 4. pace: lockstep at the requested speed, free-run at it too (max: at free_run_speed)
-            factor = cfg.speed_factor if self.lockstep else (
-                cfg.speed_factor if math.isfinite(cfg.speed_factor) else cfg.free_run_speed)
+            factor = speed if self.lockstep else free_speed
             now = clock()
             if factor != pace_factor:
                 pace_factor, pace_wall0, pace_sim0 = factor, now, state.time_us

@@ -138,3 +138,37 @@ def test_geo_home_validates():
         geo.Home(lat_deg=95.0)
     with pytest.raises(ValueError, match="longitude"):
         geo.Home(lon_deg=float("nan"))
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_hil_frame_equals_the_single_functions(seed):
+    rng = np.random.default_rng(seed)
+    q = np.concatenate([rng.uniform(-5, 5, 3), rng.uniform(-1.2, 1.2, 3), rng.uniform(-1, 1, 2)])
+    st = make_state(q=q, dq=rng.uniform(-2, 2, 8), ddq=rng.uniform(-3, 3, 8), time_us=777)
+    f = sensors.hil_frame_from_state(st, g=G, with_gps=True)
+    imu = sensors.imu_from_state(st, g=G)
+    gt = sensors.ground_truth_from_state(st, g=G)
+    odo = sensors.odometry_from_state(st)
+    np.testing.assert_allclose(f.accel_frd, imu.accel_frd, atol=1e-12)
+    np.testing.assert_allclose(f.gyro_frd, imu.gyro_frd, atol=1e-12)
+    np.testing.assert_allclose(f.rates_frd, gt.rates_frd, atol=1e-12)
+    np.testing.assert_allclose(f.q_ned_frd, gt.q_ned_frd, atol=1e-12)
+    np.testing.assert_allclose(f.mag_frd, sensors.mag_from_state(st), atol=1e-12)
+    np.testing.assert_allclose(np.float32(f.pos_ned), odo.position_ned, atol=0)
+    r = frames.rotation_zyx(*frames.euler_ned_from_model(q[3:6]))
+    np.testing.assert_allclose(r @ np.array(f.vel_frd), frames.vec_ned_from_model(st.dq[0:3]), atol=1e-12)
+    assert (f.lat_e7, f.lon_e7, f.alt_mm, f.vel_ned_cms, f.accel_frd_mg) == \
+        (gt.lat_e7, gt.lon_e7, gt.alt_mm, gt.vel_ned_cms, gt.accel_frd_mg)
+    assert f.gps == sensors.gps_from_state(st)
+    assert f.baro == sensors.baro_from_state(st)
+    assert sensors.hil_frame_from_state(st, with_gps=False).gps is None
+
+
+def test_hil_frame_noise_is_seeded():
+    st = make_state()
+    a = sensors.hil_frame_from_state(st, noise=sensors.SensorNoise(), rng=np.random.default_rng(3))
+    b = sensors.hil_frame_from_state(st, noise=sensors.SensorNoise(), rng=np.random.default_rng(3))
+    exact = sensors.hil_frame_from_state(st)
+    assert a.accel_frd == b.accel_frd and a.gps == b.gps
+    assert a.accel_frd != exact.accel_frd and a.mag_frd != exact.mag_frd
+    assert a.q_ned_frd == exact.q_ned_frd  # ground truth never gets noise
