@@ -32,7 +32,10 @@ class AutopilotConfig:
     require_arm_controller: the arm controller must be alive to arm (prearm check).
     arm_alive_at_start: whether the arm controller is assumed alive before any liveliness news
         (in-process runs without a separate arm controller set this True).
-    rtl_land_radius_m: AUTO.RTL starts landing within this horizontal distance of home.
+    rtl_land_radius_m: AUTO.RTL starts landing within this horizontal distance of home (and below
+        ``settled_speed_mps`` horizontally); also the approach radius of a mission NAV_LAND.
+    cruise_speed_mps: speed at which AUTO.RTL flies home (the reference moves at this speed until
+        ``cruise_capture_m`` from home, then a shaped step finishes the move).
     """
 
     home: Home = field(default_factory=lambda: DEFAULT_HOME)
@@ -51,6 +54,9 @@ class AutopilotConfig:
     require_arm_controller: bool = True
     arm_alive_at_start: bool = False
     rtl_land_radius_m: float = 0.3
+    settled_speed_mps: float = 0.2
+    cruise_speed_mps: float = 1.0
+    cruise_capture_m: float = 0.5
 
     def __post_init__(self) -> None:
         if not self.offboard_min_rate_hz > 0:
@@ -59,7 +65,8 @@ class AutopilotConfig:
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         for name in ("landed_tolerance_m", "landed_speed_mps", "land_speed_mps", "takeoff_tolerance_m",
-                     "max_altitude_m", "max_distance_m", "max_speed_mps", "rtl_land_radius_m"):
+                     "max_altitude_m", "max_distance_m", "max_speed_mps", "rtl_land_radius_m",
+                     "settled_speed_mps", "cruise_speed_mps", "cruise_capture_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
 

@@ -135,7 +135,7 @@ def validate_item(item: MissionItem, home, *, max_distance_m: float, max_altitud
     if item.command == CMD_WAYPOINT:
         if not (_finite(p1) and 0.0 <= p1 <= 86400.0) and not (isinstance(p1, float) and math.isnan(p1)):
             return mavlink.MAV_MISSION_INVALID_PARAM1
-        if not (isinstance(p2, float) and math.isnan(p2)) and not (_finite(p2) and 0.0 <= p2 <= 1000.0):
+        if not (isinstance(p2, float) and math.isnan(p2)) and not (_finite(p2) and 0.0 <= p2 <= 100_000.0):
             return mavlink.MAV_MISSION_INVALID_PARAM2
     if not (isinstance(p4, float) and math.isnan(p4)) and not (_finite(p4) and -360.0 <= p4 <= 360.0):
         return mavlink.MAV_MISSION_INVALID_PARAM4

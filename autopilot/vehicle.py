@@ -401,8 +401,8 @@ class Vehicle:
         """The first step after arming: rest the references at the vehicle and start the mode."""
         self._arm_tick_pending = False
         self.armed_since_us = t_us
-        self.home_ned = self._pos_ned.copy() if self._landed else self.home_ned
-        self.home_ned[2] = self._ground_down if self._landed else self.home_ned[2]
+        if self._landed:  # PX4 sets home where it arms (on the ground)
+            self.home_ned = np.array([self._pos_ned[0], self._pos_ned[1], self._ground_down])
         self._controller.reset()
         self.path.reset(self._pos_ned if not self._landed else
                         (self._pos_ned[0], self._pos_ned[1], self._ground_down), self._yaw_ned)
@@ -439,8 +439,7 @@ class Vehicle:
 
     def _tick_land(self, t_us: int) -> None:
         if self._phase == "approach":
-            d = math.hypot(self._pos_ned[0] - self._land_xy[0], self._pos_ned[1] - self._land_xy[1])
-            if d <= self.config.rtl_land_radius_m:
+            if self._settled_at(self._land_xy):
                 self._phase = "descend"
                 self.path.set_velocity(t_us, (0.0, 0.0, self.config.land_speed_mps))
             return
@@ -456,15 +455,33 @@ class Vehicle:
     def _tick_rtl(self, t_us: int) -> None:
         if self._phase == "climb" and abs(self._alt - self._rtl_alt) <= self.config.takeoff_tolerance_m * 2:
             self._phase = "return"
-            self.path.set_position(t_us, (self.home_ned[0], self.home_ned[1], self.home_ned[2] - self._rtl_alt),
-                                   math.nan)
         if self._phase == "return":
-            d = math.hypot(self._pos_ned[0] - self.home_ned[0], self._pos_ned[1] - self.home_ned[1])
-            if d <= self.config.rtl_land_radius_m:
+            home = (self.home_ned[0], self.home_ned[1], self.home_ned[2] - self._rtl_alt)
+            if self._cruise_to(t_us, home) and self._settled_at(home[:2]):
                 self._start_land(t_us)
                 self._phase = "descend"
         if self._phase in ("descend", "down", "approach"):
             self._tick_land(t_us)
+
+    def _cruise_to(self, t_us: int, target_ned) -> bool:
+        """Move the reference towards ``target_ned`` at the cruise speed, then a shaped step onto it;
+        True once the reference is on the target."""
+        tgt, _ = self.path.target_ned()
+        target = np.asarray(target_ned, dtype=float)
+        delta = target - tgt
+        dist = float(np.linalg.norm(delta))
+        if dist <= 1e-9:
+            return True
+        if dist > self.config.cruise_capture_m:
+            self.path.set_velocity(t_us, delta / dist * self.config.cruise_speed_mps)
+            return False
+        self.path.set_position(t_us, target, math.nan)
+        return True
+
+    def _settled_at(self, xy) -> bool:
+        d = math.hypot(self._pos_ned[0] - xy[0], self._pos_ned[1] - xy[1])
+        return d <= self.config.rtl_land_radius_m and \
+            math.hypot(self._vel_ned[0], self._vel_ned[1]) <= self.config.settled_speed_mps
 
     # --- mission --------------------------------------------------------------------------------------
     def _run_mission(self, t_us: int) -> None:

@@ -178,14 +178,16 @@ def test_do_set_actuator_maps_normalised_targets_over_the_joint_range():
     sim = ready_sim()
     v = sim.vehicle
     assert sim.command(187, 0.5, NAN, NAN, NAN, NAN, NAN, 0.0).result == ACC
-    assert v.status.joint_targets == pytest.approx((math.pi / 4, 0.0))
+    assert v.status.joint_targets == pytest.approx((math.pi / 4, 0.0), abs=1e-5)
     assert v.params.set("ARM_Q2_MIN", 0.0)[0] and v.params.set("ARM_Q2_MAX", 1.0)[0]
     assert sim.command(187, NAN, -1.0, NAN, NAN, NAN, NAN, NAN).result == ACC
-    assert v.status.joint_targets == pytest.approx((math.pi / 4, 0.0))
+    assert v.status.joint_targets == pytest.approx((math.pi / 4, 0.0), abs=1e-5)
     assert sim.command(187, NAN, 1.0).result == ACC
-    assert v.status.joint_targets == pytest.approx((math.pi / 4, 1.0))
+    assert v.status.joint_targets == pytest.approx((math.pi / 4, 1.0), abs=1e-5)
     sim.run(2.0)
-    assert sim.out.arm_setpoint.q1 == pytest.approx(math.pi / 4) and sim.out.arm_setpoint.q2 == pytest.approx(1.0)
+    # float32 on the way (DO_SET_ACTUATOR carries float32, REAL32 parameters are float32)
+    assert sim.out.arm_setpoint.q1 == pytest.approx(math.pi / 4, abs=1e-5)
+    assert sim.out.arm_setpoint.q2 == pytest.approx(1.0, abs=1e-5)
 
 
 def test_arming_in_auto_mission_starts_the_mission_on_the_arming_tick():

@@ -197,7 +197,8 @@ def test_mission_flight_reaches_its_targets_and_holds_after_the_last_item():
     v = sim.vehicle
     assert v.mission.state == MISSION_STATE_COMPLETE and v.armed
     assert np.allclose(sim.ned(), (0.0, 1.0, -1.0), atol=0.05)
-    assert abs(sim.state.q[6] - math.pi / 6) < 0.05
+    assert sim.out.arm_setpoint.q1 == pytest.approx(math.pi / 6, abs=1e-6)
+    assert abs(sim.state.q[6] - math.pi / 6) < 0.1  # the harness's stand-in joint PD has some droop
     # between the items it went where the waypoints said: at +4 s it was up at (0, 0, -1)
     row = next(r for r in sim.log if r[0] == t_arm + 4_000_000)
     assert np.allclose(row[3], (0.0, 0.0, -1.0), atol=0.05)
