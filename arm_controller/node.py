@@ -7,7 +7,8 @@ Keys (``uam_sitl.instance.Endpoints``), payloads (``uam_sitl.codec``):
 
 - in:  ``uam/S/arm/state`` (plant), ``uam/S/arm/setpoint`` and ``uam/S/vehicle/state`` (autopilot),
   the autopilot's liveliness token ``uam/S/alive/autopilot``;
-- out: ``uam/S/arm/torque`` with ``time_us`` = the answered state's, liveliness token ``uam/S/alive/arm``.
+- out: ``uam/S/arm/torque`` with ``time_us`` = the answered state's; the liveliness token
+  ``uam/S/alive/arm``, declared once a torque subscriber (the plant) is matched.
 
 Ordering (ARCHITECTURE.md, "Time step and ordering"): the torque answering the arm state of t_k uses
 the vehicle state and the setpoints stamped before t_k, i.e. those of t_{k-1}. They are normally
@@ -68,6 +69,9 @@ COUNTERS = (
 )
 
 
+_DECLARE_TOKEN = object()  # worker-queue item: declare the liveliness token
+
+
 class _Limited:
     """Log the first few occurrences of a problem, then every ``every``-th (bad input must not flood)."""
 
@@ -112,6 +116,7 @@ class ArmNode:
         self._sp_stalled = False
         self._busy = False                     # an answer is being computed (inline or by the worker)
         self._pending = 0                      # arm states handed to the worker, not yet answered
+        self._token = None                     # liveliness token uam/S/alive/arm, once torques can arrive
         self.on_torque: Callable[[ArmTorque], None] | None = None  # hook for tests and telemetry
 
     # --- life cycle ------------------------------------------------------------------------------------
@@ -133,11 +138,16 @@ class ArmNode:
             s.liveliness().declare_subscriber(ep.key_alive("autopilot"), self._on_autopilot_liveliness,
                                               history=True),
             s.declare_subscriber(ep.key_arm_state, self._on_arm_state),
-            s.liveliness().declare_token(ep.key_alive("arm")),
         ]
         self._stop.clear()
         self._worker = threading.Thread(target=self._run_worker, name="arm-worker", daemon=True)
         self._worker.start()
+        # The liveliness token says "torques reach the plant": declared (by the worker: never from a
+        # Zenoh callback) once the torque publisher has a subscriber. A plant that sees the token and
+        # waits for torques then never waits for ones lost before the route existed (PITFALLS.md).
+        self._entities.append(self._publisher.declare_matching_listener(self._on_torque_matching))
+        if self._publisher.matching_status.matching:
+            self._queue.put(_DECLARE_TOKEN)
         log.info("arm controller %d up: %s -> %s, controller %s, q1 [%.3f, %.3f], q2 [%.3f, %.3f] rad",
                  ep.sysid, ep.key_arm_state, ep.key_arm_torque, self.config.controller,
                  self.config.q1_min, self.config.q1_max, self.config.q2_min, self.config.q2_max)
@@ -158,6 +168,12 @@ class ArmNode:
             except Exception:  # noqa: BLE001 - closing must go on
                 pass
         self._entities = []
+        if self._token is not None:
+            try:
+                self._token.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
+            self._token = None
         if self._publisher is not None:
             try:
                 self._publisher.undeclare()
@@ -278,6 +294,9 @@ class ArmNode:
             st = self._queue.get()
             if st is None:
                 continue
+            if st is _DECLARE_TOKEN:
+                self._declare_token()
+                continue
             with self._cond:
                 while self._busy:  # an inline answer of an earlier state is still going
                     self._cond.wait()
@@ -289,6 +308,21 @@ class ArmNode:
                     self._busy = False
                     self._pending -= 1
                     self._cond.notify_all()
+
+    def _on_torque_matching(self, status) -> None:
+        if status.matching and self._token is None:
+            self._queue.put(_DECLARE_TOKEN)
+
+    def _declare_token(self) -> None:
+        if self._token is not None or self._session is None or self._stop.is_set():
+            return
+        key = self.endpoints.key_alive("arm")
+        self._token = self._session.liveliness().declare_token(key)
+        log.info("torque subscriber (plant) matched: liveliness token %s declared", key)
+
+    @property
+    def token_declared(self) -> bool:
+        return self._token is not None
 
     def _publish(self, torque: ArmTorque) -> None:
         pub = self._publisher

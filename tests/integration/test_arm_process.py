@@ -11,7 +11,8 @@ import time
 import pytest
 
 from uam_sitl.codec import ArmState, ArmTorque
-from uam_sitl.testing import running_stack, zenoh_session_for
+from uam_sitl.launcher import Stack
+from uam_sitl.testing import stack_options, zenoh_session_for
 
 pytestmark = pytest.mark.integration
 STEP = 10_000
@@ -42,11 +43,13 @@ def test_arm_process_answers_every_state_and_stops_on_sigterm(tmp_path):
         return True
 
     n = 200
-    with running_stack(processes=("arm",), run_dir=str(tmp_path), instances=2) as stack:
+    with Stack(stack_options(processes=("arm",), run_dir=str(tmp_path), instances=2)) as stack:
         ep = stack.endpoints(1)  # the second vehicle: keys uam/2/...
         with zenoh_session_for(stack) as z:
             sub = z.declare_subscriber(ep.key_arm_torque, on_torque)
             other = z.declare_subscriber(stack.endpoints(0).key_arm_torque, lambda s: torques.append(None))
+            # an arm controller declares its token once a plant subscribes to its torques: now
+            stack.wait_ready(60)
             pub = z.declare_publisher(ep.key_arm_state)
             deadline = time.monotonic() + 20
             while not pub.matching_status.matching and time.monotonic() < deadline:

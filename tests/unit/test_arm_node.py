@@ -271,13 +271,21 @@ def test_zenoh_every_state_answered_once_and_garbage_counted(router):
 
 
 @pytest.mark.timeout(60)
-def test_zenoh_follows_autopilot_liveliness(router):
+def test_zenoh_follows_autopilot_liveliness_and_declares_token_once_plant_listens(router):
     ep = endpoints(0, zenoh_router=router)
     node = ArmNode(ArmConfig(), ep, RecordingLaw())
     with node, open_session(router) as autopilot:
         assert not node.autopilot_alive
         token = autopilot.liveliness().declare_token(ep.key_alive("autopilot"))
         assert _wait(lambda: node.autopilot_alive)
+        # connected, but no plant subscribes to the torques yet: no liveliness token
+        assert not node.token_declared
+        assert not [r for r in autopilot.liveliness().get(ep.key_alive("arm"), timeout=2.0) if r.ok]
+        plant_sub = autopilot.declare_subscriber(ep.key_arm_torque, lambda s: None)
+        assert _wait(lambda: node.token_declared)
+        assert [str(r.ok.key_expr) for r in autopilot.liveliness().get(ep.key_alive("arm"), timeout=5.0)
+                if r.ok] == [ep.key_alive("arm")]
+        plant_sub.undeclare()
         node.push_vehicle_state(vehicle(0))
         token.undeclare()
         assert _wait(lambda: not node.autopilot_alive)
