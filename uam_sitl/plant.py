@@ -209,7 +209,7 @@ def plant_step_kernel(mid, x0, on_ground, w_cmd, tau_j, dist, p, rp, dt, substep
         if on_ground:
             for i in range(8, 14):
                 x[i] = 0.0
-        elif x[2] < 0.0 and x[10] < 0.0:
+        elif x[2] < 0.0:
             # inelastic touchdown: on the ground, base still, levelled
             x[2] = 0.0
             x[3] = 0.0
