@@ -32,6 +32,17 @@ def build_joint_law(controller: str, config_path=None):
     return JointController(ccfg, RobotModel(ccfg.model, preset(ccfg.params)))
 
 
+def warm_up(law) -> None:
+    """Run the law once on a resting arm and reset it: the compiled model kernels load on the first
+    call (about 0.5 s), which must not delay the first answer of a lockstep run."""
+    from uam_sitl.codec import ArmSetpoint, ArmState
+
+    law.update(0, ArmState(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), None, ArmSetpoint(0, 0.0, 0.0))
+    reset = getattr(law, "reset", None)
+    if reset is not None:
+        reset()
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uam-arm", description="UAM arm controller: arm state -> joint torques (Zenoh)")
     add_endpoint_arguments(p)
@@ -49,6 +60,7 @@ def main(argv=None) -> int:
     try:
         cfg = with_overrides(load_config(args.config, ArmConfig, "arm"), "--controller", controller=args.controller)
         law = build_joint_law(cfg.controller, args.config)
+        warm_up(law)
     except ConfigError as exc:
         log.error("bad configuration: %s", exc)
         print(f"uam-arm: {exc}", file=sys.stderr)

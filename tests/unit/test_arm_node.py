@@ -291,3 +291,18 @@ def test_zenoh_follows_autopilot_liveliness_and_declares_token_once_plant_listen
         assert _wait(lambda: not node.autopilot_alive)
         assert node.answer(arm(STEP)) is not None
         assert node.counters["no_vehicle_state"] == 1  # its last state was dropped with it
+
+
+def test_real_joint_law_after_warm_up_equals_a_fresh_one_and_holds_without_vehicle_state():
+    from arm_controller.main import build_joint_law, warm_up
+
+    warmed, fresh = build_joint_law("ismc"), build_joint_law("ismc")
+    warm_up(warmed)
+    outs = []
+    for law in (warmed, fresh):
+        node = ArmNode(ArmConfig(), endpoints(0), law)
+        node.push_setpoint(ArmSetpoint(0, 0.5, 0.0))
+        outs.append([node.answer(arm(k * STEP, q1=0.0)) for k in range(1, 20)])
+    assert outs[0] == outs[1]  # warm-up leaves no state behind: runs stay deterministic
+    # no vehicle state: the joint is pulled towards its target (positive torque on joint 1)
+    assert all(t.tau1 > 0 for t in outs[0])
