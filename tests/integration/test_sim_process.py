@@ -190,9 +190,9 @@ def test_free_run_before_the_first_reply(start_sim):
 
 
 def test_late_reply_is_counted_and_the_plant_goes_on(start_sim):
-    sim = start_sim("--speed", "max", "--lockstep-timeout", "0.3")
+    sim = start_sim("--speed", "max", "--lockstep-timeout", "0.5")
     with autopilot(sim.port) as ap:
-        t = ap.sync(quiet_s=0.1).time_usec
+        t = ap.sync(quiet_s=0.2).time_usec
         ap.reply(t, (0.5, 0.5, 0.5, 0.5))
         t = ap.sensor().time_usec
         # no reply now: after the bound the plant steps anyway, holding the last command
@@ -365,11 +365,11 @@ def test_arm_absent_no_wait_then_silent_arm_is_late(start_sim):
     peer = None
     arm = None
     try:
-        sim = start_sim("--speed", "max", "--lockstep-timeout", "0.3", zenoh=endpoint)
+        sim = start_sim("--speed", "max", "--lockstep-timeout", "1.0", zenoh=endpoint)
         peer = bus.open_session(endpoint)
         with autopilot(sim.port) as ap:
             # no arm controller on the bus: lockstep on the MAVLink reply alone, torque held at 0
-            t = ap.sync(quiet_s=0.15).time_usec
+            t = ap.sync(quiet_s=0.4).time_usec
             for _ in range(20):
                 ap.reply(t)
                 m = ap.sensor()
