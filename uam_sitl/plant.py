@@ -18,7 +18,8 @@ zero, roll and pitch levelled (the gear settles flat), yaw kept. With q = 0, dq 
 the state is exactly stationary (bit for bit).
 
 Bad commands (non-finite, out of range, wrong shape) are clamped or rejected, counted in
-``counters`` and logged; the plant keeps going. Deterministic: same inputs, same outputs, bit for bit.
+``counters`` and logged; the plant keeps going (also through a diverged integration, which can only
+come from the Euler angles' gimbal lock at |theta| = 90 deg: counted, last state held). Deterministic: same inputs, same outputs, bit for bit.
 """
 
 from __future__ import annotations
@@ -285,7 +286,8 @@ class Plant:
     """
 
     COUNTER_NAMES = ("steps", "motor_nonfinite", "motor_out_of_range", "joint_nonfinite",
-                     "joint_torque_clamped", "commands_rejected", "liftoffs", "touchdowns")
+                     "joint_torque_clamped", "commands_rejected", "liftoffs", "touchdowns",
+                     "state_nonfinite")
 
     def __init__(self, config: PlantConfig | None = None):
         self.config = config if config is not None else PlantConfig()
@@ -390,8 +392,12 @@ class Plant:
             self._mid, self._x, self._on_ground, self._motor * self._omega_max, self._tau, self._dist,
             self._p, self._rp, self._dt, self._substeps)
         if not finite:
-            raise FloatingPointError(f"plant state became non-finite at t = {self._time_us} us "
-                                     "(|theta| reached 90 deg?)")
+            # only reachable through the Euler angles' gimbal lock (|theta| -> 90 deg): keep the
+            # process alive, hold the last finite state, make it visible
+            self._count("state_nonfinite", f"integration diverged at t = {self._time_us} us "
+                        f"(theta = {self._x[4]:.3f} rad, gimbal lock at +-pi/2); last state held")
+            out = np.concatenate((self._x, self._state.ddq, self._state.rotor_thrust, self._tau, self._dist))
+            on_ground, n_lift, n_touch = self._on_ground, 0, 0
         if n_lift or n_touch:
             self.counters["liftoffs"] += n_lift
             self.counters["touchdowns"] += n_touch

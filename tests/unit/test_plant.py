@@ -156,3 +156,13 @@ def test_config_validation_and_toml(tmp_path):
     f.write_text('[sim]\nsubstep = 2\n')
     with pytest.raises(ConfigError, match="substep"):
         load_config(f, PlantConfig, "sim")
+
+
+def test_diverging_integration_is_counted_and_the_plant_keeps_going():
+    """Gimbal lock (theta -> 90 deg) makes the Euler-angle model singular: counted, last state held."""
+    plant = Plant(PlantConfig(initial_q=(0.0, 0.0, 5.0, 0.0, 1.5, 0.0, 0.0, 0.0),
+                              initial_dq=(0.0, 0.0, 0.0, 0.5, 2.0, 0.3, 0.0, 0.0)))
+    for _ in range(50):
+        s = plant.step((0.0,) * 4, (0.0, 0.0))
+    assert plant.counters["state_nonfinite"] >= 1
+    assert np.all(np.isfinite(s.q)) and np.all(np.isfinite(s.ddq)) and s.time_us == 500_000
