@@ -191,7 +191,9 @@ class GcsLinks:
 
     def __init__(self, ep: Endpoints, *, bind_host: str | None = None) -> None:
         host = ep.host
-        local_host = bind_host or host
+        # bind where we send from: loopback stays loopback; for another host (``--host sim`` in
+        # docker/compose.yaml) that address is not ours to bind, so listen on every interface
+        local_host = bind_host or (host if host.startswith("127.") or host == "localhost" else "0.0.0.0")
         self.gcs = UdpLink("gcs", (local_host, ep.gcs_local_port), (host, ep.gcs_port), ep.sysid)
         self.api = UdpLink("api", (local_host, ep.api_local_port), (host, ep.api_port), ep.sysid)
         self.links = (self.gcs, self.api)
