@@ -32,21 +32,46 @@ class JointPD:
         return tuple(np.clip(self.kp * (target - q) - self.kd * dq, -self.limit, self.limit))
 
 
+class RealArm:
+    """The arm controller's logic as ``uam_sitl.inprocess`` runs it: target handling
+    (``arm_controller.targets.apply_setpoint``) + the control package's ``JointController``."""
+
+    def __init__(self, control: ControlConfig):
+        from arm_controller.config import ArmConfig
+        from arm_controller.targets import JointTargets
+        from autopilot.control.joint import JointController
+        from uam_sitl.model.dynamics import RobotModel
+
+        self.cfg = ArmConfig()
+        self.targets = JointTargets(0.0, 0.0)
+        self.jc = JointController(control, RobotModel(control.model, control.params), STEP_US)
+        self.first = True
+
+    def update(self, t_us, arm, vehicle_state, sp):
+        from arm_controller.targets import apply_setpoint
+
+        if not self.first:
+            self.targets, _ = apply_setpoint(self.targets, sp, self.cfg)
+        self.first = False
+        return self.jc.update(t_us, arm, vehicle_state, self.targets.as_setpoint(t_us))
+
+
 class Sim:
     """Plant + vehicle + joint controller; ``run(seconds)`` steps and records every step."""
 
     def __init__(self, vehicle: Vehicle | None = None, *, params: ParamStore | None = None,
-                 config: AutopilotConfig | None = None, control: ControlConfig | None = None):
+                 config: AutopilotConfig | None = None, control: ControlConfig | None = None,
+                 joints: str = "pd"):
         self.control = control or ControlConfig()
         self.params = params or ParamStore()
         self.vehicle = vehicle or Vehicle(config or AutopilotConfig(arm_alive_at_start=True), self.params,
                                           control_config=self.control)
         self.plant = Plant(PlantConfig(step_us=STEP_US))
-        self.joint = JointPD()
+        self.joint = JointPD() if joints == "pd" else RealArm(self.control)
         self.state = self.plant.state
         self.prev_vs = None
         self.prev_sp = None
-        self.log: list[tuple] = []  # (t_us, mode, armed, ned position, raw target NED, arm setpoint)
+        self.log: list[tuple] = []  # (t_us, mode, armed, ned position, raw target NED, arm setpoint, joints)
         self.events: list = []
         self.out = None
 
@@ -72,7 +97,7 @@ class Sim:
         self.prev_vs, self.prev_sp = out.vehicle_state, out.arm_setpoint
         self.events.extend(self.vehicle.drain_events())
         self.log.append((t, self.vehicle.mode, self.vehicle.armed, self.ned(), out.position_target.pos,
-                         (out.arm_setpoint.q1, out.arm_setpoint.q2)))
+                         (out.arm_setpoint.q1, out.arm_setpoint.q2), (float(st.q[6]), float(st.q[7]))))
         self.state = self.plant.step(out.motor_commands, np.asarray(tau, dtype=float))
 
     def run(self, seconds: float, until=None) -> bool:

@@ -202,3 +202,47 @@ def test_mission_flight_reaches_its_targets_and_holds_after_the_last_item():
     # between the items it went where the waypoints said: at +4 s it was up at (0, 0, -1)
     row = next(r for r in sim.log if r[0] == t_arm + 4_000_000)
     assert np.allclose(row[3], (0.0, 0.0, -1.0), atol=0.05)
+
+
+def test_vehicle_flies_the_same_trajectory_as_the_in_process_reference_loop():
+    """SITL and ``uam-sitl reproduce`` share the setpoint path: the Vehicle flying the uploaded mission
+    (armed at t = 0) follows ``uam_sitl.inprocess.run_quad``'s trajectory."""
+    from uam_sitl.inprocess import RunSpec, run_quad
+
+    duration_us = scenario.DURATION_US
+    ref = run_quad(RunSpec(duration_us=duration_us))
+    sim = Sim(joints="real")
+    v = sim.vehicle
+    assert v.mission.replace(paper_mission()) == mavlink.MAV_MISSION_ACCEPTED
+    assert v.set_mode(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, px4_custom_mode(4, 4), 0) == 0
+    # armed before the first step, so the mission starts at t = 0 like the reference loop (forced:
+    # the prearm checks need a plant step first)
+    assert v.command(400, (1.0, 21196.0, 0, 0, 0, 0, 0), 0).result == mavlink.MAV_RESULT_ACCEPTED
+    sim.run(duration_us / 1e6)
+    assert v.armed_since_us == 0
+    actual = np.array([row[3] for row in sim.log])
+    n = min(len(actual), len(ref.t_us))
+    assert n == duration_us // 10_000
+    assert np.max(np.abs(actual[:n] - ref.actual[:n, 0:3])) < 1e-5
+    # joints too (the targets differ only by the float32 rounding of the ARM_Q* parameters)
+    assert np.max(np.abs(np.array([r[6] for r in sim.log])[:n] - ref.actual[:n, 4:6])) < 1e-5
+
+
+def test_takeoff_global_waypoint_and_land_items_fly_and_disarm_at_the_end():
+    home = geo.DEFAULT_HOME
+    lat, lon, _alt = geo.geodetic_from_ned(home, 0.0, 1.0, 0.0)
+    rel = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    items = [MissionItem(0, rel, mavlink.MAV_CMD_NAV_TAKEOFF, 1, 1, 0, 0, 0, NAN, 0, 0, 1.5),
+             MissionItem(1, rel, WP, 0, 1, 1.0, 0.2, 0, NAN, geo.to_e7(lat), geo.to_e7(lon), 1.5),
+             MissionItem(2, rel, mavlink.MAV_CMD_NAV_LAND, 0, 1, 0, 0, 0, NAN, 0, 0, 0.0)]
+    sim, t_arm = _fly(items, 25.0)
+    v = sim.vehicle
+    reached = {e.seq: e.time_us for e in sim.events if isinstance(e, MissionItemReached)}
+    assert sorted(reached) == [0, 1, 2]
+    assert reached[0] < reached[1] < reached[2]
+    # the waypoint was reached within its 0.2 m radius and held for 1 s there
+    row = next(r for r in sim.log if r[0] == reached[1])
+    assert np.linalg.norm(row[3] - np.array([0.0, 1.0, -1.5])) < 0.25
+    assert v.mission.state == MISSION_STATE_COMPLETE
+    assert not v.armed  # landed, then auto-disarmed
+    assert np.allclose(sim.ned(), (0.0, 1.0, 0.0), atol=0.1)
