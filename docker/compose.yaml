@@ -52,9 +52,13 @@ services:
   gcs:
     <<: *uam
     profiles: ["gcs"]
-    # flies the paper's sequence against the autopilot above; results under the runs volume
-    command: ["uam-gcs", "paper", "--out", "/home/uam/runs/gcs"]
-    depends_on: [autopilot, arm]
+    # flies the paper's sequence against the autopilot above; results in the runs volume. It shares the
+    # plant's network namespace: the autopilot sends its GCS stream to the host it was given (--host sim,
+    # port 14550), where this ground station listens.
+    network_mode: "service:sim"
+    command: ["uam-gcs", "paper", "--case", "${UAM_CASE:-1}", "--controller", "${UAM_CONTROLLER:-ismc}",
+              "--listen", "0.0.0.0", "--out", "/home/uam/runs/gcs"]
+    depends_on: [sim, autopilot, arm]
 
 volumes:
   runs:

@@ -118,6 +118,11 @@ def test_services_reach_each_other_by_service_name():
     # the autopilot finds the plant by its service name; the plant listens on every interface
     assert _option(_command(services["autopilot"]), "--host") == "sim"
     assert _option(_command(services["sim"]), "--host") == "0.0.0.0"
+    # the autopilot sends its GCS stream to its --host (the plant's address): the ground station
+    # service listens there, in the plant's network namespace, on every interface
+    assert services["gcs"].get("network_mode") == "service:sim"
+    assert _option(_command(services["gcs"]), "--listen") == "0.0.0.0"
+    assert {"sim", "autopilot"} <= set(services["gcs"].get("depends_on") or [])
 
 
 def test_gcs_ports_are_published_for_a_ground_station_on_the_host():
