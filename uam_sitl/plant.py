@@ -100,19 +100,22 @@ class PlantConfig:
 
 @njit(cache=True)
 def _generalised_input(q, w, tau_j, dist, rp):
-    """Generalised force (8,) of rotor speeds w (rad/s), joint torques and disturbance."""
-    kf, km = rp[0], rp[1]
+    """Generalised force (8,) of rotor speeds w (rad/s), joint torques and disturbance.
+
+    ``rp`` = rotors.rotor_config_vector: [kf, tau_motor, omega_max, A (4x4 wrench matrix, row-major)];
+    body FLU [T, tau_x, tau_y, tau_z] = A @ (kf w^2).
+    """
+    kf = rp[0]
     T = 0.0
     tx = 0.0
     ty = 0.0
     tz = 0.0
     for i in range(4):
-        wi2 = w[i] * w[i]
-        ti = kf * wi2
-        T += ti
-        tx += rp[5 + 3 * i] * ti
-        ty -= rp[4 + 3 * i] * ti
-        tz -= rp[6 + 3 * i] * km * wi2
+        ti = kf * w[i] * w[i]
+        T += rp[3 + i] * ti
+        tx += rp[7 + i] * ti
+        ty += rp[11 + i] * ti
+        tz += rp[15 + i] * ti
     cf, sf = math.cos(q[3]), math.sin(q[3])
     ct, st = math.cos(q[4]), math.sin(q[4])
     cp, sp = math.cos(q[5]), math.sin(q[5])
@@ -170,7 +173,7 @@ def _rhs(mid, x, on_ground, w_cmd, tau_j, dist, p, rp):
         ddq = _free_accel(mid, x, tau_j, dist, p, rp)
         dx[0:8] = x[8:16]
     dx[8:16] = ddq
-    inv_tau = 1.0 / rp[3]
+    inv_tau = 1.0 / rp[1]
     for i in range(4):
         dx[16 + i] = (w_cmd[i] - x[16 + i]) * inv_tau
     return dx

@@ -87,12 +87,8 @@ def command_from_thrust(cfg: RotorConfig, thrust) -> np.ndarray:
 
 
 def rotor_config_vector(cfg: RotorConfig) -> np.ndarray:
-    """[kf, km, omega_max, tau_motor, x1, y1, s1, ..., x4, y4, s4] for compiled code (plant kernel)."""
-    pos = rotor_positions(cfg)
-    out = [cfg.kf, cfg.km, cfg.omega_max, cfg.tau_motor]
-    for i in range(N_ROTORS):
-        out += [pos[i, 0], pos[i, 1], float(cfg.spin[i])]
-    return np.array(out, dtype=np.float64)
+    """[kf, tau_motor, omega_max, A (16, row-major wrench_matrix)] for compiled code (the plant kernel)."""
+    return np.concatenate(([cfg.kf, cfg.tau_motor, cfg.omega_max], wrench_matrix(cfg).ravel())).astype(np.float64)
 
 
 # Method spellings of the functions above (docs/ARCHITECTURE.md writes them as methods).
