@@ -17,9 +17,14 @@ weight). A body origin that comes down to z < 0 touches down inelastically: z = 
 zero, roll and pitch levelled (the gear settles flat), yaw kept. With q = 0, dq = 0 and motors off
 the state is exactly stationary (bit for bit).
 
+The returned PlantState carries q'' at its own time under the inputs just applied (what an
+accelerometer reads then), and the joint torques and disturbance that acted over the step that ended
+there (the disturbance is evaluated at the start of each step and held, like the commands).
+
 Bad commands (non-finite, out of range, wrong shape) are clamped or rejected, counted in
 ``counters`` and logged; the plant keeps going (also through a diverged integration, which can only
-come from the Euler angles' gimbal lock at |theta| = 90 deg: counted, last state held). Deterministic: same inputs, same outputs, bit for bit.
+come from the Euler angles' gimbal lock at |theta| = 90 deg: counted, last state held).
+Deterministic: same inputs, same outputs, bit for bit.
 """
 
 from __future__ import annotations
