@@ -68,7 +68,8 @@ CMD_LAND = mavlink.MAV_CMD_NAV_LAND  # 21
 CMD_TAKEOFF = mavlink.MAV_CMD_NAV_TAKEOFF  # 22
 CMD_DELAY = mavlink.MAV_CMD_NAV_DELAY  # 93
 CMD_SET_ACTUATOR = mavlink.MAV_CMD_DO_SET_ACTUATOR  # 187
-SUPPORTED_COMMANDS = (CMD_WAYPOINT, CMD_LAND, CMD_TAKEOFF, CMD_DELAY, CMD_SET_ACTUATOR)
+CMD_CHANGE_SPEED = mavlink.MAV_CMD_DO_CHANGE_SPEED  # 178: MAVSDK emits it for items with a speed
+SUPPORTED_COMMANDS = (CMD_WAYPOINT, CMD_LAND, CMD_TAKEOFF, CMD_DELAY, CMD_SET_ACTUATOR, CMD_CHANGE_SPEED)
 POSITION_COMMANDS = (CMD_WAYPOINT, CMD_LAND, CMD_TAKEOFF)
 
 FRAME_GLOBAL = mavlink.MAV_FRAME_GLOBAL  # 0, altitude AMSL
@@ -122,6 +123,9 @@ def validate_item(item: MissionItem, home, *, max_distance_m: float, max_altitud
     if item.command == CMD_DELAY:
         return mavlink.MAV_MISSION_ACCEPTED if _finite(p1) and 0.0 <= p1 <= 86400.0 else \
             mavlink.MAV_MISSION_INVALID_PARAM1
+    if item.command == CMD_CHANGE_SPEED:  # p2 speed m/s (-1: no change); accepted, completes at once
+        ok = _finite(p2) and (p2 == -1.0 or 0.0 <= p2 <= 100.0)
+        return mavlink.MAV_MISSION_ACCEPTED if ok else mavlink.MAV_MISSION_INVALID_PARAM2
     if item.command == CMD_SET_ACTUATOR:
         for value, err in ((p1, mavlink.MAV_MISSION_INVALID_PARAM1), (p2, mavlink.MAV_MISSION_INVALID_PARAM2)):
             if not (isinstance(value, (int, float)) and (math.isnan(value) or -1.0 <= value <= 1.0)):
@@ -204,7 +208,8 @@ class MissionStore:
     Item semantics: NAV_WAYPOINT p1 hold time (s, after reaching), p2 acceptance radius (m, 3-D; 0 or
     NaN = ``default_acceptance_m``), p4 yaw (deg NED, NaN = keep); NAV_TAKEOFF z altitude, reached
     within ``takeoff_tolerance_m``; NAV_LAND done when the vehicle is landed; NAV_DELAY p1 seconds;
-    DO_SET_ACTUATOR p1/p2 joints (normalised). autocontinue is not used (every item continues, as PX4).
+    DO_SET_ACTUATOR p1/p2 joints (normalised); DO_CHANGE_SPEED is accepted and completes at once
+    (waypoint moves are shaped in time, not by speed). autocontinue is not used (every item continues, as PX4).
     After the last item the state is COMPLETE and the vehicle holds the last target.
     """
 
@@ -345,7 +350,7 @@ class MissionStore:
     def _done(self, item: MissionItem, t_us: int, pos_ned, landed: bool) -> bool:
         if item.command == CMD_DELAY:
             return t_us - self._item_start_us >= round(item.param1 * 1e6)
-        if item.command == CMD_SET_ACTUATOR:
+        if item.command in (CMD_SET_ACTUATOR, CMD_CHANGE_SPEED):
             return True
         if item.command == CMD_LAND:
             return landed

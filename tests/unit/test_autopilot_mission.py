@@ -75,6 +75,8 @@ def test_replace_accepts_the_paper_mission_and_reports_not_started():
     (delay(0, -2.0), mavlink.MAV_MISSION_INVALID_PARAM1),
     (act(0, 1.5, NAN), mavlink.MAV_MISSION_INVALID_PARAM1),
     (act(0, NAN, -3.0), mavlink.MAV_MISSION_INVALID_PARAM2),
+    (MissionItem(0, MIS, mavlink.MAV_CMD_DO_CHANGE_SPEED, 1, 1, 1, NAN, -1, 0, 0, 0, 0.0),
+     mavlink.MAV_MISSION_INVALID_PARAM2),
 ])
 def test_replace_refuses_bad_items_and_keeps_the_old_mission(item, expected):
     s = store()
@@ -82,6 +84,14 @@ def test_replace_refuses_bad_items_and_keeps_the_old_mission(item, expected):
     assert s.replace([item]) == expected
     assert s.count == 10
     assert s.counters["uploads_rejected"] == 1
+
+
+def test_change_speed_items_are_accepted_and_complete_at_once():
+    s = store()
+    items = [MissionItem(0, MIS, mavlink.MAV_CMD_DO_CHANGE_SPEED, 1, 1, 1, 5.0, -1, 0, 0, 0, 0.0), delay(1, 1)]
+    assert s.replace(items) == mavlink.MAV_MISSION_ACCEPTED
+    s.start(0)
+    assert s.tick(0, (0, 0, 0), True) == [] and s.current_seq == 1
 
 
 def test_replace_refuses_bad_sequence_numbers_and_other_mission_types():
