@@ -278,3 +278,26 @@ def test_replies_without_lockstep_flag_are_used_in_free_run(server):
         assert not srv.lockstep and srv.counters["lockstep_starts"] == 0
     finally:
         ap.close()
+
+
+def test_sim_config_file_splits_process_and_physics_keys(tmp_path):
+    from uam_sitl.config import ConfigError
+    from uam_sitl.sim_main import build_parser, configure, load_sim_config
+
+    path = tmp_path / "uam.toml"
+    path.write_text("[sim]\nspeed = 'max'\nlockstep_timeout_s = 1.5\nstep_us = 5000\nmodel = 'paper'\n"
+                    "[sim.home]\nlat_deg = 10.0\nlon_deg = 20.0\nalt_m = 5.0\n[autopilot]\nwhatever = 1\n")
+    sim, plant = load_sim_config(path)
+    assert (sim.speed, sim.lockstep_timeout_s, sim.home.lat_deg, sim.home.alt_m) == ("max", 1.5, 10.0, 5.0)
+    assert (plant.step_us, plant.model) == (5000, "paper")
+    # options override the file
+    sim, plant = configure(build_parser().parse_args(["--config", str(path), "--speed", "3", "--model", "full",
+                                                      "--lockstep-timeout", "0.25", "--noise-seed", "4"]))
+    assert (sim.speed, sim.lockstep_timeout_s, sim.noise_seed, plant.model, plant.step_us) == \
+        ("3", 0.25, 4, "full", 5000)
+    path.write_text("[sim]\nstep_us = 'ten'\n")
+    with pytest.raises(ConfigError, match=r"uam.toml:\[sim\]\.step_us"):
+        load_sim_config(path)
+    path.write_text("[sim.home]\nlat_deg = 123.0\n")
+    with pytest.raises(ConfigError, match="latitude"):
+        load_sim_config(path)
