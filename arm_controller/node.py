@@ -12,10 +12,10 @@ Keys (``uam_sitl.instance.Endpoints``), payloads (``uam_sitl.codec``):
 
 Ordering (ARCHITECTURE.md, "Time step and ordering"): the torque answering the arm state of t_k uses
 the vehicle state and the setpoints stamped before t_k, i.e. those of t_{k-1}. They are normally
-already here; while the autopilot is alive and they are missing, the worker waits for them under the
-wall-clock bound ``input_timeout_s``, then goes on with the newest and counts a late input. After a
-timeout it does not wait again until the autopilot publishes again (a stalled autopilot costs one
-timeout, not one per step).
+already here; while the autopilot is alive and keeps pace (its newest state is the one of t_{k-2})
+and they are missing, the worker waits for them under the wall-clock bound ``input_timeout_s``, then
+goes on with the newest and counts a late input. After a timeout it does not wait again until the
+autopilot publishes again (a stalled autopilot costs one timeout, not one per step).
 
 Threads: when the inputs are already here and nothing is queued, the arm-state callback answers on
 the Zenoh thread (the common case: no hand-over latency). Otherwise it hands the state to one worker
@@ -345,8 +345,14 @@ class ArmNode:
         need_vs, need_sp = self._missing_inputs(prev, self._prev2_time)
         return not (need_vs or need_sp)
 
-    def _vs_ready(self, prev: int) -> bool:
-        return bool(self._vehicle_states) and self._vehicle_states[-1].time_us >= prev
+    def _vs_missing(self, prev: int, prev2: int | None) -> bool:
+        # In lockstep the vehicle state of t_{k-2} is here for sure (the answer to t_{k-1} used it), so
+        # only the one of t_{k-1} can be in flight. A newest state older than t_{k-2} means the plant is
+        # not waiting for the autopilot (free run before lockstep): nothing to wait for.
+        if not self._vehicle_states or prev2 is None:
+            return False
+        newest = self._vehicle_states[-1].time_us
+        return prev2 <= newest < prev
 
     def _sp_ready(self, prev: int, prev2: int | None) -> bool:
         # Wait for the setpoint of t_{k-1} only if the autopilot streams one per step (one of t_{k-2}
@@ -356,7 +362,7 @@ class ArmNode:
 
     def _missing_inputs(self, prev: int, prev2: int | None) -> tuple[bool, bool]:
         """(vehicle state of t_{k-1} missing, setpoint of t_{k-1} missing) -- those worth waiting for."""
-        need_vs = not self._vs_stalled and bool(self._vehicle_states) and not self._vs_ready(prev)
+        need_vs = not self._vs_stalled and self._vs_missing(prev, prev2)
         need_sp = not self._sp_stalled and not self._sp_ready(prev, prev2)
         return need_vs, need_sp
 

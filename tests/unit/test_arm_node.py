@@ -251,8 +251,9 @@ def test_zenoh_every_state_answered_once_and_garbage_counted(router):
         pub_sp = plant.declare_publisher(ep.key_arm_setpoint)
         assert _wait(lambda: pub_state.matching_status.matching and pub_vs.matching_status.matching
                      and pub_sp.matching_status.matching and node.torque_matched())
-        alive = [str(r.ok.key_expr) for r in plant.liveliness().get(ep.key_alive("arm"), timeout=5.0) if r.ok]
-        assert alive == [ep.key_alive("arm")]
+        assert _wait(lambda: node.token_declared)
+        assert _wait(lambda: [str(r.ok.key_expr) for r in plant.liveliness().get(ep.key_alive("arm"), timeout=1.0)
+                              if r.ok] == [ep.key_alive("arm")])
         # garbage on every input key: dropped and counted, the node keeps going
         pub_state.put(b"not a state")
         pub_vs.put(ArmTorque(0, 1.0, 2.0).encode())  # a valid payload of the wrong kind
@@ -260,6 +261,8 @@ def test_zenoh_every_state_answered_once_and_garbage_counted(router):
         assert _wait(lambda: node.counters["garbled_arm_state"] == 1 and node.counters["garbled_vehicle_state"] == 1
                      and node.counters["garbled_setpoint"] == 1)
         pub_sp.put(ArmSetpoint(0, 5.0, 0.2).encode())  # out of range: clamped to pi/2
+        # in a run it comes before the next arm state (lockstep): here, wait until it is in
+        assert _wait(lambda: node.counters["setpoints"] == 1)
         for k in range(n_states):
             pub_state.put(arm(k * STEP).encode())
         assert got.wait(20.0)
@@ -283,8 +286,9 @@ def test_zenoh_follows_autopilot_liveliness_and_declares_token_once_plant_listen
         assert not [r for r in autopilot.liveliness().get(ep.key_alive("arm"), timeout=2.0) if r.ok]
         plant_sub = autopilot.declare_subscriber(ep.key_arm_torque, lambda s: None)
         assert _wait(lambda: node.token_declared)
-        assert [str(r.ok.key_expr) for r in autopilot.liveliness().get(ep.key_alive("arm"), timeout=5.0)
-                if r.ok] == [ep.key_alive("arm")]
+        assert _wait(lambda: [str(r.ok.key_expr) for r in autopilot.liveliness().get(ep.key_alive("arm"),
+                                                                                     timeout=1.0)
+                              if r.ok] == [ep.key_alive("arm")])
         plant_sub.undeclare()
         node.push_vehicle_state(vehicle(0))
         token.undeclare()
@@ -306,3 +310,17 @@ def test_real_joint_law_after_warm_up_equals_a_fresh_one_and_holds_without_vehic
     assert outs[0] == outs[1]  # warm-up leaves no state behind: runs stay deterministic
     # no vehicle state: the joint is pulled towards its target (positive torque on joint 1)
     assert all(t.tau1 > 0 for t in outs[0])
+
+
+def test_no_wait_when_autopilot_lags_more_than_a_step():
+    # free run before lockstep: the plant does not wait for the autopilot, whose newest state is
+    # several steps old; waiting then would only slow the arm controller down
+    node, law = make_node(input_timeout_s=10.0)  # a wait would hang this test into its timeout
+    node.set_autopilot_alive(True)
+    for k in range(3):
+        node.answer(arm(k * STEP))
+    for k in range(3, 10):
+        node.push_vehicle_state(vehicle((k - 3) * STEP))  # three steps behind
+        node.answer(arm(k * STEP))
+        assert law.calls[-1][2].time_us == (k - 3) * STEP
+    assert node.counters["late_vehicle_state"] == 0
