@@ -80,13 +80,12 @@ class _Progress:
         if enabled:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=50.0, desc=desc, unit="sim s", leave=True,
+            self.bar = tqdm(total=50.0, desc=desc, unit="sim s", leave=True, mininterval=0.25,
                             bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.0f} sim s [{elapsed}]")
 
     def __call__(self, sim_s: float) -> None:
-        if self.bar is not None:
-            self.bar.n = round(sim_s, 2)
-            self.bar.refresh()
+        if self.bar is not None and sim_s > self.bar.n:
+            self.bar.update(sim_s - self.bar.n)  # redraws at most every mininterval
 
     def close(self) -> None:
         if self.bar is not None:

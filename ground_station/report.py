@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from autopilot.control.config import CONTROLLERS
 from uam_sitl.indices import INDEX_NAMES, compute_indices
 from uam_sitl.scenario import CHANNELS, paper_tables
 
@@ -44,7 +45,8 @@ def flight_indices(series: dict) -> dict:
 def indices_document(results: dict) -> dict:
     """indices.json content from ``{(case, controller): indices}`` in the paper's table layout."""
     doc: dict = {}
-    for (case, controller), values in sorted(results.items()):
+    order = {c: i for i, c in enumerate(CONTROLLERS)}
+    for (case, controller), values in sorted(results.items(), key=lambda kv: (kv[0][0], order.get(kv[0][1], 99))):
         if case not in CASE_KEYS:
             raise ValueError(f"unknown case {case!r}")
         missing = [k for k in INDEX_NAMES if k not in values]
@@ -56,7 +58,7 @@ def indices_document(results: dict) -> dict:
 
 def write_indices_json(path, results: dict) -> dict:
     doc = indices_document(results)
-    Path(path).write_text(json.dumps(doc, indent=2, sort_keys=True) + "\n")
+    Path(path).write_text(json.dumps(doc, indent=2) + "\n")  # paper order: ismc, smc, pid
     return doc
 
 

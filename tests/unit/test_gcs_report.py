@@ -56,7 +56,9 @@ def test_indices_json_has_exactly_the_paper_schema(tmp_path):
     doc = report.write_indices_json(tmp_path / "indices.json", results)
     loaded = json.loads((tmp_path / "indices.json").read_text())
     assert loaded == doc
+    assert list(loaded["table3_case2_disturbance"]) == ["ismc", "smc", "pid"]  # kept in the file too
     assert set(loaded) == {"table2_case1_no_disturbance", "table3_case2_disturbance"}
+    assert list(doc["table2_case1_no_disturbance"]) == ["ismc", "smc", "pid"]  # the paper's order
     for key in loaded:
         assert set(loaded[key]) == set(paper[key])
         for ctrl in loaded[key]:
