@@ -66,6 +66,16 @@ class SensorSetup:
     rng: np.random.Generator | None = None
 
 
+def _packed(mav, msg) -> bytes:
+    """``msg`` packed by ``mav``, counted as sent: the sequence number advances as ``MAVLink.send`` does
+    (``pack`` alone leaves it, and the receiver would see every frame with the same seq)."""
+    buf = msg.pack(mav)
+    mav.seq = (mav.seq + 1) % 256
+    mav.total_packets_sent += 1
+    mav.total_bytes_sent += len(buf)
+    return buf
+
+
 def encode_step(mav, state: PlantState, setup: SensorSetup, *, with_gps: bool) -> bytes:
     """The bytes of one step's messages, all stamped ``state.time_us``: ODOMETRY, HIL_STATE_QUATERNION,
     HIL_GPS (when ``with_gps``), HIL_SENSOR last. ``mav`` packs (sequence numbers, ids).
@@ -75,20 +85,21 @@ def encode_step(mav, state: PlantState, setup: SensorSetup, *, with_gps: bool) -
     f = sensors.hil_frame_from_state(state, home=setup.home, g=setup.g, with_gps=with_gps, noise=setup.noise,
                                      rng=setup.rng)
     p, q, v, w = f.pos_ned, list(f.q_ned_frd), f.vel_frd, f.rates_frd
-    out = bytearray(mav.odometry_encode(
+    out = bytearray()
+    out += _packed(mav, mav.odometry_encode(
         t, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, p[0], p[1], p[2], q, v[0], v[1], v[2],
-        w[0], w[1], w[2], _UNKNOWN_COV, _UNKNOWN_COV, 0, _ESTIMATOR_MOCAP, 100).pack(mav))
-    out += mav.hil_state_quaternion_encode(
-        t, q, w[0], w[1], w[2], f.lat_e7, f.lon_e7, f.alt_mm, *f.vel_ned_cms, 0, 0, *f.accel_frd_mg).pack(mav)
+        w[0], w[1], w[2], _UNKNOWN_COV, _UNKNOWN_COV, 0, _ESTIMATOR_MOCAP, 100))
+    out += _packed(mav, mav.hil_state_quaternion_encode(
+        t, q, w[0], w[1], w[2], f.lat_e7, f.lon_e7, f.alt_mm, *f.vel_ned_cms, 0, 0, *f.accel_frd_mg))
     fix = f.gps
     if fix is not None:
-        out += mav.hil_gps_encode(
+        out += _packed(mav, mav.hil_gps_encode(
             t, fix.fix_type, fix.lat_e7, fix.lon_e7, fix.alt_mm, fix.eph, fix.epv, fix.vel_cms,
-            fix.vn_cms, fix.ve_cms, fix.vd_cms, fix.cog_cdeg, fix.satellites, 0, 0).pack(mav)
+            fix.vn_cms, fix.ve_cms, fix.vd_cms, fix.cog_cdeg, fix.satellites, 0, 0))
     acc, gyro, mag, baro = f.accel_frd, f.gyro_frd, f.mag_frd, f.baro
-    out += mav.hil_sensor_encode(
+    out += _packed(mav, mav.hil_sensor_encode(
         t, acc[0], acc[1], acc[2], gyro[0], gyro[1], gyro[2], mag[0], mag[1], mag[2],
-        baro.pressure_hpa, 0.0, baro.altitude_m, baro.temperature_c, HIL_SENSOR_FIELDS, 0).pack(mav)
+        baro.pressure_hpa, 0.0, baro.altitude_m, baro.temperature_c, HIL_SENSOR_FIELDS, 0))
     return bytes(out)
 
 

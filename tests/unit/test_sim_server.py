@@ -195,6 +195,7 @@ def test_encode_step_order_and_odometry_round_trip():
     msgs = new_mavlink(1, 1).parse_buffer(data)
     assert [m.get_type() for m in msgs] == ["ODOMETRY", "HIL_STATE_QUATERNION", "HIL_GPS", "HIL_SENSOR"]
     assert all(m.time_usec == 123_000 for m in msgs)
+    assert [m.get_seq() for m in msgs] == [0, 1, 2, 3]  # the sequence number advances per frame
     odo = odometry_from_message(msgs[0])
     ref = sensors.odometry_from_state(st)
     assert msgs[0].child_frame_id == mavlink.MAV_FRAME_BODY_FRD
