@@ -85,6 +85,17 @@ AUTOPILOT_PARAMETERS: tuple[ParamDef, ...] = (
 )
 
 
+def _joint_range_check(name: str, value: float, values: dict) -> str | None:
+    """ARM_Qn_MIN must stay below ARM_Qn_MAX (DO_SET_ACTUATOR maps -1..1 onto [min, max])."""
+    for j in ("1", "2"):
+        lo, hi = f"ARM_Q{j}_MIN", f"ARM_Q{j}_MAX"
+        if name == lo and hi in values and not value < values[hi]:
+            return f"{lo} must be below {hi} ({values[hi]:g})"
+        if name == hi and lo in values and not value > values[lo]:
+            return f"{hi} must be above {lo} ({values[lo]:g})"
+    return None
+
+
 def control_param_defs() -> tuple[ParamDef, ...]:
     """The control package's ``PARAMETERS`` as ParamDefs (int fields -> INT32, float -> REAL32)."""
     out = []
@@ -133,6 +144,7 @@ class ParamStore:
         self.path = Path(path) if path is not None else None
         self.counters = {"set_accepted": 0, "set_refused": 0, "save_errors": 0, "load_errors": 0}
         self._listeners: list[Callable[[str, float], None]] = []
+        self._validators: list[Callable[[str, float, dict], str | None]] = [_joint_range_check]
 
     @classmethod
     def for_instance(cls, instance: int, state_dir: str | os.PathLike | None = None) -> "ParamStore":
@@ -179,6 +191,10 @@ class ParamStore:
         d = self._defs[name]
         return self._values[name] == self._canonical(d, d.default)
 
+    def add_validator(self, fn: Callable[[str, float, dict], str | None]) -> None:
+        """Also refuse a set when ``fn(name, value, current_values)`` returns a reason (cross-checks)."""
+        self._validators.append(fn)
+
     def add_listener(self, fn: Callable[[str, float], None]) -> None:
         """Call ``fn(name, value)`` after every accepted change."""
         self._listeners.append(fn)
@@ -188,8 +204,8 @@ class ParamStore:
     def _canonical(d: ParamDef, value: float) -> float:
         return int(value) if d.param_type == PARAM_INT32 else float32(float(value))
 
-    def check(self, name: str, value) -> str | None:
-        """Why ``value`` cannot be set for ``name`` (None when it can)."""
+    def check(self, name: str, value, *, cross: bool = True) -> str | None:
+        """Why ``value`` cannot be set for ``name`` (None when it can); ``cross``: with the cross-checks."""
         d = self._defs.get(name)
         if d is None:
             return f"unknown parameter {name!r}"
@@ -205,6 +221,10 @@ class ParamStore:
         tol = 1e-6 * max(1.0, abs(d.max), abs(d.min)) if d.param_type == PARAM_REAL32 else 0.0
         if v < d.min - tol or v > d.max + tol:
             return f"{name}: {v:g} outside [{d.min:g}, {d.max:g}]"
+        for fn in self._validators if cross else ():
+            why = fn(name, v, self._values)
+            if why is not None:
+                return why
         return None
 
     def set(self, name: str, value) -> tuple[bool, float | None, str | None]:
@@ -230,14 +250,27 @@ class ParamStore:
         return True, new, None
 
     def set_many(self, values: dict) -> None:
-        """Apply ``{name: value}`` without saving or listeners (used by load); bad entries are logged."""
+        """Apply ``{name: value}`` without saving or listeners (used by load); bad entries are logged
+        and skipped, and entries that fail a cross-check against the others fall back to defaults."""
+        applied = []
         for name, value in values.items():
-            reason = self.check(name, value)
+            reason = self.check(name, value, cross=False)
             if reason is not None:
                 self.counters["load_errors"] += 1
                 log.warning("%s: ignoring stored value: %s", self.path, reason)
                 continue
             self._values[name] = self._canonical(self._defs[name], value)
+            applied.append(name)
+        for name in applied:
+            others = {n: v for n, v in self._values.items() if n != name}
+            for fn in self._validators:
+                why = fn(name, self._values[name], others)
+                if why is not None:
+                    self.counters["load_errors"] += 1
+                    log.warning("%s: ignoring stored value: %s", self.path, why)
+                    d = self._defs[name]
+                    self._values[name] = self._canonical(d, d.default)
+                    break
 
     # --- persistence ----------------------------------------------------------------------------------
     def load(self) -> bool:

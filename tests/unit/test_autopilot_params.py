@@ -38,6 +38,8 @@ def test_definitions_hold_the_control_table_and_the_autopilot_parameters():
     ("ISMC_K1", math.inf, "finite"),
     ("ISMC_K1", -1.0, "outside"),
     ("MIS_TAKEOFF_ALT", "high", "not a number"),
+    ("ARM_Q1_MIN", 2.0, "below ARM_Q1_MAX"),
+    ("ARM_Q2_MAX", -2.0, "above ARM_Q2_MIN"),
 ])
 def test_set_refuses_and_reports_the_value_in_force(name, value, why):
     s = ParamStore()
@@ -117,3 +119,12 @@ def test_stored_control_parameters_override_the_control_config_at_start(tmp_path
     sim = Sim(params=store)
     assert sim.vehicle.control_config.pid.kp == 20.0
     assert sim.vehicle.control_config.ismc.k1 == 5.0  # defaults untouched by float32 rounding
+
+
+def test_stored_joint_ranges_load_whatever_their_order(tmp_path):
+    path = tmp_path / "params.json"
+    path.write_text(json.dumps({"version": 1, "values": {"ARM_Q1_MIN": 2.0, "ARM_Q1_MAX": 3.0}}))
+    s = ParamStore(path=path)
+    assert s.load()
+    assert (s.get("ARM_Q1_MIN"), s.get("ARM_Q1_MAX")) == (float32(2.0), float32(3.0))
+    assert s.counters["load_errors"] == 0
