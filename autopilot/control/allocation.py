@@ -52,11 +52,13 @@ def allocate_thrusts(B: np.ndarray, wrench, f_max, f_min=0.0) -> tuple[np.ndarra
     f_rp = B[:, 1] * tx + B[:, 2] * ty
     # roll/pitch: the largest fraction k of them for which some thrust fits every rotor:
     # for every pair (i, j): (lo_i - k f_i) / b_i <= (hi_j - k f_j) / b_j
-    g = f_rp / b_t
+    g = (f_rp / b_t).tolist()
+    hib = (hi / b_t).tolist()
+    lob = (lo / b_t).tolist()
     k = 1.0
     for i in range(4):
         for j in range(4):
-            room = hi[j] / b_t[j] - lo[i] / b_t[i]
+            room = hib[j] - lob[i]
             need = g[j] - g[i]
             if need > 1e-15:
                 if k * need > room:
@@ -83,11 +85,11 @@ def allocate_thrusts(B: np.ndarray, wrench, f_max, f_min=0.0) -> tuple[np.ndarra
     f = f_rp + b_t * Tc
     # yaw: the largest fraction k in [0, 1] of it that fits with that thrust
     ky = 1.0
-    for i in range(4):
-        if f_y[i] > 0.0:
-            ky = min(ky, (hi[i] - f[i]) / f_y[i])
-        elif f_y[i] < 0.0:
-            ky = min(ky, (lo[i] - f[i]) / f_y[i])
+    for fy, fi, li, hi_ in zip(f_y.tolist(), f.tolist(), lo.tolist(), hi.tolist()):
+        if fy > 0.0:
+            ky = min(ky, (hi_ - fi) / fy)
+        elif fy < 0.0:
+            ky = min(ky, (li - fi) / fy)
     ky = max(0.0, ky)
     if ky < 1.0 - 1e-12:
         sat[3] = True

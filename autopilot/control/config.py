@@ -99,8 +99,8 @@ class ControlConfig:
     controller: str = "ismc"
     ismc: IsmcGains = field(default_factory=IsmcGains)
     pid: PidGains = field(default_factory=PidGains)
-    att_ismc: IsmcGains = field(default_factory=lambda: IsmcGains(k1=12.0, k2=0.3, W=40.0, Q=0.6, lam=0.4))
-    att_pid: PidGains = field(default_factory=lambda: PidGains(kp=140.0, ki=15.0, kd=20.0))
+    att_ismc: IsmcGains = field(default_factory=lambda: IsmcGains(k1=8.0, k2=0.3, W=25.0, Q=0.6, lam=0.4))
+    att_pid: PidGains = field(default_factory=lambda: PidGains(kp=200.0, ki=15.0, kd=33.0))
     model: str = "full"
     params: str = "physical"
     shaping_s: float = 2.0

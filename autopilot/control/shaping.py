@@ -55,6 +55,7 @@ class Shaper:
         self._T = np.zeros(self.n)  # duration of the running transition per channel (0: at target)
         self._coef = np.zeros((self.n, 6))
         self._coef[:, 0] = init
+        self._idle_from_us = -(1 << 62)  # from this sim time on no transition is running
 
     def reset(self, position) -> None:
         """Rest at ``position`` (all channels), no transition running."""
@@ -84,9 +85,12 @@ class Shaper:
             else:
                 self._T[i] = self.duration_s
                 self._coef[i] = quintic_coefficients(pos[i], vel[i], acc[i], target[i], self.duration_s)
+        self._idle_from_us = int(np.max(self._start_us + np.ceil(self._T * 1e6).astype(np.int64)))
 
     def sample(self, t_us: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(position, velocity, acceleration) of every channel at sim time ``t_us``."""
+        if t_us >= self._idle_from_us:  # every transition over: the targets at rest (fast path)
+            return self.target.copy(), np.zeros(self.n), np.zeros(self.n)
         tau = np.clip((t_us - self._start_us) * 1e-6, 0.0, self._T)
         c = self._coef
         pos = c[:, 0] + tau * (c[:, 1] + tau * (c[:, 2] + tau * (c[:, 3] + tau * (c[:, 4] + tau * c[:, 5]))))
