@@ -343,9 +343,10 @@ class Stack:
         return [self.endpoints(i).key_alive(kind) for i in range(self.options.instances)
                 for kind in PROCESS_KINDS if kind in self.options.processes]
 
-    def wait_ready(self, timeout: float = 30.0) -> None:
+    def wait_ready(self, timeout: float = 30.0, cancel=None) -> None:
         """Wait until every vehicle process's liveliness token is seen on the router (a real signal,
-        no sleeps). Raises StackError naming the process if one dies or the timeout passes."""
+        no sleeps). Raises StackError naming the process if one dies or the timeout passes, or if
+        ``cancel()`` (optional callable) returns True (e.g. a SIGINT while starting)."""
         from .bus import open_session
 
         expected = set(self.expected_tokens())
@@ -364,6 +365,8 @@ class Stack:
                 except Exception as exc:  # noqa: BLE001 - not connected yet: retry
                     log.debug("liveliness query failed: %s", exc)
                 missing = expected - seen
+                if cancel is not None and cancel():
+                    raise StackError("start cancelled")
                 if not missing:
                     log.info("stack ready: %d processes alive", len(expected))
                     return
@@ -496,7 +499,7 @@ def run(args) -> int:
         launcher_log = logging.FileHandler(stack.run_dir / "launcher.log")
         launcher_log.setFormatter(logging.getLogger().handlers[0].formatter)
         logging.getLogger().addHandler(launcher_log)
-        stack.wait_ready(cfg.ready_timeout_s)
+        stack.wait_ready(cfg.ready_timeout_s, cancel=stop.is_set)
     except StackError as exc:
         log.error("%s", exc)
         stack.stop()
@@ -508,7 +511,6 @@ def run(args) -> int:
         while not stop.wait(0.2):
             for child in stack.poll_dead():
                 log.error("%s", stack.describe_death(child, "process died"))
-                print(stack.describe_death(child, "process died"), file=sys.stderr, flush=True)
     finally:
         codes = stack.stop()
         log.info("stack stopped (%s): exit codes %s", stop.signal_name or "exit", codes)
@@ -526,4 +528,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)  # no interpreter finalisation: see arm_controller.main.exit_process
