@@ -120,6 +120,32 @@ def load_sim_config(path, plant_config_cls=None):
     return sim, plant
 
 
+class Pacer:
+    """Keeps sim time at ``factor`` x wall time: :meth:`delay` says how long to sleep (s) after a step.
+
+    Re-anchors when the factor changes (free-run <-> lockstep) and when it fell more than
+    ``MAX_LAG_S`` behind (a late reply), instead of racing to catch up. ``math.inf``: never sleeps."""
+
+    MAX_LAG_S = 0.25
+
+    def __init__(self) -> None:
+        self._factor = None
+        self._wall0 = 0.0
+        self._sim0_us = 0
+
+    def delay(self, factor: float, sim_us: int, now: float) -> float:
+        if factor != self._factor:
+            self._factor, self._wall0, self._sim0_us = factor, now, sim_us
+            return 0.0
+        if not math.isfinite(factor):
+            return 0.0
+        delay = self._wall0 + (sim_us - self._sim0_us) / 1e6 / factor - now
+        if delay < -self.MAX_LAG_S:
+            self._wall0, self._sim0_us = now, sim_us
+            return 0.0
+        return max(0.0, delay)
+
+
 class SimServer:
     """The plant process's loop: ``open()`` (bind, connect the bus), ``run(stop_flag)``, ``close()``.
 
@@ -144,9 +170,9 @@ class SimServer:
         self.motors = np.zeros(4)
         self.torques = np.zeros(2)
         self._opened = False
+        self._next_gps_us = 0  # sim time of the next HIL_GPS
         self._counters = {k: 0 for k in ("steps", "lockstep_starts", "late_replies", "stale_replies",
-                                         "late_torque", "torque_in_lockstep",
-                                         "plant_failures")}
+                                         "late_torque", "torque_in_lockstep", "plant_failures")}
 
     # --- lifecycle -----------------------------------------------------------------------------------------
     def open(self) -> "SimServer":
@@ -210,16 +236,13 @@ class SimServer:
         self.lockstep = False
 
     def _loop(self, stop) -> None:
-        cfg, link, bus = self.config, self.link, self.arm_bus
-        clock = self._clock
-        timeout = cfg.lockstep_timeout_s
+        cfg, link = self.config, self.link
         speed = cfg.speed_factor
         free_speed = speed if math.isfinite(speed) else cfg.free_run_speed
+        pacer = Pacer()
         state = self.plant.state
-        next_gps_us = state.time_us
-        pace_factor = None
-        pace_wall0 = pace_sim0 = 0.0
-        next_status = clock() + cfg.status_period_s
+        self._next_gps_us = state.time_us
+        next_status = self._clock() + cfg.status_period_s
         step_i = 0
         while not stop.is_set():
             t_k = state.time_us
@@ -227,65 +250,13 @@ class SimServer:
             if (not link.connected or step_i % 128 == 0) and link.poll_accept():
                 self._enter_free_run("new connection")
                 self.motors = np.zeros(4)
-            connected = link.connected
-
-            # 1. publish the state at t_k
-            if connected:
-                with_gps = t_k >= next_gps_us
-                if with_gps:
-                    next_gps_us = t_k + cfg.gps_period_us
-                link.send(encode_step(link.mav, state, self.setup, with_gps=with_gps))
-            if bus is not None:
-                q, dq, tau = state.q, state.dq, state.joint_torque
-                bus.publish_state(codec.ArmState(t_k, float(q[6]), float(q[7]), float(dq[6]), float(dq[7]),
-                                                 float(tau[0]), float(tau[1])))
-
-            # 2. the answers to t_k
+            # 1. publish the state at t_k;  2. take the answers to t_k
+            self._publish(state)
             if self.lockstep:
-                deadline = clock() + timeout
-                reply = self._wait_reply(t_k, deadline, stop)
-                if not link.connected:
-                    self._enter_free_run("autopilot disconnected")
-                    self.motors = np.zeros(4)
-                elif reply is None and stop.is_set():
-                    break
-                elif reply is None:
-                    n = self._count("late_replies")
-                    log_limited(log, n, "no HIL_ACTUATOR_CONTROLS for t=%d us within %.3f s: holding the "
-                                        "last command", t_k, timeout)
-                elif isinstance(reply, ActuatorCommand):
-                    self.motors = np.asarray(reply.motors, dtype=float)
-                    if not reply.lockstep:
-                        self._enter_free_run("autopilot cleared the lockstep flag")
-                # a RejectedCommand answers the step too: hold the last command and go on
-                if bus is not None and self.lockstep and bus.expects_torque:
-                    torque = self._wait_torque(t_k, deadline, stop)
-                    if torque is None and stop.is_set():
-                        break
-                    if torque is None:
-                        n = self._count("late_torque")
-                        log_limited(log, n, "no arm torque for t=%d us within %.3f s: holding the last torque",
-                                    t_k, timeout)
-                    else:
-                        self._counters["torque_in_lockstep"] += 1
-                        self.torques = np.array([torque.tau1, torque.tau2])
-                elif bus is not None:
-                    self._take_latest_torque()
+                if not self._answers_in_lockstep(t_k, stop):
+                    break  # stopped while waiting
             else:
-                if connected:
-                    for cmd in link.poll(0.0):
-                        if isinstance(cmd, ActuatorCommand):
-                            self.motors = np.asarray(cmd.motors, dtype=float)
-                            if cmd.lockstep and not self.lockstep:
-                                self.lockstep = True
-                                self._count("lockstep_starts")
-                                log.info("lockstep started at sim time %.3f s (first HIL_ACTUATOR_CONTROLS "
-                                         "with the lockstep flag)", t_k / 1e6)
-                    if not link.connected:
-                        self.motors = np.zeros(4)
-                if bus is not None:
-                    self._take_latest_torque()
-
+                self._answers_in_free_run(t_k)
             # 3. integrate to t_{k+1}
             try:
                 state = self.plant.step(self.motors, self.torques)
@@ -293,22 +264,81 @@ class SimServer:
                 state = self._recover(exc)
             step_i += 1
             self._counters["steps"] = step_i
-
-            # 4. pace: lockstep at the requested speed, free-run at it too (max: at free_run_speed)
-            factor = speed if self.lockstep else free_speed
-            now = clock()
-            if factor != pace_factor:
-                pace_factor, pace_wall0, pace_sim0 = factor, now, state.time_us
-            elif math.isfinite(factor):
-                delay = pace_wall0 + (state.time_us - pace_sim0) / 1e6 / factor - now
-                if delay > 0:
-                    stop.wait(delay)
-                elif delay < -0.25:  # fell behind (a late reply): re-anchor instead of racing to catch up
-                    pace_wall0, pace_sim0 = now, state.time_us
+            # 4. pace: lockstep at the requested speed, free-run too (at max: at free_run_speed)
+            now = self._clock()
+            delay = pacer.delay(speed if self.lockstep else free_speed, state.time_us, now)
+            if delay > 0:
+                stop.wait(delay)
             if now >= next_status:
                 next_status = now + cfg.status_period_s
                 log.info("sim time %.1f s, %s, counters %s", state.time_us / 1e6,
                          "lockstep" if self.lockstep else "free-run", self.counters)
+
+    def _publish(self, state) -> None:
+        """Step k's MAVLink messages to the autopilot (HIL_GPS every gps_period_us) and its arm state."""
+        t_k = state.time_us
+        if self.link.connected:
+            with_gps = t_k >= self._next_gps_us
+            if with_gps:
+                self._next_gps_us = t_k + self.config.gps_period_us
+            self.link.send(encode_step(self.link.mav, state, self.setup, with_gps=with_gps))
+        if self.arm_bus is not None:
+            q, dq, tau = state.q, state.dq, state.joint_torque
+            self.arm_bus.publish_state(codec.ArmState(t_k, float(q[6]), float(q[7]), float(dq[6]), float(dq[7]),
+                                                      float(tau[0]), float(tau[1])))
+
+    def _answers_in_lockstep(self, t_k: int, stop) -> bool:
+        """Wait (bounded) for the actuator reply and the arm torque stamped ``t_k`` and take them; late
+        ones are counted and the last values held. False when ``stop`` was set meanwhile."""
+        link, bus, timeout = self.link, self.arm_bus, self.config.lockstep_timeout_s
+        deadline = self._clock() + timeout
+        reply = self._wait_reply(t_k, deadline, stop)
+        if not link.connected:
+            self._enter_free_run("autopilot disconnected")
+            self.motors = np.zeros(4)
+        elif reply is None and stop.is_set():
+            return False
+        elif reply is None:
+            n = self._count("late_replies")
+            log_limited(log, n, "no HIL_ACTUATOR_CONTROLS for t=%d us within %.3f s: holding the last command",
+                        t_k, timeout)
+        elif isinstance(reply, ActuatorCommand):
+            self.motors = np.asarray(reply.motors, dtype=float)
+            if not reply.lockstep:
+                self._enter_free_run("autopilot cleared the lockstep flag")
+        # (a RejectedCommand answers the step too: the last command is held)
+        if bus is None:
+            return True
+        if not (self.lockstep and bus.expects_torque):
+            self._take_latest_torque()
+            return True
+        torque = self._wait_torque(t_k, deadline, stop)
+        if torque is None and stop.is_set():
+            return False
+        if torque is None:
+            n = self._count("late_torque")
+            log_limited(log, n, "no arm torque for t=%d us within %.3f s: holding the last torque", t_k, timeout)
+        else:
+            self._counters["torque_in_lockstep"] += 1
+            self.torques = np.array([torque.tau1, torque.tau2])
+        return True
+
+    def _answers_in_free_run(self, t_k: int) -> None:
+        """Take whatever arrived, without waiting; the first reply with the lockstep flag starts lockstep."""
+        link = self.link
+        if link.connected:
+            for cmd in link.poll(0.0):
+                if isinstance(cmd, ActuatorCommand):
+                    self.motors = np.asarray(cmd.motors, dtype=float)
+                    if cmd.lockstep and not self.lockstep:
+                        self.lockstep = True
+                        self._count("lockstep_starts")
+                        log.info("lockstep started at sim time %.3f s (first HIL_ACTUATOR_CONTROLS with the "
+                                 "lockstep flag)", t_k / 1e6)
+            if not link.connected:
+                self.motors = np.zeros(4)
+        if self.arm_bus is not None:
+            self._take_latest_torque()
 
     def _recover(self, exc: Exception):
         """The physics failed (a non-finite state, e.g. a vehicle tumbled through 90 deg pitch): log it,
@@ -320,6 +350,7 @@ class SimServer:
         self.link.drop_client("plant reset")
         self.motors = np.zeros(4)
         self.torques = np.zeros(2)
+        self._next_gps_us = 0
         return self.plant.reset()
 
     def _wait_reply(self, t_k: int, deadline: float, stop):

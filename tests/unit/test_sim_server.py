@@ -302,3 +302,16 @@ def test_sim_config_file_splits_process_and_physics_keys(tmp_path):
     path.write_text("[sim.home]\nlat_deg = 123.0\n")
     with pytest.raises(ConfigError, match="latitude"):
         load_sim_config(path)
+
+
+def test_pacer_real_time_factor_and_re_anchoring():
+    from uam_sitl.sim_main import Pacer
+
+    p = Pacer()
+    assert p.delay(2.0, 0, now=100.0) == 0.0  # anchors
+    assert p.delay(2.0, 10_000, now=100.0) == pytest.approx(0.005)  # 10 ms sim at 2x: 5 ms wall
+    assert p.delay(2.0, 20_000, now=100.002) == pytest.approx(0.008)
+    assert p.delay(2.0, 30_000, now=101.0) == 0.0  # 0.985 s behind: re-anchored, no catch-up race
+    assert p.delay(2.0, 40_000, now=101.0) == pytest.approx(0.005)
+    assert p.delay(math.inf, 50_000, now=101.0) == 0.0  # factor changed: re-anchored
+    assert p.delay(math.inf, 60_000, now=101.0) == 0.0  # max: never sleeps
