@@ -28,10 +28,10 @@ START_TIMEOUT_S = 90.0
 
 
 class Launcher:
-    """``python -m uam_sitl.launcher ...`` (= ``uam-sitl up``) with its merged output read by a thread."""
+    """``python -m uam_sitl.cli up ...`` (= ``uam-sitl up``) with its merged output read by a thread."""
 
     def __init__(self, args: list[str]) -> None:
-        self.proc = subprocess.Popen([sys.executable, "-m", "uam_sitl.launcher", *args], stdout=subprocess.PIPE,
+        self.proc = subprocess.Popen([sys.executable, "-m", "uam_sitl.cli", "up", *args], stdout=subprocess.PIPE,
                                      stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True,
                                      start_new_session=True)
         self.lines: list[str] = []
