@@ -81,3 +81,78 @@ class ArmedChanged:
     time_us: int
     armed: bool
     reason: str
+
+
+# --- pure decisions ---------------------------------------------------------------------------------
+
+DLL_MODES = {DLL_HOLD: "AUTO.LOITER", DLL_RTL: "AUTO.RTL", DLL_LAND: "AUTO.LAND"}  # NAV_DLL_ACT -> mode
+
+
+def dll_failsafe_mode(action: int) -> str | None:
+    """The mode NAV_DLL_ACT asks for on GCS link loss (None for 0 = no action or an unknown value)."""
+    return DLL_MODES.get(int(action))
+
+
+def offboard_stream_ok(times_us, now_us: int, max_gap_us: int) -> bool:
+    """Whether setpoints received at ``times_us`` (sim us, oldest first) form a stream at ``now_us``:
+    at least two, the last two no more than ``max_gap_us`` apart and the newest no older than that."""
+    return len(times_us) >= 2 and now_us - times_us[-1] <= max_gap_us and times_us[-1] - times_us[-2] <= max_gap_us
+
+
+def prearm_failures(*, plant_connected: bool, estimate_ok: bool, estimate_age_us: int | None,
+                    state_timeout_us: int, landed: bool, arm_required: bool, arm_alive: bool,
+                    roll: float, pitch: float, max_tilt_rad: float = 0.35) -> list[str]:
+    """The prearm checks that fail, as operator texts (empty list: the vehicle may arm). Angles in rad."""
+    out = []
+    if not plant_connected:
+        out.append("plant link down")
+    if not estimate_ok or estimate_age_us is None:
+        out.append("no valid state estimate")
+    elif estimate_age_us > state_timeout_us:
+        out.append("state estimate stale")
+    if not landed:
+        out.append("not landed")
+    if arm_required and not arm_alive:
+        out.append("arm controller not alive")
+    if estimate_ok and (abs(roll) > max_tilt_rad or abs(pitch) > max_tilt_rad):
+        out.append("vehicle tilted")
+    return out
+
+
+class LandDetector:
+    """Landed / in-air from height above ground (m, up) and vertical speed (m/s), on sim time.
+
+    In the air as soon as the height exceeds ``tolerance_m``; landed again once it stays within it
+    with |vertical speed| <= ``speed_mps`` for ``hold_us``. Starts landed (the vehicle boots on the
+    ground). ``landed_since_us``: sim time of the last touchdown (None at boot or in the air).
+    """
+
+    def __init__(self, tolerance_m: float, speed_mps: float, hold_us: int) -> None:
+        self.tolerance_m = tolerance_m
+        self.speed_mps = speed_mps
+        self.hold_us = int(hold_us)
+        self.landed = True
+        self.landed_since_us: int | None = None
+        self._candidate_us: int | None = None
+
+    def update(self, t_us: int, height_m: float, vz_mps: float) -> str | None:
+        """Feed one sample; returns "takeoff" or "touchdown" when the state changes, else None."""
+        if height_m > self.tolerance_m:
+            self._candidate_us = None
+            if self.landed:
+                self.landed = False
+                self.landed_since_us = None
+                return "takeoff"
+            return None
+        if self.landed:
+            return None
+        if abs(vz_mps) > self.speed_mps:
+            self._candidate_us = None
+            return None
+        if self._candidate_us is None:
+            self._candidate_us = t_us
+        if t_us - self._candidate_us >= self.hold_us:
+            self.landed = True
+            self.landed_since_us = t_us
+            return "touchdown"
+        return None

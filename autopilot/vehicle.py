@@ -29,9 +29,9 @@ import numpy as np
 from uam_sitl import codec, frames
 from uam_sitl.mav import mavlink, px4_mode_parts
 
-from .commander import (DLL_HOLD, DLL_LAND, DLL_NONE, DLL_RTL, FORCE_ARM_MAGIC, LANDED_IN_AIR, LANDED_LANDING,
-                        LANDED_ON_GROUND, LANDED_TAKEOFF, MODE_CUSTOM, SEV_CRITICAL, SEV_INFO, SEV_WARNING,
-                        ArmedChanged, ModeChanged, StatusText, mode_from_parts)
+from .commander import (FORCE_ARM_MAGIC, LANDED_IN_AIR, LANDED_LANDING, LANDED_ON_GROUND, LANDED_TAKEOFF,
+                        MODE_CUSTOM, SEV_CRITICAL, SEV_INFO, SEV_WARNING, ArmedChanged, LandDetector, ModeChanged,
+                        StatusText, dll_failsafe_mode, mode_from_parts, offboard_stream_ok, prearm_failures)
 from .config import AutopilotConfig
 from .control.config import PARAMETERS as CONTROL_PARAMETERS
 from .control.config import ControlConfig, config_with_params
@@ -188,9 +188,7 @@ class Vehicle:
         self._arm_tick_pending = False
         self.armed_since_us: int | None = None
         self._mode = "AUTO.LOITER"
-        self._landed = True
-        self._landed_candidate_us: int | None = None
-        self._landed_since_us: int | None = None
+        self._land = LandDetector(config.landed_tolerance_m, config.landed_speed_mps, config.landed_time_us)
         self._airborne_since_arming = False
         self._phase = ""  # sub-phase of AUTO.RTL: climb / return / land; of AUTO.LAND: descend / down
         self._rtl_alt = 0.0
@@ -349,22 +347,14 @@ class Vehicle:
     # --- arming ---------------------------------------------------------------------------------------
     def prearm_failures(self) -> list[str]:
         """The prearm checks that fail now (empty: the vehicle may arm)."""
-        out = []
-        if not self._plant_connected:
-            out.append("plant link down")
-        if self._estimate is None or not self._estimate_ok:
-            out.append("no valid state estimate")
-        elif self._time_us - self._estimate.time_us > self.config.state_timeout_us:
-            out.append("state estimate stale")
-        if not self._landed:
-            out.append("not landed")
-        if self.config.require_arm_controller and not self._arm_alive:
-            out.append("arm controller not alive")
-        if self._estimate is not None and self._estimate_ok:
-            roll, pitch = float(self._estimate.pose[3]), float(self._estimate.pose[4])
-            if abs(roll) > 0.35 or abs(pitch) > 0.35:
-                out.append("vehicle tilted")
-        return out
+        est = self._estimate
+        ok = est is not None and self._estimate_ok
+        return prearm_failures(
+            plant_connected=self._plant_connected, estimate_ok=ok,
+            estimate_age_us=(self._time_us - est.time_us) if est is not None else None,
+            state_timeout_us=self.config.state_timeout_us, landed=self._landed,
+            arm_required=self.config.require_arm_controller, arm_alive=self._arm_alive,
+            roll=float(est.pose[3]) if ok else 0.0, pitch=float(est.pose[4]) if ok else 0.0)
 
     def _arm(self, t_us: int, force: bool, reason: str) -> CommandResult:
         if self._armed:
@@ -378,7 +368,6 @@ class Vehicle:
         self._armed = True
         self._arm_tick_pending = True  # targets are set on the next step (the arming tick)
         self._airborne_since_arming = False
-        self._landed_since_us = None
         self._events.append(ArmedChanged(t_us, True, reason))
         self._text(SEV_INFO, "armed" + (" (forced)" if force else ""))
         return CommandResult(ACCEPTED)
@@ -513,9 +502,7 @@ class Vehicle:
 
     # --- offboard -------------------------------------------------------------------------------------
     def _offboard_stream_ok(self, t_us: int) -> bool:
-        gap = self.config.offboard_max_gap_us
-        ts = self._sp_times
-        return len(ts) >= 2 and t_us - ts[-1] <= gap and ts[-1] - ts[-2] <= gap
+        return offboard_stream_ok(self._sp_times, t_us, self.config.offboard_max_gap_us)
 
     def offboard_setpoint(self, time_us, frame, type_mask, pos, vel, acc, yaw, yaw_rate) -> bool:
         """SET_POSITION_TARGET_LOCAL_NED (NED, m, m/s, rad); False when rejected (counted, logged)."""
@@ -684,12 +671,11 @@ class Vehicle:
         if wall_s - self._gcs_last_wall <= self._param("COM_DL_LOSS_T"):
             return
         self._gcs_lost = True
-        action = int(self.params.get("NAV_DLL_ACT"))
-        if not self._armed or self._landed or action == DLL_NONE:
+        new = dll_failsafe_mode(int(self.params.get("NAV_DLL_ACT")))
+        if not self._armed or self._landed or new is None:
             self._text(SEV_WARNING, "GCS link lost")
             return
         self.counters["failsafes"] += 1
-        new = {DLL_HOLD: "AUTO.LOITER", DLL_RTL: "AUTO.RTL", DLL_LAND: "AUTO.LAND"}[action]
         self._text(SEV_CRITICAL, f"GCS link lost: failsafe {new}")
         if new != self._mode:
             self._switch(new, self._time_us, "GCS link loss")
@@ -754,34 +740,22 @@ class Vehicle:
         self._joints = vals
         self._arm_state_seen = True
 
+    @property
+    def _landed(self) -> bool:
+        return self._land.landed
+
     def _update_landed(self, t_us: int) -> None:
-        height = -self._pos_ned[2] - self.config.ground_z_m
-        low = height <= self.config.landed_tolerance_m
-        slow = abs(self._vel_ned[2]) <= self.config.landed_speed_mps
-        if not low:
-            self._landed_candidate_us = None
-            if self._landed:
-                self._landed = False
-                if self._armed:
-                    self._airborne_since_arming = True
-                    self._landed_since_us = None
-            return
-        if self._landed:
-            return
-        if not slow:
-            self._landed_candidate_us = None
-            return
-        if self._landed_candidate_us is None:
-            self._landed_candidate_us = t_us
-        if t_us - self._landed_candidate_us >= self.config.landed_time_us:
-            self._landed = True
-            self._landed_since_us = t_us
+        change = self._land.update(t_us, -self._pos_ned[2] - self.config.ground_z_m, -self._vel_ned[2])
+        if change == "takeoff" and self._armed:
+            self._airborne_since_arming = True
+        elif change == "touchdown":
             self._text(SEV_INFO, "landed")
 
     def _auto_disarm(self, t_us: int) -> None:
         delay = self._param("COM_DISARM_LAND")
         if (self._armed and self._landed and self._airborne_since_arming and delay >= 0
-                and self._landed_since_us is not None and t_us - self._landed_since_us >= round(delay * 1e6)):
+                and self._land.landed_since_us is not None
+                and t_us - self._land.landed_since_us >= round(delay * 1e6)):
             self._disarm(t_us, True, "auto-disarm after landing")
 
     def _idle(self) -> bool:
