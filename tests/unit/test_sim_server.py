@@ -41,6 +41,24 @@ class StandInPlant:
         self.state = rest_state(self.state.time_us + STEP_US)
         return self.state
 
+    def reset(self):
+        self.state = rest_state()
+        return self.state
+
+
+class FailingPlant(StandInPlant):
+    """Its physics fails once, at the step from ``fail_at_us``."""
+
+    def __init__(self, fail_at_us):
+        super().__init__()
+        self.fail_at_us = fail_at_us
+
+    def step(self, motors, torques):
+        if self.state.time_us == self.fail_at_us:
+            self.fail_at_us = None
+            raise FloatingPointError("plant state became non-finite (test)")
+        return super().step(motors, torques)
+
 
 class Autopilot:
     """A scripted autopilot: a raw TCP socket and a pymavlink parser."""
@@ -315,3 +333,31 @@ def test_pacer_real_time_factor_and_re_anchoring():
     assert p.delay(2.0, 40_000, now=101.0) == pytest.approx(0.005)
     assert p.delay(math.inf, 50_000, now=101.0) == 0.0  # factor changed: re-anchored
     assert p.delay(math.inf, 60_000, now=101.0) == 0.0  # max: never sleeps
+
+
+def test_plant_failure_resets_vehicle_and_drops_autopilot():
+    plant = FailingPlant(fail_at_us=None)
+    srv = SimServer(SimConfig(speed="max", lockstep_timeout_s=2.0, free_run_speed=5.0),
+                    instance.endpoints(0, sim_port=0), plant)
+    srv.open()
+    stop = threading.Event()
+    th = threading.Thread(target=srv.run, args=(stop,), daemon=True)
+    th.start()
+    ap = Autopilot(srv.link.port)
+    try:
+        t = ap.synced_sensor().time_usec
+        plant.fail_at_us = t + STEP_US
+        ap.reply(t)
+        m = ap.next_sensor()
+        ap.reply(m.time_usec)
+        with pytest.raises(ConnectionError):  # the plant dropped us after resetting the vehicle
+            for _ in range(100):
+                ap.next_sensor()
+        assert srv.counters["plant_failures"] == 1
+        assert not srv.lockstep
+        assert th.is_alive()  # and it goes on, free-running from t = 0
+    finally:
+        stop.set()
+        ap.close()
+        th.join(5)
+        srv.close()
