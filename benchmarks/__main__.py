@@ -43,7 +43,7 @@ BENCHES = [
     ("autopilot", "benchmarks.bench_autopilot", "command round trip, one control step", 3, 1),
     ("gcs", "benchmarks.bench_gcs", "one flight through all processes, paper command, memory", 3, 1),
     ("system", "benchmarks.bench_system", "--instances 1/2/4, Zenoh round trip, memory", 3, 1),
-    ("peer", "benchmarks.bench_peer", "RotorPy 50 s quadrotor flight (peer)", 3, 3),
+    ("peer", "benchmarks.bench_peer", "RotorPy 50 s quadrotor flight (peer)", 3, 1),
 ]
 DEFAULT_OUT = "runs/benchmarks.json"
 
