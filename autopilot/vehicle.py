@@ -193,6 +193,8 @@ class Vehicle:
         self._phase = ""  # sub-phase of AUTO.RTL: climb / return / land; of AUTO.LAND: descend / down
         self._rtl_alt = 0.0
         self._takeoff_alt = 0.0
+        self._takeoff_request: tuple[float, float] | None = None  # (alt, yaw) of a takeoff before the arming tick
+        self._land_xy = (0.0, 0.0)
         self.home_ned = np.zeros(3)
         self._plant_connected = False
         self._arm_alive = bool(config.arm_alive_at_start)
@@ -284,7 +286,9 @@ class Vehicle:
         if mode in HOLD_MODES:
             self._hold_here(t_us)
         elif mode == "AUTO.TAKEOFF":
-            self._start_takeoff(t_us, self._param("MIS_TAKEOFF_ALT"), math.nan)
+            alt, yaw = self._takeoff_request or (self._param("MIS_TAKEOFF_ALT"), math.nan)
+            self._takeoff_request = None
+            self._start_takeoff(t_us, alt, yaw)
         elif mode == "AUTO.LAND":
             self._start_land(t_us)
         elif mode == "AUTO.RTL":
@@ -476,6 +480,8 @@ class Vehicle:
     def _run_mission(self, t_us: int) -> None:
         self.mission.default_acceptance_m = self._param("NAV_ACC_RAD")
         for act in self.mission.tick(t_us, self._pos_ned, self._landed):
+            if isinstance(act, (Goto, Takeoff)):
+                self._phase = ""  # a landing item before this one is over
             if isinstance(act, Goto):
                 self.path.set_position(t_us, act.pos_ned, act.yaw_ned)
             elif isinstance(act, Takeoff):
@@ -605,6 +611,7 @@ class Vehicle:
         yaw = math.radians(p[3]) if math.isfinite(p[3]) else math.nan
         if self._arm_tick_pending:
             self._takeoff_alt = alt
+            self._takeoff_request = (alt, yaw)
         else:
             self._start_takeoff(t_us, alt, yaw)
         return CommandResult(ACCEPTED)

@@ -209,3 +209,12 @@ def test_plain_vehicle_needs_no_io_and_reports_no_plant():
     st = v.status
     assert not st.plant_connected and st.system_status == mavlink.MAV_STATE_CRITICAL
     assert st.sensors_healthy == 0
+
+
+def test_takeoff_sent_right_after_arming_before_the_arming_tick_keeps_its_altitude():
+    sim = ready_sim()
+    v = sim.vehicle
+    assert sim.command(400, 1.0).result == ACC
+    assert sim.command(22, NAN, NAN, NAN, NAN, NAN, NAN, 488.0 + 1.2).result == ACC  # same gap between steps
+    assert sim.run(6.0, until=lambda s: s.vehicle.mode == "AUTO.LOITER")
+    assert sim.out.position_target.pos[2] == pytest.approx(-1.2)
