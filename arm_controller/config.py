@@ -27,7 +27,9 @@ class ArmConfig:
     q1_min .. q2_max: joint target range (rad); targets outside are clamped, logged and counted.
     controller: joint law, ``ismc`` | ``smc`` | ``pid`` (gains come from the ``[control]`` section).
     input_timeout_s: wall-clock bound (s) on waiting for the vehicle state / setpoint of the previous
-        step while the autopilot is alive (ARCHITECTURE.md, "Time step and ordering").
+        step while the autopilot is alive (ARCHITECTURE.md, "Time step and ordering"). Below the
+        plant's ``lockstep_timeout_s`` (0.5 s), so a late input still gives a torque in time; long
+        enough that a process descheduled on a loaded machine (50 ms seen) is not counted late.
     history: how many vehicle states / setpoints to keep while they wait for their arm state.
     max_vehicle_state_age_us: sim-time age (us) beyond which a vehicle state is too old to use; the
         joints are then held without the coupling feed-forward.
@@ -38,7 +40,7 @@ class ArmConfig:
     q2_min: float = Q2_MIN_DEFAULT
     q2_max: float = Q2_MAX_DEFAULT
     controller: str = "ismc"
-    input_timeout_s: float = 0.05
+    input_timeout_s: float = 0.3
     history: int = 64
     max_vehicle_state_age_us: int = 100_000
 

@@ -395,6 +395,21 @@ class Stack:
         return (f"{what}: {child.name} (pid {child.pid}) exit code {child.returncode}; "
                 f"last lines of {child.log_path}:\n{log_tail(child.log_path)}")
 
+    def cpu_seconds(self) -> dict[str, float]:
+        """CPU time (user + system, s) used so far by each running process (Linux /proc)."""
+        out = {}
+        tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+        for c in list(self.children.values()):
+            if not c.running():
+                continue
+            try:
+                with open(f"/proc/{c.pid}/stat") as fh:
+                    fields = fh.read().rsplit(")", 1)[1].split()
+                out[c.name] = (int(fields[11]) + int(fields[12])) / tick
+            except (OSError, IndexError, ValueError):
+                continue
+        return out
+
     def stop(self) -> dict[str, int | None]:
         """SIGTERM every vehicle process, then the router; SIGKILL what is left after
         ``stop_timeout_s``. Returns ``{name: exit code}``. Idempotent."""
@@ -402,6 +417,9 @@ class Stack:
             children = list(self.children.values())
         if not self._started:
             return {c.name: c.returncode for c in children}
+        cpu = self.cpu_seconds()
+        if cpu:
+            log.info("CPU time used (s): %s", ", ".join(f"{k} {v:.2f}" for k, v in cpu.items()))
         total = self.options.stop_timeout_s
         deadline = time.monotonic() + total
         vehicles = [c for c in children if c.kind != "router"]
