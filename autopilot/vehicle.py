@@ -540,7 +540,6 @@ class Vehicle:
         elif math.isfinite(sp.yaw):
             self.path.set_position(t_us, None, sp.yaw)
         else:  # yaw rate only: hold position, turn
-            tgt, _ = self.path.target_ned()
             self.path.set_velocity(t_us, (0.0, 0.0, 0.0), math.nan, sp.yaw_rate)
 
     def _tick_offboard(self, t_us: int) -> None:
