@@ -66,6 +66,7 @@ COUNTERS = (
     "duplicate_arm_state",  # an arm state with the same time as the previous one
     "time_reset",          # sim time went back (plant restarted): history cleared
     "law_errors",          # the law raised or returned a non-finite torque (zero torque sent)
+    "deferred",            # arm states answered by the worker (inputs not yet here), not inline
 )
 
 
@@ -225,6 +226,7 @@ class ArmNode:
                 self._busy = True
             else:
                 self._pending += 1
+                self.counters["deferred"] += 1
         if not inline:
             self._queue.put(st)
             return
