@@ -29,7 +29,9 @@ GCS_SYSID, GCS_COMPID = 255, 190
 class AutopilotStack:
     """``uam-sim`` + ``uam-autopilot`` (instance 0) on a free port block; a context manager.
 
-    zenoh: False -> both run ``--no-zenoh``; True -> the caller runs a router on ``self.zenoh_router``.
+    zenoh: False -> the autopilot runs ``--no-zenoh`` (and needs no arm controller to arm); True -> it
+    uses the bus and the caller runs a router on ``self.zenoh_router``. The plant always runs
+    ``--no-zenoh`` (no arm controller in these tests: it would hold the lockstep for torques).
     autopilot_toml: extra lines of the ``[autopilot]`` section; sim: start the plant too.
     """
 
@@ -53,9 +55,9 @@ class AutopilotStack:
         self.procs: dict[str, subprocess.Popen] = {}
         self._logs: list = []
 
-    def _common(self) -> list[str]:
+    def _common(self, zenoh: bool) -> list[str]:
         args = ["--port-offset", str(self.offset), "--zenoh", self.zenoh_router]
-        return args + ([] if self.zenoh else ["--no-zenoh"])
+        return args + ([] if zenoh else ["--no-zenoh"])
 
     def _spawn(self, name: str, argv: list[str]) -> subprocess.Popen:
         log = open(self.tmp / f"{name}.log", "ab")
@@ -65,10 +67,10 @@ class AutopilotStack:
         return p
 
     def start_sim(self) -> None:
-        self._spawn("sim", [str(BIN / "uam-sim"), *self._common(), "--speed", self.speed])
+        self._spawn("sim", [str(BIN / "uam-sim"), *self._common(False), "--speed", self.speed])
 
     def start_autopilot(self, *extra: str) -> subprocess.Popen:
-        return self._spawn("autopilot", [str(BIN / "uam-autopilot"), *self._common(), "--config", str(self.config),
+        return self._spawn("autopilot", [str(BIN / "uam-autopilot"), *self._common(self.zenoh), "--config", str(self.config),
                                          "--state-dir", str(self.state_dir), *self.extra_args, *extra])
 
     def stop_process(self, name: str, timeout: float = 5.0) -> int | None:
