@@ -199,3 +199,17 @@ def test_pytest_fixtures_two_vehicles_link_and_session(sitl_stack, mavlink_link,
         sub.undeclare()
     assert seen == {0: 1, 1: 2}
     assert stack.alive()
+
+
+@pytest.mark.timeout(60)
+def test_router_command_fails_clearly_when_its_port_is_taken():
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen(1)
+        port = taken.getsockname()[1]
+        proc = subprocess.run([sys.executable, "-m", "uam_sitl.cli", "router", "--listen", f"tcp/127.0.0.1:{port}"],
+                              capture_output=True, text=True, timeout=50)
+    assert proc.returncode == 1
+    assert f"cannot open a Zenoh router on tcp/127.0.0.1:{port}" in proc.stderr
