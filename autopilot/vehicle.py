@@ -204,6 +204,7 @@ class Vehicle:
         self._gcs_lost = False
         self._sp_times: list[int] = []
         self._sp_last: PositionTarget | None = None
+        self._reject_text_us: int | None = None
         self._last_output: StepOutput | None = None
         params.add_listener(self._on_param)
 
@@ -520,10 +521,12 @@ class Vehicle:
                                  max_speed_mps=self.config.max_speed_mps)
         except (SetpointError, TypeError, ValueError) as exc:
             self.counters["offboard_rejected"] += 1
-            if self.counters["offboard_rejected"] in (1, 10, 100, 1000) or self._mode == "OFFBOARD":
+            # an operator text at most once a second (sim time): a bad stream must not flood the link
+            if self._reject_text_us is None or t_us - self._reject_text_us >= 1_000_000:
+                self._reject_text_us = t_us
                 self._text(SEV_WARNING, f"offboard setpoint rejected: {exc}")
             else:
-                log.warning("offboard setpoint rejected: %s", exc)
+                log.debug("offboard setpoint rejected: %s", exc)
             return False
         self.counters["offboard_setpoints"] += 1
         self._sp_times = (self._sp_times + [t_us])[-5:]

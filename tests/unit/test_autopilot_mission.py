@@ -256,3 +256,24 @@ def test_takeoff_global_waypoint_and_land_items_fly_and_disarm_at_the_end():
     assert v.mission.state == MISSION_STATE_COMPLETE
     assert not v.armed  # landed, then auto-disarmed
     assert np.allclose(sim.ned(), (0.0, 1.0, 0.0), atol=0.1)
+
+
+def test_leaving_the_mission_pauses_it_and_coming_back_resumes_the_current_item():
+    items = [wp(0, 0, 0, -1), delay(1, 3), wp(2, 0, 0.5, -1), delay(3, 3)]
+    sim, t_arm = _fly(items, 1.0)
+    v = sim.vehicle
+    assert v.mission.current_seq == 1 and v.mission.state == MISSION_STATE_ACTIVE
+    assert sim.command(176, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 3).result == 0  # hold
+    assert v.mission.state == mavlink.MISSION_STATE_PAUSED
+    sim.run(5.0)
+    assert v.mission.current_seq == 1  # the delay does not run while paused
+    assert sim.command(176, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 4).result == 0
+    t_resume = sim.t_us
+    assert v.mission.state == MISSION_STATE_ACTIVE
+    sim.run(3.5)
+    reached = {e.seq: e.time_us for e in sim.events if isinstance(e, MissionItemReached)}
+    assert reached[1] == t_resume + 3_000_000  # the delay restarted on resume
+    # set_current while running jumps to that item
+    assert v.mission.set_current(0, sim.t_us)
+    sim.step()
+    assert v.mission.current_seq == 1 and v.mission.state == MISSION_STATE_ACTIVE

@@ -99,3 +99,16 @@ def test_offboard_needs_a_stream_then_flies_it_and_loss_falls_back_to_hold():
     sim.run(2.0)
     assert np.linalg.norm(sim.ned() - here) < 0.3  # it holds near where it was
     assert target_before is not None
+
+
+def test_a_stream_of_bad_setpoints_is_counted_each_time_but_reported_once_a_second():
+    sim = Sim()
+    sim.run(0.1)
+    v = sim.vehicle
+    for _ in range(200):  # 2 s of garbage, one per 10 ms step
+        assert not v.offboard_setpoint(sim.t_us, 1, MASK_POSITION, (math.inf, 0, 0), (NAN,) * 3, (NAN,) * 3, 0.0, NAN)
+        sim.step()
+    assert v.counters["offboard_rejected"] == 200
+    texts = [t for t in sim.texts() if "offboard setpoint rejected" in t]
+    assert len(texts) == 2
+    assert v.mode == "AUTO.LOITER" and not v.armed
