@@ -361,3 +361,22 @@ def test_plant_failure_resets_vehicle_and_drops_autopilot():
         ap.close()
         th.join(5)
         srv.close()
+
+
+def test_noise_seed_gives_reproducible_noisy_sensors_and_exact_odometry():
+    def run(seed):
+        srv = SimServer(SimConfig(noise_seed=seed), instance.endpoints(0, sim_port=0), StandInPlant())
+        mav = new_mavlink(1, 51)
+        return [new_mavlink(1, 1).parse_buffer(encode_step(mav, rest_state(k * STEP_US), srv.setup, with_gps=True))
+                for k in range(5)]
+
+    a, b, c = run(11), run(11), run(12)
+    exact = SimServer(SimConfig(), instance.endpoints(0, sim_port=0), StandInPlant())
+    assert exact.setup.rng is None and exact.setup.noise is None  # off by default
+    def sens(msgs):  # the HIL_SENSOR readings (the last message of each step)
+        return [(m.xacc, m.yacc, m.zacc, m.xgyro, m.xmag, m.abs_pressure) for m in msgs[3:]]
+
+    assert [sens(s) for s in a] == [sens(s) for s in b]
+    assert [sens(s) for s in a] != [sens(s) for s in c]
+    assert any(abs(s[3].zacc + sensors.G0) > 1e-6 for s in a)  # noisy
+    assert all((s[0].x, s[0].y, s[0].z, s[0].vx) == (0.0, 0.0, 0.0, 0.0) for s in a)  # ODOMETRY exact
