@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 
 from uam_sitl import bus, codec, instance
-from uam_sitl.mav import mavlink, mavutil
+from uam_sitl.mav import mavutil
 from uam_sitl.model.rotors import RotorConfig, command_from_thrust
 from uam_sitl.plant import PlantConfig
 from uam_sitl.testing import free_port

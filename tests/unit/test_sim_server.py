@@ -9,12 +9,11 @@ import time
 import numpy as np
 import pytest
 
-from uam_sitl import instance
+from uam_sitl import instance, sensors
 from uam_sitl.mav import mavlink, new_mavlink
-from uam_sitl.sim_link import SimLink, actuator_command_from_message, encode_step, odometry_from_message, \
-    SensorSetup, BadActuatorError
+from uam_sitl.sim_link import BadActuatorError, SensorSetup, actuator_command_from_message, encode_step, \
+    odometry_from_message
 from uam_sitl.sim_main import SimConfig, SimServer, parse_speed
-from uam_sitl import sensors
 from uam_sitl.state import PlantState
 
 pytestmark = pytest.mark.timeout(30)
