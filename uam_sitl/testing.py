@@ -29,6 +29,7 @@ import contextlib
 import os
 import random
 import socket
+import sys
 import threading
 import time
 
@@ -212,10 +213,9 @@ def zenoh_session_for(stack_or_endpoint):
 
 
 # --- pytest plugin ---------------------------------------------------------------------------------------
-try:
-    import pytest
-except ImportError:  # pragma: no cover - the helpers above work without pytest
-    pytest = None
+# The fixtures exist only under pytest (loaded as a plugin or imported by a conftest/test module, pytest
+# is imported then); other users of the helpers above (``uam-gcs --spawn``) do not pay for importing it.
+pytest = sys.modules.get("pytest")
 
 if pytest is not None:
 
