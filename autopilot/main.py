@@ -86,6 +86,7 @@ class Autopilot:
         self._motors = (0.0, 0.0, 0.0, 0.0)
         self._last_step_wall = -1e9
         self._next_check_wall = 0.0
+        self._unhandled_types: set[str] = set()
         self.commands = CommandHandler(self.vehicle, self.telemetry, self.snapshot, lambda: self.time_us,
                                        self._reply, self.statustext, ep.sysid)
         self.param_proto = ParamProtocol(params, self._reply, self.statustext)
@@ -252,6 +253,10 @@ class Autopilot:
             self._forward_events()
             return
         self.counters["rx_unhandled"] += 1
+        if t not in self._unhandled_types:  # log each kind once; the counter keeps the total
+            self._unhandled_types.add(t)
+            log.info("ignoring %s from %d/%d on the %s link (not handled)", t, msg.get_srcSystem(),
+                     msg.get_srcComponent(), rec.link.name)
 
     # --- wall-clock work --------------------------------------------------------------------------------
     def housekeeping(self, wall_s: float) -> None:
