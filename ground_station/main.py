@@ -175,6 +175,11 @@ def run_paper(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     cases = CASES[args.case]
     controllers = CONTROLLERS if args.controller == "all" else (args.controller,)
+    if not args.spawn and len(cases) * len(controllers) > 1:
+        print("uam-gcs: without --spawn, fly one --case and one --controller against a stack started to match "
+              "(each flight needs a fresh vehicle at the origin; the stack sets the disturbance and the arm's law)",
+              file=sys.stderr)
+        return 2
     run_info: dict = {"flights": {}, "gcs_pid": os.getpid()}
     t_all = time.monotonic()
     results: dict = {}

@@ -4,7 +4,9 @@ controller started by the ground station through ``uam_sitl.launcher.Stack``), c
 Checks: every output exists; indices.json has the paper's schema; the .tlog reads back with pymavlink
 and holds the mission upload and the flight; the flown indices agree with the in-process reference
 (``uam-sitl reproduce --plant quad``: ``uam_sitl.inprocess.run(quad_spec(...))`` through the same
-``uam_sitl.indices``) within 10 % per index; two ``--speed max`` runs give identical indices.json.
+``uam_sitl.indices``) within 10 % per index; the flown ISMC meets the bounds of the control issue
+(issue 3, item 4); two ``--speed max`` runs give identical indices.json; a ``--speed 1`` run flies
+the same flight as ``--speed max`` within 1e-6 m (marked slow: 50 s of real time).
 
 Each ``uam-gcs`` run is a subprocess bounded by a timeout; on timeout or failure it gets SIGTERM
 (which makes it stop its stack) and then SIGKILL; the stack's children also die with their parent.
@@ -110,13 +112,66 @@ def test_flown_indices_agree_with_the_in_process_reproduction(two_runs):
     assert not bad, f"flown vs in-process beyond 10 %: {bad}"
 
 
+def test_flown_ismc_meets_the_control_bounds(two_runs):
+    """Issue 3, item 4, for the quad with the default shaping: settling <= 2 s, overshoot <= 5 %,
+    steady-state error <= 0.01 m / 0.01 rad, arm excursion while the vehicle moves <= 0.05 rad."""
+    from ground_station.report import indices_input, read_series_csv
+    from uam_sitl.indices import excursion_during
+
+    out, _ = two_runs[0]
+    ismc = json.loads((out / "indices.json").read_text())["table2_case1_no_disturbance"]["ismc"]
+    assert ismc["settling_time_2pct"] <= 2.0
+    assert ismc["overshoot"] <= 5.0
+    assert ismc["steady_state_position_error"] <= 0.01
+    assert ismc["steady_state_joint_error"] <= 0.01
+    series = indices_input(read_series_csv(out / "case1_ismc.csv"))
+    assert excursion_during(series, ("q1", "q2"), ("x", "y", "z")) <= 0.05
+
+
 def test_two_max_speed_runs_give_identical_indices(two_runs):
     (a, _), (b, _) = two_runs
     assert (a / "indices.json").read_bytes() == (b / "indices.json").read_bytes()
     assert (a / "case1_ismc.csv").read_bytes() == (b / "case1_ismc.csv").read_bytes()
 
 
-def test_bad_option_is_a_clear_error(tmp_path):
-    res = subprocess.run([sys.executable, "-m", "ground_station.main", "paper", "--speed", "max", "--out",
-                          str(tmp_path)], capture_output=True, text=True, timeout=60)
+def test_bad_options_are_clear_errors(tmp_path):
+    base = [sys.executable, "-m", "ground_station.main", "paper", "--out", str(tmp_path)]
+    res = subprocess.run(base + ["--speed", "max"], capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "--speed needs --spawn" in res.stderr
+    res = subprocess.run(base, capture_output=True, text=True, timeout=60)  # all six flights, no --spawn
+    assert res.returncode == 2 and "without --spawn, fly one --case and one --controller" in res.stderr
+    res = subprocess.run(base + ["--spawn", "--speed", "fast"], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "--speed" in res.stderr
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("[gcs]\nheartbeat_timeout = 3\n")
+    res = subprocess.run(base + ["--config", str(cfg), "--case", "1", "--controller", "ismc"],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "bad.toml" in res.stderr and "heartbeat_timeout" in res.stderr
+
+
+@pytest.mark.slow
+def test_speed_1_flies_the_same_flight_as_max(two_runs, tmp_path):
+    from ground_station.report import read_series_csv
+
+    res = run_gcs(tmp_path, "--speed", "1")
+    assert res.returncode == 0, res.stderr[-4000:]
+    fast = read_series_csv(two_runs[0][0] / "case1_ismc.csv")
+    real = read_series_csv(tmp_path / "case1_ismc.csv")
+    assert (fast["t_us"] == real["t_us"]).all()
+    for c in ("x", "y", "z", "q1", "q2"):
+        worst = float(abs(fast[c] - real[c]).max())
+        assert worst <= 1e-6, f"{c}: speed 1 vs max differ by {worst:.3g}"
+
+
+def test_no_vehicle_fails_with_a_clear_error_after_the_bounded_wait(tmp_path):
+    from uam_sitl.testing import free_port
+
+    cfg = tmp_path / "gcs.toml"
+    cfg.write_text("[gcs]\nheartbeat_timeout_s = 0.5\n")
+    res = subprocess.run([sys.executable, "-m", "ground_station.main", "paper", "--case", "1", "--controller",
+                          "ismc", "--out", str(tmp_path / "out"), "--config", str(cfg), "--listen", "127.0.0.1",
+                          "--gcs-port", str(free_port("udp"))], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 1
+    assert "no HEARTBEAT (component 1) from system 1 within 0.5 s" in res.stderr
+    assert not (tmp_path / "out" / "indices.json").exists()  # nothing made up
+    assert json.loads((tmp_path / "out" / "run.json").read_text())["flights"]["case1_ismc"]["error"]
