@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import pytest
 
-from .conftest import STEP_US, flight_series, fly_recorded
+from .conftest import STEP_US, flight_series, fly_recorded, late_counters
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 
@@ -18,11 +18,12 @@ FULL_STEPS = 50_000_000 // STEP_US
 SHORT_STEPS = 5_000_000 // STEP_US  # 5 s at --speed 1
 
 
-def _first_difference(a: list, b: list) -> str:
+def _first_difference(a: list, b: list, *runs) -> str:
+    late = "; ".join(f"{r.speed} run late counters {late_counters(r.counters.get('sim-1', {}))}" for r in runs)
     for i, (x, y) in enumerate(zip(a, b)):
         if x != y:
-            return f"step {i} (t = {x[0] / 1e6:.2f} s after arming): {x} != {y}"
-    return f"lengths {len(a)} != {len(b)}"
+            return f"step {i} (t = {x[0] / 1e6:.2f} s after arming): {x} != {y} ({late})"
+    return f"lengths {len(a)} != {len(b)} ({late})"
 
 
 def test_two_lockstep_runs_are_bit_identical(paper_flight_max, tmp_path):
@@ -33,7 +34,7 @@ def test_two_lockstep_runs_are_bit_identical(paper_flight_max, tmp_path):
     assert all(o is not None for _, _, o in a), "a step without its ODOMETRY"
     # the flight moved: the series is not a constant that would compare equal trivially
     assert len({o[:3] for _, _, o in a}) > 1000
-    assert a == b, _first_difference(a, b)
+    assert a == b, _first_difference(a, b, paper_flight_max, again)
 
 
 def test_speed_one_flies_the_same_flight_as_speed_max(paper_flight_max, tmp_path):
@@ -41,4 +42,4 @@ def test_speed_one_flies_the_same_flight_as_speed_max(paper_flight_max, tmp_path
     a = flight_series(paper_flight_max.conn, SHORT_STEPS)
     b = flight_series(real_time.conn, SHORT_STEPS)
     assert len(b) == SHORT_STEPS
-    assert a == b, _first_difference(a, b)
+    assert a == b, _first_difference(a, b, paper_flight_max, real_time)
