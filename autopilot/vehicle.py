@@ -173,7 +173,7 @@ class Vehicle:
         self.counters: dict[str, int] = {
             "steps": 0, "commands": 0, "commands_refused": 0, "commands_unsupported": 0,
             "offboard_setpoints": 0, "offboard_rejected": 0, "bad_estimates": 0, "bad_arm_states": 0,
-            "mode_changes": 0, "failsafes": 0, "param_apply_errors": 0,
+            "mode_changes": 0, "failsafes": 0, "param_apply_errors": 0, "controller_nonfinite": 0,
         }
         self._events: list = []
         self._time_us = 0
@@ -812,8 +812,14 @@ class Vehicle:
             self._controller.reset()
         else:
             out = self._controller.update(t_us, self._estimate, self._joints, ref)
-            motors = np.clip(np.nan_to_num(np.asarray(out.motor_commands, dtype=float), nan=0.0), 0.0, 1.0)
-            accel = tuple(float(a) for a in out.expected_accel)
+            raw = np.asarray(out.motor_commands, dtype=float)
+            accel_arr = np.asarray(out.expected_accel, dtype=float)
+            if not (np.all(np.isfinite(raw)) and np.all(np.isfinite(accel_arr))):
+                self.counters["controller_nonfinite"] += 1
+                log.error("flight controller gave non-finite output at %d us: %s", t_us, raw)
+                self._controller.reset()
+            motors = np.clip(np.nan_to_num(raw, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
+            accel = tuple(float(a) for a in np.nan_to_num(accel_arr, nan=0.0, posinf=0.0, neginf=0.0))
         if self._estimate is not None:
             pose = tuple(float(v) for v in self._estimate.pose)
             rates = tuple(float(v) for v in self._estimate.rates)

@@ -127,3 +127,29 @@ def test_non_finite_estimates_are_counted_and_motors_cut():
     assert v.counters["bad_estimates"] == 1
     assert np.all(out.motor_commands == 0.0)
     assert not v.status.sensors_healthy & mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+
+
+def test_non_finite_controller_output_is_counted_and_never_reaches_the_motors():
+    class Broken:
+        def reset(self):
+            pass
+
+        def update(self, t_us, estimate, joints, ref):
+            from types import SimpleNamespace
+            return SimpleNamespace(motor_commands=np.array([np.nan, np.inf, -np.inf, 0.5]),
+                                   expected_accel=np.full(6, np.nan))
+
+    from autopilot.config import AutopilotConfig
+    from autopilot.params import ParamStore
+    from autopilot.vehicle import Vehicle
+
+    v = Vehicle(AutopilotConfig(arm_alive_at_start=True), ParamStore(), controller_factory=lambda cfg: Broken())
+    sim = Sim(vehicle=v)
+    sim.run(0.05)
+    sim.command(400, 1.0)
+    sim.command(22, *([NAN] * 7))
+    sim.run(0.05)
+    assert v.counters["controller_nonfinite"] >= 1
+    assert np.all(np.isfinite(sim.out.motor_commands))
+    assert np.all((sim.out.motor_commands >= 0) & (sim.out.motor_commands <= 1))
+    assert np.all(np.isfinite(sim.out.vehicle_state.accel))
