@@ -49,7 +49,8 @@ DEFAULT_OUT = "runs/benchmarks.json"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m benchmarks",
+                                description="run every benchmark of the project: one table, one JSON file")
     p.add_argument("--quick", action="store_true", help="fewer repetitions (and quick variants)")
     p.add_argument("--repeats", type=int, default=None, help="repetitions of every benchmark")
     p.add_argument("--only", default=None,
