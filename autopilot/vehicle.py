@@ -36,7 +36,8 @@ from .config import AutopilotConfig
 from .control.config import PARAMETERS as CONTROL_PARAMETERS
 from .control.config import ControlConfig, config_with_params
 from .control.reference import denormalise_joint
-from .mission import (MISSION_STATE_ACTIVE, MISSION_STATE_COMPLETE, MISSION_STATE_PAUSED, Goto, Land,
+from .mission import (MISSION_STATE_ACTIVE, MISSION_STATE_COMPLETE, MISSION_STATE_NOT_STARTED,
+                      MISSION_STATE_PAUSED, Goto, Land,
                       MissionCurrent, MissionItem, MissionItemReached, MissionStore, SetJoints, Takeoff)
 from .params import ParamStore
 from .setpoints import PositionTarget, SetpointError, TargetPath, decode_offboard
@@ -326,7 +327,8 @@ class Vehicle:
         if name is None:
             return self._refuse(DENIED, "mode change denied: unsupported mode")
         if name == self._mode:
-            if name == "AUTO.MISSION" and self._armed and self.mission.state == MISSION_STATE_PAUSED:
+            if name == "AUTO.MISSION" and self._armed and not self._arm_tick_pending and \
+                    self.mission.state in (MISSION_STATE_PAUSED, MISSION_STATE_NOT_STARTED):
                 self.mission.start(t_us)
                 self._run_mission(t_us)
             return CommandResult(ACCEPTED)

@@ -277,3 +277,16 @@ def test_leaving_the_mission_pauses_it_and_coming_back_resumes_the_current_item(
     assert v.mission.set_current(0, sim.t_us)
     sim.step()
     assert v.mission.current_seq == 1 and v.mission.state == MISSION_STATE_ACTIVE
+
+
+def test_a_new_upload_while_in_mission_mode_starts_with_the_next_mission_mode_request():
+    sim, _t = _fly([wp(0, 0, 0, -1), delay(1, 2)], 3.0)
+    v = sim.vehicle
+    assert v.mission.state == MISSION_STATE_COMPLETE
+    assert v.mission.replace([wp(0, 0, 0.5, -1), delay(1, 1)], sim.t_us) == mavlink.MAV_MISSION_ACCEPTED
+    assert v.mission.state == MISSION_STATE_NOT_STARTED and v.mode == "AUTO.MISSION"
+    assert sim.command(176, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 4).result == 0  # MAVSDK start_mission
+    assert v.mission.state == MISSION_STATE_ACTIVE
+    sim.run(2.0)
+    assert v.mission.state == MISSION_STATE_COMPLETE
+    assert sim.out.position_target.pos == pytest.approx((0.0, 0.5, -1.0))
