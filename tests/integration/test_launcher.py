@@ -125,9 +125,10 @@ def test_up_starts_two_vehicles_prints_endpoints_and_stops_on_sigterm(tmp_path):
         launcher.wait_line(r"stack stopped \(SIGTERM\)", 5)
         assert "SIGKILL" not in "\n".join(launcher.lines)  # every child ended within 5 s of SIGTERM
         assert not [name for name, pid in pids.items() if _pid_running(pid)]
-        for name in pids:  # each log is there and tells of the SIGTERM it got
+        for name in pids:  # each log is complete: the SIGTERM it got, and its last line says it stopped
             text = (run_dir / f"{name}.log").read_text()
             assert "SIGTERM" in text, f"{name}.log:\n{text[-2000:]}"
+            assert "stopped" in text.strip().splitlines()[-1], f"{name}.log:\n{text[-2000:]}"
         assert (run_dir / "state-1").is_dir() and (run_dir / "state-2").is_dir()
     finally:
         launcher.kill_all()
