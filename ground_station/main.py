@@ -92,6 +92,15 @@ class _Progress:
             self.bar.close()
 
 
+def _stack_watchdog(stack):
+    """A check that raises when a process of ``stack`` has died (naming it, with its log tail)."""
+    def check() -> None:
+        dead = stack.poll_dead()
+        if dead:
+            raise RuntimeError(stack.describe_death(dead[0], "a stack process died during the flight"))
+    return check
+
+
 def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_info: dict) -> dict:
     """One flight (starting its own stack with --spawn); returns its recorded series."""
     from .link import VehicleLink
@@ -124,7 +133,8 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
         progress = _Progress(f"case {case} {controller.upper()}", not args.no_progress)
         try:
             with VehicleLink(listen, ep.gcs_port, ep.sysid, cfg, tlog_path=out / f"{name}.tlog") as link:
-                flight = fly_paper(link, case, controller, cfg, progress=progress)
+                flight = fly_paper(link, case, controller, cfg, progress=progress,
+                                   watchdog=_stack_watchdog(stack) if stack is not None else None)
         finally:
             progress.close()
         info["flight_wall_s"] = flight.wall_s["flight"]  # arm -> mission complete

@@ -172,9 +172,10 @@ def read_joint_limits(link) -> JointLimits:
     return JointLimits(*(float(link.read_param(n)) for n in ("ARM_Q1_MIN", "ARM_Q1_MAX", "ARM_Q2_MIN", "ARM_Q2_MAX")))
 
 
-def fly_paper(link, case: int, controller: str, config, *, progress=None) -> Flight:
+def fly_paper(link, case: int, controller: str, config, *, progress=None, watchdog=None) -> Flight:
     """Fly the paper's sequence with ``controller`` on the vehicle behind ``link`` (an open
-    :class:`~ground_station.link.VehicleLink`). ``progress(sim_s)`` is called as sim time advances.
+    :class:`~ground_station.link.VehicleLink`). ``progress(sim_s)`` is called as sim time advances;
+    ``watchdog()`` is called in the flight loop and may raise (e.g. a spawned process died).
     Every wait is bounded (``config``: :class:`~ground_station.config.GcsConfig`)."""
     if controller not in CONTROLLERS:
         raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)}, got {controller!r}")
@@ -216,6 +217,8 @@ def fly_paper(link, case: int, controller: str, config, *, progress=None) -> Fli
         if link.last_rx_wall == before and before is not None and time.monotonic() - before > config.stall_timeout_s:
             raise TimeoutError(f"no telemetry for {config.stall_timeout_s:g} s: vehicle stalled or gone")
         _check_flying(link, recorder, t0)
+        if watchdog is not None:
+            watchdog()
         if progress is not None and recorder.latest_time_us is not None:
             progress(min(DURATION_US, max(0, recorder.latest_time_us - t0)) / 1e6)
     recorder.recording = False

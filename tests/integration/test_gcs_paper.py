@@ -175,3 +175,57 @@ def test_no_vehicle_fails_with_a_clear_error_after_the_bounded_wait(tmp_path):
     assert "no HEARTBEAT (component 1) from system 1 within 0.5 s" in res.stderr
     assert not (tmp_path / "out" / "indices.json").exists()  # nothing made up
     assert json.loads((tmp_path / "out" / "run.json").read_text())["flights"]["case1_ismc"]["error"]
+
+
+def _descendants(pid: int) -> list[int]:
+    """Every descendant process id of ``pid`` (from /proc/<pid>/task/*/children)."""
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        for task in Path(f"/proc/{p}/task").glob("*"):
+            try:
+                kids = [int(c) for c in (task / "children").read_text().split()]
+            except OSError:
+                continue
+            out.extend(kids)
+            todo.extend(kids)
+    return out
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+def test_autopilot_killed_in_flight_is_reported_and_everything_stops(tmp_path):
+    """A process of the spawned stack that dies mid-flight ends the flight at once with its name and
+    exit code; the ground station stops the rest of the stack and exits 1, leaving no process."""
+    import time
+
+    cmd = [sys.executable, "-m", "ground_station.main", "paper", "--spawn", "--case", "1", "--controller", "ismc",
+           "--out", str(tmp_path), "--no-progress", "--log-level", "INFO"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    children: dict[int, str] = {}
+    try:
+        tlog = tmp_path / "case1_ismc.tlog"
+        deadline = time.monotonic() + RUN_TIMEOUT_S
+        # wait until the flight runs: the tlog grows past the set-up messages (bounded)
+        while not (tlog.exists() and tlog.stat().st_size > 200_000):
+            assert proc.poll() is None, proc.communicate()[1][-3000:]
+            assert time.monotonic() < deadline, "flight did not start"
+            time.sleep(0.05)
+        children = {p: _cmdline(p) for p in _descendants(proc.pid)}
+        autopilot = [p for p, c in children.items() if "autopilot.main" in c]
+        assert len(autopilot) == 1
+        os.kill(autopilot[0], signal.SIGKILL)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 1
+    assert "a stack process died during the flight: autopilot-1" in stderr and "exit code -9" in stderr
+    left = [p for p, c in children.items() if _cmdline(p) == c]  # same pid, same command line: still there
+    assert not left, f"processes left behind: {[children[p][:80] for p in left]}"
