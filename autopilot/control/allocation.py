@@ -17,9 +17,11 @@ integrating (anti-windup).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 
 @dataclass(frozen=True)
@@ -37,29 +39,29 @@ class Allocation:
     saturated: np.ndarray
 
 
-_K_GRID = np.linspace(0.0, 1.0, 21)  # yaw fractions tried when the thrust has to be limited
+N_YAW_FRACTIONS = 21  # yaw fractions k = 0, 0.05, ..., 1 tried when the thrust has to be limited
 
 
-def allocate_thrusts(B: np.ndarray, wrench, f_max, f_min=0.0) -> tuple[np.ndarray, np.ndarray]:
-    """Rotor thrusts (4,) within [f_min, f_max] (N; scalars or per-rotor arrays) for ``wrench`` =
-    [T, tau_x, tau_y, tau_z] with the priorities of the module docstring, and the saturation flags
-    (4,) of [T, tau_x, tau_y, tau_z]. ``B`` = inverse of the wrench matrix (pure function)."""
-    T, tx, ty, tz = (float(w) for w in wrench)
-    lo = np.broadcast_to(np.asarray(f_min, dtype=float), (4,))
-    hi = np.broadcast_to(np.asarray(f_max, dtype=float), (4,))
-    sat = np.zeros(4, dtype=bool)
+@njit(cache=True)
+def _allocate_kernel(B, T, tx, ty, tz, lo, hi):
+    f = np.empty(4)
+    sat = np.zeros(4, dtype=np.bool_)
+    fits = True
+    for i in range(4):
+        f[i] = B[i, 0] * T + B[i, 1] * tx + B[i, 2] * ty + B[i, 3] * tz
+        if f[i] < lo[i] or f[i] > hi[i]:
+            fits = False
+    if fits:  # everything fits: the exact inverse
+        return f, sat
     b_t = B[:, 0]
     f_rp = B[:, 1] * tx + B[:, 2] * ty
     # roll/pitch: the largest fraction k of them for which some thrust fits every rotor:
     # for every pair (i, j): (lo_i - k f_i) / b_i <= (hi_j - k f_j) / b_j
-    g = (f_rp / b_t).tolist()
-    hib = (hi / b_t).tolist()
-    lob = (lo / b_t).tolist()
     k = 1.0
     for i in range(4):
         for j in range(4):
-            room = hib[j] - lob[i]
-            need = g[j] - g[i]
+            room = hi[j] / b_t[j] - lo[i] / b_t[i]
+            need = f_rp[j] / b_t[j] - f_rp[i] / b_t[i]
             if need > 1e-15:
                 if k * need > room:
                     k = max(0.0, room / need)
@@ -67,34 +69,55 @@ def allocate_thrusts(B: np.ndarray, wrench, f_max, f_min=0.0) -> tuple[np.ndarra
                 k = 0.0
     if k < 1.0:
         f_rp = f_rp * k
-        sat[1] = sat[2] = True
-    # thrust (before yaw): the nearest value T' to T for which some fraction k in [0, 1] of the yaw
-    # moment fits as well (k = 0 always allowed); yaw may help, it never costs thrust
+        sat[1] = True
+        sat[2] = True
+    # thrust (before yaw): the nearest value to T for which some fraction ky in [0, 1] of the yaw
+    # moment fits as well (ky = 0 always tried): yaw may help, it never costs thrust
     f_y = B[:, 3] * tz
-    ks = _K_GRID
-    t_lo = np.max((lo[None, :] - f_rp[None, :] - ks[:, None] * f_y[None, :]) / b_t[None, :], axis=1)
-    t_hi = np.min((hi[None, :] - f_rp[None, :] - ks[:, None] * f_y[None, :]) / b_t[None, :], axis=1)
-    ok = t_hi >= t_lo
-    if not ok.any():  # nothing fits (rotor ranges disjoint): split the difference, clip below
-        Tc = 0.5 * (t_lo[0] + t_hi[0])
-    else:
-        cand = np.clip(T, t_lo[ok], t_hi[ok])
-        Tc = float(cand[np.argmin(np.abs(cand - T))])
+    best = math.nan
+    t_lo0 = -math.inf
+    t_hi0 = math.inf
+    for m in range(N_YAW_FRACTIONS):
+        ky = m / (N_YAW_FRACTIONS - 1)
+        t_lo = -math.inf
+        t_hi = math.inf
+        for i in range(4):
+            t_lo = max(t_lo, (lo[i] - f_rp[i] - ky * f_y[i]) / b_t[i])
+            t_hi = min(t_hi, (hi[i] - f_rp[i] - ky * f_y[i]) / b_t[i])
+        if m == 0:
+            t_lo0, t_hi0 = t_lo, t_hi
+        if t_hi >= t_lo:
+            c = min(max(T, t_lo), t_hi)
+            if math.isnan(best) or abs(c - T) < abs(best - T):
+                best = c
+    Tc = 0.5 * (t_lo0 + t_hi0) if math.isnan(best) else best  # nothing fits: split, clip below
     if abs(Tc - T) > 1e-9 * max(1.0, abs(T)):
         sat[0] = True
     f = f_rp + b_t * Tc
-    # yaw: the largest fraction k in [0, 1] of it that fits with that thrust
+    # yaw: the largest fraction ky in [0, 1] of it that fits with that thrust
     ky = 1.0
-    for fy, fi, li, hi_ in zip(f_y.tolist(), f.tolist(), lo.tolist(), hi.tolist()):
-        if fy > 0.0:
-            ky = min(ky, (hi_ - fi) / fy)
-        elif fy < 0.0:
-            ky = min(ky, (li - fi) / fy)
+    for i in range(4):
+        if f_y[i] > 0.0:
+            ky = min(ky, (hi[i] - f[i]) / f_y[i])
+        elif f_y[i] < 0.0:
+            ky = min(ky, (lo[i] - f[i]) / f_y[i])
     ky = max(0.0, ky)
     if ky < 1.0 - 1e-12:
         sat[3] = True
-    f = np.minimum(np.maximum(f + ky * f_y, lo), hi)
+    for i in range(4):
+        f[i] = min(max(f[i] + ky * f_y[i], lo[i]), hi[i])
     return f, sat
+
+
+def allocate_thrusts(B: np.ndarray, wrench, f_max, f_min=0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Rotor thrusts (4,) within [f_min, f_max] (N; scalars or per-rotor arrays) for ``wrench`` =
+    [T, tau_x, tau_y, tau_z] with the priorities of the module docstring, and the saturation flags
+    (4,) of [T, tau_x, tau_y, tau_z]. ``B`` = inverse of the wrench matrix (pure function; one
+    compiled kernel)."""
+    T, tx, ty, tz = (float(w) for w in wrench)
+    lo = np.ascontiguousarray(np.broadcast_to(np.asarray(f_min, dtype=float), (4,)))
+    hi = np.ascontiguousarray(np.broadcast_to(np.asarray(f_max, dtype=float), (4,)))
+    return _allocate_kernel(np.ascontiguousarray(B, dtype=float), T, tx, ty, tz, lo, hi)
 
 
 class Allocator:
@@ -108,8 +131,10 @@ class Allocator:
         self.A = np.asarray(A, dtype=float)
         if self.A.shape != (4, 4):
             raise ValueError(f"wrench matrix must be 4x4, got {self.A.shape}")
-        self.B = np.linalg.inv(self.A)
+        self.B = np.ascontiguousarray(np.linalg.inv(self.A))
         self.f_max = float(f_max)
+        self._zeros = np.zeros(4)
+        self._fmax = np.full(4, self.f_max)
         self._command = command_from_thrust
 
     @classmethod
@@ -126,9 +151,9 @@ class Allocator:
         reach within one step); command: optional rotor thrusts -> commands map replacing the
         steady-state inverse thrust curve (e.g. one that compensates the motor lag).
         """
-        wrench = np.array([thrust, moments[0], moments[1], moments[2]], dtype=float)
-        lo = 0.0 if f_min is None else f_min
-        hi = self.f_max if f_max is None else f_max
-        f, sat = allocate_thrusts(self.B, wrench, hi, lo)
-        cmd = np.clip(np.asarray((command or self._command)(f), dtype=float), 0.0, 1.0)
+        lo = self._zeros if f_min is None else np.ascontiguousarray(f_min, dtype=float)
+        hi = self._fmax if f_max is None else np.ascontiguousarray(f_max, dtype=float)
+        f, sat = _allocate_kernel(self.B, float(thrust), float(moments[0]), float(moments[1]),
+                                  float(moments[2]), lo, hi)
+        cmd = np.minimum(np.maximum((command or self._command)(f), 0.0), 1.0)
         return Allocation(cmd, f, self.A @ f, sat)

@@ -76,6 +76,18 @@ def attitude_from_force(F, yaw: float, max_tilt: float) -> tuple[float, float, b
     return phi, theta, clipped
 
 
+def body_moments_from_euler_torques(u_E, cf: float, sf: float, ct: float, st: float) -> np.ndarray:
+    """tau_body (N m, FLU) with u_E = W^T tau_body, W = [[1, 0, -st], [0, cf, sf ct], [0, -sf, cf ct]]
+    (cos/sin of phi and theta given; closed form of W^-T, pure)."""
+    u0, u1, u2 = float(u_E[0]), float(u_E[1]), float(u_E[2])
+    # W^T = [[1, 0, 0], [0, cf, -sf], [-st, sf ct, cf ct]]: rows 1-2 give tau_y, tau_z from tau_x = u0
+    t0 = u0
+    r = (u2 + st * t0) / ct  # = sf tau_y + cf tau_z
+    t1 = cf * u1 + sf * r
+    t2 = -sf * u1 + cf * r
+    return np.array([t0, t1, t2])
+
+
 class FlightController:
     """Position -> thrust + attitude -> moments -> motor commands (module docstring).
 
@@ -155,8 +167,9 @@ class FlightController:
         else:
             # the joint controller does not compensate the attitude acceleration alpha, so the joints
             # also accelerate by -D_jj^-1 D_ja alpha: the attitude sees the Schur complement inertia
-            K = np.linalg.solve(D[6:8, 6:8], D[6:8, 3:6])
-            M_att = M[3:6, 3:6] - D[3:6, 6:8] @ K
+            a11, a12, a22 = D[6, 6], D[6, 7], D[7, 7]
+            inv = np.array([[a22, -a12], [-a12, a11]]) / (a11 * a22 - a12 * a12)
+            M_att = M[3:6, 3:6] - D[3:6, 6:8] @ (inv @ D[6:8, 3:6])
 
         # 1. position loop -> world force
         freeze_p = np.array([self._tilt_clipped, self._tilt_clipped, self._sat[0]])
@@ -167,8 +180,11 @@ class FlightController:
 
         # 2. attitude target and thrust
         phi_d, theta_d, self._tilt_clipped = attitude_from_force(F, ref.yaw, lim.max_tilt_rad)
-        R = frames.rotation_zyx(q[3], q[4], q[5])
-        thrust = float(F @ R[:, 2])
+        cf, sf = math.cos(q[3]), math.sin(q[3])
+        ct, st = math.cos(q[4]), math.sin(q[4])
+        cp, sp = math.cos(q[5]), math.sin(q[5])
+        b3 = (cp * st * cf + sp * sf, sp * st * cf - cp * sf, ct * cf)  # body z in the world
+        thrust = float(F[0] * b3[0] + F[1] * b3[1] + F[2] * b3[2])
 
         # 3. attitude loop -> body moments; the target's rate and acceleration by finite differences
         att_d = np.array([phi_d, theta_d])
@@ -183,8 +199,7 @@ class FlightController:
         freeze_a = np.array([self._sat[1], self._sat[2], self._sat[3]])
         alpha = self.att_law.accel(e_att, de_att, np.array([acc_d[0], acc_d[1], ref.yaw_acc]), dt, freeze=freeze_a)
         u_E = M_att @ alpha + M[3:6, 0:3] @ a + hv[3:6]
-        W = frames.euler_rates_to_body_rates_matrix(q[3], q[4])
-        tau = np.linalg.solve(W.T, u_E)
+        tau = body_moments_from_euler_torques(u_E, cf, sf, ct, st)
 
         # 4. allocation
         if self.config.motor_lag_compensation:

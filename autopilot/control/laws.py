@@ -19,51 +19,86 @@ Integral state is explicit (``.integral``), updated by forward Euler with the sa
 (seconds) on each call. Anti-windup, for every integral: (1) conditional integration: a channel whose
 output was clipped by the caller's limit does not integrate an error that pushes further into the
 limit; (2) a hard clamp |int(e)| <= ``integral_limit``.
+
+The arithmetic of one tick is one compiled kernel (``law_kernel``) shared by the three laws; the
+classes hold the state and the gains.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 
 from .config import IsmcGains, PidGains
+
+ISMC, SMC, PID = 0, 1, 2
 
 
 def sat(x):
     """Unit saturation, per component: clip(x, -1, 1)."""
-    return np.clip(x, -1.0, 1.0)
+    return np.minimum(np.maximum(x, -1.0), 1.0)
+
+
+@njit(cache=True)
+def law_kernel(kind, g, e, de, dd_ref, integral, last_v, last_clipped, freeze, limit, dt, ilim, s_out):
+    """One tick of law ``kind`` (ISMC 0, SMC 1, PID 2) over n channels; returns v (n,).
+
+    g: gains (ISMC/SMC: k1, k2, W, Q, lam; PID: kp, ki, kd, -, -). Updates in place: integral (the
+    anti-windup rules of the module docstring), last_v / last_clipped (this tick's output and
+    whether ``limit`` clipped it), s_out (the sliding variable; 0 for PID).
+    """
+    n = e.shape[0]
+    v_out = np.empty(n)
+    for i in range(n):
+        if kind != SMC:
+            blocked = (last_clipped[i] or freeze[i]) and (np.sign(e[i]) == np.sign(last_v[i]))
+            if not blocked:
+                integral[i] += e[i] * dt
+            integral[i] = min(max(integral[i], -ilim), ilim)
+        if kind == ISMC:
+            s = g[0] * e[i] + g[1] * integral[i] + de[i]
+            v = dd_ref[i] + g[0] * de[i] + g[1] * e[i] + g[2] * s + g[3] * min(max(s / g[4], -1.0), 1.0)
+        elif kind == SMC:
+            s = g[0] * e[i] + de[i]
+            v = dd_ref[i] + g[0] * de[i] + g[2] * s + g[3] * min(max(s / g[4], -1.0), 1.0)
+        else:
+            s = 0.0
+            v = dd_ref[i] + g[0] * e[i] + g[1] * integral[i] + g[2] * de[i]
+        s_out[i] = s
+        clipped = False
+        if v > limit[i]:
+            v = limit[i]
+            clipped = True
+        elif v < -limit[i]:
+            v = -limit[i]
+            clipped = True
+        last_clipped[i] = clipped
+        last_v[i] = v
+        v_out[i] = v
+    return v_out
 
 
 class _Law:
-    """Shared integral bookkeeping of the laws over ``n`` channels."""
+    """State of a law over ``n`` channels; subclasses set KIND and the gains vector."""
 
+    KIND = ISMC
     uses_integral = True
 
     def __init__(self, n: int, integral_limit: float):
         self.n = int(n)
         self.integral_limit = float(integral_limit)
-        self.integral = np.zeros(self.n)
-        self.last_s = np.zeros(self.n)  # sliding variable of the last call (0 for PID)
-        self.last_clipped = np.zeros(self.n, dtype=bool)
-        self._last_v = np.zeros(self.n)
+        self._inf = np.full(self.n, np.inf)
+        self._no_freeze = np.zeros(self.n, dtype=np.bool_)
+        self.reset()
 
     def reset(self) -> None:
         """Zero the integral and the memory of the last output."""
         self.integral = np.zeros(self.n)
-        self.last_s = np.zeros(self.n)
-        self.last_clipped = np.zeros(self.n, dtype=bool)
+        self.last_s = np.zeros(self.n)  # sliding variable of the last call (0 for PID)
+        self.last_clipped = np.zeros(self.n, dtype=np.bool_)
         self._last_v = np.zeros(self.n)
-
-    def _integrate(self, e, dt, freeze=None) -> None:
-        """int(e) += e dt, except frozen channels; then clamp to +-integral_limit."""
-        if not self.uses_integral:
-            return
-        inc = e * dt
-        if freeze is not None and freeze.any():
-            inc = np.where(freeze, 0.0, inc)
-        self.integral = np.clip(self.integral + inc, -self.integral_limit, self.integral_limit)
-
-    def _raw(self, e, de, dd_ref):  # pragma: no cover - abstract
-        raise NotImplementedError
 
     def accel(self, e, de, dd_ref, dt: float, limit=None, freeze=None) -> np.ndarray:
         """Commanded acceleration of each channel.
@@ -74,82 +109,58 @@ class _Law:
         boolean n-array from the caller (a saturation further down the chain): those channels do not
         integrate an error of the sign of their own output.
         """
-        e = np.asarray(e, dtype=float)
-        de = np.asarray(de, dtype=float)
-        # I_k = I_{k-1} + e_k dt, except where the last output sat in a limit and e pushes further in
-        held = self.last_clipped if freeze is None else (self.last_clipped | np.asarray(freeze, dtype=bool))
-        block = held & (np.sign(e) == np.sign(self._last_v))
-        self._integrate(e, dt, block)
-        v = self._raw(e, de, np.asarray(dd_ref, dtype=float))
-        if limit is not None:
-            vc = np.clip(v, -limit, limit)
-            self.last_clipped = vc != v
-            v = vc
-        else:
-            self.last_clipped = np.zeros(self.n, dtype=bool)
-        self._last_v = v
-        return v
+        lim = self._inf if limit is None else np.broadcast_to(np.asarray(limit, dtype=float), (self.n,))
+        frz = self._no_freeze if freeze is None else np.asarray(freeze, dtype=np.bool_)
+        return law_kernel(self.KIND, self._g, np.asarray(e, dtype=float), np.asarray(de, dtype=float),
+                          np.asarray(dd_ref, dtype=float), self.integral, self._last_v,
+                          np.asarray(self.last_clipped, dtype=np.bool_), frz, np.ascontiguousarray(lim),
+                          float(dt), self.integral_limit, self.last_s)
 
 
 class IsmcLaw(_Law):
     """Integral sliding mode law (see module docstring); gains settable without reset."""
 
+    KIND = ISMC
+
     def __init__(self, gains: IsmcGains, n: int, integral_limit: float = np.inf):
         super().__init__(n, integral_limit)
-        self.gains = gains
+        self.set_gains(gains)
 
     def set_gains(self, gains: IsmcGains) -> None:
         self.gains = gains
+        self._g = np.array([gains.k1, gains.k2, gains.W, gains.Q, gains.lam])
 
     def surface(self, e, de):
+        """s = k1 e + k2 int(e) + de with the current integral."""
         g = self.gains
         return g.k1 * e + g.k2 * self.integral + de
 
-    def _raw(self, e, de, dd_ref):
-        g = self.gains
-        s = g.k1 * e + g.k2 * self.integral + de
-        self.last_s = s
-        return dd_ref + g.k1 * de + g.k2 * e + g.W * s + g.Q * sat(s / g.lam)
 
-
-class SmcLaw(_Law):
+class SmcLaw(IsmcLaw):
     """Sliding mode law without the integral term (s = k1 e + de); same gains as ISMC."""
 
+    KIND = SMC
     uses_integral = False
-
-    def __init__(self, gains: IsmcGains, n: int, integral_limit: float = np.inf):
-        super().__init__(n, integral_limit)
-        self.gains = gains
-
-    def set_gains(self, gains: IsmcGains) -> None:
-        self.gains = gains
 
     def surface(self, e, de):
         return self.gains.k1 * e + de
-
-    def _raw(self, e, de, dd_ref):
-        g = self.gains
-        s = g.k1 * e + de
-        self.last_s = s
-        return dd_ref + g.k1 * de + g.W * s + g.Q * sat(s / g.lam)
 
 
 class PidLaw(_Law):
     """PID on the commanded acceleration: v = dd_ref + kp e + ki int(e) + kd de."""
 
+    KIND = PID
+
     def __init__(self, gains: PidGains, n: int, integral_limit: float = np.inf):
         super().__init__(n, integral_limit)
-        self.gains = gains
+        self.set_gains(gains)
 
     def set_gains(self, gains: PidGains) -> None:
         self.gains = gains
-
-    def _raw(self, e, de, dd_ref):
-        g = self.gains
-        return dd_ref + g.kp * e + g.ki * self.integral + g.kd * de
+        self._g = np.array([gains.kp, gains.ki, gains.kd, 0.0, 1.0])
 
 
-def make_law(kind: str, ismc: IsmcGains, pid: PidGains, n: int, integral_limit: float = np.inf) -> _Law:
+def make_law(kind: str, ismc: IsmcGains, pid: PidGains, n: int, integral_limit: float = math.inf) -> _Law:
     """The law ``kind`` ("ismc" | "smc" | "pid") over ``n`` channels."""
     if kind == "ismc":
         return IsmcLaw(ismc, n, integral_limit)

@@ -1,0 +1,79 @@
+"""Benchmark: ``uam-sitl reproduce --plant quad``: controller + plant in-process, the six runs.
+
+The six quad runs (ISMC, SMC, PID x cases 1 and 2; 6 x 50 = 300 sim s) of the reproduction, timed
+after a warm-up (numba compilation, caches) that is reported apart. Figures: ``reproduce.wall_s``
+(target <= 6 s), ``reproduce.realtime_ratio`` (sim s per wall s, target >= 50), the per-step cost
+split into controller and plant, and the CPU time (on a shared machine the wall time also counts
+other processes). ``python -m benchmarks.bench_reproduce`` prints them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+from uam_sitl import inprocess
+
+RUNS = [(ctrl, case) for case in (1, 2) for ctrl in ("ismc", "smc", "pid")]
+
+
+def _plant_share(spec) -> float:
+    """Seconds of one spec's plant steps alone (same commands replayed), to split the cost."""
+    res = inprocess.run_quad(dataclasses.replace(spec, duration_us=5_000_000))
+    plant = inprocess.make_plant(spec)
+    t0 = time.process_time()
+    for m, tau in zip(res.motor, res.torque):
+        plant.step(m, tau)
+    return (time.process_time() - t0) / len(res.motor)
+
+
+def run(quick: bool = False) -> dict:
+    """Figures (see the module docstring); ``quick`` times 1 run and scales to six."""
+    t0 = time.perf_counter()
+    inprocess.run_quad(dataclasses.replace(inprocess.quad_spec("ismc", 1), duration_us=200_000))
+    warmup = time.perf_counter() - t0
+    runs = RUNS[:1] if quick else RUNS
+    wall = cpu = 0.0
+    sim_s = 0.0
+    steps = 0
+    diverged = 0
+    for ctrl, case in runs:
+        spec = inprocess.quad_spec(ctrl, case)
+        w0, c0 = time.perf_counter(), time.process_time()
+        res = inprocess.run_quad(spec)
+        wall += time.perf_counter() - w0
+        cpu += time.process_time() - c0
+        sim_s += len(res.t_us) * spec.step_us * 1e-6
+        steps += len(res.t_us)
+        diverged += int(res.diverged)
+    scale = len(RUNS) / len(runs)
+    plant_us = _plant_share(inprocess.quad_spec("ismc", 1)) * 1e6
+    step_us = cpu / steps * 1e6
+    return {
+        "reproduce.wall_s": wall * scale,
+        "reproduce.cpu_s": {"value": cpu * scale, "unit": "s", "target": "<= 6"},
+        "reproduce.realtime_ratio": sim_s / wall,
+        "reproduce.cpu_realtime_ratio": {"value": sim_s / cpu, "unit": "x", "target": ">= 50"},
+        "reproduce.step_cpu_us": {"value": step_us, "unit": "us", "target": "<= 200"},
+        "reproduce.plant_step_cpu_us": {"value": plant_us, "unit": "us"},
+        "reproduce.controller_step_cpu_us": {"value": step_us - plant_us, "unit": "us"},
+        "reproduce.warmup_s": {"value": warmup, "unit": "s"},
+        "reproduce.diverged_runs": {"value": diverged, "unit": "", "target": "<= 0"},
+        "reproduce.note": ("quick: one run timed, scaled to six" if quick else "six runs timed"),
+    }
+
+
+def main() -> int:
+    res = run()
+    for k, v in res.items():
+        if isinstance(v, dict):
+            print(f"{k:36s} {v['value']:10.3f} {v.get('unit', ''):3s} {v.get('target', '')}")
+        elif isinstance(v, float):
+            print(f"{k:36s} {v:10.3f}")
+        else:
+            print(f"{k:36s} {v}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
