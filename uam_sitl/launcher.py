@@ -497,7 +497,7 @@ def options_from_args(args) -> tuple[StackOptions, LauncherConfig]:
                             port_offset=cfg.port_offset, zenoh_port=cfg.zenoh_port, log_level=args.log_level,
                             stop_timeout_s=cfg.stop_timeout_s)
     except ValueError as exc:
-        raise ConfigError(str(exc)) from exc
+        raise ConfigError(f"{args.config}:[launcher] or options: {exc}" if args.config else str(exc)) from exc
     return opts, cfg
 
 

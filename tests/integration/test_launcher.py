@@ -214,3 +214,16 @@ def test_router_command_fails_clearly_when_its_port_is_taken():
                               capture_output=True, text=True, timeout=50)
     assert proc.returncode == 1
     assert f"cannot open a Zenoh router on tcp/127.0.0.1:{port}" in proc.stderr
+
+
+@pytest.mark.timeout(60)
+def test_up_bad_config_fails_naming_file_and_key_before_starting_anything(tmp_path):
+    for text, key in (("[launcher]\ninstancez = 2\n", "instancez"), ("[launcher]\ninstances = 0\n", "instances")):
+        bad = tmp_path / "bad-launcher.toml"
+        bad.write_text(text)
+        proc = subprocess.run([sys.executable, "-m", "uam_sitl.cli", "up", "--config", str(bad),
+                               "--run-dir", str(tmp_path / "run")], capture_output=True, text=True, timeout=50)
+        assert proc.returncode == 2, proc.stderr
+        assert key in proc.stderr
+        assert "bad-launcher.toml" in proc.stderr
+        assert not (tmp_path / "run").exists()  # nothing was started
