@@ -17,6 +17,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 COLORS = {"ismc": "tab:blue", "smc": "tab:green", "pid": "tab:red"}
+STYLE = {"ismc": {"lw": 1.6, "zorder": 4}, "smc": {"lw": 1.2, "ls": "-.", "zorder": 3}, "pid": {"lw": 1.2, "zorder": 2}}
 FIGURE_NUMBERS = {1: {"traj": 5, "pose": 6, "joints": 7}, 2: {"traj": 9, "pose": 10, "joints": 11}}
 
 
@@ -25,7 +26,7 @@ def _label(controller: str) -> str:
 
 
 def _setpoint(ax, t, values, label="setpoint") -> None:
-    ax.plot(t, values, "k--", lw=1.0, label=label)
+    ax.plot(t, values, "k--", lw=1.0, label=label, zorder=5)
 
 
 def plot_trajectory(path, case: int, flights: dict) -> Path:
@@ -34,7 +35,7 @@ def plot_trajectory(path, case: int, flights: dict) -> Path:
     ax = fig.add_subplot(projection="3d")
     first = None
     for ctrl, s in flights.items():
-        ax.plot(s["x"], s["y"], -s["z"], color=COLORS.get(ctrl), label=_label(ctrl))
+        ax.plot(s["x"], s["y"], -s["z"], color=COLORS.get(ctrl), label=_label(ctrl), **STYLE.get(ctrl, {}))
         first = first if first is not None else s
     if first is not None:
         ax.plot(first["x_tgt"], first["y_tgt"], -first["z_tgt"], "k--", lw=1.0, label="setpoint")
@@ -55,7 +56,7 @@ def plot_pose(path, case: int, flights: dict) -> Path:
     for ax, (col, tgt, ylabel, sign), letter in zip(axes.flat, panels, "abcdef"):
         first = None
         for ctrl, s in flights.items():
-            ax.plot(s["t_s"], sign * s[col], color=COLORS.get(ctrl), label=_label(ctrl))
+            ax.plot(s["t_s"], sign * s[col], color=COLORS.get(ctrl), label=_label(ctrl), **STYLE.get(ctrl, {}))
             first = first if first is not None else s
         if first is not None:
             _setpoint(ax, first["t_s"], sign * first[tgt] if tgt else np.zeros_like(first["t_s"]))
@@ -75,7 +76,7 @@ def plot_joints(path, case: int, flights: dict) -> Path:
     for ax, col, letter in zip(axes, ("q1", "q2"), "ab"):
         first = None
         for ctrl, s in flights.items():
-            ax.plot(s["t_s"], s[col], color=COLORS.get(ctrl), label=_label(ctrl))
+            ax.plot(s["t_s"], s[col], color=COLORS.get(ctrl), label=_label(ctrl), **STYLE.get(ctrl, {}))
             first = first if first is not None else s
         if first is not None:
             _setpoint(ax, first["t_s"], first[f"{col}_tgt"])
