@@ -227,3 +227,34 @@ def test_up_bad_config_fails_naming_file_and_key_before_starting_anything(tmp_pa
         assert key in proc.stderr
         assert "bad-launcher.toml" in proc.stderr
         assert not (tmp_path / "run").exists()  # nothing was started
+
+
+def test_free_port_offset_skips_blocks_held_by_live_processes(tmp_path, monkeypatch):
+    import socket
+
+    from uam_sitl import testing
+
+    monkeypatch.setattr(testing, "RESERVATION_DIR", str(tmp_path))
+    monkeypatch.setattr(testing, "_handed_out", set())
+    def block_free(slot):
+        tcp, udp = testing.stack_ports(2, slot * testing.OFFSET_STEP)
+        return all(testing._port_free(p, socket.SOCK_STREAM) for p in tcp) and \
+            all(testing._port_free(p, socket.SOCK_DGRAM) for p in udp)
+
+    free = [slot for slot in testing.OFFSET_SLOTS if block_free(slot)][:2]  # not in use by a test beside us
+    slots = free + [slot for slot in testing.OFFSET_SLOTS if slot not in free]
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True, timeout=30)
+    dead_pid = int(dead.stdout)
+    # every block but two held by a live process (our parent); one of the two by a dead one
+    for slot in slots[2:]:
+        (tmp_path / str(slot)).write_text(str(os.getppid()))
+    (tmp_path / str(slots[1])).write_text(str(dead_pid))
+    got = {testing.free_port_offset(2)[0] for _ in range(2)}
+    assert got == {slots[0] * testing.OFFSET_STEP, slots[1] * testing.OFFSET_STEP}
+    assert (tmp_path / str(slots[1])).read_text() == str(os.getpid())  # the dead owner's claim taken over
+    offset = slots[0] * testing.OFFSET_STEP
+    tcp, udp = testing.stack_ports(2, offset)
+    assert len(set(tcp + udp)) == len(tcp + udp) == 2 + 1 + 3 * 2
+    with socket.socket() as s:  # its ports really are free: a stack could bind them
+        s.bind(("127.0.0.1", tcp[0]))
