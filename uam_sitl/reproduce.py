@@ -200,6 +200,9 @@ def run(args) -> int:
         print(format_table(case, result["indices"][key], paper[key]))
         for line in verdicts(result["indices"][key]):
             print("  " + line)
+        exc = {c: result["details"][f"{key}/{c}"]["arm_excursion_while_vehicle_moves_rad"] for c in controllers}
+        print("  arm excursion while the vehicle moves (rad): "
+              + ", ".join(f"{c.upper()} {v:.4f}" for c, v in exc.items()))
     print("\nIndex definitions: uam_sitl/indices.py; why ours differ from the paper's: docs/CONTROL.md")
     if result["diverged"]:
         print("uam-sitl reproduce: a run DIVERGED (see details.json)")
