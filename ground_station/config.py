@@ -25,6 +25,7 @@ class GcsConfig:
     telemetry_interval_us: int = 10_000  # SET_MESSAGE_INTERVAL for the recorded streams (= sim step)
     acceptance_radius_m: float = 1000.0  # waypoints are "reached" at once: the delays set the timing
     socket_rcvbuf_bytes: int = 4 * 1024 * 1024  # UDP receive buffer: --speed max telemetry bursts
+    arm_not_before_s: float = 0.0  # sim s since the vehicle's boot: arm only once its telemetry passes this
 
     def __post_init__(self) -> None:
         for name in ("heartbeat_timeout_s", "health_timeout_s", "command_ack_timeout_s",
@@ -34,5 +35,7 @@ class GcsConfig:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.retries < 1:
             raise ValueError(f"retries must be >= 1, got {self.retries}")
+        if not self.arm_not_before_s >= 0:
+            raise ValueError(f"arm_not_before_s must be >= 0, got {self.arm_not_before_s}")
         if self.telemetry_interval_us <= 0:
             raise ValueError(f"telemetry_interval_us must be > 0, got {self.telemetry_interval_us}")

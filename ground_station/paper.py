@@ -198,6 +198,10 @@ def fly_paper(link, case: int, controller: str, config, *, progress=None, watchd
     # ACKs confirm mode and arming at once; the HEARTBEATs after them (1 Hz wall) are checked in flight
     link.set_mode("AUTO.MISSION", *PX4_MODES["AUTO.MISSION"], confirm=False)
 
+    if config.arm_not_before_s > 0:
+        not_before_ms = round(config.arm_not_before_s * 1000)
+        link.wait_for(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms >= not_before_ms,
+                      config.heartbeat_timeout_s, f"telemetry at sim t >= {config.arm_not_before_s:g} s")
     recorder.recording = True
     recorder.mission_current = None  # only the mission state reported from now on counts
     t_arm = time.monotonic()
