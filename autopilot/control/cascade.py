@@ -105,6 +105,7 @@ class FlightController:
 
     def _build_laws(self) -> None:
         c = self.config
+        self._accel_limit = np.array([c.limits.max_accel_xy, c.limits.max_accel_xy, c.limits.max_accel_z])
         self.pos_law = make_law(c.controller, c.ismc, c.pid, 3, c.limits.integral_limit_pos)
         self.att_law = make_law(c.controller, c.att_ismc, c.att_pid, 3, c.limits.integral_limit_att)
 
@@ -131,6 +132,8 @@ class FlightController:
             self.pos_law.set_gains(law_gains(config.controller, config.ismc, config.pid))
             self.att_law.set_gains(law_gains(config.controller, config.att_ismc, config.att_pid))
             self.pos_law.integral_limit = config.limits.integral_limit_pos
+            self._accel_limit = np.array([config.limits.max_accel_xy, config.limits.max_accel_xy,
+                                          config.limits.max_accel_z])
             self.att_law.integral_limit = config.limits.integral_limit_att
         if config.rotors != old.rotors:
             self.allocator = Allocator.from_rotors(config.rotors)
@@ -174,8 +177,7 @@ class FlightController:
         # 1. position loop -> world force
         freeze_p = np.array([self._tilt_clipped, self._tilt_clipped, self._sat[0]])
         a = self.pos_law.accel(ref.pos - q[0:3], ref.vel - dq[0:3], ref.acc, dt,
-                               limit=np.array([lim.max_accel_xy, lim.max_accel_xy, lim.max_accel_z]),
-                               freeze=freeze_p)
+                               limit=self._accel_limit, freeze=freeze_p)
         F = M[0:3, 0:3] @ a + hv[0:3]
 
         # 2. attitude target and thrust
@@ -196,7 +198,7 @@ class FlightController:
         self._att_d_prev, self._att_rate_prev = att_d, rate_d
         e_att = np.array([phi_d - q[3], theta_d - q[4], frames.wrap_pi(ref.yaw - q[5])])
         de_att = np.array([rate_d[0] - dq[3], rate_d[1] - dq[4], ref.yaw_rate - dq[5]])
-        freeze_a = np.array([self._sat[1], self._sat[2], self._sat[3]])
+        freeze_a = self._sat[1:4]
         alpha = self.att_law.accel(e_att, de_att, np.array([acc_d[0], acc_d[1], ref.yaw_acc]), dt, freeze=freeze_a)
         u_E = M_att @ alpha + M[3:6, 0:3] @ a + hv[3:6]
         tau = body_moments_from_euler_torques(u_E, cf, sf, ct, st)

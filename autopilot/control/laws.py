@@ -80,6 +80,10 @@ def law_kernel(kind, g, e, de, dd_ref, integral, last_v, last_clipped, freeze, l
     return v_out
 
 
+def _f64(x) -> np.ndarray:
+    return x if isinstance(x, np.ndarray) and x.dtype == np.float64 else np.asarray(x, dtype=np.float64)
+
+
 class _Law:
     """State of a law over ``n`` channels; subclasses set KIND and the gains vector."""
 
@@ -109,11 +113,15 @@ class _Law:
         boolean n-array from the caller (a saturation further down the chain): those channels do not
         integrate an error of the sign of their own output.
         """
-        lim = self._inf if limit is None else np.broadcast_to(np.asarray(limit, dtype=float), (self.n,))
+        if limit is None:
+            lim = self._inf
+        elif isinstance(limit, np.ndarray) and limit.shape == (self.n,) and limit.dtype == np.float64:
+            lim = limit
+        else:
+            lim = np.ascontiguousarray(np.broadcast_to(np.asarray(limit, dtype=float), (self.n,)))
         frz = self._no_freeze if freeze is None else np.asarray(freeze, dtype=np.bool_)
-        return law_kernel(self.KIND, self._g, np.asarray(e, dtype=float), np.asarray(de, dtype=float),
-                          np.asarray(dd_ref, dtype=float), self.integral, self._last_v,
-                          np.asarray(self.last_clipped, dtype=np.bool_), frz, np.ascontiguousarray(lim),
+        return law_kernel(self.KIND, self._g, _f64(e), _f64(de), _f64(dd_ref), self.integral, self._last_v,
+                          np.asarray(self.last_clipped, dtype=np.bool_), frz, lim,
                           float(dt), self.integral_limit, self.last_s)
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 
 def quintic_coefficients(p0: float, v0: float, a0: float, pf: float, T: float) -> tuple:
@@ -91,14 +92,27 @@ class Shaper:
         """(position, velocity, acceleration) of every channel at sim time ``t_us``."""
         if t_us >= self._idle_from_us:  # every transition over: the targets at rest (fast path)
             return self.target.copy(), np.zeros(self.n), np.zeros(self.n)
-        tau = np.clip((t_us - self._start_us) * 1e-6, 0.0, self._T)
-        c = self._coef
-        pos = c[:, 0] + tau * (c[:, 1] + tau * (c[:, 2] + tau * (c[:, 3] + tau * (c[:, 4] + tau * c[:, 5]))))
-        vel = c[:, 1] + tau * (2 * c[:, 2] + tau * (3 * c[:, 3] + tau * (4 * c[:, 4] + tau * 5 * c[:, 5])))
-        acc = 2 * c[:, 2] + tau * (6 * c[:, 3] + tau * (12 * c[:, 4] + tau * 20 * c[:, 5]))
-        done = tau >= self._T
-        if done.any():
-            pos = np.where(done, self.target, pos)
-            vel = np.where(done, 0.0, vel)
-            acc = np.where(done, 0.0, acc)
-        return pos, vel, acc
+        return _sample_kernel(self._coef, self._start_us, self._T, self.target, int(t_us))
+
+
+@njit(cache=True)
+def _sample_kernel(coef, start_us, T, target, t_us):
+    """(pos, vel, acc) of the quintics ``coef`` started at ``start_us`` lasting ``T`` s, at ``t_us``."""
+    n = target.shape[0]
+    pos = np.empty(n)
+    vel = np.empty(n)
+    acc = np.empty(n)
+    for i in range(n):
+        tau = (t_us - start_us[i]) * 1e-6
+        if tau >= T[i]:
+            pos[i] = target[i]
+            vel[i] = 0.0
+            acc[i] = 0.0
+            continue
+        if tau < 0.0:
+            tau = 0.0
+        c = coef[i]
+        pos[i] = c[0] + tau * (c[1] + tau * (c[2] + tau * (c[3] + tau * (c[4] + tau * c[5]))))
+        vel[i] = c[1] + tau * (2 * c[2] + tau * (3 * c[3] + tau * (4 * c[4] + tau * 5 * c[5])))
+        acc[i] = 2 * c[2] + tau * (6 * c[3] + tau * (12 * c[4] + tau * 20 * c[5]))
+    return pos, vel, acc
