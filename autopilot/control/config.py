@@ -92,8 +92,14 @@ class ControlConfig:
         ("paper" | "physical"), separate from the plant's so that model mismatch can be studied
     shaping_s: minimum-jerk transition time of the setpoint path (s); 0 = raw steps
     limits: saturations and integrator bounds
-    rotors: the autopilot's own idea of its rotors (geometry, thrust curve) for the allocation;
-        the plant has its own (``uam_sitl.plant.PlantConfig``)
+    rotors: the autopilot's own idea of its rotors (geometry, thrust curve, motor time constant)
+        for the allocation; the plant has its own (``uam_sitl.plant.PlantConfig``)
+    attitude_feedforward: 0 none, 1 the attitude target's rate (finite difference), 2 also its
+        acceleration, fed to the attitude loop
+    motor_lag_compensation: allocate within what the rotors reach in one step and command the speed
+        that gets there (the controller's own model of its rotor speeds)
+    joint_feedforward: which expected vehicle accelerations the joint controller compensates:
+        "translational" (default), "full", "none" (docs/CONTROL.md says why)
     """
 
     controller: str = "ismc"

@@ -38,7 +38,7 @@ class FlightReference:
     yaw: float
     yaw_rate: float = 0.0
     yaw_acc: float = 0.0
-    joint_acc: np.ndarray = None  # type: ignore[assignment]
+    joint_acc: np.ndarray | None = None
 
 
 def normalise_joint(q: float, lo: float, hi: float) -> float:

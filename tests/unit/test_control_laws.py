@@ -138,3 +138,20 @@ def test_parameter_table_maps_to_config():
         cc.config_with_params(cfg, {"ISMC_K1": float("nan")})
     with pytest.raises(ValueError):
         cc.ControlConfig(controller="lqr")
+
+
+def test_control_config_from_toml_nested_tables(tmp_path):
+    from uam_sitl.config import ConfigError, load_config
+
+    p = tmp_path / "c.toml"
+    p.write_text('[control]\ncontroller = "smc"\nshaping_s = 1.5\n[control.ismc]\nk1 = 6.0\n'
+                 '[control.rotors]\ntau_motor = 0.03\n')
+    cfg = load_config(p, cc.ControlConfig, "control")
+    assert cfg.controller == "smc" and cfg.shaping_s == 1.5 and cfg.ismc.k1 == 6.0 and cfg.ismc.W == 20.0
+    assert cfg.rotors.tau_motor == 0.03 and cfg.pid == cc.PidGains()
+    p.write_text('[control.ismc]\nk9 = 1.0\n')
+    with pytest.raises(ConfigError, match="k9"):
+        load_config(p, cc.ControlConfig, "control")
+    p.write_text('[control]\ncontroller = "lqr"\n')
+    with pytest.raises(ConfigError, match="controller"):
+        load_config(p, cc.ControlConfig, "control")
