@@ -207,6 +207,8 @@ def fly_paper(link, case: int, controller: str, config, *, progress=None, watchd
     t_arm = time.monotonic()
     link.arm(True)
     link.last_heartbeat = None  # HEARTBEATs from now on were sent after the arming (one socket: in order)
+    hb_clock = _HeartbeatClock(recorder)
+    link.listeners.append(hb_clock)
     t0 = sequence_start(_next_stamp(link, recorder, config))
     log.info("case %d %s: armed, sequence starts at sim t ~ %.3f s", case, controller, t0 / 1e6)
 
@@ -220,7 +222,7 @@ def fly_paper(link, case: int, controller: str, config, *, progress=None, watchd
         link.next_messages(0.2)
         if link.last_rx_wall == before and before is not None and time.monotonic() - before > config.stall_timeout_s:
             raise TimeoutError(f"no telemetry for {config.stall_timeout_s:g} s: vehicle stalled or gone")
-        _check_flying(link, recorder, t0)
+        _check_flying(link, recorder, t0, hb_clock)
         if watchdog is not None:
             watchdog()
         if progress is not None and recorder.latest_time_us is not None:
@@ -242,6 +244,7 @@ def fly_paper(link, case: int, controller: str, config, *, progress=None, watchd
     link.command(mavlink.MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan, math.nan, name="NAV_LAND")
     link.wait_heartbeat_state(armed=False, timeout_s=config.land_timeout_s, what="disarmed after landing")
     link.listeners.remove(recorder)
+    link.listeners.remove(hb_clock)
     wall = {"setup": t_arm - t_setup, "flight": t_done - t_arm, "land": time.monotonic() - t_done}
     return Flight(case, controller, t0, recorder, shaping_s, limits,
                   counters={"link": dict(link.counters), "recorder": dict(recorder.counters), **counters},
@@ -251,21 +254,40 @@ def fly_paper(link, case: int, controller: str, config, *, progress=None, watchd
 START_GRACE_US = 1_000_000  # sim time after arming by which MISSION_CURRENT must show the mission running
 
 
-def _check_flying(link, recorder: Recorder, t0_us: int) -> None:
+class _HeartbeatClock:
+    """Listener: the sim time (us) of the telemetry received just before the HEARTBEAT that first
+    showed the current arming state and mode (a HEARTBEAT carries no time itself), so an error can
+    say when the vehicle changed state."""
+
+    def __init__(self, recorder: Recorder) -> None:
+        self.recorder = recorder
+        self.sim_us: int | None = None
+        self._state = None
+
+    def __call__(self, msg) -> None:
+        if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1:
+            state = (bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED), msg.custom_mode)
+            if state != self._state:
+                self._state = state
+                self.sim_us = self.recorder.latest_time_us
+
+
+def _check_flying(link, recorder: Recorder, t0_us: int, hb_clock: _HeartbeatClock) -> None:
     """Raise if the vehicle is not flying the mission: a HEARTBEAT after arming shows it disarmed or
     in another mode, the mission paused, or it has not started 1 s (sim) after arming."""
     sim_us = (recorder.latest_time_us or t0_us) - t0_us
     texts = "; ".join(link.statustexts) or "none"
     where = f"at sequence t = {sim_us / 1e6:.2f} s (vehicle messages: {texts})"
     hb = link.last_heartbeat
+    hb_where = f"at sequence t ~ {((hb_clock.sim_us or t0_us) - t0_us) / 1e6:.2f} s (vehicle messages: {texts})"
     if hb is not None and not link.armed():
-        raise RuntimeError(f"vehicle disarmed during the mission {where}")
+        raise RuntimeError(f"vehicle disarmed during the mission {hb_where}")
     state = recorder.mission_current[1] if recorder.mission_current else None
     if state == mavlink.MISSION_STATE_PAUSED:
         raise RuntimeError(f"mission paused by the vehicle {where}")
     if state != mavlink.MISSION_STATE_COMPLETE and hb is not None \
             and hb.custom_mode != px4_custom_mode(*PX4_MODES["AUTO.MISSION"]):
-        raise RuntimeError(f"vehicle left AUTO.MISSION (now {mode_name(hb.custom_mode)}) {where}")
+        raise RuntimeError(f"vehicle left AUTO.MISSION (now {mode_name(hb.custom_mode)}) {hb_where}")
     if sim_us > START_GRACE_US and state not in (mavlink.MISSION_STATE_ACTIVE, mavlink.MISSION_STATE_COMPLETE):
         raise RuntimeError(f"mission not running 1 s after arming (mission_state {state}) {where}")
 
