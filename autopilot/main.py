@@ -156,7 +156,7 @@ class Autopilot:
             if step.hil_state is None:
                 return None
             try:
-                return odometry_from_hil_state(step.hil_state, self.config.home)
+                return odometry_from_hil_state(step.hil_state.get(), self.config.home)
             except ValueError as exc:
                 self.counters["bad_hil_state"] += 1
                 log.warning("dropped HIL_STATE_QUATERNION: %s", exc)
@@ -184,7 +184,7 @@ class Autopilot:
                     self.arm_link.publish(out.vehicle_state, out.arm_setpoint)
                 self._arm_setpoint = out.arm_setpoint
                 motors = out.motor_commands
-                armed = bool(self.vehicle.status.armed)
+                armed = bool(self.vehicle.armed)
             except Exception:  # noqa: BLE001 - answer the step even when the logic failed
                 self.counters["step_errors"] += 1
                 if self.counters["step_errors"] <= 10:

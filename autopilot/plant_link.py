@@ -10,7 +10,7 @@ The plant (``uam-sim``) is the TCP server. This module only moves and decodes by
   exactly one :meth:`PlantLink.send_actuators` (HIL_ACTUATOR_CONTROLS, ``time_usec = t_k``, flags bit 0 =
   lockstep). The plant sends ODOMETRY *before* the HIL_SENSOR of the same step (ARCHITECTURE.md).
 
-Frames: ODOMETRY arrives in NED/FRD; :func:`odometry_from_msg` returns ``uam_sitl.sensors.Odometry``
+Frames: ODOMETRY arrives in NED/FRD; :func:`odometry_from_payload` returns ``uam_sitl.sensors.Odometry``
 (NED position, FRD->NED quaternion [w, x, y, z], NED velocity, FRD body rates), which
 ``autopilot.estimator.estimate_from_odometry`` turns into the model-frame estimate.
 """
@@ -20,6 +20,8 @@ from __future__ import annotations
 import logging
 import math
 import socket
+import struct
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,7 +29,6 @@ import numpy as np
 from uam_sitl import geo
 from uam_sitl.mav import COMP_AUTOPILOT, mavlink, new_mavlink
 from uam_sitl.sensors import Odometry
-from uam_sitl.sim_link import odometry_from_message
 
 log = logging.getLogger("autopilot.plant_link")
 
@@ -42,7 +43,8 @@ class SensorStep:
     """One plant step as the autopilot sees it at HIL_SENSOR(t_k).
 
     time_us: t_k (sim time, us). odometry: the newest ODOMETRY (None if none yet), with its own time.
-    hil_sensor, hil_gps, hil_state: the newest decoded messages of each kind (pymavlink objects, or None).
+    hil_sensor, hil_gps, hil_state: the newest message of each kind as a :class:`LazyMessage`
+    (``.get()`` decodes it with pymavlink on first use) or None.
     """
 
     time_us: int
@@ -52,15 +54,65 @@ class SensorStep:
     hil_state: object | None
 
 
-def odometry_from_msg(msg) -> Odometry:
-    """ODOMETRY -> ``Odometry`` (``uam_sitl.sim_link.odometry_from_message``: pose LOCAL_NED, twist
-    BODY_FRD or LOCAL_NED), refusing non-finite fields and non-unit quaternions (ValueError)."""
-    odo = odometry_from_message(msg)
-    if not all(np.all(np.isfinite(a)) for a in (odo.position_ned, odo.q_ned_frd, odo.velocity_ned, odo.rates_frd)):
+class LazyMessage:
+    """A received frame whose CRC was checked; decoded into a pymavlink message on first ``get()``."""
+
+    __slots__ = ("frame", "_mav", "_msg")
+
+    def __init__(self, frame: bytes, mav) -> None:
+        self.frame = frame
+        self._mav = mav
+        self._msg = None
+
+    def get(self):
+        if self._msg is None:
+            self._msg = self._mav.decode(bytearray(self.frame))
+        return self._msg
+
+
+_ODO = mavlink.MAVLink_odometry_message
+_HIL_SENSOR = mavlink.MAVLink_hil_sensor_message
+# ODOMETRY in wire order: time, x y z, q[4], vx vy vz, rates[3], 2 x 21 covariances, frame ids, ... (checked)
+assert _ODO.unpacker.format == "<Qfff4fffffff21f21fBBBBb", "pymavlink's ODOMETRY layout changed"
+_ODO_SIZE = _ODO.unpacker.size
+_TIME_US = struct.Struct("<Q")
+_mcrf4xx = mavlink.mcrf4xx  # the CRC pymavlink uses (C, from fastcrc when installed)
+# msgid -> (CRC extra byte, full payload size) of the messages the plant sends every step
+_KNOWN = {cls.id: (bytes((cls.crc_extra,)), cls.unpacker.size) for cls in (
+    _ODO, _HIL_SENSOR, mavlink.MAVLink_hil_gps_message, mavlink.MAVLink_hil_state_quaternion_message)}
+_FRAME_LOCAL_NED = mavlink.MAV_FRAME_LOCAL_NED
+_FRAME_BODY_FRD = mavlink.MAV_FRAME_BODY_FRD
+
+
+def odometry_from_payload(payload: bytes) -> Odometry:
+    """ODOMETRY payload (MAVLink 2, zero-padded to full length) -> ``Odometry``: the hot path of every
+    step, the same result as ``uam_sitl.sim_link.odometry_from_message`` (pose LOCAL_NED; twist
+    BODY_FRD, rotated into NED, or LOCAL_NED). ValueError for other frames, non-finite fields or a
+    non-unit quaternion."""
+    f = _ODO.unpacker.unpack(payload)
+    frame_id, child = f[56], f[57]
+    if frame_id != _FRAME_LOCAL_NED:
+        raise ValueError(f"ODOMETRY frame_id {frame_id}: only MAV_FRAME_LOCAL_NED is supported")
+    vals = f[1:14]
+    if not all(math.isfinite(v) for v in vals):
         raise ValueError("ODOMETRY with non-finite fields")
-    if not 0.9 < float(np.linalg.norm(odo.q_ned_frd)) < 1.1:
-        raise ValueError(f"ODOMETRY quaternion not unit: {odo.q_ned_frd}")
-    return odo
+    w, x, y, z = f[4:8]
+    n2 = w * w + x * x + y * y + z * z
+    if not 0.81 < n2 < 1.21:
+        raise ValueError(f"ODOMETRY quaternion not unit: {f[4:8]}")
+    vx, vy, vz = f[8:11]
+    if child == _FRAME_BODY_FRD:  # v_ned = R(q) v_frd, q normalised
+        s = 2.0 / n2
+        vx, vy, vz = (
+            (1 - s * (y * y + z * z)) * vx + s * (x * y - w * z) * vy + s * (x * z + w * y) * vz,
+            s * (x * y + w * z) * vx + (1 - s * (x * x + z * z)) * vy + s * (y * z - w * x) * vz,
+            s * (x * z - w * y) * vx + s * (y * z + w * x) * vy + (1 - s * (x * x + y * y)) * vz,
+        )
+    elif child != _FRAME_LOCAL_NED:
+        raise ValueError(f"ODOMETRY child_frame_id {child}: expected BODY_FRD or LOCAL_NED")
+    f32 = np.float32
+    return Odometry(time_us=f[0], position_ned=np.array(f[1:4], dtype=f32), q_ned_frd=np.array(f[4:8], dtype=f32),
+                    velocity_ned=np.array((vx, vy, vz), dtype=f32), rates_frd=np.array(f[11:14], dtype=f32))
 
 
 def odometry_from_hil_state(msg, home: geo.Home) -> Odometry:
@@ -93,11 +145,13 @@ class PlantLink:
         self._mav = new_mavlink(sysid, COMP_AUTOPILOT)
         self._next_attempt_wall = 0.0
         self._news: list[bool] = []
+        self._buf = bytearray()
         self.odometry: Odometry | None = None
-        self.hil_gps = None
-        self.hil_state = None
-        self.hil_sensor = None
+        self._hil_gps: LazyMessage | None = None
+        self._hil_state: LazyMessage | None = None
+        self._hil_sensor: LazyMessage | None = None
         self.last_sensor_time_us: int | None = None
+        self.last_tx_perf_ns = 0  # time.perf_counter_ns() of the last actuator message sent (benchmarks)
         self.counters = {
             "connects": 0, "disconnects": 0, "connect_failures": 0, "rx_messages": 0, "rx_bad": 0,
             "rx_ignored": 0, "bad_odometry": 0, "sensor_steps": 0, "sensor_time_not_increasing": 0,
@@ -133,6 +187,7 @@ class PlantLink:
         sock.setblocking(False)
         self._sock = sock
         self._mav = new_mavlink(self.sysid, COMP_AUTOPILOT)  # fresh parser for a fresh stream
+        self._buf = bytearray()
         self.last_sensor_time_us = None
         self.odometry = None
         self.counters["connects"] += 1
@@ -177,48 +232,96 @@ class PlantLink:
         if not data:
             self._lost("closed by the plant")
             return steps
-        try:
-            msgs = self._mav.parse_buffer(data) or []
-        except Exception as exc:  # noqa: BLE001 - the stream continues after garbage
-            self.counters["rx_bad"] += 1
-            log.debug("plant link: parse error %s", exc)
-            msgs = []
-        for m in msgs:
-            step = self.handle(m)
+        self._buf += data
+        for msgid, frame, payload in self._frames():
+            step = self._take(msgid, frame, payload)
             if step is not None:
                 steps.append(step)
         return steps
 
-    def handle(self, m) -> SensorStep | None:
-        """Take one decoded message; a HIL_SENSOR returns the completed step."""
-        mid = m.get_msgId()
-        if mid < 0:  # MAVLink_bad_data / unknown
-            self.counters["rx_bad"] += 1
-            return None
+    def _frames(self):
+        """Complete MAVLink 2 frames in the buffer with a good CRC: (msgid, frame, zero-padded payload).
+        Garbage, bad CRCs and unknown ids are counted (``rx_bad``) and skipped, resyncing byte-wise."""
+        data = bytes(self._buf)
+        n = len(data)
+        i = 0
+        out = []
+        while True:
+            j = data.find(b"\xfd", i)
+            if j < 0:
+                if i < n:
+                    self.counters["rx_bad"] += 1
+                i = n
+                break
+            if j > i:
+                self.counters["rx_bad"] += 1  # bytes that are not a frame
+            if n - j < 12:
+                i = j
+                break
+            plen = data[j + 1]
+            flen = 12 + plen + (13 if data[j + 2] & 1 else 0)
+            if n - j < flen:
+                i = j
+                break
+            msgid = data[j + 7] | (data[j + 8] << 8) | (data[j + 9] << 16)
+            known = _KNOWN.get(msgid)
+            if known is None:
+                cls = mavlink.mavlink_map.get(msgid)
+                known = (bytes((cls.crc_extra,)), cls.unpacker.size) if cls is not None else None
+            end = j + 10 + plen
+            if known is None or _mcrf4xx(known[0], _mcrf4xx(data[j + 1:end], 0xFFFF)) != \
+                    data[end] | (data[end + 1] << 8):
+                self.counters["rx_bad"] += 1
+                i = j + 1  # not a frame after all: look for the next start byte
+                continue
+            payload = data[j + 10:end]
+            if plen < known[1]:
+                payload += bytes(known[1] - plen)  # MAVLink 2 drops trailing zero bytes
+            out.append((msgid, data[j:j + flen], payload))
+            i = j + flen
+        del self._buf[:i]
+        return out
+
+    def _take(self, msgid: int, frame: bytes, payload: bytes) -> SensorStep | None:
+        """Take one frame; a HIL_SENSOR completes a step. Only ODOMETRY and HIL_SENSOR's time are
+        decoded here (every step); the other messages are decoded when someone uses them."""
         self.counters["rx_messages"] += 1
-        if mid == mavlink.MAVLINK_MSG_ID_ODOMETRY:
+        if msgid == mavlink.MAVLINK_MSG_ID_ODOMETRY:
             try:
-                self.odometry = odometry_from_msg(m)
+                self.odometry = odometry_from_payload(payload[:_ODO_SIZE])
             except ValueError as exc:
                 self.counters["bad_odometry"] += 1
-                log.warning("plant link: dropped ODOMETRY: %s", exc)
+                if self.counters["bad_odometry"] <= 10:
+                    log.warning("plant link: dropped ODOMETRY: %s", exc)
             return None
-        if mid == mavlink.MAVLINK_MSG_ID_HIL_SENSOR:
-            t = int(m.time_usec)
+        if msgid == mavlink.MAVLINK_MSG_ID_HIL_SENSOR:
+            t = _TIME_US.unpack_from(payload)[0]
             if self.last_sensor_time_us is not None and t <= self.last_sensor_time_us:
                 self.counters["sensor_time_not_increasing"] += 1
-                log.warning("plant link: HIL_SENSOR time %d after %d", t, self.last_sensor_time_us)
+                n = self.counters["sensor_time_not_increasing"]
+                if n <= 10 or n % 1000 == 0:
+                    log.warning("plant link: HIL_SENSOR time %d after %d (%d so far)", t, self.last_sensor_time_us, n)
             self.last_sensor_time_us = t
-            self.hil_sensor = m
+            self._hil_sensor = LazyMessage(frame, self._mav)
             self.counters["sensor_steps"] += 1
-            return SensorStep(t, self.odometry, m, self.hil_gps, self.hil_state)
-        if mid == mavlink.MAVLINK_MSG_ID_HIL_GPS:
-            self.hil_gps = m
-        elif mid == mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
-            self.hil_state = m
+            return SensorStep(t, self.odometry, self._hil_sensor, self._hil_gps, self._hil_state)
+        if msgid == mavlink.MAVLINK_MSG_ID_HIL_GPS:
+            self._hil_gps = LazyMessage(frame, self._mav)
+        elif msgid == mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
+            self._hil_state = LazyMessage(frame, self._mav)
         else:
             self.counters["rx_ignored"] += 1
         return None
+
+    @property
+    def hil_gps(self):
+        """The newest HIL_GPS (decoded pymavlink message) or None."""
+        return self._hil_gps.get() if self._hil_gps is not None else None
+
+    @property
+    def hil_state(self):
+        """The newest HIL_STATE_QUATERNION (decoded pymavlink message) or None."""
+        return self._hil_state.get() if self._hil_state is not None else None
 
     # --- send -------------------------------------------------------------------------------------------
     def actuator_message(self, time_us: int, motors, armed: bool, custom_mode_enabled: bool = True):
@@ -250,4 +353,5 @@ class PlantLink:
             self._lost(str(exc))
             return False
         self.counters["tx_actuators"] += 1
+        self.last_tx_perf_ns = time.perf_counter_ns()
         return True
