@@ -131,7 +131,7 @@ def test_paper_flight_against_a_fake_vehicle(tmp_path):
 def test_disarm_in_flight_is_an_error_naming_the_sequence_time(tmp_path):
     link, fake = start(tmp_path, disarm_at_step=2000)
     try:
-        with pytest.raises(RuntimeError, match=r"vehicle disarmed during the mission at sequence t ~ 20\.\d\d s"):
+        with pytest.raises(RuntimeError, match=r"vehicle disarmed during the mission at sequence t ~ (19\.99|20\.00) s"):
             fly_paper(link, 1, "ismc", CFG)
     finally:
         fake.__exit__()
