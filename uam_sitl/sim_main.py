@@ -470,7 +470,7 @@ def _main(argv) -> int:
     from .plant import Plant
 
     plant = Plant(plant_cfg)
-    Plant(plant_cfg).step()  # compile / load the numba kernels now, not on the first step of a connection
+    Plant(plant_cfg).step(np.zeros(4), np.zeros(2))  # compile/load the kernels (the types the loop passes) now
     arm_bus = None
     if not args.no_zenoh:
         from .arm_bus import ArmBus

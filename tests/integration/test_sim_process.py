@@ -127,7 +127,7 @@ class ScriptedAutopilot:
     def sync(self, quiet_s: float = 0.3):
         """Answer the first HIL_SENSOR, then read the free-run backlog until the plant goes quiet: it
         then waits in lockstep for the answer to the last HIL_SENSOR, which is returned."""
-        first = self.sensor()
+        first = self.sensor(timeout=20.0)
         assert first is not None, "no HIL_SENSOR from the plant"
         self.reply(first.time_usec)
         last = self.sensor()
