@@ -7,17 +7,22 @@ controller of the paper's numerical experiment.
 1. position loop: the law (ISMC / SMC / PID, ``config.ismc`` / ``config.pid``) on x, y, z gives the
    commanded world acceleration a (m/s^2, clipped to the limits); with the internal model's D, C + G
    the world force the rotors must produce is
-       F = D_pp a + D_pa alpha_prev + D_pj ddq_j + (C + G)_p
-   (alpha_prev: the attitude acceleration commanded on the last tick, ddq_j: the joints' expected
-   acceleration, the coupling feed-forward);
+       F = D_pp a + D_pj ddq_j + (C + G)_p
+   (ddq_j: the joints' expected acceleration, the shaped reference's, as coupling feed-forward; the
+   attitude acceleration is left out here: it is not known yet, and last tick's made the loop ring);
 2. thrust and attitude target: body z must point along F, so with the yaw reference psi_d
    theta_d = atan2(F'_x, F'_z), phi_d = atan2(-F'_y, |(F'_x, F'_z)|), F' = Rz(-psi_d) F, the tilt
    clipped to ``limits.max_tilt_rad``; the total thrust is T = F . b3 (b3: the current body z axis);
-3. attitude loop: the law with ``config.att_ismc`` / ``config.att_pid`` on [phi, theta, psi] gives
-   alpha (rad/s^2); the Euler-coordinate torques u_E = D_aa alpha + D_ap a + D_aj ddq_j + (C + G)_a
-   become body moments tau = W^-T u_E (omega_body = W Euler rates);
+3. attitude loop: the law with ``config.att_ismc`` / ``config.att_pid`` on [phi, theta, psi], with
+   the target's rate (finite difference) as feed-forward, gives alpha (rad/s^2); the Euler-coordinate
+   torques u_E = M_att alpha + D_ap a + D_aj ddq_j + (C + G)_a become body moments tau = W^-T u_E
+   (omega_body = W Euler rates). M_att = D_aa - D_aj D_jj^-1 D_ja (Schur complement) when the joint
+   controller does not cancel alpha (``joint_feedforward`` != "full"): the joints then swing with
+   the body, and the attitude loop accounts for their inertia;
 4. allocation (``allocation.Allocator``): [T, tau] -> 4 motor commands, priorities roll/pitch > thrust
-   > yaw. Where the allocation or the tilt limit cut a demand, the integrals of the loops that asked
+   > yaw; with ``motor_lag_compensation`` within the rotor thrusts reachable in one step, commanding
+   the speeds that reach them (the controller's own model of its rotor speeds, reset = motors at
+   rest). Where the allocation or the tilt limit cut a demand, the integrals of the loops that asked
    for it stop integrating in that direction (anti-windup).
 
 ``FullyActuatedController``: the paper's numerical experiment: the law on all eight coordinates and
