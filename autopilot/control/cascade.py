@@ -31,7 +31,6 @@ u = D v + C + G applied directly as generalised forces (N, N m).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 
