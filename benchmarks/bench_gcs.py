@@ -9,6 +9,7 @@ Figures (targets in ``benchmarks.common.TARGETS``):
   start-up and shutdown included (target <= 5 s);
 - ``paper_six_wall_s``: ``uam-gcs paper --spawn`` (both cases, three controllers; target <= 40 s),
   not run with ``quick``;
+- ``gcs_cpu_s``: CPU seconds the ground station itself used for the one-flight command;
 - ``peak_rss_mb.<process>``: peak resident memory (VmHWM) of each spawned process, read just before
   its stack stops, and of the ground station itself (target <= 200 MB each).
 
@@ -63,6 +64,7 @@ def run(quick: bool = False) -> dict:
             "flight_realtime_ratio": SEQUENCE_S / flight["flight_wall_s"],
             "paper_one_wall_s": one_wall,
             "paper_one_startup_s": flight.get("startup_wall_s"),
+            "gcs_cpu_s": one.get("gcs_cpu_s"),
         }
         if quick:
             result["paper_six"] = "not run (--quick)"
@@ -73,9 +75,9 @@ def run(quick: bool = False) -> dict:
                 rss[k] = max(rss.get(k, 0.0), v)
         result["peak_rss_mb"] = rss
         result["peak_rss_mb_max"] = max(rss.values()) if rss else None
-        result["targets"] = {"paper_one_startup_s": "", "peak_rss_mb_max": "<= 200",
+        result["targets"] = {"paper_one_startup_s": "", "gcs_cpu_s": "", "peak_rss_mb_max": "<= 200",
                              **{f"peak_rss_mb.{k}": "<= 200" for k in rss}}
-        result["units"] = {"paper_one_startup_s": "s", "peak_rss_mb_max": "MB", **{f"peak_rss_mb.{k}": "MB" for k in rss}}
+        result["units"] = {"paper_one_startup_s": "s", "gcs_cpu_s": "s", "peak_rss_mb_max": "MB", **{f"peak_rss_mb.{k}": "MB" for k in rss}}
         return result
 
 

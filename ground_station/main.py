@@ -215,6 +215,8 @@ def run_paper(args) -> int:
         print(format_table(results))
     run_info["total_wall_s"] = time.monotonic() - t_all
     run_info["gcs_peak_rss_mb"] = peak_rss_mb(os.getpid())
+    times = os.times()
+    run_info["gcs_cpu_s"] = times.user + times.system  # this process only (children excluded)
     (out / "run.json").write_text(json.dumps(run_info, indent=2, sort_keys=True, default=str) + "\n")
     print(f"outputs in {out}")
     flush_logs()
