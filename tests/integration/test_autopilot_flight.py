@@ -214,3 +214,54 @@ def test_arm_controller_liveliness_over_zenoh(tmp_path):
             del zenoh
     log = st.log_text("autopilot")
     assert "dropped arm state payload" in log
+
+
+def _local_item(seq, command, p1=0.0, p2=0.0, p3=0.0, p4=math.nan, north=0.0, east=0.0, down=0.0,
+                frame=M.MAV_FRAME_LOCAL_NED):
+    return M.MAVLink_mission_item_int_message(1, 1, seq, frame, command, 0, 1, p1, p2, p3, p4, int(round(north * 1e4)),
+                                              int(round(east * 1e4)), down, M.MAV_MISSION_TYPE_MISSION)
+
+
+def test_mission_runs_on_arming_with_reached_and_complete(flying_stack):
+    """The paper's flow: select AUTO.MISSION while disarmed, arm: the mission starts on the arming tick;
+    MISSION_ITEM_REACHED for every item in order, MISSION_CURRENT ends COMPLETE, the joint target is set."""
+    st, c = flying_stack
+    items = [
+        _local_item(0, M.MAV_CMD_NAV_TAKEOFF, down=-1.0),
+        _local_item(1, M.MAV_CMD_NAV_WAYPOINT, p1=0.5, p2=0.2, north=0.5, down=-1.0),
+        _local_item(2, M.MAV_CMD_DO_SET_ACTUATOR, p1=0.5, p2=math.nan, p4=0.0, frame=M.MAV_FRAME_MISSION),
+        _local_item(3, M.MAV_CMD_NAV_DELAY, p1=1.0, p2=-1, p3=-1, p4=-1, frame=M.MAV_FRAME_MISSION),
+        _local_item(4, M.MAV_CMD_NAV_LAND, north=0.5, down=0.0),
+    ]
+    c.mav.mission_count_send(1, 1, len(items), M.MAV_MISSION_TYPE_MISSION)
+    while True:
+        m = c.recv_until(lambda x: x.get_type() in ("MISSION_REQUEST_INT", "MISSION_ACK"), 5.0)
+        assert m is not None, "mission upload stalled"
+        if m.get_type() == "MISSION_ACK":
+            break
+        c.mav.send(items[m.seq])
+    assert m.type == M.MAV_MISSION_ACCEPTED, f"mission refused: {m.type}"
+    ack = c.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 4)  # AUTO.MISSION
+    assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+    mark = c.mark()
+    ack = c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+    done = c.wait("MISSION_CURRENT", 180, lambda m: m.mission_state == M.MISSION_STATE_COMPLETE)
+    assert done is not None, "mission never reported COMPLETE"
+    reached = [m.seq for m in c.since(mark, "MISSION_ITEM_REACHED")]
+    assert reached == sorted(set(reached)) and set(range(len(items) - 1)) <= set(reached), reached
+    assert any(n.name == "q1_sp" and abs(n.value - math.pi / 4) < 0.02 for n in c.since(mark, "NAMED_VALUE_FLOAT"))
+    assert c.wait_heartbeat(60, lambda h: not _armed(h)) is not None, "no auto-disarm after the mission's land"
+
+
+def test_set_mode_message_is_acked_and_applied(flying_stack):
+    st, c = flying_stack
+    posctl = 3 << 16
+    c.mav.set_mode_send(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, posctl)
+    ack = c.wait("COMMAND_ACK", 5, lambda a: a.command == M.MAV_CMD_DO_SET_MODE)
+    assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+    assert c.wait_heartbeat(5, lambda h: (h.custom_mode >> 16) & 0xFF == 3) is not None
+    c.mav.set_mode_send(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 77 << 16)  # no such mode
+    ack = c.wait("COMMAND_ACK", 5, lambda a: a.command == M.MAV_CMD_DO_SET_MODE)
+    assert ack is not None and ack.result != M.MAV_RESULT_ACCEPTED
+    assert c.wait_heartbeat(5, lambda h: (h.custom_mode >> 16) & 0xFF == 3) is not None

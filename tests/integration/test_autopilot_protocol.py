@@ -410,3 +410,37 @@ def test_process_is_alive_after_everything(stack, api):
     assert stack.procs["autopilot"].poll() is None
     assert stack.procs["sim"].poll() is None
     assert os.path.exists(stack.tmp / "autopilot.log")
+
+
+def test_mission_count_zero_clears_and_second_partner_is_denied(stack, api):
+    assert _upload(api, _items(2)).type == M.MAV_MISSION_ACCEPTED
+    api.mav.mission_count_send(1, 1, 0, M.MAV_MISSION_TYPE_MISSION)
+    assert api.wait("MISSION_ACK", 5).type == M.MAV_MISSION_ACCEPTED
+    api.mav.mission_request_list_send(1, 1, M.MAV_MISSION_TYPE_MISSION)
+    assert api.wait("MISSION_COUNT", 5).count == 0
+    # an upload in progress from us; another ground station (sysid 201) tries to start one
+    api.mav.mission_count_send(1, 1, 2, M.MAV_MISSION_TYPE_MISSION)
+    assert api.wait("MISSION_REQUEST_INT", 5).seq == 0
+    other = M.MAVLink(None, srcSystem=201, srcComponent=190)
+    s = raw_udp(stack.ep.api_local_port, M.MAVLink_mission_count_message(1, 1, 3, 0).pack(other))
+    try:
+        s.settimeout(0.5)
+        ack = None
+        for _ in range(40):
+            try:
+                data = s.recv(65535)
+            except OSError:
+                continue
+            for m in other.parse_buffer(data) or []:
+                if m.get_type() == "MISSION_ACK":
+                    ack = m
+            if ack is not None:
+                break
+        assert ack is not None and ack.type == M.MAV_MISSION_DENIED and ack.target_system == 201
+    finally:
+        s.close()
+    items = _items(2)
+    api.mav.send(items[0])  # our upload goes on
+    assert api.wait("MISSION_REQUEST_INT", 5, lambda r: r.seq == 1) is not None
+    api.mav.send(items[1])
+    assert api.wait("MISSION_ACK", 5).type == M.MAV_MISSION_ACCEPTED
