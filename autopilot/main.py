@@ -43,7 +43,7 @@ from .mission_protocol import MissionProtocol
 from .params import ParamStore
 from .param_protocol import ParamProtocol
 from .plant_link import PlantLink, SensorStep, odometry_from_hil_state
-from .vehicle import Vehicle
+from .vehicle import MissionCurrent, MissionItemReached, StatusText, Vehicle
 
 log = logging.getLogger("autopilot")
 
@@ -51,6 +51,11 @@ M = mavlink
 LOOP_TIMEOUT_WALL_S = 0.02  # longest select wait: bounds the latency of wall-clock work
 CHECK_LINKS_WALL_S = 0.1  # Vehicle.check_links period (GCS heartbeat loss is judged in wall seconds)
 PLANT_STALE_WALL_S = 1.5  # no step for this long: SYS_STATUS goes out with the heartbeat (wall time)
+BAD_INPUT_REPORT_WALL_S = 10.0  # how often new bad-input counts are summarised in the log
+BAD_INPUT_COUNTERS = ("rx_bad_crc", "rx_bad_frame", "rx_unknown_msg", "rx_errors", "rx_bad", "bad_odometry",
+                      "bad_arm_state", "setpoints_rejected", "param_refused", "param_unknown", "out_of_sequence",
+                      "bad_requests", "unsupported", "command_errors", "step_errors", "bad_hil_state",
+                      "sensor_time_not_increasing")
 STATE_SOURCES = ("odometry", "hil_state")
 GCS_TYPES = (M.MAV_TYPE_GCS, M.MAV_TYPE_ONBOARD_CONTROLLER)
 
@@ -87,6 +92,8 @@ class Autopilot:
         self._last_step_wall = -1e9
         self._next_check_wall = 0.0
         self._unhandled_types: set[str] = set()
+        self._next_bad_report_wall = 0.0
+        self._bad_reported: dict[str, int] = {}
         self.commands = CommandHandler(self.vehicle, self.telemetry, self.snapshot, lambda: self.time_us,
                                        self._reply, self.statustext, ep.sysid)
         self.param_proto = ParamProtocol(params, self._reply, self.statustext)
@@ -209,16 +216,16 @@ class Autopilot:
                     self.telemetry.counters["stream_messages"] += 1
 
     def _forward_events(self) -> None:
+        """Vehicle events -> STATUSTEXT / MISSION_ITEM_REACHED / MISSION_CURRENT on every link."""
         for ev in self.vehicle.drain_events():
-            kind = type(ev).__name__
-            if kind == "StatusText":
+            if isinstance(ev, StatusText):
                 self.statustext(ev.severity, ev.text)
-            elif kind == "MissionItemReached":
+            elif isinstance(ev, MissionItemReached):
                 self.broadcast(M.MAVLink_mission_item_reached_message(ev.seq))
-            elif kind == "MissionCurrent":
+            elif isinstance(ev, MissionCurrent):
                 in_mission = 1 if self.vehicle.status.mode == "AUTO.MISSION" else 0
                 self.broadcast(M.MAVLink_mission_current_message(max(0, ev.seq), ev.total, ev.state, in_mission))
-            else:
+            else:  # ModeChanged, ArmedChanged: they come with their own StatusText
                 log.info("vehicle event %s", ev)
 
     # --- GCS messages -----------------------------------------------------------------------------------
@@ -278,6 +285,19 @@ class Autopilot:
         self.mission_proto.poll(wall_s)
         self.param_proto.poll(wall_s)
         self._forward_events()
+        if wall_s >= self._next_bad_report_wall:
+            self._next_bad_report_wall = wall_s + BAD_INPUT_REPORT_WALL_S
+            self.report_bad_input()
+
+    def report_bad_input(self) -> dict:
+        """Log (WARNING) the bad-input counters that grew since the last report; returns the growth."""
+        now = {k: v for k, v in self.all_counters().items() if k.rsplit(".", 1)[-1] in BAD_INPUT_COUNTERS}
+        grown = {k: v - self._bad_reported.get(k, 0) for k, v in now.items() if v > self._bad_reported.get(k, 0)}
+        self._bad_reported = now
+        if grown:
+            log.warning("bad input dropped and counted since the last report: %s",
+                        " ".join(f"{k}+{v}" for k, v in sorted(grown.items())))
+        return grown
 
     def poll_once(self, timeout_s: float = LOOP_TIMEOUT_WALL_S) -> None:
         """One loop turn: connect, wait for input (at most ``timeout_s``), serve it, wall-clock work."""
@@ -363,6 +383,7 @@ def main(argv=None) -> int:
         ap.run(stop)
     finally:
         ap.close()
+        ap.report_bad_input()
         log.info("stopped (%s); counters: %s", stop.signal_name or "exit",
                  " ".join(f"{k}={v}" for k, v in sorted(ap.all_counters().items()) if v))
         logutil.flush_logs()
