@@ -70,7 +70,7 @@ class UdpLink:
     def open(self) -> "UdpLink":
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            # no SO_REUSEADDR: a second vehicle on the same port must fail here, not share the traffic
             sock.bind(self.local)
         except OSError as exc:
             sock.close()

@@ -265,3 +265,22 @@ def test_set_mode_message_is_acked_and_applied(flying_stack):
     ack = c.wait("COMMAND_ACK", 5, lambda a: a.command == M.MAV_CMD_DO_SET_MODE)
     assert ack is not None and ack.result != M.MAV_RESULT_ACCEPTED
     assert c.wait_heartbeat(5, lambda h: (h.custom_mode >> 16) & 0xFF == 3) is not None
+
+
+def test_port_clash_fails_at_start_naming_the_port(tmp_path):
+    import socket
+    import subprocess
+
+    from uam_sitl.instance import endpoints
+    from uam_sitl.testing import free_port_offset
+
+    from .autopilot_support import BIN
+
+    offset, _ = free_port_offset(1)
+    ep = endpoints(0, port_offset=offset)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as squatter:
+        squatter.bind(("127.0.0.1", ep.api_local_port))  # e.g. a second vehicle with the same instance
+        r = subprocess.run([str(BIN / "uam-autopilot"), "--port-offset", str(offset), "--no-zenoh",
+                            "--state-dir", str(tmp_path / "s")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1
+    assert f"127.0.0.1:{ep.api_local_port}" in r.stderr and "api link" in r.stderr
