@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from typing import Optional
 
 from uam_sitl.model.rotors import RotorConfig
 
@@ -88,6 +89,8 @@ class ControlConfig:
     ismc, pid: the paper's gains: position and joint loops of the cascade, every coordinate of the
         fully actuated experiment
     att_ismc, att_pid: attitude loop of the cascade (roll, pitch, yaw)
+    joint_ismc, joint_pid: optional gains of the joint loop alone; None (default) = ``ismc``/``pid``,
+        the paper's, which the ISMC_* / PID_* parameters then set for the joints too
     model, params: the controller's internal model ("paper" | "full") and parameter preset
         ("paper" | "physical"), separate from the plant's so that model mismatch can be studied
     shaping_s: minimum-jerk transition time of the setpoint path (s); 0 = raw steps
@@ -107,6 +110,9 @@ class ControlConfig:
     pid: PidGains = field(default_factory=PidGains)
     att_ismc: IsmcGains = field(default_factory=lambda: IsmcGains(k1=8.0, k2=0.3, W=25.0, Q=0.6, lam=0.4))
     att_pid: PidGains = field(default_factory=lambda: PidGains(kp=200.0, ki=15.0, kd=33.0))
+    # typing.Optional, not "X | None": uam_sitl.config's loader recognises typing.Union only
+    joint_ismc: Optional[IsmcGains] = None
+    joint_pid: Optional[PidGains] = None
     model: str = "full"
     params: str = "physical"
     shaping_s: float = 2.0
@@ -129,6 +135,11 @@ class ControlConfig:
             raise ValueError(f"attitude_feedforward must be 0, 1 or 2, got {self.attitude_feedforward!r}")
         if not (math.isfinite(self.shaping_s) and self.shaping_s >= 0.0):
             raise ValueError(f"shaping_s must be >= 0 s, got {self.shaping_s!r}")
+
+
+def joint_gains(cfg: "ControlConfig") -> tuple[IsmcGains, PidGains]:
+    """(ISMC/SMC gains, PID gains) of the joint loop: ``joint_*`` when set, else the paper's ``ismc``/``pid``."""
+    return (cfg.joint_ismc or cfg.ismc, cfg.joint_pid or cfg.pid)
 
 
 # --- MAVLink parameters ------------------------------------------------------------------------------

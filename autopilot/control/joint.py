@@ -1,6 +1,7 @@
 """The joint controller of the arm (paper Figure 3, "manipulator controller").
 
-The law (ISMC / SMC / PID with the paper's gains, ``config.ismc`` / ``config.pid``) on q1, q2 gives
+The law (ISMC / SMC / PID with the paper's gains ``config.ismc`` / ``config.pid``, or
+``config.joint_ismc`` / ``config.joint_pid`` when set) on q1, q2 gives
 the commanded joint accelerations v (rad/s^2); the joint torques (N m) are the joint rows of the
 internal model
     tau_j = D_jj v + D_jv a_v + (C + G)_j
@@ -20,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .config import ControlConfig
+from .config import ControlConfig, joint_gains
 from .laws import law_gains, make_law
 
 
@@ -34,7 +35,7 @@ class JointController:
         self.config = config
         self.model = model
         self.step_us = int(step_us)
-        self.law = make_law(config.controller, config.ismc, config.pid, 2, config.limits.integral_limit_joint)
+        self.law = make_law(config.controller, *joint_gains(config), 2, config.limits.integral_limit_joint)
         self._last_t = None
         self._D = None
         self._h = None
@@ -46,10 +47,10 @@ class JointController:
     def update_config(self, config: ControlConfig) -> None:
         """New gains / limits in flight (integrals kept; a new controller kind starts from zero)."""
         if config.controller != self.config.controller:
-            self.law = make_law(config.controller, config.ismc, config.pid, 2,
+            self.law = make_law(config.controller, *joint_gains(config), 2,
                                 config.limits.integral_limit_joint)
         else:
-            self.law.set_gains(law_gains(config.controller, config.ismc, config.pid))
+            self.law.set_gains(law_gains(config.controller, *joint_gains(config)))
             self.law.integral_limit = config.limits.integral_limit_joint
         self.config = config
 

@@ -150,6 +150,17 @@ def test_update_config_changes_gains_in_flight_without_reset():
     assert type(jc.law).__name__ == "PidLaw"
 
 
+def test_joint_loop_gains_default_to_the_papers_and_can_be_set_alone():
+    model = RobotModel("full", "physical")
+    cfg = ControlConfig()
+    assert JointController(cfg, model).law.gains == cfg.ismc
+    stiff = dataclasses.replace(cfg, joint_ismc=IsmcGains(W=80.0))
+    jc = JointController(stiff, model)
+    assert jc.law.gains.W == 80.0 and FlightController(stiff, model).pos_law.gains.W == 20.0
+    jc.update_config(dataclasses.replace(stiff, ismc=IsmcGains(k1=7.0)))
+    assert jc.law.gains.W == 80.0 and jc.law.gains.k1 == 5.0  # joint gains win while set
+
+
 def test_joint_controller_holds_gravity_and_clips_torque():
     cfg = ControlConfig()
     model = RobotModel("full", "physical")

@@ -80,6 +80,25 @@ def test_quad_ismc_case2_joint_settling_and_steady_state(quad_runs):
     assert ix["settling_time_2pct"] <= 2.0 and ix["steady_state_joint_error"] <= 0.01
 
 
+def test_stiffer_joint_loop_meets_the_case2_bounds():
+    """docs/control_stiff_joints.toml (joint loop W = 80): case 2 meets every ISMC bound."""
+    from pathlib import Path
+
+    from autopilot.control.config import ControlConfig
+    from uam_sitl.config import load_config
+
+    toml = Path(__file__).resolve().parents[2] / "docs" / "control_stiff_joints.toml"
+    control = load_config(toml, ControlConfig, "control")
+    assert control.joint_ismc.W == 80.0 and control.ismc.W == 20.0
+    res = inprocess.run_quad(inprocess.quad_spec("ismc", 2, control=control))
+    s = res.series()
+    ix = indices.compute_indices(s)
+    assert not res.diverged
+    assert ix["settling_time_2pct"] <= 2.0 and ix["overshoot"] <= 5.0
+    assert ix["steady_state_position_error"] <= 0.01 and ix["steady_state_joint_error"] <= 0.01
+    assert indices.excursion_during(s, ["q1", "q2"], ["x", "y", "z"]) <= 0.05
+
+
 @pytest.mark.parametrize("case", [1, 2])
 def test_quad_ismc_beats_pid(quad_runs, case):
     ismc, pid = quad_runs[case, "ismc"][1], quad_runs[case, "pid"][1]
