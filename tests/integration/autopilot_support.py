@@ -8,8 +8,6 @@ started, also when the test fails, and keeps their logs under the test's tmp_pat
 from __future__ import annotations
 
 import contextlib
-import math
-import os
 import signal
 import socket
 import subprocess
@@ -264,10 +262,6 @@ def raw_udp(port_to: int, payload: bytes, bind_port: int = 0) -> socket.socket:
     return s
 
 
-def nan() -> float:
-    return math.nan
-
-
 @contextlib.contextmanager
 def zenoh_router(endpoint: str):
     """A Zenoh router session in the test process (PITFALLS.md: always closed)."""
@@ -279,8 +273,3 @@ def zenoh_router(endpoint: str):
     finally:
         s.close()
 
-
-def env_mavlink2() -> dict:
-    env = dict(os.environ)
-    env["MAVLINK20"] = "1"
-    return env

@@ -175,8 +175,6 @@ def test_bad_config_fails_at_start_naming_it(tmp_path):
 def test_arm_controller_liveliness_over_zenoh(tmp_path):
     """The autopilot on the bus: arming needs the arm controller alive; its loss is reported; the
     autopilot publishes vehicle state + arm setpoints every step and shows joint state as telemetry."""
-    import zenoh
-
     from uam_sitl import codec
 
     with AutopilotStack(tmp_path, zenoh=True) as st:
@@ -211,7 +209,6 @@ def test_arm_controller_liveliness_over_zenoh(tmp_path):
                 for s in subs:
                     s.undeclare()
             assert got["vehicle"] > 10 and got["setpoint"] > 10
-            del zenoh
     log = st.log_text("autopilot")
     assert "dropped arm state payload" in log
 
