@@ -128,10 +128,27 @@ def test_flown_ismc_meets_the_control_bounds(two_runs):
     assert excursion_during(series, ("q1", "q2"), ("x", "y", "z")) <= 0.05
 
 
+def _first_difference(a: Path, b: Path) -> str:
+    """Where two recorded series first differ (for the failure message)."""
+    from ground_station.report import read_series_csv
+
+    sa, sb = read_series_csv(a), read_series_csv(b)
+    worst = []
+    for c in ("x", "y", "z", "yaw", "q1", "q2"):
+        diff = abs(sa[c] - sb[c])
+        idx = [i for i, d in enumerate(diff) if d > 0]
+        if idx:
+            worst.append(f"{c} from t = {sa['t_s'][idx[0]]:.2f} s (max {diff.max():.3g})")
+    return "; ".join(worst) or "series identical"
+
+
 def test_two_max_speed_runs_give_identical_indices(two_runs):
     (a, _), (b, _) = two_runs
-    assert (a / "indices.json").read_bytes() == (b / "indices.json").read_bytes()
-    assert (a / "case1_ismc.csv").read_bytes() == (b / "case1_ismc.csv").read_bytes()
+    where = _first_difference(a / "case1_ismc.csv", b / "case1_ismc.csv")
+    t0 = [json.loads((d / "run.json").read_text())["flights"]["case1_ismc"]["t0_us"] for d in (a, b)]
+    assert (a / "indices.json").read_bytes() == (b / "indices.json").read_bytes(), \
+        f"flights differ: {where}; armed at sim t0 = {t0} us"
+    assert (a / "case1_ismc.csv").read_bytes() == (b / "case1_ismc.csv").read_bytes(), where
 
 
 def test_bad_options_are_clear_errors(tmp_path):
