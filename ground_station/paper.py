@@ -180,13 +180,44 @@ def fly_paper(link, case: int, controller: str, config, *, progress=None, watchd
     if controller not in CONTROLLERS:
         raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)}, got {controller!r}")
     recorder = Recorder()
-    link.listeners.append(recorder)
-    t_setup = time.monotonic()
+    hb_clock = _HeartbeatClock(recorder)
+    link.listeners.extend((recorder, hb_clock))
+    try:
+        t_setup = time.monotonic()
+        shaping_s, limits = _prepare(link, controller, config)
+        t_arm = time.monotonic()
+        t0 = _arm_and_start(link, recorder, config)
+        log.info("case %d %s: armed, sequence starts at sim t ~ %.3f s", case, controller, t0 / 1e6)
+        _record_sequence(link, recorder, hb_clock, t0, config, progress, watchdog)
+        t_done = time.monotonic()
+        counters = {}
+        exact = recorder.find_sequence_start(t0, config.telemetry_interval_us)
+        if exact is None:
+            counters["t0_from_ack"] = 1
+            log.warning("case %d %s: raw-target switch not seen cleanly; sequence start taken from the arm ACK "
+                        "(t0 = %d us, may be off by a step)", case, controller, t0)
+        else:
+            t0 = exact
+        log.info("case %d %s: mission complete, landing", case, controller)
+        link.command(mavlink.MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan, math.nan,
+                     name="NAV_LAND")
+        link.wait_heartbeat_state(armed=False, timeout_s=config.land_timeout_s, what="disarmed after landing")
+    finally:
+        link.listeners.remove(recorder)
+        link.listeners.remove(hb_clock)
+    wall = {"setup": t_arm - t_setup, "flight": t_done - t_arm, "land": time.monotonic() - t_done}
+    return Flight(case, controller, t0, recorder, shaping_s, limits,
+                  counters={"link": dict(link.counters), "recorder": dict(recorder.counters), **counters},
+                  wall_s=wall)
+
+
+def _prepare(link, controller: str, config) -> tuple[float, JointLimits]:
+    """Vehicle present and healthy, controller selected, mission uploaded, streams requested,
+    AUTO.MISSION set (still disarmed). Returns (UAM_SHAPE_T in s, the joint ranges)."""
     link.wait_heartbeat()
     link.wait_healthy()
     if link.armed():
         raise RuntimeError("vehicle is already armed: the paper's flight starts from the ground, disarmed")
-
     link.set_param("UAM_CTRL", CONTROLLERS.index(controller), mavlink.MAV_PARAM_TYPE_INT32)
     shaping_s = float(link.read_param("UAM_SHAPE_T"))
     limits = read_joint_limits(link)
@@ -195,23 +226,27 @@ def fly_paper(link, case: int, controller: str, config, *, progress=None, watchd
     for msg_id in RECORDED_MESSAGES:
         link.set_message_interval(msg_id, config.telemetry_interval_us)
     link.set_message_interval(mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, MISSION_CURRENT_INTERVAL_US)
-    # ACKs confirm mode and arming at once; the HEARTBEATs after them (1 Hz wall) are checked in flight
+    # The ACK confirms the mode; the HEARTBEATs after it (1 Hz wall) are checked in flight.
     link.set_mode("AUTO.MISSION", *PX4_MODES["AUTO.MISSION"], confirm=False)
-
     if config.arm_not_before_s > 0:
         not_before_ms = round(config.arm_not_before_s * 1000)
         link.wait_for(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms >= not_before_ms,
                       config.heartbeat_timeout_s, f"telemetry at sim t >= {config.arm_not_before_s:g} s")
+    return shaping_s, limits
+
+
+def _arm_and_start(link, recorder: Recorder, config) -> int:
+    """Start recording, arm (the mission starts on the arming tick) and return the estimated t0 (us)."""
     recorder.recording = True
     recorder.mission_current = None  # only the mission state reported from now on counts
-    t_arm = time.monotonic()
     link.arm(True)
     link.last_heartbeat = None  # HEARTBEATs from now on were sent after the arming (one socket: in order)
-    hb_clock = _HeartbeatClock(recorder)
-    link.listeners.append(hb_clock)
-    t0 = sequence_start(_next_stamp(link, recorder, config))
-    log.info("case %d %s: armed, sequence starts at sim t ~ %.3f s", case, controller, t0 / 1e6)
+    return sequence_start(_next_stamp(link, config))
 
+
+def _record_sequence(link, recorder: Recorder, hb_clock, t0: int, config, progress, watchdog) -> None:
+    """Read telemetry until MISSION_CURRENT says COMPLETE and the 50 s (plus a margin) of sim time
+    have been received; raise on a stall, a vehicle that gave up the mission, or the wall bound."""
     end_us = t0 + DURATION_US + END_MARGIN_US
     deadline = time.monotonic() + config.flight_timeout_s
     while not (recorder.mission_complete() and (recorder.latest_time_us or 0) >= end_us):
@@ -228,27 +263,6 @@ def fly_paper(link, case: int, controller: str, config, *, progress=None, watchd
         if progress is not None and recorder.latest_time_us is not None:
             progress(min(DURATION_US, max(0, recorder.latest_time_us - t0)) / 1e6)
     recorder.recording = False
-    t_done = time.monotonic()
-    exact = recorder.find_sequence_start(t0, config.telemetry_interval_us)
-    counters = {}
-    if exact is None:
-        counters["t0_from_ack"] = 1
-        log.warning("case %d %s: raw-target switch not seen cleanly; sequence start taken from the arm ACK "
-                    "(t0 = %d us, may be off by a step)", case, controller, t0)
-    else:
-        if exact != t0:
-            log.info("case %d %s: sequence start %d us (ACK estimate %d us)", case, controller, exact, t0)
-        t0 = exact
-    log.info("case %d %s: mission complete, landing", case, controller)
-
-    link.command(mavlink.MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan, math.nan, name="NAV_LAND")
-    link.wait_heartbeat_state(armed=False, timeout_s=config.land_timeout_s, what="disarmed after landing")
-    link.listeners.remove(recorder)
-    link.listeners.remove(hb_clock)
-    wall = {"setup": t_arm - t_setup, "flight": t_done - t_arm, "land": time.monotonic() - t_done}
-    return Flight(case, controller, t0, recorder, shaping_s, limits,
-                  counters={"link": dict(link.counters), "recorder": dict(recorder.counters), **counters},
-                  wall_s=wall)
 
 
 START_GRACE_US = 1_000_000  # sim time after arming by which MISSION_CURRENT must show the mission running
@@ -292,7 +306,7 @@ def _check_flying(link, recorder: Recorder, t0_us: int, hb_clock: _HeartbeatCloc
         raise RuntimeError(f"mission not running 1 s after arming (mission_state {state}) {where}")
 
 
-def _next_stamp(link, recorder: Recorder, config) -> int | None:
+def _next_stamp(link, config) -> int | None:
     """Sim time stamp (us) of the first LOCAL_POSITION_NED/ATTITUDE received after now."""
     found = link.wait_for(lambda m: m.get_type() in ("LOCAL_POSITION_NED", "ATTITUDE"),
                           config.stall_timeout_s, "telemetry after arming")
