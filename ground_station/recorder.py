@@ -22,6 +22,7 @@ the earlier one (counted in ``counters['duplicate']``); a missing sample is coun
 
 from __future__ import annotations
 
+import logging
 import math
 
 import numpy as np
@@ -37,6 +38,8 @@ TARGET = ("x_tgt", "y_tgt", "z_tgt", "yaw_tgt", "q1_tgt", "q2_tgt")
 OBSERVED_TARGET = ("x_pt", "y_pt", "z_pt", "yaw_pt")  # POSITION_TARGET_LOCAL_NED as received
 COLUMNS = ("t_us", "t_s") + MEASURED + REFERENCE + TARGET + OBSERVED_TARGET
 TARGET_MATCH_TOL = 1e-4  # m / rad: a float32 POSITION_TARGET equals a scenario target within this
+
+log = logging.getLogger("gcs.recorder")
 
 JOINT_NAMES = {"q1": "q1", "q2": "q2", "q1_sp": "q1_ref", "q2_sp": "q2_ref"}
 
@@ -91,6 +94,9 @@ class Recorder:
             if column is not None:
                 if not math.isfinite(msg.value):
                     self.counters["nonfinite"] += 1
+                    if self.counters["nonfinite"] == 1:
+                        log.warning("non-finite %s = %r at sim t = %d ms (kept as NaN; counted)", column,
+                                    msg.value, msg.time_boot_ms)
                 self._put(self.joints[column], msg.time_boot_ms * 1000, msg.value)
 
     def mission_complete(self) -> bool:
