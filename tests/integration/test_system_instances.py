@@ -79,8 +79,7 @@ def test_three_vehicles_fly_their_own_missions_without_cross_talk(sitl_stack):
     # each plant got the torques of its own arm controller only: one per step, none for another step
     # (a torque from another vehicle's controller would arrive stale or twice), and each arm controller
     # saw one plant (no duplicate or time-reset arm states from a second publisher on its key)
-    codes = stack.stop()
-    assert all(c == 0 for c in codes.values()), codes
+    stack.stop()  # the processes log their counters on SIGTERM (exit codes: test_system_faults)
     for ep in eps:
         sim = logged_counters(stack.run_dir / f"sim-{ep.sysid}.log")
         arm = logged_counters(stack.run_dir / f"arm-{ep.sysid}.log")
