@@ -27,6 +27,7 @@ Recorded series are in the frame the ground station sees (NED metres, NED yaw, j
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -124,6 +125,15 @@ def _ned_row(q: np.ndarray) -> np.ndarray:
     return np.array([p[0], p[1], p[2], -q[5], q[6], q[7]])
 
 
+def _ned_rows(q: np.ndarray) -> np.ndarray:
+    """``_ned_row`` of every row of q (n, 8) -> (n, 6)."""
+    out = np.empty((len(q), 6))
+    out[:, 0:3] = frames.vec_ned_from_model(q[:, 0:3])  # T = diag(1, -1, -1) broadcasts over rows
+    out[:, 3] = -q[:, 5]  # psi_ned = -psi (frames.euler_ned_from_model)
+    out[:, 4:6] = q[:, 6:8]
+    return out
+
+
 class _Recorder:
     def __init__(self, n: int):
         self.t = np.zeros(n, dtype=np.int64)
@@ -143,7 +153,11 @@ class _Recorder:
 
 
 def _runaway(q: np.ndarray) -> bool:
-    return (not np.all(np.isfinite(q))) or np.any(np.abs(q[0:3]) > 50.0) or abs(q[3]) > 1.5 or abs(q[4]) > 1.5
+    """Non-finite state, 50 m away, or roll/pitch beyond 1.5 rad: the run has diverged."""
+    x, y, z, phi, theta = float(q[0]), float(q[1]), float(q[2]), float(q[3]), float(q[4])
+    if not (math.isfinite(x + y + z + phi + theta + float(q[5]) + float(q[6]) + float(q[7]))):
+        return True
+    return abs(x) > 50.0 or abs(y) > 50.0 or abs(z) > 50.0 or abs(phi) > 1.5 or abs(theta) > 1.5
 
 
 def make_plant(spec: RunSpec):
@@ -202,22 +216,24 @@ def run_quad(spec: RunSpec, plant=None) -> RunResult:
             joint_targets, _clamped = apply_setpoint(joint_targets, prev_sp, arm)
         tau = jc.update(t, arm_state, prev_vs, joint_targets.as_setpoint(t))
         prev_vs, prev_sp = vs, sp
-        # record (NED, as the ground station sees it)
+        # record (model frame here; NED for the series at the end, as the ground station sees it)
         i = rec.n
         rec.t[i] = t - t0
-        rec.actual[i] = _ned_row(state.q)
-        pref = frames.vec_ned_from_model(ref.pos)
-        rec.shaped[i] = (pref[0], pref[1], pref[2], -ref.yaw, sp.q1, sp.q2)
+        rec.shaped[i] = (ref.pos[0], ref.pos[1], ref.pos[2], ref.yaw, sp.q1, sp.q2)
         rec.raw[i] = raw
         rec.q[i] = state.q
         rec.motor[i] = out.motor_commands
         rec.torque[i] = tau
         rec.att_target[i] = out.attitude_target
         rec.n += 1
-        state = plant.step(out.motor_commands, np.array(tau))
+        state = plant.step(out.motor_commands, tau)
         if _runaway(state.q):
             diverged = True
             break
+    k = rec.n
+    rec.actual[:k] = _ned_rows(rec.q[:k])
+    rec.shaped[:k, 0:3] = frames.vec_ned_from_model(rec.shaped[:k, 0:3])
+    rec.shaped[:k, 3] = -rec.shaped[:k, 3]  # psi_ned = -psi (frames.euler_ned_from_model)
     return rec.result(spec, diverged, getattr(plant, "counters", {}))
 
 
