@@ -53,7 +53,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", choices=CONTROLLERS + ("all",), default="all")
     p.add_argument("--shaping", type=float, default=None, metavar="S",
                    help="minimum-jerk time of the setpoint path (s), 0 = raw steps (quad only)")
-    p.add_argument("--config", default=None, help="TOML file; its [control] section configures the controllers")
+    p.add_argument("--config", default=None,
+                   help="TOML file; its [control] section configures the controllers (ideal: only the gains)")
     p.add_argument("--out", default=None, help="output directory (default runs/reproduce-<plant>-<time>/)")
 
 
@@ -62,10 +63,14 @@ def build_spec(plant: str, controller: str, case: int, model: str | None = None,
     """The RunSpec of one run (module docstring for the defaults)."""
     if plant == "ideal":
         spec = inprocess.ideal_spec(controller, case, model or "paper")
+        ctrl = spec.control
+        if control is not None:  # its gains; model, preset and raw steps stay the experiment's
+            ctrl = dataclasses.replace(control, controller=controller, model=ctrl.model, params=ctrl.params,
+                                       shaping_s=0.0)
         if params is not None:
-            spec = dataclasses.replace(spec, params=params,
-                                       control=dataclasses.replace(spec.control, params=params))
-        return spec
+            spec = dataclasses.replace(spec, params=params)
+            ctrl = dataclasses.replace(ctrl, params=params)
+        return dataclasses.replace(spec, control=ctrl)
     model = model or "full"
     params = params or "physical"
     if control is None:
@@ -190,7 +195,11 @@ def run(args) -> int:
     out = Path(args.out) if args.out else Path("runs") / f"reproduce-{args.plant}-{stamp}"
     out.mkdir(parents=True, exist_ok=True)
     print(f"uam-sitl reproduce --plant {args.plant}: writing to {out}/")
-    result = reproduce(args.plant, cases, controllers, args.model, args.params, args.shaping, control, out)
+    try:
+        result = reproduce(args.plant, cases, controllers, args.model, args.params, args.shaping, control, out)
+    except ValueError as exc:  # e.g. a negative --shaping: name it, no traceback
+        print(f"uam-sitl reproduce: {exc}")
+        return 2
     (out / "indices.json").write_text(json.dumps(result["indices"], indent=2) + "\n")
     (out / "details.json").write_text(json.dumps(result["details"], indent=2, default=float) + "\n")
     paper = scenario.paper_tables()

@@ -134,3 +134,24 @@ def test_cli_writes_paper_schema_and_prints_table(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "ISMC paper" in out and "settling_time_2pct" in out
     assert f"{paper['table2_case1_no_disturbance']['ismc']['settling_time_2pct']:11.3f}" in out
+
+
+def test_cli_bad_options_fail_with_a_clear_message(tmp_path, capsys):
+    p = argparse.ArgumentParser()
+    reproduce.add_arguments(p)
+    args = p.parse_args(["--shaping", "-1", "--case", "1", "--controller", "ismc", "--out", str(tmp_path)])
+    assert reproduce.run(args) == 2
+    assert "shaping_s must be >= 0" in capsys.readouterr().out
+    args = p.parse_args(["--config", str(tmp_path / "missing.toml"), "--out", str(tmp_path)])
+    assert reproduce.run(args) == 2
+    assert "not found" in capsys.readouterr().out
+
+
+def test_ideal_spec_takes_only_the_gains_of_a_config():
+    from autopilot.control.config import ControlConfig, IsmcGains
+
+    cfg = ControlConfig(ismc=IsmcGains(k1=7.0), shaping_s=1.0, model="full", params="physical")
+    spec = reproduce.build_spec("ideal", "smc", 1, control=cfg)
+    assert spec.control.ismc.k1 == 7.0 and spec.control.controller == "smc"
+    assert (spec.control.model, spec.control.params, spec.control.shaping_s) == ("paper", "paper", 0.0)
+    assert spec.step_us == 1_000 and spec.model == "paper"
