@@ -309,7 +309,9 @@ def ideal_spec(controller: str = "ismc", case: int = 1, model: str = "paper") ->
 def quad_spec(controller: str = "ismc", case: int = 1, model: str = "full", params: str = "physical",
               control: ControlConfig | None = None) -> RunSpec:
     """The underactuated vehicle with the SITL defaults (``full`` model, PHYSICAL preset, 10 ms step,
-    default shaping); the controller's internal model follows the plant's unless ``control`` is given."""
+    default shaping); the controller's internal model follows the plant's unless ``control`` is given
+    (its ``controller`` is replaced by ``controller``)."""
     if control is None:
-        control = dataclasses.replace(ControlConfig(), controller=controller, model=model, params=params)
+        control = dataclasses.replace(ControlConfig(), model=model, params=params)
+    control = dataclasses.replace(control, controller=controller)
     return RunSpec(plant="quad", model=model, params=params, control=control, case=case)
