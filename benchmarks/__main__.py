@@ -8,6 +8,7 @@ Runs, in this order (each module's ``run() -> dict``, called several times; each
 group      module                          what
 =========  ==============================  ===================================================
 plant      benchmarks.bench_plant          the plant alone (full model, paper inputs replayed)
+sim        benchmarks.bench_sim            the plant process (uam-sim) in lockstep, scripted autopilot
 reproduce  benchmarks.bench_reproduce      controller + plant in-process, the six quad runs
 autopilot  benchmarks.bench_autopilot      COMMAND_LONG -> COMMAND_ACK round trip, control step
 gcs        benchmarks.bench_gcs            one 50 s flight through all processes, paper command,
@@ -39,6 +40,7 @@ from benchmarks.common import Figure, collect, format_table
 # (group, module, what, repetitions normal, repetitions --quick)
 BENCHES = [
     ("plant", "benchmarks.bench_plant", "plant alone, full model, 50 sim s replayed", 5, 3),
+    ("sim", "benchmarks.bench_sim", "the plant process in lockstep with a scripted autopilot", 3, 1),
     ("reproduce", "benchmarks.bench_reproduce", "controller + plant in-process, six quad runs", 3, 1),
     ("autopilot", "benchmarks.bench_autopilot", "command round trip, one control step", 3, 1),
     ("gcs", "benchmarks.bench_gcs", "one flight through all processes, paper command, memory", 3, 1),
@@ -153,7 +155,7 @@ def _comparison(rows: list[dict]) -> list[str]:
     peer = by.get("peer.sim_per_wall")
     ours = [(k, v) for k, v in by.items()
             if k in ("system.realtime_ratio_1", "gcs.flight_realtime_ratio", "reproduce.realtime_ratio",
-                     "plant.realtime_ratio")]
+                     "sim.realtime_ratio", "plant.realtime_ratio")]
     if peer is None:
         return []
     lines = [f"peer RotorPy 50 s quadrotor flight: {peer:.3g} sim s / wall s"]

@@ -29,6 +29,8 @@ from dataclasses import dataclass, field
 TARGETS: dict[str, tuple[str, str]] = {
     # issue 1: the plant alone, full model, 50 sim s in <= 0.5 s wall
     "plant.realtime_ratio": (">= 100", "x"),
+    # issue 2: the plant process in lockstep with a scripted autopilot
+    "sim.realtime_ratio": (">= 20", "x"),
     # issue 3: six quad runs of reproduce (300 sim s) <= 6 s, >= 50x
     "reproduce.wall_s": ("<= 6", "s"),
     "reproduce.realtime_ratio": (">= 50", "x"),
@@ -149,7 +151,7 @@ def collect(group: str, results: list[dict]) -> tuple[list[Figure], dict]:
         figs, targets, units, n = flatten(res)
         notes.update(n)
         for key, v in figs.items():
-            full = f"{group}.{key}"
+            full = key if key.startswith(f"{group}.") else f"{group}.{key}"  # some modules prefix already
             fig = table.setdefault(full, Figure(full))
             fig.runs.append(v)
             known_target, known_unit = TARGETS.get(full, ("", ""))
