@@ -25,15 +25,18 @@ def alloc():
 
 def test_allocation_reproduces_feasible_wrench(alloc):
     rng = np.random.default_rng(7)
+    checked = 0
     for _ in range(200):
         w = np.array([rng.uniform(8, 26), *rng.uniform(-0.3, 0.3, 2), rng.uniform(-0.05, 0.05)])
         a = alloc.allocate(w[0], w[1:])
-        if np.all(np.linalg.solve(wrench_matrix(ROT), w) > 0.05) and np.all(
-                np.linalg.solve(wrench_matrix(ROT), w) < ROT.thrust_max - 0.05):
+        f_exact = np.linalg.solve(wrench_matrix(ROT), w)
+        if np.all(f_exact > 0.05) and np.all(f_exact < ROT.thrust_max - 0.05):
+            checked += 1
             assert not a.saturated.any()
             assert np.allclose(a.wrench, w, atol=1e-9)
             # the commands give these thrusts through the rotors' own curve
             assert np.allclose(thrust_from_command(ROT, a.commands), a.thrusts, atol=1e-9)
+    assert checked > 150
 
 
 def test_allocation_saturated_respects_limits_and_priorities(alloc):
