@@ -281,3 +281,18 @@ def test_port_clash_fails_at_start_naming_the_port(tmp_path):
                             "--state-dir", str(tmp_path / "s")], capture_output=True, text=True, timeout=60)
     assert r.returncode == 1
     assert f"127.0.0.1:{ep.api_local_port}" in r.stderr and "api link" in r.stderr
+
+
+def test_hil_state_quaternion_as_state_source(tmp_path):
+    """``--state-source hil_state``: the vehicle flies on the quantised HIL_STATE_QUATERNION instead."""
+    with AutopilotStack(tmp_path, speed="2", extra_args=("--state-source", "hil_state")) as st, \
+            st.client("api") as c:
+        _ready(c)
+        ack = c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+        ack = c.command(M.MAV_CMD_NAV_TAKEOFF, *([math.nan] * 7))
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+        pos = c.wait("LOCAL_POSITION_NED", 90, lambda p: p.z < -0.9 * TAKEOFF_ALT)
+        assert pos is not None, "no takeoff on the HIL_STATE_QUATERNION state"
+        # positions come from degE7 / mm: multiples of the quantum (about 1.1 cm north, 1 mm down)
+        assert abs(pos.z * 1000 - round(pos.z * 1000)) < 1e-2

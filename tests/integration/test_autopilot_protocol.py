@@ -444,3 +444,12 @@ def test_mission_count_zero_clears_and_second_partner_is_denied(stack, api):
     assert api.wait("MISSION_REQUEST_INT", 5, lambda r: r.seq == 1) is not None
     api.mav.send(items[1])
     assert api.wait("MISSION_ACK", 5).type == M.MAV_MISSION_ACCEPTED
+
+
+def test_arm_then_disarm_on_the_ground(api):
+    ack = api.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+    assert api.wait_heartbeat(5, lambda h: h.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED) is not None
+    ack = api.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+    assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+    assert api.wait_heartbeat(5, lambda h: not h.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED) is not None
