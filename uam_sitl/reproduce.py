@@ -8,8 +8,8 @@
 applied directly), ``paper`` model and PAPER preset (Table 1 as printed) for plant and controller, raw
 steps, 1 kHz control standing for the paper's variable-step ode45. ``--plant quad`` (default) is the
 underactuated quad-X with the same plant code as the SITL (``full`` model, PHYSICAL preset, 10 ms step,
-the default reference shaping); the controllers' internal model follows ``--model``/``--params``
-unless ``--config`` sets ``[control] model/params``.
+the default reference shaping); the controllers' internal model follows ``--model``/``--params``,
+or with ``--config`` is its ``[control]`` section's ``model``/``params`` (default full/physical).
 
 Writes to ``--out`` (default ``runs/reproduce-<plant>-<UTC time>/``):
 - ``indices.json``: the indices in the schema of ``paper_tables.json`` (``table2_case1_no_disturbance``
@@ -71,15 +71,10 @@ def build_spec(plant: str, controller: str, case: int, model: str | None = None,
             spec = dataclasses.replace(spec, params=params)
             ctrl = dataclasses.replace(ctrl, params=params)
         return dataclasses.replace(spec, control=ctrl)
-    model = model or "full"
-    params = params or "physical"
-    if control is None:
-        ctrl = dataclasses.replace(inprocess.quad_spec(controller, case, model, params).control)
-    else:
-        ctrl = dataclasses.replace(control, controller=controller)
+    spec = inprocess.quad_spec(controller, case, model or "full", params or "physical", control=control)
     if shaping_s is not None:
-        ctrl = dataclasses.replace(ctrl, shaping_s=shaping_s)
-    return inprocess.quad_spec(controller, case, model, params, control=ctrl)
+        spec = dataclasses.replace(spec, control=dataclasses.replace(spec.control, shaping_s=shaping_s))
+    return spec
 
 
 def compare(ours: dict, other: dict) -> tuple[list, list]:
