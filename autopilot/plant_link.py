@@ -35,6 +35,7 @@ log = logging.getLogger("autopilot.plant_link")
 RETRY_WALL_S = 0.5
 CONNECT_TIMEOUT_WALL_S = 0.2
 LOCKSTEP_FLAG = 1  # HIL_ACTUATOR_CONTROLS.flags bit 0
+TX_QUEUE_MAX = 1 << 20  # bytes of actuator messages kept while the plant does not read
 N_MOTORS = 4
 
 
@@ -146,6 +147,7 @@ class PlantLink:
         self._next_attempt_wall = 0.0
         self._news: list[bool] = []
         self._buf = bytearray()
+        self._tx = bytearray()
         self.odometry: Odometry | None = None
         self._hil_gps: LazyMessage | None = None
         self._hil_state: LazyMessage | None = None
@@ -155,7 +157,7 @@ class PlantLink:
         self.counters = {
             "connects": 0, "disconnects": 0, "connect_failures": 0, "rx_messages": 0, "rx_bad": 0,
             "rx_ignored": 0, "bad_odometry": 0, "sensor_steps": 0, "sensor_time_not_increasing": 0,
-            "tx_actuators": 0, "tx_errors": 0,
+            "tx_actuators": 0, "tx_errors": 0, "tx_queued": 0, "tx_dropped": 0,
         }
 
     # --- connection -------------------------------------------------------------------------------
@@ -188,6 +190,7 @@ class PlantLink:
         self._sock = sock
         self._mav = new_mavlink(self.sysid, COMP_AUTOPILOT)  # fresh parser for a fresh stream
         self._buf = bytearray()
+        self._tx = bytearray()
         self.last_sensor_time_us = None
         self.odometry = None
         self.counters["connects"] += 1
@@ -335,23 +338,32 @@ class PlantLink:
         return mavlink.MAVLink_hil_actuator_controls_message(int(time_us), controls, mode, LOCKSTEP_FLAG)
 
     def send_actuators(self, time_us: int, motors, armed: bool) -> bool:
-        """Answer step ``time_us``; motors are forced off when not ``armed``. False if not sent."""
+        """Answer step ``time_us``; motors are forced off when not ``armed``. False if not sent.
+
+        Never blocks: what the socket does not take now stays queued (whole frames, in order) and goes
+        out first next time; a plant that stops reading for ``TX_QUEUE_MAX`` bytes loses the queue
+        (counted) rather than stalling the loop."""
         if self._sock is None:
             return False
         if not armed:
             motors = (0.0,) * N_MOTORS
         buf = self.actuator_message(time_us, motors, armed).pack(self._mav)
         self._mav.seq = (self._mav.seq + 1) % 256
+        if len(self._tx) > TX_QUEUE_MAX:
+            self.counters["tx_dropped"] += 1
+            self._tx.clear()
+        self._tx += buf
         try:
-            self._sock.sendall(buf)
+            sent = self._sock.send(self._tx)
         except BlockingIOError:
-            # loopback send buffer full: the plant is not reading; drop it rather than block the loop
-            self.counters["tx_errors"] += 1
-            return False
+            sent = 0
         except OSError as exc:
             self.counters["tx_errors"] += 1
             self._lost(str(exc))
             return False
+        del self._tx[:sent]
+        if self._tx:
+            self.counters["tx_queued"] += 1
         self.counters["tx_actuators"] += 1
         self.last_tx_perf_ns = time.perf_counter_ns()
         return True
