@@ -127,9 +127,10 @@ class Autopilot:
         out = {f"autopilot.{k}": v for k, v in self.counters.items()}
         for name, part in (("plant", self.plant), ("commands", self.commands), ("params", self.param_proto),
                            ("mission", self.mission_proto), ("telemetry", self.telemetry),
-                           ("arm_link", self.arm_link)):
-            if part is not None:
-                out.update({f"{name}.{k}": v for k, v in part.counters.items()})
+                           ("arm_link", self.arm_link), ("vehicle", self.vehicle), ("param_store", self.params)):
+            counters = getattr(part, "counters", None)
+            if isinstance(counters, dict):
+                out.update({f"{name}.{k}": v for k, v in counters.items()})
         out.update(self.links.counters)
         return out
 
@@ -374,7 +375,7 @@ def main(argv=None) -> int:
         return 2
     try:
         ap.open()
-    except OSError as exc:
+    except Exception as exc:  # noqa: BLE001 - a port in use, a Zenoh endpoint that does not parse, ...
         log.error("cannot start: %s", exc)
         ap.close()
         logutil.flush_logs()
