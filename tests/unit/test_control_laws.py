@@ -155,3 +155,24 @@ def test_control_config_from_toml_nested_tables(tmp_path):
     p.write_text('[control]\ncontroller = "lqr"\n')
     with pytest.raises(ConfigError, match="controller"):
         load_config(p, cc.ControlConfig, "control")
+
+
+def test_setpoint_path_converts_ned_targets_to_the_model_frame_and_shapes_them():
+    from autopilot.control.reference import SetpointPath
+
+    path = SetpointPath(2.0)
+    path.set_vehicle_target_ned(0, 1.0, 2.0, -3.0, math.pi / 6)  # north, east, down, yaw (NED)
+    ref = path.flight_reference(1_000_000)  # half-way through the 2 s transition
+    assert ref.pos == pytest.approx([0.5, -1.0, 1.5])  # NWU z-up: y west, z up
+    assert ref.yaw == pytest.approx(-math.pi / 12) and ref.yaw_rate < 0
+    done = path.flight_reference(2_000_000)
+    assert done.pos == pytest.approx([1.0, -2.0, 3.0]) and np.all(done.vel == 0.0)
+    # yaw targets are taken nearest to the current one (no 2 pi turn)
+    path.set_vehicle_target_ned(3_000_000, math.nan, math.nan, math.nan, -math.pi + 0.1)
+    assert path.vehicle.target[3] == pytest.approx(-math.pi - 0.1)  # = pi - 0.1, reached turning right
+    path.set_vehicle_target_ned(5_000_000, math.nan, math.nan, math.nan, math.pi - 0.1)
+    assert path.vehicle.target[3] == pytest.approx(-math.pi + 0.1)  # 0.2 rad on, not 2 pi - 0.2 back
+    assert path.flight_reference(9_000_000).pos == pytest.approx([1.0, -2.0, 3.0])
+    path.set_joint_targets(0, 0.4, math.nan)
+    sp = path.arm_setpoint(2_000_000)
+    assert (sp.q1, sp.q2, sp.dq1) == (pytest.approx(0.4), 0.0, 0.0)
