@@ -88,7 +88,8 @@ class Autopilot:
         self.time_us = 0
         self._odometry = None
         self._arm_setpoint = None
-        self._motors = (0.0, 0.0, 0.0, 0.0)
+        self._motors = (0.0, 0.0, 0.0, 0.0)  # last motor commands sent (0..1) and whether armed then
+        self._last_armed = False
         self._last_step_wall = -1e9
         self._next_check_wall = 0.0
         self._unhandled_types: set[str] = set()
@@ -174,8 +175,11 @@ class Autopilot:
     def on_step(self, step: SensorStep, wall_s: float) -> None:
         """One plant step: vehicle, bus, exactly one HIL_ACTUATOR_CONTROLS, then telemetry."""
         t = step.time_us
-        self.time_us = t
         self._last_step_wall = wall_s
+        if not step.advances:  # a repeated or older t_k: answer it (lockstep) with what is in force
+            self.plant.send_actuators(t, self._motors, self._last_armed)
+            return
+        self.time_us = t
         odo = self._state_for(step)
         armed = False
         motors = (0.0, 0.0, 0.0, 0.0)
@@ -199,6 +203,7 @@ class Autopilot:
                     log.exception("vehicle step failed at t=%d us; motors off", t)
         self.plant.send_actuators(t, motors, armed)
         self._motors = tuple(float(m) for m in motors) if armed else (0.0, 0.0, 0.0, 0.0)
+        self._last_armed = armed
         self.counters["steps"] += 1
         self._send_streams(t, wall_s)
         self._forward_events()

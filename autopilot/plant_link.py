@@ -53,6 +53,7 @@ class SensorStep:
     hil_sensor: object
     hil_gps: object | None
     hil_state: object | None
+    advances: bool = True  # False when t_k did not increase within this connection (answer, do not step)
 
 
 class LazyMessage:
@@ -299,15 +300,17 @@ class PlantLink:
             return None
         if msgid == mavlink.MAVLINK_MSG_ID_HIL_SENSOR:
             t = _TIME_US.unpack_from(payload)[0]
-            if self.last_sensor_time_us is not None and t <= self.last_sensor_time_us:
+            advances = self.last_sensor_time_us is None or t > self.last_sensor_time_us
+            if not advances:
                 self.counters["sensor_time_not_increasing"] += 1
                 n = self.counters["sensor_time_not_increasing"]
                 if n <= 10 or n % 1000 == 0:
                     log.warning("plant link: HIL_SENSOR time %d after %d (%d so far)", t, self.last_sensor_time_us, n)
-            self.last_sensor_time_us = t
+            else:
+                self.last_sensor_time_us = t
             self._hil_sensor = LazyMessage(frame, self._mav)
             self.counters["sensor_steps"] += 1
-            return SensorStep(t, self.odometry, self._hil_sensor, self._hil_gps, self._hil_state)
+            return SensorStep(t, self.odometry, self._hil_sensor, self._hil_gps, self._hil_state, advances)
         if msgid == mavlink.MAVLINK_MSG_ID_HIL_GPS:
             self._hil_gps = LazyMessage(frame, self._mav)
         elif msgid == mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:

@@ -244,3 +244,14 @@ def test_one_ack_per_command_and_retries_not_rerun():
     h.handle(_from(M.MAVLink_command_long_message(9, 1, 22, 0, 0, 0, 0, 0, 0, 0, 0)), 3.0)
     assert len(sent) == 4, "a command for another system gets no ACK"
     assert all(m.target_system == 255 and m.target_component == 190 for m in sent)
+
+
+def test_repeated_sensor_time_is_answered_but_marked():
+    mav = new_mavlink(1, 51)
+    link = PlantLink("127.0.0.1", 1, 1)
+    for t in (10_000, 20_000, 20_000, 15_000, 30_000):
+        link._buf += M.MAVLink_hil_sensor_message(t, *([0.0] * 13), 0, 0).pack(mav)
+    steps = [link._take(*f) for f in link._frames()]
+    assert [(s.time_us, s.advances) for s in steps] == [(10_000, True), (20_000, True), (20_000, False),
+                                                         (15_000, False), (30_000, True)]
+    assert link.counters["sensor_time_not_increasing"] == 2
