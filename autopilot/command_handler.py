@@ -3,8 +3,9 @@
 Every COMMAND_LONG / COMMAND_INT addressed to us (target system 0 or ours, target component 0 or
 ours) gets exactly one COMMAND_ACK, sent to the sender with ``target_system/target_component`` = the
 sender's ids. Results come from the telemetry (:data:`TELEMETRY_COMMANDS`: SET_MESSAGE_INTERVAL,
-GET_MESSAGE_INTERVAL, REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES, GET_HOME_POSITION) or from
-``Vehicle.command`` (everything else; the vehicle answers UNSUPPORTED for what it does not know).
+GET_MESSAGE_INTERVAL, REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES, GET_HOME_POSITION), from the
+``extra`` handlers (DO_SET_MISSION_CURRENT) or from ``Vehicle.command`` (everything else; the vehicle
+answers UNSUPPORTED for what it does not know).
 
 Retries (PITFALLS.md: MAVSDK resends the same command 3 times, 0.5 s apart): the last vehicle command
 of each sender is remembered; a repeat of it (COMMAND_LONG with ``confirmation > 0``, or an identical
@@ -62,10 +63,14 @@ class CommandHandler:
 
     vehicle: ``autopilot.vehicle.Vehicle``; telemetry: ``autopilot.telemetry.Telemetry``;
     snapshot(): the current ``telemetry.Snapshot``; time_us(): the current sim time;
-    send(reply, msg): answer on the link/address a message came from; statustext(severity, text).
+    send(reply, msg): answer on the link/address a message came from; statustext(severity, text);
+    extra: ``{command: fn(params) -> MAV_RESULT}`` answered here instead of by the vehicle (e.g. 224 by
+    the mission protocol).
     """
 
-    def __init__(self, vehicle, telemetry, snapshot, time_us, send, statustext, sysid: int) -> None:
+    def __init__(self, vehicle, telemetry, snapshot, time_us, send, statustext, sysid: int,
+                 extra: dict | None = None) -> None:
+        self.extra = dict(extra or {})
         self.vehicle = vehicle
         self.telemetry = telemetry
         self._snapshot = snapshot
@@ -138,6 +143,9 @@ class CommandHandler:
         self.counters["commands"] += 1
         if command in TELEMETRY_COMMANDS:
             self._telemetry_command(reply, command, params)
+            return
+        if command in self.extra:
+            self._ack(reply, command, self._vehicle_call(lambda: self.extra[command](params)))
             return
         sender = (reply.link.name, reply.addr, reply.msg.get_srcSystem(), reply.msg.get_srcComponent())
         key = (command, frame, _param_key(params))

@@ -95,11 +95,12 @@ class Autopilot:
         self._unhandled_types: set[str] = set()
         self._next_bad_report_wall = 0.0
         self._bad_reported: dict[str, int] = {}
-        self.commands = CommandHandler(self.vehicle, self.telemetry, self.snapshot, lambda: self.time_us,
-                                       self._reply, self.statustext, ep.sysid)
         self.param_proto = ParamProtocol(params, self._reply, self.statustext)
         self.mission_proto = MissionProtocol(self.vehicle.mission, self._reply, self.broadcast, self.statustext,
                                              self._mission_current_msg, lambda: self.time_us)
+        self.commands = CommandHandler(
+            self.vehicle, self.telemetry, self.snapshot, lambda: self.time_us, self._reply, self.statustext,
+            ep.sysid, extra={M.MAV_CMD_DO_SET_MISSION_CURRENT: self.mission_proto.set_current_command})
         self.counters = {"steps": 0, "steps_without_state": 0, "stale_state": 0, "bad_hil_state": 0,
                          "step_errors": 0, "rx_own_echo": 0, "rx_unhandled": 0, "timesync": 0,
                          "statustexts": 0}

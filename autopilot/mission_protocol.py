@@ -18,7 +18,8 @@ OPERATION_CANCELLED (timeouts on *wall* time: the client lives on wall time). A 
 Download (vehicle -> GCS): MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT *and* the old
 MISSION_REQUEST (answered with MISSION_ITEM_INT, as PX4 does) -> MISSION_ITEM_INT; a request beyond
 the list gets MISSION_ACK INVALID_SEQUENCE. MISSION_CLEAR_ALL -> MISSION_ACK. MISSION_SET_CURRENT ->
-MISSION_CURRENT (STATUSTEXT when refused). MISSION_CURRENT / MISSION_ITEM_REACHED events come from the
+MISSION_CURRENT (STATUSTEXT when refused), as does MAV_CMD_DO_SET_MISSION_CURRENT (224, through the
+command handler: :meth:`MissionProtocol.set_current_command`). MISSION_CURRENT / MISSION_ITEM_REACHED events come from the
 vehicle and are broadcast by the autopilot.
 
 Coordinates travel as MISSION_ITEM_INT carries them (``autopilot.mission`` docstring): global frames
@@ -254,6 +255,22 @@ class MissionProtocol:
             self.counters["bad_requests"] += 1
             self._statustext(mavlink.MAV_SEVERITY_WARNING, f"Mission set current {seq} refused")
         self._broadcast_current()
+
+    def set_current_command(self, params: tuple) -> int:
+        """MAV_CMD_DO_SET_MISSION_CURRENT (224): param1 = seq (-1: keep); MAV_RESULT; MISSION_CURRENT after."""
+        self.counters["set_current"] += 1
+        p1 = float(params[0])
+        if not math.isfinite(p1) or p1 != int(p1) or p1 < -1:
+            self.counters["bad_requests"] += 1
+            return mavlink.MAV_RESULT_DENIED
+        seq = int(p1)
+        if seq >= 0 and not self.store.set_current(seq, self._time_us()):
+            self.counters["bad_requests"] += 1
+            self._statustext(mavlink.MAV_SEVERITY_WARNING, f"Mission set current {seq} refused")
+            self._broadcast_current()
+            return mavlink.MAV_RESULT_DENIED
+        self._broadcast_current()
+        return mavlink.MAV_RESULT_ACCEPTED
 
     def _on_ack(self, reply, wall_s: float) -> None:
         pass  # the end of a download; nothing to do

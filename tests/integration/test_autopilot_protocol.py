@@ -304,6 +304,11 @@ def test_mission_upload_download_clear(api):
     assert bad.type == M.MAV_MISSION_INVALID_SEQUENCE
     api.mav.mission_set_current_send(1, 1, 2)
     assert api.wait("MISSION_CURRENT", 2, lambda m: m.seq == 2 and m.total == 3) is not None
+    ack = api.command(M.MAV_CMD_DO_SET_MISSION_CURRENT, 1)  # the command form of the same
+    assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+    assert api.wait("MISSION_CURRENT", 2, lambda m: m.seq == 1) is not None
+    ack = api.command(M.MAV_CMD_DO_SET_MISSION_CURRENT, 7)
+    assert ack is not None and ack.result == M.MAV_RESULT_DENIED
     api.mav.mission_clear_all_send(1, 1, M.MAV_MISSION_TYPE_MISSION)
     assert api.wait("MISSION_ACK", 2).type == M.MAV_MISSION_ACCEPTED
     api.mav.mission_request_list_send(1, 1, M.MAV_MISSION_TYPE_MISSION)
