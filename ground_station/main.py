@@ -60,12 +60,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def peak_rss_mb(pid: int) -> float | None:
-    """VmHWM (peak resident set) of process ``pid`` in MB, from /proc (None if unavailable)."""
+def peak_rss_mb(pid: int, field: str = "VmHWM") -> float | None:
+    """VmHWM (peak resident set; or another /proc status ``field`` such as VmRSS) of process ``pid``
+    in MB, from /proc (None if unavailable)."""
     try:
         with open(f"/proc/{pid}/status") as fh:
             for line in fh:
-                if line.startswith("VmHWM:"):
+                if line.startswith(field + ":"):
                     return int(line.split()[1]) / 1024.0
     except OSError:
         return None
@@ -154,6 +155,7 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
             codes = stack.stop()
             info["exit_codes"] = codes
         info["total_wall_s"] = time.monotonic() - started
+        info["gcs_rss_mb_after"] = peak_rss_mb(os.getpid(), "VmRSS")
 
 
 def run_paper(args) -> int:

@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 
-from autopilot.control.shaping import Shaper
+from autopilot.control.shaping import min_jerk
 from uam_sitl.scenario import DURATION_US, paper_targets, target_at
 
 # Column order of the series and of the CSV. Units: t_s sim seconds since the sequence started;
@@ -186,9 +186,34 @@ class Recorder:
 
 
 def shaped_reference(t_us: np.ndarray, raw: np.ndarray, initial: float, shaping_s: float) -> np.ndarray:
-    """The shaped reference of one channel: ``raw`` (sampled at ``t_us``) through a Shaper of
-    ``shaping_s`` seconds starting at rest at ``initial``; targets change at the samples where ``raw``
-    changes (pure function)."""
+    """The shaped reference of one channel, as the autopilot's ``Shaper`` makes it: ``raw`` (sampled at
+    ``t_us``) with a minimum-jerk transition of ``shaping_s`` seconds at each sample where it changes,
+    starting at rest at ``initial`` (pure function).
+
+    Transitions that start at rest (the previous one finished: the paper's steps are 10 s apart) are
+    the rest-to-rest ``autopilot.control.shaping.min_jerk``, evaluated here for all samples at once;
+    only a target that changes during a running transition needs the ``Shaper`` itself (compiled
+    code, about 60 MB more memory in this process), which is then used for the whole channel."""
+    t_us = np.asarray(t_us, dtype=np.int64)
+    raw = np.asarray(raw, dtype=float)
+    changes = [0] + [i for i in range(1, len(raw)) if raw[i] != raw[i - 1]]
+    starts = [int(t_us[i]) for i in changes]
+    if shaping_s > 0 and any(b - a < round(shaping_s * 1e6) for a, b in zip(starts, starts[1:])):
+        return _shaped_by_shaper(t_us, raw, initial, shaping_s)
+    out = np.empty(len(raw))
+    level = float(initial)
+    bounds = changes + [len(raw)]
+    for k, (i0, i1) in enumerate(zip(bounds[:-1], bounds[1:])):
+        target = float(raw[i0])
+        tau = (t_us[i0:i1] - t_us[i0]) * 1e-6
+        out[i0:i1] = [min_jerk(level, target, shaping_s, float(x))[0] for x in tau]
+        level = target
+    return out
+
+
+def _shaped_by_shaper(t_us: np.ndarray, raw: np.ndarray, initial: float, shaping_s: float) -> np.ndarray:
+    from autopilot.control.shaping import Shaper
+
     shaper = Shaper(1, shaping_s, [initial])
     out = np.empty(len(t_us))
     last = None

@@ -7,7 +7,7 @@ import pytest
 
 from ground_station.recorder import COLUMNS, Recorder, shaped_reference
 from uam_sitl.mav import mavlink
-from uam_sitl.scenario import paper_targets
+from uam_sitl.scenario import paper_targets, target_at
 
 STEP_MS = 10
 
@@ -137,3 +137,24 @@ def test_sequence_start_unknown_when_the_switch_sample_was_lost():
     assert rec.find_sequence_start(2_340_000, 10_000) is None
     rec = flight_with_targets(2_340, drop_ms=2_340 + 10_000 - STEP_MS)
     assert rec.find_sequence_start(2_340_000, 10_000) is None
+
+
+def test_shaped_reference_equals_the_autopilots_shaper():
+    from autopilot.control.shaping import Shaper
+
+    def by_shaper(t, raw, initial, T):
+        sh = Shaper(1, T, [initial])
+        out = []
+        for ti, r in zip(t, raw):
+            sh.set_target(int(ti), [r])
+            out.append(sh.sample(int(ti))[0][0])
+        return np.array(out)
+
+    t = np.arange(0, 50_000_001, 10_000, dtype=np.int64)
+    for ch in ("x", "y", "z", "yaw", "q1", "q2"):
+        raw = np.array([getattr(target_at(int(ti)), ch) for ti in t])
+        assert np.allclose(shaped_reference(t, raw, 0.0, 1.0), by_shaper(t, raw, 0.0, 1.0), rtol=0, atol=1e-12)
+    # a target changing during a running transition (0.5 s apart with 1 s shaping): the Shaper's path
+    raw = np.where(t >= 1_000_000, 1.0, 0.0)
+    raw[t >= 1_500_000] = 2.0
+    assert np.allclose(shaped_reference(t, raw, 0.3, 1.0), by_shaper(t, raw, 0.3, 1.0), rtol=0, atol=1e-12)
