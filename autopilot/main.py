@@ -95,7 +95,7 @@ class Autopilot:
         self._unhandled_types: set[str] = set()
         self._next_bad_report_wall = 0.0
         self._bad_reported: dict[str, int] = {}
-        self.param_proto = ParamProtocol(params, self._reply, self.statustext)
+        self.param_proto = ParamProtocol(params, self._reply, self.statustext, self._announce)
         self.mission_proto = MissionProtocol(self.vehicle.mission, self._reply, self.broadcast, self.statustext,
                                              self._mission_current_msg, lambda: self.time_us)
         self.commands = CommandHandler(
@@ -139,6 +139,13 @@ class Autopilot:
     # --- sending helpers ------------------------------------------------------------------------------
     def _reply(self, reply, msg) -> None:
         reply.link.send(msg, reply.addr)
+
+    def _announce(self, reply, msg) -> None:
+        """``msg`` to every link but the one ``reply`` came in on."""
+        wall = time.monotonic()
+        for link in self.links.links:
+            if link is not reply.link:
+                link.send(msg, wall_s=wall)
 
     def broadcast(self, msg) -> None:
         self.links.broadcast(msg, time.monotonic())

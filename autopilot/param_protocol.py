@@ -4,7 +4,8 @@
   one turn per ``PACE_WALL_S``) so a burst does not overflow a client's socket buffer;
 * PARAM_REQUEST_READ: by name (``param_index = -1``) or by index; unknown -> STATUSTEXT, no value;
 * PARAM_SET: the store decides; the answer is always one PARAM_VALUE with the value in force (the
-  new one, or the old one when refused, plus a STATUSTEXT with the reason). An unknown name gets a
+  new one, or the old one when refused, plus a STATUSTEXT with the reason); an accepted change is
+  also announced on the other links. An unknown name gets a
   STATUSTEXT only (there is no value to report), as PX4 does.
 
 Integers use PX4's byte-wise encoding (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE): an INT32's four
@@ -51,11 +52,14 @@ def _param_id(raw) -> str:
 
 class ParamProtocol:
     """Serves one ParamStore to the links. ``send(reply, msg)`` answers a requester; ``statustext(sev,
-    text)`` reaches every link. Counters in :attr:`counters`."""
+    text)`` reaches every link; ``announce(reply, msg)`` tells the *other* links about an accepted
+    change (as PX4 does, so a second ground station's parameter cache stays right). Counters in
+    :attr:`counters`."""
 
-    def __init__(self, store, send, statustext) -> None:
+    def __init__(self, store, send, statustext, announce=None) -> None:
         self.store = store
         self._send = send
+        self._announce = announce
         self._statustext = statustext
         self._queue: deque = deque()  # (reply, index) still to send for PARAM_REQUEST_LIST
         self._last_pace_wall = -math.inf
@@ -123,6 +127,8 @@ class ParamProtocol:
             self.counters["param_refused"] += 1
             self._statustext(mavlink.MAV_SEVERITY_WARNING, f"Param refused: {reason}"[:50])
         self._send_value(reply, name)  # the value in force: new, or the old one when refused
+        if accepted and self._announce is not None:
+            self._announce(reply, self.value_message(name))
 
     # --- pacing ------------------------------------------------------------------------------------------
     @property

@@ -259,6 +259,16 @@ def test_param_set_accept_and_refuse(api):
     assert ok.param_value == pytest.approx(2.5)
 
 
+def test_param_change_is_announced_on_the_other_link(stack, api):
+    with stack.client("gcs") as gcs:
+        assert gcs.wait_heartbeat(10) is not None
+        v = api.set_param("RTL_RETURN_ALT", 4.5, M.MAV_PARAM_TYPE_REAL32)
+        assert v is not None and v.param_value == pytest.approx(4.5)
+        seen = gcs.wait("PARAM_VALUE", 5, lambda p: p.param_id == "RTL_RETURN_ALT")
+        assert seen is not None and seen.param_value == pytest.approx(4.5)
+        api.set_param("RTL_RETURN_ALT", 3.0, M.MAV_PARAM_TYPE_REAL32)
+
+
 def test_param_set_int_and_unknown(api):
     v = api.set_param("NAV_DLL_ACT", 7, M.MAV_PARAM_TYPE_INT32)  # out of range 0..3
     assert decode_value(v.param_value, M.MAV_PARAM_TYPE_INT32) == 0
