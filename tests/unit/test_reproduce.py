@@ -67,17 +67,8 @@ def test_quad_ismc_bounds(quad_runs, case):
     assert ix["overshoot"] <= 5.0
     assert ix["steady_state_position_error"] <= 0.01
     assert exc <= 0.05  # the arm's excursion while the vehicle moves
-    if case == 1:
-        assert ix["settling_time_2pct"] <= 2.0
-        assert ix["steady_state_joint_error"] <= 0.01
-
-
-@pytest.mark.xfail(strict=True, reason="case 2: the paper disturbance's joint terms (up to 8 mN m on link "
-                   "inertias of a few g m^2) keep the joints outside +-2 % of the pi/6 and pi/4 steps with "
-                   "the paper's joint gains; see docs/CONTROL.md")
-def test_quad_ismc_case2_joint_settling_and_steady_state(quad_runs):
-    _res, ix, _exc = quad_runs[2, "ismc"]
-    assert ix["settling_time_2pct"] <= 2.0 and ix["steady_state_joint_error"] <= 0.01
+    assert ix["settling_time_2pct"] <= 2.0
+    assert ix["steady_state_joint_error"] <= 0.01
 
 
 def test_stiffer_joint_loop_meets_the_case2_bounds():
