@@ -81,25 +81,17 @@ def read_series_csv(path) -> dict:
 
 
 def format_table(results: dict, paper: dict | None = None) -> str:
-    """A terminal table: per case, one row per index, our value beside the paper's, per controller."""
+    """The terminal table of ``uam-sitl reproduce`` (its printer, ``uam_sitl.reproduce.format_table``):
+    per case our indices beside the paper's, then plain statements of where SMC matches or beats ISMC
+    and where ISMC does not beat PID (``uam_sitl.reproduce.verdicts``)."""
+    from uam_sitl.reproduce import format_table as case_table, verdicts
+
     paper = paper or paper_tables()
-    units = paper.get("indices_units", {})
-    lines = []
     doc = indices_document(results)
+    blocks = []
     for case, key in CASE_KEYS.items():
-        if key not in doc:
-            continue
-        controllers = list(doc[key])
-        lines.append(f"Case {case} ({key}): ours / paper")
-        header = f"{'index':<30}" + "".join(f"{c.upper():>22}" for c in controllers)
-        lines.append(header)
-        lines.append("-" * len(header))
-        for name in INDEX_NAMES:
-            cells = []
-            for c in controllers:
-                ours = doc[key][c][name]
-                theirs = paper.get(key, {}).get(c, {}).get(name)
-                cells.append(f"{ours:>11.4g} / {theirs if theirs is not None else '-':<8}")
-            lines.append(f"{name + ' (' + units.get(name, '') + ')':<30}" + "".join(f"{s:>22}" for s in cells))
-        lines.append("")
-    return "\n".join(lines)
+        if key in doc:
+            lines = [case_table(case, doc[key], paper[key])]
+            lines += [f"  {v}" for v in verdicts(doc[key])]
+            blocks.append("\n".join(lines))
+    return "\n\n".join(blocks) + "\n"

@@ -89,9 +89,13 @@ def test_csv_round_trip(tmp_path):
 def test_table_shows_ours_beside_the_papers():
     one = report.flight_indices(synthetic_series())
     text = report.format_table({(2, "pid"): one})
-    assert "table3_case2_disturbance" in text and "PID" in text
-    assert "/ 23.5" in text  # the paper's PID overshoot of case 2 beside ours
-    assert f"{one['overshoot']:.4g}" in text
+    assert "Case 2" in text and "Table 3" in text and "PID ours" in text and "PID paper" in text
+    row = next(line for line in text.splitlines() if line.startswith("overshoot"))
+    assert row.split()[-2:] == [f"{one['overshoot']:.4f}", "23.500"]  # ours beside the paper's
+    both = report.format_table({(1, "ismc"): one, (1, "pid"): report.flight_indices(synthetic_series(0.8))})
+    # the verdicts of uam-sitl reproduce: slower PID, same zero overshoot and steady state here
+    assert both.rstrip().splitlines()[-1] == \
+        "  PID matches ISMC on: overshoot, steady_state_position_error, steady_state_joint_error"
 
 
 def test_plots_are_written(tmp_path):
