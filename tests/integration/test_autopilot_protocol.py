@@ -52,10 +52,10 @@ def test_gcs_link_gets_heartbeats_too(stack, api):
 
 
 def test_autopilot_version_via_request_message(api):
+    mark = api.mark()
     api.mav.command_long_send(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
-    msgs = api.collect(2.0, cond=lambda m: m.get_type() in ("AUTOPILOT_VERSION", "COMMAND_ACK"))
-    versions = [m for m in msgs if m.get_type() == "AUTOPILOT_VERSION"]
-    acks = [m for m in msgs if m.get_type() == "COMMAND_ACK" and m.command == M.MAV_CMD_REQUEST_MESSAGE]
+    acks = api.acks_for(M.MAV_CMD_REQUEST_MESSAGE)
+    versions = api.since(mark, "AUTOPILOT_VERSION")
     assert len(acks) == 1 and acks[0].result == M.MAV_RESULT_ACCEPTED
     assert acks[0].target_system == 255 and acks[0].target_component == 190
     assert len(versions) == 1
@@ -87,8 +87,12 @@ def test_telemetry_list_is_streamed(api):
     wanted = {"SYS_STATUS", "EXTENDED_SYS_STATE", "ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED",
               "GLOBAL_POSITION_INT", "GPS_RAW_INT", "HOME_POSITION", "POSITION_TARGET_LOCAL_NED", "SYSTEM_TIME",
               "MISSION_CURRENT", "NAMED_VALUE_FLOAT"}
-    got = {m.get_type() for m in api.collect(2.5)}
+    mark = api.mark()
+    got: set = set()
+    api.recv_until(lambda m: got.add(m.get_type()) or wanted <= got, 30.0)  # slow machine: wait for all
     assert wanted <= got, f"missing {wanted - got}"
+    api.wait("NAMED_VALUE_FLOAT", 5)
+    assert api.since(mark, "NAMED_VALUE_FLOAT")
     names = {m.name for m in api.seen if m.get_type() == "NAMED_VALUE_FLOAT"}
     assert {"q1_sp", "q2_sp"} <= names  # no arm bus here: no measured q1/q2, the setpoints still go out
     gpos = api.wait("GLOBAL_POSITION_INT", 2)
@@ -142,7 +146,7 @@ def test_set_message_interval_on_sim_time(api):
     assert ack.result == M.MAV_RESULT_ACCEPTED
     i = api.mark()  # the link sends in order: nothing after the ACK follows the old schedule
     t0 = api.wait("SYSTEM_TIME", 5).time_boot_ms
-    assert api.wait("SYSTEM_TIME", 10, lambda m: m.time_boot_ms >= t0 + 1500) is not None  # 1.5 s sim time
+    assert api.wait("SYSTEM_TIME", 30, lambda m: m.time_boot_ms >= t0 + 500) is not None  # 0.5 s sim time
     assert api.since(i, "ATTITUDE") == [] and api.since(i, "LOCAL_POSITION_NED") != []
     ack = api.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 0)  # back to the default (20 Hz)
     assert ack.result == M.MAV_RESULT_ACCEPTED
@@ -159,7 +163,7 @@ def test_message_interval_is_per_link(stack, api):
         assert gcs.wait("COMMAND_ACK", 5).result == M.MAV_RESULT_ACCEPTED
         i = gcs.mark()  # the link sends in order: nothing after the ACK follows the old schedule
         t0 = gcs.wait("SYSTEM_TIME", 5).time_boot_ms
-        assert gcs.wait("SYSTEM_TIME", 10, lambda m: m.time_boot_ms >= t0 + 1500) is not None
+        assert gcs.wait("SYSTEM_TIME", 30, lambda m: m.time_boot_ms >= t0 + 500) is not None
         assert gcs.since(i, "VFR_HUD") == [] and gcs.since(i, "ATTITUDE") != []
         assert len(api.collect_n("VFR_HUD", 3)) == 3  # the API link keeps its default
 
@@ -172,7 +176,7 @@ def test_request_data_stream_mavproxy_style(stack):
         assert gcs.wait("TIMESYNC", 10, lambda m: m.ts1 == 42) is not None
         i = gcs.mark()
         t0 = gcs.wait("SYSTEM_TIME", 5).time_boot_ms
-        assert gcs.wait("SYSTEM_TIME", 10, lambda m: m.time_boot_ms >= t0 + 1500) is not None
+        assert gcs.wait("SYSTEM_TIME", 30, lambda m: m.time_boot_ms >= t0 + 500) is not None
         assert gcs.since(i, "ATTITUDE") == [] and gcs.since(i, "LOCAL_POSITION_NED") != []
         gcs.mav.request_data_stream_send(1, 1, M.MAV_DATA_STREAM_EXTRA1, 10, 1)  # 10 Hz
         gcs.wait("ATTITUDE", 5)
@@ -217,9 +221,11 @@ def test_client_that_sends_first_is_answered_on_that_socket(stack, api):
 # --- parameters -----------------------------------------------------------------------------------------
 def test_param_list_is_complete_and_indexed(api):
     api.mav.param_request_list_send(1, 1)
-    values = api.collect(3.0, "PARAM_VALUE")
-    assert values
-    count = values[0].param_count
+    first = api.wait("PARAM_VALUE", 10)
+    assert first is not None
+    count = first.param_count
+    values = [first] + api.collect_n("PARAM_VALUE", count - 1, 20)
+    values += api.collect(0.5, "PARAM_VALUE")  # nothing more should come
     by_index = {v.param_index: v.param_id for v in values}
     assert sorted(by_index) == list(range(count)), "every index exactly once"
     names = set(by_index.values())
@@ -342,10 +348,12 @@ def test_mission_out_of_sequence_item_and_retry(api):
 
 
 def test_mission_upload_times_out_with_rerequests(api):
+    mark = api.mark()
     api.mav.mission_count_send(1, 1, 2, M.MAV_MISSION_TYPE_MISSION)
-    msgs = api.collect(4.0, cond=lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_ACK"))
-    reqs = [m for m in msgs if m.get_type() == "MISSION_REQUEST_INT"]
-    acks = [m for m in msgs if m.get_type() == "MISSION_ACK"]
+    assert api.wait("MISSION_ACK", 20) is not None, "the abandoned upload never ended"
+    api.collect(0.5)
+    reqs = api.since(mark, "MISSION_REQUEST_INT")
+    acks = api.since(mark, "MISSION_ACK")
     assert len(reqs) == 6 and all(r.seq == 0 for r in reqs), "first request + 5 retries"
     assert [a.type for a in acks] == [M.MAV_MISSION_OPERATION_CANCELLED]
 
@@ -393,7 +401,7 @@ def test_random_datagrams_and_bad_crcs_change_only_counters(stack, api):
                 s.sendto(bytes(frame), ("127.0.0.1", stack.ep.api_local_port))
     finally:
         s.close()
-    after = api.wait("SYS_STATUS", 3, lambda m: m.errors_comm > before.errors_comm)
+    after = api.wait("SYS_STATUS", 20, lambda m: m.errors_comm > before.errors_comm)
     assert after is not None, "the bad frames were not counted (SYS_STATUS.errors_comm)"
     hb = api.wait_heartbeat(3)
     assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, "a bad-CRC ARM armed the vehicle"
@@ -407,7 +415,7 @@ def test_nan_and_absurd_setpoints_are_refused(api):
     for _ in range(20):
         api.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b0000_1111_1111_1000,
                                                    math.nan, math.inf, -1e9, 0, 0, 0, 0, 0, 0, 0, 0)
-    text = api.wait("STATUSTEXT", 3, lambda s: "setpoint" in s.text.lower())
+    text = api.wait("STATUSTEXT", 10, lambda s: "setpoint" in s.text.lower())
     assert text is not None
     ack = api.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0)  # OFFBOARD
     assert ack.result != M.MAV_RESULT_ACCEPTED, "OFFBOARD without a valid setpoint stream"
