@@ -80,7 +80,7 @@ def test_outputs_exist_and_indices_have_the_paper_schema(two_runs):
     assert list(doc["table2_case1_no_disturbance"]) == ["ismc"]
     assert set(doc["table2_case1_no_disturbance"]["ismc"]) == set(paper["table2_case1_no_disturbance"]["ismc"])
     assert all(math.isfinite(v) for v in doc["table2_case1_no_disturbance"]["ismc"].values())
-    assert "table2_case1_no_disturbance" in res.stdout and "ISMC" in res.stdout  # the terminal table
+    assert "paper Table 2" in res.stdout and "ISMC ours" in res.stdout  # the terminal table
     info = json.loads((out / "run.json").read_text())["flights"]["case1_ismc"]
     assert info["gaps"] == 0 and "t0_from_ack" not in info["counters"]
     assert all(code is not None for code in info["exit_codes"].values())  # the stack was stopped
@@ -102,11 +102,12 @@ def test_tlog_reads_back(two_runs):
 
 def test_flown_indices_agree_with_the_in_process_reproduction(two_runs):
     from uam_sitl.indices import compute_indices
-    from uam_sitl.inprocess import quad_spec, run
+    from uam_sitl.inprocess import run
+    from uam_sitl.reproduce import build_spec
 
     out, _ = two_runs[0]
     flown = json.loads((out / "indices.json").read_text())["table2_case1_no_disturbance"]["ismc"]
-    ref = compute_indices(run(quad_spec("ismc", 1)).series())
+    ref = compute_indices(run(build_spec("quad", "ismc", 1)).series())  # uam-sitl reproduce --plant quad
     bad = {k: (flown[k], ref[k]) for k in INDEX_NAMES
            if abs(flown[k] - ref[k]) > max(REL_TOL * abs(ref[k]), ABS_FLOOR[k])}
     assert not bad, f"flown vs in-process beyond 10 %: {bad}"
