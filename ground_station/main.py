@@ -44,7 +44,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="uam-gcs", description="Ground station of uam-sitl")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("paper", help="fly the paper's Section 4 scenario and write indices, tlogs, plots",
-                       description=__doc__.split("\n\n")[1] if __doc__ else None)
+                       description="\n\n".join(__doc__.split("\n\n")[2:4]),
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--case", choices=tuple(CASES), default="both", help="1 no disturbance, 2 disturbance, both")
     p.add_argument("--controller", choices=CONTROLLERS + ("all",), default="all")
     p.add_argument("--spawn", action="store_true", help="start a fresh stack per flight (uam_sitl.launcher.Stack)")
