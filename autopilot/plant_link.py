@@ -236,7 +236,12 @@ class PlantLink:
         if not data:
             self._lost("closed by the plant")
             return steps
+        return self.feed(data)
+
+    def feed(self, data: bytes) -> list[SensorStep]:
+        """Take bytes of the plant's stream (any split); one SensorStep per completed HIL_SENSOR."""
         self._buf += data
+        steps = []
         for msgid, frame, payload in self._frames():
             step = self._take(msgid, frame, payload)
             if step is not None:

@@ -18,7 +18,7 @@ from autopilot.mission import MissionItem
 from autopilot.mission_protocol import ITEM_TIMEOUT_WALL_S, MAX_RETRIES, MissionProtocol, item_from_msg
 from autopilot.param_protocol import ParamProtocol, decode_value, encode_value
 from autopilot.params import ParamStore
-from autopilot.plant_link import PlantLink, odometry_from_payload
+from autopilot.plant_link import PlantLink
 from uam_sitl.mav import mavlink as M
 from uam_sitl.mav import new_mavlink
 from uam_sitl.sim_link import odometry_from_message
@@ -38,10 +38,8 @@ def test_odometry_fast_path_matches_sim_link_decoder(child):
     q /= np.linalg.norm(q)
     frame = _odometry_frame(mav, 123_000, q, (0.4, -0.7, 0.2), child)
     link = PlantLink("127.0.0.1", 1, 1)
-    link._buf += frame
-    (msgid, _raw, payload), = link._frames()
-    assert msgid == M.MAVLINK_MSG_ID_ODOMETRY
-    fast = odometry_from_payload(payload)
+    assert link.feed(frame) == []  # no HIL_SENSOR: no step, but the ODOMETRY is taken
+    fast = link.odometry
     ref = odometry_from_message(new_mavlink(1, 1).parse_buffer(frame)[0])
     assert fast.time_us == ref.time_us == 123_000
     for a, b in ((fast.position_ned, ref.position_ned), (fast.q_ned_frd, ref.q_ned_frd),
@@ -59,11 +57,7 @@ def test_plant_stream_survives_garbage_bad_crc_and_split_reads():
     link = PlantLink("127.0.0.1", 1, 1)
     steps = []
     for i in range(0, len(stream), 7):  # arrives in 7-byte pieces
-        link._buf += stream[i:i + 7]
-        for f in link._frames():
-            s = link._take(*f)
-            if s is not None:
-                steps.append(s)
+        steps += link.feed(stream[i:i + 7])
     assert [s.time_us for s in steps] == [10_000], "exactly the one good HIL_SENSOR"
     assert steps[0].odometry is not None and steps[0].odometry.time_us == 10_000
     assert steps[0].hil_sensor.get().zacc == pytest.approx(-9.8)
@@ -75,9 +69,7 @@ def test_nonfinite_odometry_is_dropped_and_counted():
     frame = M.MAVLink_odometry_message(1, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_NED, math.nan, 0, 0, [1, 0, 0, 0],
                                        0, 0, 0, 0, 0, 0, [0.0] * 21, [0.0] * 21, 0, 0, 0).pack(mav)
     link = PlantLink("127.0.0.1", 1, 1)
-    link._buf += frame
-    for f in link._frames():
-        link._take(*f)
+    link.feed(frame)
     assert link.odometry is None and link.counters["bad_odometry"] == 1
 
 
@@ -249,9 +241,9 @@ def test_one_ack_per_command_and_retries_not_rerun():
 def test_repeated_sensor_time_is_answered_but_marked():
     mav = new_mavlink(1, 51)
     link = PlantLink("127.0.0.1", 1, 1)
-    for t in (10_000, 20_000, 20_000, 15_000, 30_000):
-        link._buf += M.MAVLink_hil_sensor_message(t, *([0.0] * 13), 0, 0).pack(mav)
-    steps = [link._take(*f) for f in link._frames()]
+    data = b"".join(M.MAVLink_hil_sensor_message(t, *([0.0] * 13), 0, 0).pack(mav)
+                    for t in (10_000, 20_000, 20_000, 15_000, 30_000))
+    steps = link.feed(data)
     assert [(s.time_us, s.advances) for s in steps] == [(10_000, True), (20_000, True), (20_000, False),
                                                          (15_000, False), (30_000, True)]
     assert link.counters["sensor_time_not_increasing"] == 2
