@@ -66,6 +66,23 @@ def collect(conn, sysid: int, wall_s: float) -> list:
     return out
 
 
+def collect_sim(conn, sysid: int, sim_ms: int, timeout_s: float = 30.0) -> list:
+    """Like :func:`collect`, until the vehicle's clock (LOCAL_POSITION_NED stamps) moved ``sim_ms``:
+    judged on sim time, so a loaded machine that runs the stack slower changes nothing."""
+    out, first = [], None
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        msg = conn.recv_match(blocking=True, timeout=0.2)
+        if msg is None or msg.get_srcSystem() != sysid or msg.get_type() == "BAD_DATA":
+            continue
+        out.append((time.monotonic(), msg))
+        if msg.get_type() == "LOCAL_POSITION_NED":
+            first = msg.time_boot_ms if first is None else first
+            if msg.time_boot_ms - first >= sim_ms:
+                return out
+    raise AssertionError(f"the vehicle's clock did not advance {sim_ms} ms within {timeout_s} s wall")
+
+
 def stamps_ms(msgs: list, name: str) -> list[int]:
     return [m.time_boot_ms for _, m in msgs if m.get_type() == name]
 
@@ -119,21 +136,19 @@ def test_set_message_interval_changes_restores_and_stops_a_stream(stack1, conn1)
     att = mavlink.MAVLINK_MSG_ID_ATTITUDE
     assert set_interval(conn, sysid, att, 200_000) == mavlink.MAV_RESULT_ACCEPTED
     drain(conn)
-    msgs = collect(conn, sysid, 2.5)
+    msgs = collect_sim(conn, sysid, 2500)
     assert period_ms(stamps_ms(msgs, "ATTITUDE")[1:]) == pytest.approx(200.0, abs=0.5)
     # other streams are untouched
     assert period_ms(stamps_ms(msgs, "LOCAL_POSITION_NED")) == pytest.approx(default_period_ms("LOCAL_POSITION_NED"), abs=0.5)
 
     assert set_interval(conn, sysid, att, 0) == mavlink.MAV_RESULT_ACCEPTED
     drain(conn)
-    msgs = collect(conn, sysid, 1.0)
+    msgs = collect_sim(conn, sysid, 1000)
     assert period_ms(stamps_ms(msgs, "ATTITUDE")[1:]) == pytest.approx(default_period_ms("ATTITUDE"), abs=0.5)
 
     assert set_interval(conn, sysid, att, -1) == mavlink.MAV_RESULT_ACCEPTED
     drain(conn)
-    msgs = collect(conn, sysid, 1.5)
-    lpos = stamps_ms(msgs, "LOCAL_POSITION_NED")
-    assert lpos and lpos[-1] - lpos[0] >= 1000, "telemetry stopped altogether"
+    msgs = collect_sim(conn, sysid, 1500)  # raises if telemetry stopped altogether
     assert stamps_ms(msgs, "ATTITUDE") == [], "ATTITUDE still streamed after interval -1"
 
 
@@ -183,7 +198,7 @@ def test_sim_time_rates_hold_at_speed_4(sitl_stack, mavlink_link):
     stack = sitl_stack(speed="4")
     sysid = stack.endpoints(0).sysid
     conn = mavlink_link(stack, 0)
-    msgs = collect(conn, sysid, 3.0)
+    msgs = collect_sim(conn, sysid, 8000)
     for name in STAMPED:
         assert period_ms(stamps_ms(msgs, name)) == pytest.approx(default_period_ms(name), abs=0.5), name
     att = [(w, m.time_boot_ms) for w, m in msgs if m.get_type() == "ATTITUDE"]
