@@ -25,7 +25,10 @@ class GcsConfig:
     telemetry_interval_us: int = 10_000  # SET_MESSAGE_INTERVAL for the recorded streams (= sim step)
     acceptance_radius_m: float = 1000.0  # waypoints are "reached" at once: the delays set the timing
     socket_rcvbuf_bytes: int = 4 * 1024 * 1024  # UDP receive buffer: --speed max telemetry bursts
-    arm_not_before_s: float = 0.0  # sim s since the vehicle's boot: arm only once its telemetry passes this
+    # Arm only once the vehicle's telemetry shows this much sim time since its boot (0 = at once).
+    # Flights armed in the stack's first ~0.3 sim s were seen to lift off a few steps later or earlier
+    # from run to run (start-up of the lockstep); from 1 s on, the first 10 s were identical.
+    arm_not_before_s: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("heartbeat_timeout_s", "health_timeout_s", "command_ack_timeout_s",
