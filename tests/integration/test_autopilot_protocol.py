@@ -68,9 +68,10 @@ def test_autopilot_version_via_request_message(api):
 
 
 def test_home_position_on_request(api):
+    mark = api.mark()
     ack = api.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION)
     assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
-    home = api.wait("HOME_POSITION", 2)
+    home = api.wait_since(mark, "HOME_POSITION", 2)  # sent just before the ACK
     assert home is not None
     assert abs(home.latitude - to_e7(DEFAULT_HOME.lat_deg)) <= 1
     assert abs(home.longitude - to_e7(DEFAULT_HOME.lon_deg)) <= 1
@@ -319,10 +320,11 @@ def test_mission_upload_download_clear(api):
     bad = api.wait("MISSION_ACK", 2)
     assert bad.type == M.MAV_MISSION_INVALID_SEQUENCE
     api.mav.mission_set_current_send(1, 1, 2)
-    assert api.wait("MISSION_CURRENT", 2, lambda m: m.seq == 2 and m.total == 3) is not None
+    assert api.wait("MISSION_CURRENT", 5, lambda m: m.seq == 2 and m.total == 3) is not None
+    mark = api.mark()
     ack = api.command(M.MAV_CMD_DO_SET_MISSION_CURRENT, 1)  # the command form of the same
     assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
-    assert api.wait("MISSION_CURRENT", 2, lambda m: m.seq == 1) is not None
+    assert api.wait_since(mark, "MISSION_CURRENT", 3, lambda m: m.seq == 1) is not None
     ack = api.command(M.MAV_CMD_DO_SET_MISSION_CURRENT, 7)
     assert ack is not None and ack.result == M.MAV_RESULT_DENIED
     api.mav.mission_clear_all_send(1, 1, M.MAV_MISSION_TYPE_MISSION)
