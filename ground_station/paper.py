@@ -228,15 +228,16 @@ def _prepare(link, controller: str, config) -> tuple[float, JointLimits]:
     link.set_message_interval(mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, MISSION_CURRENT_INTERVAL_US)
     # The ACK confirms the mode; the HEARTBEATs after it (1 Hz wall) are checked in flight.
     link.set_mode("AUTO.MISSION", *PX4_MODES["AUTO.MISSION"], confirm=False)
-    if config.arm_not_before_s > 0:
-        not_before_ms = round(config.arm_not_before_s * 1000)
-        link.wait_for(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms >= not_before_ms,
-                      config.heartbeat_timeout_s, f"telemetry at sim t >= {config.arm_not_before_s:g} s")
     return shaping_s, limits
 
 
 def _arm_and_start(link, recorder: Recorder, config) -> int:
-    """Start recording, arm (the mission starts on the arming tick) and return the estimated t0 (us)."""
+    """Start recording, arm (the mission starts on the arming tick) and return the estimated t0 (us).
+    Arms only once the vehicle's sim time has passed ``config.arm_not_before_s``."""
+    not_before_us = round(config.arm_not_before_s * 1e6)
+    if (recorder.latest_time_us or 0) < not_before_us:
+        link.wait_for(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms * 1000 >= not_before_us,
+                      config.heartbeat_timeout_s, f"telemetry at sim t >= {config.arm_not_before_s:g} s")
     recorder.recording = True
     recorder.mission_current = None  # only the mission state reported from now on counts
     link.arm(True)
@@ -263,6 +264,8 @@ def _record_sequence(link, recorder: Recorder, hb_clock, t0: int, config, progre
         if progress is not None and recorder.latest_time_us is not None:
             progress(min(DURATION_US, max(0, recorder.latest_time_us - t0)) / 1e6)
     recorder.recording = False
+    if progress is not None:
+        progress(DURATION_US / 1e6)
 
 
 START_GRACE_US = 1_000_000  # sim time after arming by which MISSION_CURRENT must show the mission running
