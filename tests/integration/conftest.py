@@ -28,10 +28,11 @@ from dataclasses import dataclass, field
 import pytest
 
 from uam_sitl.codec import ArmSetpoint, ArmState, ArmTorque, CodecError, VehicleState
-from uam_sitl.mav import PX4_MODES, mavlink, new_mavlink
-from uam_sitl.testing import free_port, mavlink_link, sitl_stack, zenoh_session  # noqa: F401 - fixtures
+from uam_sitl.mav import PX4_MODES, new_mavlink
+from uam_sitl.plant import PlantConfig
+from uam_sitl.testing import mavlink_link, sitl_stack, zenoh_session  # noqa: F401 - fixtures (also a plugin)
 
-STEP_US = 10_000  # the plant's default step ([sim] step_us, ARCHITECTURE.md "Time step and ordering")
+STEP_US = PlantConfig().step_us  # the plant's default step, us ([sim] step_us; the stacks here use defaults)
 SIGTERM_BOUND_S = 5.0  # every process ends within this of SIGTERM (INTERFACES.md)
 
 
@@ -143,24 +144,6 @@ class MavlinkTap:
                                           m.rollspeed, m.pitchspeed, m.yawspeed))
                 elif t == "BAD_DATA":
                     conn.bad_frames += 1
-
-
-def tapped_stack(sitl_stack, **options):
-    """A stack whose autopilot 0 reaches the plant through a :class:`MavlinkTap`: (stack, tap).
-    The tap is started first (on a free port) and stopped by the caller (use ``with tap``)."""
-    from uam_sitl.testing import free_port_offset
-
-    offset, zport = free_port_offset(options.get("instances", 1))
-    from uam_sitl.instance import endpoints
-
-    tap = MavlinkTap(endpoints(0, port_offset=offset).sim_port).start()
-    extra = tuple(options.pop("extra_args", ())) + (("autopilot", ("--sim-port", str(tap.port))),)
-    try:
-        stack = sitl_stack(port_offset=offset, zenoh_port=zport, extra_args=extra, **options)
-    except BaseException:
-        tap.stop()
-        raise
-    return stack, tap
 
 
 def lockstep_segment(conn: Connection) -> tuple[list, list]:
@@ -295,20 +278,6 @@ def start_paper_mission(link, targets=None, duration_us: int | None = None) -> N
     link.arm(True)
 
 
-def wait_message(link, predicate, timeout_s: float, what: str):
-    """The first message on ``link`` for which ``predicate(msg)`` holds (bounded wall-clock wait)."""
-    return link.wait_for(predicate, timeout_s, what)
-
-
-def sim_time_us(msg) -> int | None:
-    """Sim time of a telemetry message (time_boot_ms or time_usec), microseconds."""
-    if hasattr(msg, "time_boot_ms"):
-        return int(msg.time_boot_ms) * 1000
-    if hasattr(msg, "time_usec"):
-        return int(msg.time_usec)
-    return None
-
-
 # --- logs -----------------------------------------------------------------------------------------------
 
 _COUNTERS = re.compile(r"counters[^{\n]*(\{[^{}]*\})")
@@ -337,21 +306,6 @@ def late_counters(counters: dict) -> dict:
 
 
 @pytest.fixture
-def tap_factory(sitl_stack):
-    """Factory fixture: ``tap_factory(**StackOptions)`` -> (stack, tap); taps stopped at teardown."""
-    taps = []
-
-    def make(**options):
-        stack, tap = tapped_stack(sitl_stack, **options)
-        taps.append(tap)
-        return stack, tap
-
-    yield make
-    for tap in taps:
-        tap.stop()
-
-
-@pytest.fixture
 def zenoh_tap():
     """Factory fixture: ``zenoh_tap(stack, keys)`` -> an open :class:`ZenohTap`; closed at teardown."""
     taps = []
@@ -366,7 +320,7 @@ def zenoh_tap():
         tap.close()
 
 
-__all__ = ["MavlinkTap", "ZenohTap", "STEP_US", "SIGTERM_BOUND_S", "free_port", "mavlink"]
+__all__ = ["MavlinkTap", "ZenohTap", "STEP_US", "SIGTERM_BOUND_S", "fly_recorded", "start_paper_mission", "vehicle_link"]
 
 
 # --- one recorded flight, shared by the lockstep and determinism tests -----------------------------------
