@@ -1,6 +1,7 @@
 """``python -m benchmarks``: every benchmark of the project, one table, one JSON file.
 
-    python -m benchmarks [--quick] [--only plant,system,...] [--repeats N] [--out runs/benchmarks.json]
+    python -m benchmarks [--quick] [--only plant,system,...] [--repeats N] [--instances 1,2,4]
+                         [--out runs/benchmarks.json]
 
 Runs, in this order (each module's ``run() -> dict``, called several times; each figure is the median):
 
@@ -57,23 +58,36 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--repeats", type=int, default=None, help="repetitions of every benchmark")
     p.add_argument("--only", default=None,
                    help="comma-separated groups to run: " + ",".join(b[0] for b in BENCHES))
+    p.add_argument("--instances", default="1,2,4",
+                   help="vehicle counts of the system scaling benchmark (default 1,2,4)")
     p.add_argument("--out", default=DEFAULT_OUT, help=f"JSON output (default {DEFAULT_OUT})")
     return p
 
 
-def _call_run(fn, quick: bool) -> dict:
-    """``fn()``, passing ``quick=`` when the module's ``run`` accepts it."""
+def _instances(text: str) -> tuple[int, ...]:
+    try:
+        counts = tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--instances: comma-separated integers, got {text!r}") from None
+    if not counts or any(not 1 <= n <= 254 for n in counts):
+        raise argparse.ArgumentTypeError(f"--instances: counts must be 1..254, got {text!r}")
+    return counts
+
+
+def _call_run(fn, quick: bool, **options) -> dict:
+    """``fn()``, passing ``quick=`` and the ``options`` its signature accepts."""
     try:
         params = inspect.signature(fn).parameters
     except (TypeError, ValueError):
         params = {}
-    res = fn(quick=quick) if "quick" in params else fn()
+    kwargs = {k: v for k, v in dict(options, quick=quick).items() if k in params}
+    res = fn(**kwargs)
     if not isinstance(res, dict):
         raise TypeError(f"run() returned {type(res).__name__}, expected dict")
     return res
 
 
-def run_group(group: str, module: str, repeats: int, quick: bool, log=print) -> tuple[list[Figure], dict, str]:
+def run_group(group: str, module: str, repeats: int, quick: bool, log=print, **options) -> tuple[list[Figure], dict, str]:
     """Run one benchmark module ``repeats`` times: (figures, notes, error or "")."""
     try:
         mod = importlib.import_module(module)
@@ -83,7 +97,7 @@ def run_group(group: str, module: str, repeats: int, quick: bool, log=print) -> 
     for i in range(repeats):
         t0 = time.perf_counter()
         try:
-            results.append(_call_run(mod.run, quick))
+            results.append(_call_run(mod.run, quick, **options))
         except Exception as exc:  # noqa: BLE001 - a failing benchmark is a row, not the end of the run
             name = type(exc).__name__
             error = f"not run: {exc}" if name == "PeerUnavailable" else f"failed: {name}: {exc}"
@@ -97,7 +111,12 @@ def run_group(group: str, module: str, repeats: int, quick: bool, log=print) -> 
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        instances = _instances(args.instances)
+    except argparse.ArgumentTypeError as exc:
+        parser.error(str(exc))
     only = set(args.only.split(",")) if args.only else None
     unknown = (only or set()) - {b[0] for b in BENCHES}
     if unknown:
@@ -112,7 +131,8 @@ def main(argv=None) -> int:
             continue
         repeats = args.repeats or (reps_quick if args.quick else reps)
         print(f"[{group}] {what} ({module}, {repeats}x)", flush=True)
-        figures, notes, error = run_group(group, module, repeats, args.quick)
+        options = {"instances": instances} if group == "system" else {}
+        figures, notes, error = run_group(group, module, repeats, args.quick, **options)
         notes_all[group] = notes
         for fig in figures:
             d = fig.as_dict()
