@@ -46,12 +46,18 @@ def conn1(stack1):
     with mavlink_connection(stack1, 0) as conn:
         yield conn
 
+
 STAMPED = {  # streams that carry time_boot_ms
     "ATTITUDE": mavlink.MAVLINK_MSG_ID_ATTITUDE,
     "ATTITUDE_QUATERNION": mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
     "LOCAL_POSITION_NED": mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
     "GLOBAL_POSITION_INT": mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
     "POSITION_TARGET_LOCAL_NED": mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+}
+UNSTAMPED = {  # streams without a time field: counted between stamped messages (UDP keeps order here)
+    "SYS_STATUS": mavlink.MAVLINK_MSG_ID_SYS_STATUS,
+    "EXTENDED_SYS_STATE": mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+    "VFR_HUD": mavlink.MAVLINK_MSG_ID_VFR_HUD,
 }
 
 
@@ -129,6 +135,19 @@ def test_heartbeat_on_wall_time_and_streams_on_sim_time_at_speed_1(stack1, conn1
         span_s = (stamps[-1] - stamps[0]) / 1000.0
         expected = span_s * DEFAULT_RATES_HZ[STAMPED[name]] + 1
         assert expected - 2 <= len(stamps) <= expected + 1, (name, len(stamps), expected)
+    # the streams without a time field: how many came between the first and the last position stamp
+    order = [m for _, m in msgs]
+    pos = [i for i, m in enumerate(order) if m.get_type() == "LOCAL_POSITION_NED"]
+    span_s = (order[pos[-1]].time_boot_ms - order[pos[0]].time_boot_ms) / 1000.0
+    between = order[pos[0]:pos[-1] + 1]
+    for name, msg_id in UNSTAMPED.items():
+        n = sum(1 for m in between if m.get_type() == name)
+        expected = span_s * DEFAULT_RATES_HZ[msg_id]
+        assert expected - 2 <= n <= expected + 2, (name, n, expected)
+    # NAMED_VALUE_FLOAT: the arm's q1 sample stream, stamped
+    q1 = [m.time_boot_ms for _, m in msgs if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == "q1"]
+    assert period_ms(q1) == pytest.approx(1000.0 / DEFAULT_RATES_HZ[mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT],
+                                          abs=0.5)
 
 
 def test_set_message_interval_changes_restores_and_stops_a_stream(stack1, conn1):
