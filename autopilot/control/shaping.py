@@ -13,7 +13,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 
 def quintic_coefficients(p0: float, v0: float, a0: float, pf: float, T: float) -> tuple:
@@ -92,10 +91,23 @@ class Shaper:
         """(position, velocity, acceleration) of every channel at sim time ``t_us``."""
         if t_us >= self._idle_from_us:  # every transition over: the targets at rest (fast path)
             return self.target.copy(), np.zeros(self.n), np.zeros(self.n)
-        return _sample_kernel(self._coef, self._start_us, self._T, self.target, int(t_us))
+        return _compiled_sample_kernel()(self._coef, self._start_us, self._T, self.target, int(t_us))
 
 
-@njit(cache=True)
+_COMPILED_SAMPLE = None
+
+
+def _compiled_sample_kernel():
+    """``_sample_kernel`` compiled with numba (cache=True), built on first use: numba is imported only
+    then, so processes that import this module without sampling (the ground station) stay ~65 MB lighter."""
+    global _COMPILED_SAMPLE
+    if _COMPILED_SAMPLE is None:
+        from numba import njit
+
+        _COMPILED_SAMPLE = njit(cache=True)(_sample_kernel)
+    return _COMPILED_SAMPLE
+
+
 def _sample_kernel(coef, start_us, T, target, t_us):
     """(pos, vel, acc) of the quintics ``coef`` started at ``start_us`` lasting ``T`` s, at ``t_us``."""
     n = target.shape[0]
