@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from uam_sitl.linalg import matvec
 
 
 def _nan3() -> tuple:
@@ -227,7 +228,7 @@ def decode_offboard(frame: int, type_mask: int, pos, vel, acc, yaw: float, yaw_r
         if frame == FRAME_BODY_NED:
             c, s = math.cos(vehicle_yaw), math.sin(vehicle_yaw)
             rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-            p, v, a = rot @ p, rot @ v, rot @ a
+            p, v, a = matvec(rot, p), matvec(rot, v), matvec(rot, a)
         if use_pos:
             p = p + here
     if use_pos:

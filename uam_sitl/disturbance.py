@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import frames
+from .linalg import matvec
 
 KINDS = ("none", "paper")
 T_RAMP_S = 2.0
@@ -105,7 +106,7 @@ def generalised_disturbance(kind: str, t_s: float, q) -> np.ndarray:
         return out
     W = frames.euler_rates_to_body_rates_matrix(float(q[3]), float(q[4]))
     out[0:3] = c[0:3]
-    out[3:6] = W.T @ np.array(c[3:6])
+    out[3:6] = matvec(np.ascontiguousarray(W.T), np.array(c[3:6], dtype=float))
     out[6:8] = c[6:8]
     return out
 

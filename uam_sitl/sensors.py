@@ -14,6 +14,7 @@ import numpy as np
 
 from . import frames, geo
 from .state import PlantState
+from .linalg import matvec
 
 
 @dataclass(frozen=True)
@@ -36,7 +37,7 @@ def odometry_from_state(state: PlantState) -> Odometry:
     q, dq = state.q, state.dq
     euler_ned = frames.euler_ned_from_model(q[3:6])
     quat = frames.quaternion_from_euler(*euler_ned)
-    omega_flu = frames.euler_rates_to_body_rates_matrix(q[3], q[4]) @ dq[3:6]
+    omega_flu = matvec(frames.euler_rates_to_body_rates_matrix(q[3], q[4]), np.ascontiguousarray(dq[3:6]))
     f32 = np.float32
     return Odometry(
         time_us=state.time_us,
@@ -160,13 +161,13 @@ def specific_force_frd(state: PlantState, g: float = G0) -> np.ndarray:
     ``g`` is the model's gravity (m/s^2). World acceleration from ``state.ddq`` (model NWU)."""
     a_ned = frames.vec_ned_from_model(state.ddq[0:3])
     g_ned = np.array([0.0, 0.0, g])
-    return _r_ned_frd(state).T @ (a_ned - g_ned)
+    return matvec(np.ascontiguousarray(_r_ned_frd(state).T), np.asarray(a_ned - g_ned, dtype=float))
 
 
 def body_rates_frd(state: PlantState) -> np.ndarray:
     """Body angular rate (rad/s, FRD) from the Euler-angle rates of the state."""
     q, dq = state.q, state.dq
-    omega_flu = frames.euler_rates_to_body_rates_matrix(q[3], q[4]) @ dq[3:6]
+    omega_flu = matvec(frames.euler_rates_to_body_rates_matrix(q[3], q[4]), np.ascontiguousarray(dq[3:6]))
     return frames.vec_ned_from_model(omega_flu)
 
 
@@ -184,7 +185,7 @@ def imu_from_state(state: PlantState, *, g: float = G0, noise: SensorNoise | Non
 def mag_from_state(state: PlantState, *, field_ned=EARTH_FIELD_NED_GAUSS, noise: SensorNoise | None = None,
                    rng: np.random.Generator | None = None) -> np.ndarray:
     """Magnetometer reading (gauss, body FRD): the fixed earth field ``field_ned`` rotated into the body."""
-    mag = _r_ned_frd(state).T @ np.asarray(field_ned, dtype=float)
+    mag = matvec(np.ascontiguousarray(_r_ned_frd(state).T), np.asarray(field_ned, dtype=float))
     if _use_noise(noise, rng):
         mag = _noisy(mag, noise.mag_gauss, rng)
     return mag

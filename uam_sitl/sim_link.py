@@ -31,6 +31,7 @@ from . import frames, geo, sensors
 from .mav import COMP_SIM, mavlink, new_mavlink
 from .sensors import Odometry
 from .state import PlantState
+from .linalg import matvec
 
 log = logging.getLogger("uam_sitl.sim_link")
 
@@ -114,7 +115,7 @@ def odometry_from_message(msg) -> Odometry:
     q = np.array(msg.q, dtype=f32)
     v = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
     if msg.child_frame_id == mavlink.MAV_FRAME_BODY_FRD:
-        v = frames.rotation_zyx(*frames.euler_from_quaternion(q)) @ v
+        v = matvec(frames.rotation_zyx(*frames.euler_from_quaternion(q)), np.asarray(v, dtype=float))
     elif msg.child_frame_id != mavlink.MAV_FRAME_LOCAL_NED:
         raise ValueError(f"ODOMETRY child_frame_id {msg.child_frame_id}: expected BODY_FRD or LOCAL_NED")
     return Odometry(

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
+from uam_sitl.linalg import inverse, matvec
 
 
 @dataclass(frozen=True)
@@ -131,7 +132,7 @@ class Allocator:
         self.A = np.asarray(A, dtype=float)
         if self.A.shape != (4, 4):
             raise ValueError(f"wrench matrix must be 4x4, got {self.A.shape}")
-        self.B = np.ascontiguousarray(np.linalg.inv(self.A))
+        self.B = np.ascontiguousarray(inverse(self.A))
         self.f_max = float(f_max)
         self._zeros = np.zeros(4)
         self._fmax = np.full(4, self.f_max)
@@ -156,4 +157,4 @@ class Allocator:
         f, sat = _allocate_kernel(self.B, float(thrust), float(moments[0]), float(moments[1]),
                                   float(moments[2]), lo, hi)
         cmd = np.minimum(np.maximum((command or self._command)(f), 0.0), 1.0)
-        return Allocation(cmd, f, self.A @ f, sat)
+        return Allocation(cmd, f, matvec(self.A, f), sat)

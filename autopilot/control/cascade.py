@@ -42,6 +42,7 @@ from .allocation import Allocator
 from .config import ControlConfig
 from .laws import law_gains, make_law
 from .reference import FlightReference
+from uam_sitl.linalg import matmul, matvec
 
 
 @dataclass(frozen=True)
@@ -168,7 +169,7 @@ class FlightController:
         D, h = self.model.mass_matrix_and_bias(q, dq)
         ddq_j = np.zeros(2) if ref.joint_acc is None else np.asarray(ref.joint_acc, dtype=float)
         M = D[0:6, 0:6]
-        hv = h[0:6] + D[0:6, 6:8] @ ddq_j  # the joints assumed to follow their reference
+        hv = h[0:6] + matvec(D[0:6, 6:8], ddq_j)  # the joints assumed to follow their reference
         if self.config.joint_feedforward == "full":
             M_att = M[3:6, 3:6]
         else:
@@ -176,13 +177,13 @@ class FlightController:
             # also accelerate by -D_jj^-1 D_ja alpha: the attitude sees the Schur complement inertia
             a11, a12, a22 = D[6, 6], D[6, 7], D[7, 7]
             inv = np.array([[a22, -a12], [-a12, a11]]) / (a11 * a22 - a12 * a12)
-            M_att = M[3:6, 3:6] - D[3:6, 6:8] @ (inv @ D[6:8, 3:6])
+            M_att = M[3:6, 3:6] - matmul(D[3:6, 6:8], matmul(inv, D[6:8, 3:6]))
 
         # 1. position loop -> world force
         freeze_p = np.array([self._tilt_clipped, self._tilt_clipped, self._sat[0]])
         a = self.pos_law.accel(ref.pos - q[0:3], ref.vel - dq[0:3], ref.acc, dt,
                                limit=self._accel_limit, freeze=freeze_p)
-        F = M[0:3, 0:3] @ a + hv[0:3]
+        F = matvec(M[0:3, 0:3], a) + hv[0:3]
 
         # 2. attitude target and thrust
         phi_d, theta_d, self._tilt_clipped = attitude_from_force(F, ref.yaw, lim.max_tilt_rad)
@@ -204,7 +205,7 @@ class FlightController:
         de_att = np.array([rate_d[0] - dq[3], rate_d[1] - dq[4], ref.yaw_rate - dq[5]])
         freeze_a = self._sat[1:4]
         alpha = self.att_law.accel(e_att, de_att, np.array([acc_d[0], acc_d[1], ref.yaw_acc]), dt, freeze=freeze_a)
-        u_E = M_att @ alpha + M[3:6, 0:3] @ a + hv[3:6]
+        u_E = matvec(M_att, alpha) + matvec(M[3:6, 0:3], a) + hv[3:6]
         tau = body_moments_from_euler_torques(u_E, cf, sf, ct, st)
 
         # 4. allocation
@@ -274,4 +275,4 @@ class FullyActuatedController:
         e[5] = frames.wrap_pi(e[5])
         v = self.law.accel(e, np.asarray(dq_ref, dtype=float) - dq, ddq_ref, dt)
         D, h = self.model.mass_matrix_and_bias(q, np.asarray(dq, dtype=float))
-        return D @ v + h
+        return matvec(D, v) + h

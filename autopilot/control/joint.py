@@ -23,6 +23,7 @@ import numpy as np
 
 from .config import ControlConfig, joint_gains
 from .laws import law_gains, make_law
+from uam_sitl.linalg import matvec
 
 
 class JointController:
@@ -81,9 +82,9 @@ class JointController:
         de = np.array([sp.dq1 - dq[6], sp.dq2 - dq[7]])
         D, h = self.model.mass_matrix_and_bias(q, dq)
         # the commanded acceleration's room within the torque limit decides the clipping
-        rest = D[6:8, 0:6] @ a_v + h[6:8]
+        rest = matvec(D[6:8, 0:6], a_v) + h[6:8]
         v = self.law.accel(e, de, np.array([sp.ddq1, sp.ddq2]), dt)
-        tau = D[6:8, 6:8] @ v + rest
+        tau = matvec(D[6:8, 6:8], v) + rest
         tmax = self.config.limits.max_joint_torque
         clipped = np.abs(tau) > tmax
         if clipped.any():
