@@ -67,6 +67,7 @@ COUNTERS = (
     "time_reset",          # sim time went back (plant restarted): history cleared
     "law_errors",          # the law raised or returned a non-finite torque (zero torque sent)
     "deferred",            # arm states answered by the worker (inputs not yet here), not inline
+    "older_vehicle_state",  # answered with a vehicle state older than t_{k-1} (lockstep broken or late)
 )
 
 
@@ -428,6 +429,8 @@ class ArmNode:
                 break
         if vs is not None and t - vs.time_us > self.config.max_vehicle_state_age_us:
             vs = None
+        if vs is not None and self._prev_time is not None and vs.time_us < self._prev_time:
+            self.counters["older_vehicle_state"] += 1
         return vs
 
     def answer(self, st: ArmState) -> ArmTorque:

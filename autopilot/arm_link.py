@@ -39,10 +39,11 @@ class ArmLink:
         self._pub_vehicle = None
         self._entities: list = []
         self._lock = threading.Lock()
+        self._arm_state_cv = threading.Condition(self._lock)
         self._alive_news: collections.deque = collections.deque()
         self._arm_state: codec.ArmState | None = None
         self.counters = {"arm_states": 0, "bad_arm_state": 0, "published": 0, "publish_errors": 0,
-                         "arm_alive_changes": 0}
+                         "arm_alive_changes": 0, "late_arm_state": 0}
 
     # --- lifecycle -----------------------------------------------------------------------------------
     def open(self) -> "ArmLink":
@@ -93,6 +94,7 @@ class ArmLink:
         with self._lock:
             self._arm_state = st
             self.counters["arm_states"] += 1
+            self._arm_state_cv.notify_all()
 
     def _on_arm_alive(self, sample) -> None:
         alive = sample.kind == self._put_kind
@@ -106,6 +108,22 @@ class ArmLink:
     def arm_state(self) -> codec.ArmState | None:
         """Newest joint state received (None before the first)."""
         return self._arm_state
+
+    def arm_state_for(self, time_us: int, step_us: int, timeout_s: float) -> codec.ArmState | None:
+        """The joint state stamped ``time_us`` (the step being answered), waiting for it up to
+        ``timeout_s`` wall seconds when the plant's arm bus is flowing (a state of the previous step is
+        here). The plant publishes it together with HIL_SENSOR(t_k) but over another transport, so
+        which arrives first is a race; waiting for the right stamp keeps lockstep runs deterministic.
+        With no recent state (no bus, or a plant without one) it returns the newest at once; on a
+        timeout it counts ``late_arm_state`` and returns the newest."""
+        with self._lock:
+            st = self._arm_state
+            if st is None or st.time_us >= time_us or st.time_us < time_us - step_us:
+                return st
+            if not self._arm_state_cv.wait_for(
+                    lambda: self._arm_state is not None and self._arm_state.time_us >= time_us, timeout_s):
+                self.counters["late_arm_state"] += 1
+            return self._arm_state
 
     def take_alive_news(self) -> list[bool]:
         """Arm controller liveliness changes since the last call, in order (True = alive)."""

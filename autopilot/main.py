@@ -48,6 +48,11 @@ from .vehicle import MissionCurrent, MissionItemReached, StatusText, Vehicle
 log = logging.getLogger("autopilot")
 
 M = mavlink
+# The arm state of step t_k comes over Zenoh while HIL_SENSOR(t_k) comes over TCP: wait this long for
+# it (wall) when it is late, so that the flight does not depend on which transport won the race.
+ARM_STATE_WAIT_S = 0.2
+DEFAULT_STEP_US = 10_000
+MAX_STEP_US = 100_000
 LOOP_TIMEOUT_WALL_S = 0.02  # longest select wait: bounds the latency of wall-clock work
 CHECK_LINKS_WALL_S = 0.1  # Vehicle.check_links period (GCS heartbeat loss is judged in wall seconds)
 PLANT_STALE_WALL_S = 1.5  # no step for this long: SYS_STATUS goes out with the heartbeat (wall time)
@@ -86,6 +91,7 @@ class Autopilot:
         self.arm_link = ArmLink(ep) if zenoh else None
         self.telemetry = tm.Telemetry(ep.sysid, tuple(link.name for link in self.links.links))
         self.time_us = 0
+        self._step_us = DEFAULT_STEP_US
         self._odometry = None
         self._arm_setpoint = None
         self._motors = (0.0, 0.0, 0.0, 0.0)  # last motor commands sent (0..1) and whether armed then
@@ -187,6 +193,8 @@ class Autopilot:
         if not step.advances:  # a repeated or older t_k: answer it (lockstep) with what is in force
             self.plant.send_actuators(t, self._motors, self._last_armed)
             return
+        if 0 < t - self.time_us <= MAX_STEP_US:
+            self._step_us = t - self.time_us  # the plant's step, learnt from consecutive HIL_SENSORs
         self.time_us = t
         odo = self._state_for(step)
         armed = False
@@ -198,7 +206,8 @@ class Autopilot:
                 self.counters["stale_state"] += 1
             self._odometry = odo
             try:
-                arm = self.arm_link.arm_state if self.arm_link is not None else None
+                arm = (self.arm_link.arm_state_for(t, self._step_us, ARM_STATE_WAIT_S)
+                       if self.arm_link is not None else None)
                 out = self.vehicle.step(t, estimate_from_odometry(odo), arm)
                 if self.arm_link is not None:
                     self.arm_link.publish(out.vehicle_state, out.arm_setpoint)
