@@ -32,8 +32,9 @@ def session_config(router: str, *, mode: str = "peer", listen: list[str] | None 
         cfg.insert_json5("connect/exit_on_failure", "false")
         if mode == "peer":
             cfg.insert_json5("listen/endpoints", json.dumps(list(listen or ["tcp/127.0.0.1:0"])))
-    # a killed process is seen at once; a hung one within about half a second
-    cfg.insert_json5("transport/link/tx/lease", "500")
+    # a killed process is seen at once (its links close); a hung one within about a second. Shorter
+    # leases expired spuriously on a loaded 2-core machine (keep-alives starved), tripping failsafes.
+    cfg.insert_json5("transport/link/tx/lease", "1000")
     return cfg
 
 
