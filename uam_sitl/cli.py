@@ -6,6 +6,7 @@ Subcommands (each implemented in its own module, which provides ``add_arguments(
 - ``up``        start a Zenoh router and N vehicle stacks (``uam_sitl.launcher``)
 - ``router``    a Zenoh router alone, a Python session in router mode (``uam_sitl.router``)
 - ``reproduce`` the paper's Section 4 in-process, no sockets (``uam_sitl.reproduce``)
+- ``warmup``    compile and cache the numba kernels once (``uam_sitl.warmup``)
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ SUBCOMMANDS = {
     "up": ("uam_sitl.launcher", "start the router and N vehicle stacks (plant, autopilot, arm controller)"),
     "router": ("uam_sitl.router", "run a Zenoh router (Python session in router mode)"),
     "reproduce": ("uam_sitl.reproduce", "reproduce the paper's Section 4 in-process and print the indices"),
+    "warmup": ("uam_sitl.warmup", "compile and cache every numba kernel (done once per install)"),
 }
 
 

@@ -272,6 +272,10 @@ class Stack:
         process. Raises StackError (after stopping what it started) if the router does not come up."""
         if self._started:
             raise StackError("stack already started")
+        # a fresh install compiles its kernels once here, not in three processes racing their deadlines
+        from .warmup import ensure_compiled
+
+        ensure_compiled(echo=lambda text: log.warning("%s", text))
         if self.run_dir is None:
             self.run_dir = default_run_dir()
         self.run_dir.mkdir(parents=True, exist_ok=True)
