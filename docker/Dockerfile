@@ -28,6 +28,8 @@ USER uam
 WORKDIR /home/uam
 # Run folders, parameter files and ground-station output go here (a volume in compose.yaml).
 RUN mkdir -p /home/uam/runs /home/uam/.cache
+# Compile the numba kernels into the image (NUMBA_CACHE_DIR): containers start without a compile storm.
+RUN uam-sitl warmup
 VOLUME ["/home/uam/runs"]
 
 CMD ["uam-sitl", "--help"]
