@@ -49,6 +49,8 @@ class ArmLink:
     def open(self) -> "ArmLink":
         import zenoh
 
+        # before any declaration: the liveliness subscriber (history=True) may call back at once
+        self._put_kind = zenoh.SampleKind.PUT
         self._session = bus.open_session(self.ep.zenoh_router)
         try:
             s = self._session
@@ -59,7 +61,6 @@ class ArmLink:
             self._entities.append(s.liveliness().declare_token(self.ep.key_alive(OWN_PROCESS)))
             self._entities.append(s.liveliness().declare_subscriber(
                 self.ep.key_alive(ARM_PROCESS), self._on_arm_alive, history=True))
-            self._put_kind = zenoh.SampleKind.PUT
         except Exception:
             self.close()
             raise
