@@ -92,6 +92,7 @@ class Autopilot:
         self.telemetry = tm.Telemetry(ep.sysid, tuple(link.name for link in self.links.links))
         self.time_us = 0
         self._step_us = DEFAULT_STEP_US
+        self._arm_of_step = None  # the arm state the last step used (t_k), for telemetry
         self._odometry = None
         self._arm_setpoint = None
         self._motors = (0.0, 0.0, 0.0, 0.0)  # last motor commands sent (0..1) and whether armed then
@@ -170,7 +171,7 @@ class Autopilot:
                      for link in self.links.links)
         return tm.Snapshot(
             time_us=self.time_us, status=self.vehicle.status, odometry=self._odometry, hil_gps=self.plant.hil_gps,
-            arm_state=self.arm_link.arm_state if self.arm_link is not None else None,
+            arm_state=self._arm_of_step,
             arm_setpoint=self._arm_setpoint, motors=self._motors, home=self.config.home, link_errors=errors)
 
     # --- the plant step -------------------------------------------------------------------------------
@@ -208,6 +209,8 @@ class Autopilot:
             try:
                 arm = (self.arm_link.arm_state_for(t, self._step_us, ARM_STATE_WAIT_S)
                        if self.arm_link is not None else None)
+                # telemetry reports the joints of this step, not whichever newer state arrived since
+                self._arm_of_step = arm
                 out = self.vehicle.step(t, estimate_from_odometry(odo), arm)
                 if self.arm_link is not None:
                     self.arm_link.publish(out.vehicle_state, out.arm_setpoint)
