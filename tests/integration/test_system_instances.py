@@ -1,7 +1,7 @@
 """Several vehicles (issue 6, item 6): ``--instances 3`` side by side, no cross-talk.
 
 Three vehicles started the way ``uam-sitl up --instances 3`` starts them, each flying its own mission
-(vehicle i climbs to and holds 1 + 0.5 i m above its home). Each is reached on its own API port, answers with
+(vehicle i flies to and holds x = 0.5 i m north, 1 + 0.5 i m up). Each is reached on its own API port, answers with
 its own system id, and flies to its own target; on the bus each namespace ``uam/S/...`` carries its own
 time series, and each arm controller answers only its own plant.
 """
@@ -25,7 +25,7 @@ TOLERANCE_M = 0.2
 
 
 def target(i: int) -> Target:
-    return Target(0, 0.0, 0.0, -(1.0 + 0.5 * i), 0.0, 0.0, 0.0)
+    return Target(0, 0.5 * i, 0.0, -(1.0 + 0.5 * i), 0.0, 0.0, 0.0)
 
 
 def test_three_vehicles_fly_their_own_missions_without_cross_talk(sitl_stack):
@@ -72,9 +72,11 @@ def test_three_vehicles_fly_their_own_missions_without_cross_talk(sitl_stack):
             torques = set(ztap.times(ep.key_arm_torque))
             assert len(states) > 100 and len(torques) > 100, f"{ep.ns}: no traffic on its own keys"
             with ztap.lock:
-                z_up = [v.pose[2] for k, _, _, v in ztap.samples if k == ep.key_vehicle_state]
-            # vehicle/state is in the model frame (NWU z-up): its own target altitude, not a neighbour's
-            assert abs(z_up[-1] - (-target(i).z)) < TOLERANCE_M, f"{ep.ns}: vehicle state z {z_up[-1]:.2f}"
+                last = [v for k, _, _, v in ztap.samples if k == ep.key_vehicle_state][-1]
+            # vehicle/state is in the model frame (NWU z-up): its own target, not a neighbour's
+            x_n, z_up = last.pose[0], last.pose[2]
+            assert abs(z_up - (-target(i).z)) < TOLERANCE_M and abs(x_n - target(i).x) < TOLERANCE_M, \
+                f"{ep.ns}: vehicle state x {x_n:.2f} z {z_up:.2f}"
     assert ztap.bad == 0
     # each plant got the torques of its own arm controller only: one per step, none for another step
     # (a torque from another vehicle's controller would arrive stale or twice), and each arm controller
