@@ -243,6 +243,7 @@ class Autopilot:
 
     def _forward_events(self) -> None:
         """Vehicle events -> STATUSTEXT / MISSION_ITEM_REACHED / MISSION_CURRENT on every link."""
+        heartbeat_now = False
         for ev in self.vehicle.drain_events():
             if isinstance(ev, StatusText):
                 self.statustext(ev.severity, ev.text)
@@ -253,6 +254,12 @@ class Autopilot:
                 self.broadcast(M.MAVLink_mission_current_message(max(0, ev.seq), ev.total, ev.state, in_mission))
             else:  # ModeChanged, ArmedChanged: they come with their own StatusText
                 log.info("vehicle event %s", ev)
+                heartbeat_now = True
+        if heartbeat_now:
+            # an extra HEARTBEAT at once, besides the 1 Hz ones: a mode shorter than a second (a
+            # takeoff at --speed max) is still seen, and clients waiting for a mode see it promptly
+            self.broadcast(tm.heartbeat(self.vehicle.status))
+            self.telemetry.counters["heartbeats_on_change"] = self.telemetry.counters.get("heartbeats_on_change", 0) + 1
 
     # --- GCS messages -----------------------------------------------------------------------------------
     def dispatch(self, rec, wall_s: float) -> None:

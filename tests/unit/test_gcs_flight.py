@@ -5,6 +5,7 @@ landing and failure handling are checked without the real stack."""
 
 import math
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -85,6 +86,8 @@ class FakeFlight(FakeVehicle):
                     self.armed = False
                 self.hb()
             self.sock.sendto(b"".join(f.pack(self.mav) for f in frames), self.gcs)
+            if k % 20 == 0:  # paced a little (~0.25 s for the flight): an unpaced burst overflows the
+                time.sleep(0.001)  # GCS socket's receive buffer and drops datagrams (heartbeats among them)
             state += 0.2 * (raw - state)
             if self._stop.is_set():
                 return
