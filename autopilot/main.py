@@ -52,6 +52,7 @@ M = mavlink
 # it (wall) when it is late, so that the flight does not depend on which transport won the race.
 ARM_STATE_WAIT_S = 0.2
 DEFAULT_STEP_US = 10_000
+SLOW_STEP_WALL_S = 0.05  # a Vehicle.step slower than this is logged (the plant's lockstep bound is 0.5 s)
 MAX_STEP_US = 100_000
 LOOP_TIMEOUT_WALL_S = 0.02  # longest select wait: bounds the latency of wall-clock work
 CHECK_LINKS_WALL_S = 0.1  # Vehicle.check_links period (GCS heartbeat loss is judged in wall seconds)
@@ -86,6 +87,8 @@ class Autopilot:
         self.state_source = state_source
         self.vehicle = vehicle if vehicle is not None else Vehicle(
             config, params, controller_factory=controller_factory, control_config=control_config)
+        # load the default controllers' compiled kernels in open(), not on the arming tick
+        self.vehicle_controller_warmup = vehicle is None and controller_factory is None
         self.plant = PlantLink(ep.host, ep.sim_port, ep.sysid)
         self.links = GcsLinks(ep)
         self.arm_link = ArmLink(ep) if zenoh else None
@@ -108,12 +111,18 @@ class Autopilot:
         self.commands = CommandHandler(
             self.vehicle, self.telemetry, self.snapshot, lambda: self.time_us, self._reply, self.statustext,
             ep.sysid, extra={M.MAV_CMD_DO_SET_MISSION_CURRENT: self.mission_proto.set_current_command})
-        self.counters = {"steps": 0, "steps_without_state": 0, "stale_state": 0, "bad_hil_state": 0,
+        self.counters = {"steps": 0, "slow_steps": 0, "steps_without_state": 0, "stale_state": 0, "bad_hil_state": 0,
                          "step_errors": 0, "rx_own_echo": 0, "rx_unhandled": 0, "timesync": 0,
                          "statustexts": 0}
 
     # --- lifecycle ------------------------------------------------------------------------------------
     def open(self) -> "Autopilot":
+        if self.vehicle_controller_warmup:
+            from .vehicle import warm_up_controllers
+
+            t0 = time.monotonic()
+            warm_up_controllers(self.vehicle.control_config_in_force)
+            log.info("flight controllers warmed up in %.2f s", time.monotonic() - t0)
         self.links.open()
         if self.arm_link is not None:
             try:
@@ -211,7 +220,12 @@ class Autopilot:
                        if self.arm_link is not None else None)
                 # telemetry reports the joints of this step, not whichever newer state arrived since
                 self._arm_of_step = arm
+                t_step = time.perf_counter()
                 out = self.vehicle.step(t, estimate_from_odometry(odo), arm)
+                spent = time.perf_counter() - t_step
+                if spent > SLOW_STEP_WALL_S:
+                    self.counters["slow_steps"] += 1
+                    log.warning("vehicle step at t=%d us took %.0f ms (wall)", t, spent * 1e3)
                 if self.arm_link is not None:
                     self.arm_link.publish(out.vehicle_state, out.arm_setpoint)
                 self._arm_setpoint = out.arm_setpoint

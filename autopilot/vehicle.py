@@ -114,6 +114,26 @@ def default_controller_factory(control_config):
     return FlightController(control_config, RobotModel(control_config.model, control_config.params))
 
 
+def warm_up_controllers(control_config) -> None:
+    """Run a throw-away flight controller of every kind for a few ticks, so the compiled kernels it
+    uses are loaded before the first step that needs them. Without this, the first armed step loaded
+    them (about 0.5 s) and the plant counted late lockstep replies on the arming tick."""
+    import dataclasses
+
+    import numpy as np
+
+    from .control.reference import FlightReference
+    from .estimator import Estimate
+
+    for kind in ("ismc", "smc", "pid"):
+        fc = default_controller_factory(dataclasses.replace(control_config, controller=kind))
+        fc.reset()
+        ref = FlightReference(np.array([0.0, 0.0, 1.0]), np.zeros(3), np.zeros(3), 0.1)
+        for k in range(3):
+            est = Estimate(k * 10_000, np.array([0.0, 0.0, 0.01 * k, 0.0, 0.0, 0.0]), np.zeros(6))
+            fc.update(k * 10_000, est, (0.0, 0.0, 0.0, 0.0), ref)
+
+
 # MAV_SYS_STATUS sensor bits this vehicle reports (the plant's HIL sensors and the control loops)
 SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
            | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
@@ -861,6 +881,11 @@ class Vehicle:
         if not self.prearm_failures() or self._armed and ok:
             bits |= PREARM
         return bits
+
+    @property
+    def control_config_in_force(self) -> ControlConfig:
+        """The controllers' configuration now (defaults + [control] + parameters)."""
+        return self._control_config
 
     @property
     def status(self) -> VehicleStatus:
