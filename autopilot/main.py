@@ -437,5 +437,10 @@ def main(argv=None) -> int:
     return 0
 
 
+def run_main() -> None:
+    """Console-script entry (``uam-autopilot``): :func:`main`, then leave without finalisation."""
+    logutil.exit_process(main())
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run_main()

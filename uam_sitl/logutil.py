@@ -58,3 +58,20 @@ class StopFlag:
 
     def wait(self, timeout: float | None = None) -> bool:
         return self._event.wait(timeout)
+
+
+def exit_process(code: int) -> None:
+    """Leave the process now with ``code``: logs and stdio flushed, interpreter finalisation skipped.
+
+    Finalising after a Zenoh session was closed was seen to spin for seconds in garbage collection,
+    past the 5 s a process has after SIGTERM; every process has closed its sockets and sessions and
+    flushed its logs before it gets here, so nothing is lost."""
+    import os
+
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except Exception:  # noqa: BLE001
+            pass
+    os._exit(code)
