@@ -77,6 +77,12 @@ class UdpLink:
             raise OSError(exc.errno, f"{self.name} link: cannot bind UDP {self.local[0]}:{self.local[1]}: "
                                      f"{exc.strerror}") from exc
         sock.setblocking(False)
+        # resolve a host name once (docker: --host sim), not on every datagram sent
+        try:
+            self.remote = (socket.gethostbyname(self.remote[0]), self.remote[1])
+        except OSError as exc:
+            log.warning("%s link: cannot resolve %s now (%s); sending will retry by name", self.name,
+                        self.remote[0], exc)
         self._sock = sock
         log.info("%s link: local udp %s:%d, remote %s:%d", self.name, *self.local, *self.remote)
         return self
