@@ -81,19 +81,7 @@ def main(argv=None) -> int:
     return 0
 
 
-def exit_process(code: int) -> None:
-    """Leave the process at once, logs and stdio flushed, skipping interpreter finalisation: its
-    garbage collection of zenoh objects was seen to spin for seconds after the session was closed
-    (processes then ran into the launcher's SIGKILL)."""
-    import os
-
-    logging.shutdown()
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except Exception:  # noqa: BLE001
-            pass
-    os._exit(code)
+from uam_sitl.logutil import exit_process  # noqa: E402 - the shared way out (no finalisation)
 
 
 def run_main() -> None:

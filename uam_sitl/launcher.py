@@ -550,7 +550,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    code = main()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)  # no interpreter finalisation: see arm_controller.main.exit_process
+    from uam_sitl.logutil import exit_process
+
+    exit_process(main())  # no interpreter finalisation (see uam_sitl.logutil.exit_process)

@@ -445,16 +445,7 @@ def main(argv=None) -> int:
     return code
 
 
-def _exit_process(code: int) -> None:
-    import os
-
-    logging.shutdown()
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except Exception:  # noqa: BLE001 - leaving anyway
-            pass
-    os._exit(code)
+from .logutil import exit_process as _exit_process  # noqa: E402 - the shared way out
 
 
 def _main(argv) -> int:
