@@ -72,6 +72,9 @@ class StepOutput:
     position_target: PositionTarget
 
 
+ARM_SETTLE_US = 500_000  # sim time the arm controller must have been alive before arming
+
+
 @dataclass(frozen=True)
 class VehicleStatus:
     """A snapshot for telemetry (HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE, HOME_POSITION, ...).
@@ -219,6 +222,8 @@ class Vehicle:
         self.home_ned = np.zeros(3)
         self._plant_connected = False
         self._arm_alive = bool(config.arm_alive_at_start)
+        # sim time the arm controller (last) came alive; alive from the start counts as settled
+        self._arm_alive_since_us = -ARM_SETTLE_US
         self._arm_frozen = False
         self._gcs_seen = False
         self._gcs_last_wall: float | None = None
@@ -380,8 +385,15 @@ class Vehicle:
             plant_connected=self._plant_connected, estimate_ok=ok,
             estimate_age_us=(self._time_us - est.time_us) if est is not None else None,
             state_timeout_us=self.config.state_timeout_us, landed=self._landed,
-            arm_required=self.config.require_arm_controller, arm_alive=self._arm_alive,
+            arm_required=self.config.require_arm_controller, arm_alive=self._arm_settled(),
             roll=float(est.pose[3]) if ok else 0.0, pitch=float(est.pose[4]) if ok else 0.0)
+
+    def _arm_settled(self) -> bool:
+        """The arm controller is alive and has been for ARM_SETTLE_US of sim time. The plant starts
+        waiting for its torques when it sees the same liveliness token, at about the same wall time;
+        arming before the plant is in torque lockstep made the first steps of a flight depend on
+        scheduling (two identical flights parted 40 ms after arming)."""
+        return self._arm_alive and self._time_us - self._arm_alive_since_us >= ARM_SETTLE_US
 
     def _arm(self, t_us: int, force: bool, reason: str) -> CommandResult:
         if self._armed:
@@ -719,6 +731,7 @@ class Vehicle:
         self._arm_alive = alive
         t_us = int(time_us)
         if alive:
+            self._arm_alive_since_us = t_us
             self._arm_frozen = False
             self._text(SEV_INFO, "arm controller alive")
             return

@@ -100,6 +100,9 @@ def test_prearm_checks_refuse_arming_with_reasons_and_force_arm_overrides():
     assert r.result == DEN and "arm controller" in r.text
     assert not v.status.sensors_healthy & mavlink.MAV_SYS_STATUS_PREARM_CHECK
     v.set_arm_controller_alive(True, sim.t_us)
+    r = sim.command(400, 1.0)  # alive, but not yet for ARM_SETTLE_US: the plant may not wait for it yet
+    assert r.result == DEN and "arm controller" in r.text
+    sim.run(0.6)
     assert v.status.sensors_healthy & mavlink.MAV_SYS_STATUS_PREARM_CHECK
     assert sim.command(400, 1.0).result == ACC
     assert sim.command(400, 0.0).result == ACC and not v.armed  # on the ground: disarm is fine
