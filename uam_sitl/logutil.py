@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 import signal
 import sys
-import threading
+import time
 
 
 def setup_logging(name: str, level: str = "INFO", logfile: str | None = None) -> logging.Logger:
@@ -32,10 +32,19 @@ def flush_logs() -> None:
 
 
 class StopFlag:
-    """Set by SIGINT/SIGTERM; the main loop polls ``is_set()`` or waits on it, then exits cleanly."""
+    """Set by SIGINT/SIGTERM; the main loop polls ``is_set()`` or waits on it, then exits cleanly.
+
+    The signal handler only assigns attributes. It runs between two bytecodes of the main thread,
+    which may hold a lock at that moment: ``threading.Event.set()`` from the handler deadlocked the
+    launcher once (the main thread was inside ``Event.wait`` holding the event's lock). The stop is
+    logged by the first ``is_set()`` that sees it, outside the handler.
+    """
+
+    POLL_S = 0.05  # longest sleep of wait() between looks at the flag
 
     def __init__(self) -> None:
-        self._event = threading.Event()
+        self._set = False
+        self._logged = False
         self.signal_name: str | None = None
 
     def install(self) -> "StopFlag":
@@ -46,18 +55,30 @@ class StopFlag:
 
     def _handle(self, signum, _frame) -> None:
         self.signal_name = signal.Signals(signum).name
-        logging.getLogger("shutdown").info("received %s, stopping", self.signal_name)
-        flush_logs()
-        self._event.set()
+        self._set = True
 
     def set(self) -> None:
-        self._event.set()
+        self._set = True
 
     def is_set(self) -> bool:
-        return self._event.is_set()
+        if self._set and self.signal_name is not None and not self._logged:
+            self._logged = True
+            logging.getLogger("shutdown").info("received %s, stopping", self.signal_name)
+            flush_logs()
+        return self._set
 
     def wait(self, timeout: float | None = None) -> bool:
-        return self._event.wait(timeout)
+        """Sleep until set (True) or ``timeout`` seconds have passed (False)."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while not self.is_set():
+            if deadline is None:
+                time.sleep(self.POLL_S)
+                continue
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return False
+            time.sleep(min(self.POLL_S, remaining))
+        return True
 
 
 def exit_process(code: int) -> None:
