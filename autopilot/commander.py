@@ -94,9 +94,13 @@ def dll_failsafe_mode(action: int) -> str | None:
 
 
 def offboard_stream_ok(times_us, now_us: int, max_gap_us: int) -> bool:
-    """Whether setpoints received at ``times_us`` (sim us, oldest first) form a stream at ``now_us``:
-    at least two, the last two no more than ``max_gap_us`` apart and the newest no older than that."""
-    return len(times_us) >= 2 and now_us - times_us[-1] <= max_gap_us and times_us[-1] - times_us[-2] <= max_gap_us
+    """Whether setpoints received at ``times_us`` (sim us, oldest first) count as a live stream at
+    ``now_us``: the newest is no older than ``max_gap_us`` (1 / the minimum rate).
+
+    One fresh setpoint is enough, as in PX4's offboard check (``data_is_recent``): MAVSDK's
+    ``set_position_ned(); start()`` sends one setpoint and then the mode command, and its 20 Hz
+    stream may start only after the command has arrived."""
+    return len(times_us) >= 1 and 0 <= now_us - times_us[-1] <= max_gap_us
 
 
 def prearm_failures(*, plant_connected: bool, estimate_ok: bool, estimate_age_us: int | None,

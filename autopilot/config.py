@@ -19,7 +19,8 @@ class AutopilotConfig:
     """Fixed settings of the flight logic.
 
     home: geodetic origin of local NED (``uam_sitl.geo``; PX4 SITL's Zurich home by default).
-    offboard_min_rate_hz: an OFFBOARD switch needs setpoints at least this often (sim time) first.
+    offboard_min_rate_hz: an OFFBOARD switch (or arming in it) needs a setpoint no older than
+        1 / this rate (sim time), as PX4's 2 Hz proof of life.
     state_timeout_us: an estimate older than this (sim time) is stale (prearm check fails).
     ground_z_m: model-frame height (z up) of the ground; ``landed_tolerance_m`` above it counts as down.
     landed_speed_mps / landed_time_us: vertical speed below which, for this long, the vehicle is landed.

@@ -19,13 +19,13 @@ def test_dll_actions_use_px4_numbering():
     assert [dll_failsafe_mode(a) for a in range(5)] == [None, "AUTO.LOITER", "AUTO.RTL", "AUTO.LAND", None]
 
 
-def test_offboard_stream_needs_two_recent_close_setpoints():
+def test_offboard_stream_needs_a_setpoint_fresher_than_the_minimum_rate():
     gap = 500_000
     assert not offboard_stream_ok([], 0, gap)
-    assert not offboard_stream_ok([1_000_000], 1_000_000, gap)
-    assert offboard_stream_ok([600_000, 1_000_000], 1_400_000, gap)
+    assert offboard_stream_ok([1_000_000], 1_000_000, gap)  # one fresh setpoint (MAVSDK's start pattern)
+    assert offboard_stream_ok([600_000, 1_000_000], 1_500_000, gap)
     assert not offboard_stream_ok([600_000, 1_000_000], 1_500_001, gap)  # newest too old
-    assert not offboard_stream_ok([0, 1_000_000], 1_000_000, gap)  # gap too long: 1 Hz
+    assert not offboard_stream_ok([1_000_000], 400_000, gap)  # stamped in the future: not a stream
 
 
 def ok_inputs(**over):

@@ -65,17 +65,17 @@ def stream(sim, pos, seconds, hz=20.0, yaw=0.0, mask=MASK_POSITION, vel=(NAN, NA
         sim.step()
 
 
-def test_offboard_needs_a_stream_then_flies_it_and_loss_falls_back_to_hold():
+def test_offboard_needs_a_fresh_setpoint_then_flies_it_and_loss_falls_back_to_hold():
     sim = Sim()
     v = sim.vehicle
     sim.run(0.1)
-    assert sim.command(176, CUSTOM, 6, 0).result == mavlink.MAV_RESULT_DENIED
+    assert sim.command(176, CUSTOM, 6, 0).result == mavlink.MAV_RESULT_DENIED  # no setpoint at all
     v.offboard_setpoint(sim.t_us, 1, MASK_POSITION, (0, 0, -1), (NAN,) * 3, (NAN,) * 3, 0.0, NAN)
-    assert sim.command(176, CUSTOM, 6, 0).result == mavlink.MAV_RESULT_DENIED  # one setpoint is no stream
-    sim.run(1.0)
-    stream(sim, (0, 0, -1), 2.5, hz=1.0)  # 1 Hz (sim) is too slow
+    sim.run(0.6)  # the setpoint is now older than 1 / 2 Hz
     assert sim.command(176, CUSTOM, 6, 0).result == mavlink.MAV_RESULT_DENIED
-    stream(sim, (0, 0, -1), 0.5, hz=4.0)
+    assert any("no setpoint stream" in t for t in sim.texts())
+    # one fresh setpoint, then the mode command at once (MAVSDK's set_position_ned(); start())
+    v.offboard_setpoint(sim.t_us, 1, MASK_POSITION, (0, 0, -1), (NAN,) * 3, (NAN,) * 3, 0.0, NAN)
     assert sim.command(176, CUSTOM, 6, 0).result == mavlink.MAV_RESULT_ACCEPTED and v.mode == "OFFBOARD"
     assert sim.command(400, 1.0).result == mavlink.MAV_RESULT_ACCEPTED
     stream(sim, (0, 0, -1), 4.0)
