@@ -31,6 +31,9 @@ MAX_DATAGRAM = 65535
 MAX_PEERS = 8  # remembered senders per link (oldest forgotten first)
 PEER_TIMEOUT_WALL_S = 10.0  # a peer silent this long (wall time) no longer gets broadcasts
 MAX_DATAGRAMS_PER_READ = 256  # bound the work of one read so the plant step is never starved
+# telemetry of one step goes out as few datagrams of whole messages, as PX4's mavlink module fills
+# its network buffer; below a 1500-byte Ethernet MTU so a datagram is never fragmented off loopback
+MAX_TX_DATAGRAM = 1400
 
 
 @dataclass(frozen=True)
@@ -63,7 +66,7 @@ class UdpLink:
         self._peers: dict[tuple, float] = {}  # addr -> last wall time heard
         self.counters = {
             "rx_datagrams": 0, "rx_messages": 0, "rx_bad_crc": 0, "rx_bad_frame": 0, "rx_unknown_msg": 0,
-            "rx_errors": 0, "tx_messages": 0, "tx_errors": 0,
+            "rx_errors": 0, "tx_messages": 0, "tx_datagrams": 0, "tx_errors": 0,
         }
 
     # --- lifecycle ------------------------------------------------------------------------------
@@ -180,16 +183,31 @@ class UdpLink:
 
     def send(self, msg, addr: tuple | None = None, *, wall_s: float | None = None) -> None:
         """Send ``msg`` to ``addr``, or broadcast it (remote + live peers) when ``addr`` is None."""
-        if self._sock is None:
+        self.send_many((msg,), addr, wall_s=wall_s)
+
+    def send_many(self, msgs, addr: tuple | None = None, *, wall_s: float | None = None) -> None:
+        """Send ``msgs`` in order, packed back to back into datagrams of at most ``MAX_TX_DATAGRAM``
+        bytes (a MAVLink receiver parses every frame of a datagram), to ``addr`` or broadcast."""
+        if self._sock is None or not msgs:
             return
-        buf = self.pack(msg)
+        datagrams, current, count = [], b"", 0
+        for msg in msgs:
+            buf = self.pack(msg)
+            if current and len(current) + len(buf) > MAX_TX_DATAGRAM:
+                datagrams.append((current, count))
+                current, count = b"", 0
+            current += buf
+            count += 1
+        datagrams.append((current, count))
         for dest in ([addr] if addr is not None else self.destinations(wall_s)):
-            try:
-                self._sock.sendto(buf, dest)
-                self.counters["tx_messages"] += 1
-            except OSError as exc:  # nobody listening, buffer full: telemetry is best effort
-                self.counters["tx_errors"] += 1
-                log.debug("%s link: sendto %s: %s", self.name, dest, exc)
+            for data, n in datagrams:
+                try:
+                    self._sock.sendto(data, dest)
+                    self.counters["tx_messages"] += n
+                    self.counters["tx_datagrams"] += 1
+                except OSError as exc:  # nobody listening, buffer full: telemetry is best effort
+                    self.counters["tx_errors"] += 1
+                    log.debug("%s link: sendto %s: %s", self.name, dest, exc)
 
 
 class GcsLinks:

@@ -209,6 +209,7 @@ class Autopilot:
         odo = self._state_for(step)
         armed = False
         motors = (0.0, 0.0, 0.0, 0.0)
+        out = None
         if odo is None:
             self.counters["steps_without_state"] += 1
         else:
@@ -226,8 +227,6 @@ class Autopilot:
                 if spent > SLOW_STEP_WALL_S:
                     self.counters["slow_steps"] += 1
                     log.warning("vehicle step at t=%d us took %.0f ms (wall)", t, spent * 1e3)
-                if self.arm_link is not None:
-                    self.arm_link.publish(out.vehicle_state, out.arm_setpoint)
                 self._arm_setpoint = out.arm_setpoint
                 motors = out.motor_commands
                 armed = bool(self.vehicle.armed)
@@ -235,7 +234,11 @@ class Autopilot:
                 self.counters["step_errors"] += 1
                 if self.counters["step_errors"] <= 10:
                     log.exception("vehicle step failed at t=%d us; motors off", t)
+        # the plant waits for this reply: send it first; the arm controller needs this step's vehicle
+        # state only for the next arm state, which the plant publishes after stepping on this reply
         self.plant.send_actuators(t, motors, armed)
+        if out is not None and self.arm_link is not None:
+            self.arm_link.publish(out.vehicle_state, out.arm_setpoint)
         self._motors = tuple(float(m) for m in motors) if armed else (0.0, 0.0, 0.0, 0.0)
         self._last_armed = armed
         self.counters["steps"] += 1
@@ -250,10 +253,9 @@ class Autopilot:
                 continue
             if snap is None:
                 snap = self.snapshot()
-            for mid in due:
-                for m in tm.Telemetry.build(mid, snap):
-                    link.send(m, wall_s=wall_s)
-                    self.telemetry.counters["stream_messages"] += 1
+            msgs = [m for mid in due for m in tm.Telemetry.build(mid, snap)]
+            link.send_many(msgs, wall_s=wall_s)  # one datagram per step and link, as PX4 batches
+            self.telemetry.counters["stream_messages"] += len(msgs)
 
     def _forward_events(self) -> None:
         """Vehicle events -> STATUSTEXT / MISSION_ITEM_REACHED / MISSION_CURRENT on every link."""
