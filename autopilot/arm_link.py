@@ -4,8 +4,9 @@ Keys come from ``uam_sitl.instance.Endpoints`` and payloads from ``uam_sitl.code
 
 * publishes ``uam/S/arm/setpoint`` (``codec.ArmSetpoint``, rad) and ``uam/S/vehicle/state``
   (``codec.VehicleState``, model frame) once per plant step;
-* subscribes ``uam/S/arm/state`` (``codec.ArmState``): the newest one is :attr:`ArmLink.arm_state`
-  (coupling terms, NAMED_VALUE_FLOAT q1/q2);
+* subscribes ``uam/S/arm/state`` (``codec.ArmState``): the newest one is :attr:`ArmLink.arm_state`;
+  :meth:`ArmLink.arm_state_for` hands out the one of a given step (the flight controller's coupling
+  terms use t_{k-1}'s, telemetry's NAMED_VALUE_FLOAT q1/q2 t_k's);
 * declares the liveliness token ``uam/S/alive/autopilot`` and watches ``uam/S/alive/arm``; changes are
   queued and handed out by :meth:`ArmLink.take_alive_news` in the autopilot's loop.
 
@@ -27,6 +28,7 @@ log = logging.getLogger("autopilot.arm_link")
 
 ARM_PROCESS = "arm"
 OWN_PROCESS = "autopilot"
+HISTORY = 8  # arm states kept, newest last: enough for the steps the autopilot looks back
 
 
 class ArmLink:
@@ -42,6 +44,7 @@ class ArmLink:
         self._arm_state_cv = threading.Condition(self._lock)
         self._alive_news: collections.deque = collections.deque()
         self._arm_state: codec.ArmState | None = None
+        self._history: collections.deque = collections.deque(maxlen=HISTORY)
         self.counters = {"arm_states": 0, "bad_arm_state": 0, "published": 0, "publish_errors": 0,
                          "arm_alive_changes": 0, "late_arm_state": 0}
 
@@ -93,6 +96,9 @@ class ArmLink:
                 log.warning("dropped arm state payload (%d so far): %s", n, exc)
             return
         with self._lock:
+            if self._history and st.time_us <= self._history[-1].time_us:
+                self._history.clear()  # sim time went back (plant restarted) or a duplicate: start over
+            self._history.append(st)
             self._arm_state = st
             self.counters["arm_states"] += 1
             self._arm_state_cv.notify_all()
@@ -111,20 +117,22 @@ class ArmLink:
         return self._arm_state
 
     def arm_state_for(self, time_us: int, step_us: int, timeout_s: float) -> codec.ArmState | None:
-        """The joint state stamped ``time_us`` (the step being answered), waiting for it up to
-        ``timeout_s`` wall seconds when the plant's arm bus is flowing (a state of the previous step is
-        here). The plant publishes it together with HIL_SENSOR(t_k) but over another transport, so
-        which arrives first is a race; waiting for the right stamp keeps lockstep runs deterministic.
-        With no recent state (no bus, or a plant without one) it returns the newest at once; on a
-        timeout it counts ``late_arm_state`` and returns the newest."""
+        """The newest joint state stamped at or before ``time_us``, waiting up to ``timeout_s`` wall
+        seconds for the one stamped ``time_us`` while the plant's arm bus is flowing (the newest state
+        is of the step before). The plant sends it beside HIL_SENSOR but over another transport, so
+        which arrives first is a race; taking it by its stamp keeps lockstep runs deterministic.
+        With no recent state (no bus, or a plant without one) it returns at once; on a timeout it
+        counts ``late_arm_state`` and returns the newest older one (None when there is none)."""
         with self._lock:
             st = self._arm_state
-            if st is None or st.time_us >= time_us or st.time_us < time_us - step_us:
-                return st
-            if not self._arm_state_cv.wait_for(
-                    lambda: self._arm_state is not None and self._arm_state.time_us >= time_us, timeout_s):
-                self.counters["late_arm_state"] += 1
-            return self._arm_state
+            if st is not None and time_us - step_us <= st.time_us < time_us:
+                if not self._arm_state_cv.wait_for(
+                        lambda: self._arm_state is not None and self._arm_state.time_us >= time_us, timeout_s):
+                    self.counters["late_arm_state"] += 1
+            for old in reversed(self._history):
+                if old.time_us <= time_us:
+                    return old
+            return None
 
     def take_alive_news(self) -> list[bool]:
         """Arm controller liveliness changes since the last call, in order (True = alive)."""

@@ -217,10 +217,10 @@ class Autopilot:
                 self.counters["stale_state"] += 1
             self._odometry = odo
             try:
-                arm = (self.arm_link.arm_state_for(t, self._step_us, ARM_STATE_WAIT_S)
+                # the coupling terms use the joints of t_{k-1}, as the arm controller uses the vehicle
+                # state of t_{k-1}: neither waits for the other within a step (ARCHITECTURE.md)
+                arm = (self.arm_link.arm_state_for(t - self._step_us, self._step_us, ARM_STATE_WAIT_S)
                        if self.arm_link is not None else None)
-                # telemetry reports the joints of this step, not whichever newer state arrived since
-                self._arm_of_step = arm
                 t_step = time.perf_counter()
                 out = self.vehicle.step(t, estimate_from_odometry(odo), arm)
                 spent = time.perf_counter() - t_step
@@ -239,6 +239,10 @@ class Autopilot:
         self.plant.send_actuators(t, motors, armed)
         if out is not None and self.arm_link is not None:
             self.arm_link.publish(out.vehicle_state, out.arm_setpoint)
+        # telemetry reports the joints of this step (t_k), not whichever newer state arrived since;
+        # the plant sent them before this step's HIL_SENSOR, so this rarely waits
+        self._arm_of_step = (self.arm_link.arm_state_for(t, self._step_us, ARM_STATE_WAIT_S)
+                             if self.arm_link is not None else None)
         self._motors = tuple(float(m) for m in motors) if armed else (0.0, 0.0, 0.0, 0.0)
         self._last_armed = armed
         self.counters["steps"] += 1

@@ -86,6 +86,15 @@ class TargetPath:
         t = self._path.vehicle.target
         return frames.vec_ned_from_model(t[:3]), float(-t[3])
 
+    def reference_ned(self, t_us: int) -> np.ndarray:
+        """Where the shaped position reference is at ``t_us`` (NED m): on its way to the target."""
+        from uam_sitl import frames
+
+        if self._vel_mode:
+            return self._vel_point[:3].copy()
+        p, _v, _a = self._path.vehicle.sample(t_us)
+        return frames.vec_ned_from_model(p[:3])
+
     def joint_targets(self) -> np.ndarray:
         return self._path.joints.target.copy()
 

@@ -467,7 +467,7 @@ class Vehicle:
 
     def _tick_land(self, t_us: int) -> None:
         if self._phase == "approach":
-            if self._settled_at(self._land_xy):
+            if self._reference_at(self._land_xy) and self._settled_at(self._land_xy):
                 self._phase = "descend"
                 self.path.set_velocity(t_us, (0.0, 0.0, self.config.land_speed_mps))
             return
@@ -485,7 +485,9 @@ class Vehicle:
             self._phase = "return"
         if self._phase == "return":
             home = (self.home_ned[0], self.home_ned[1], self.home_ned[2] - self._rtl_alt)
-            if self._cruise_to(t_us, home) and self._settled_at(home[:2]):
+            # descend from the home position itself: the shaped reference has arrived there and the
+            # vehicle has settled (a vehicle swinging ahead of its reference would land off home)
+            if self._cruise_to(t_us, home) and self._reference_at(home[:2]) and self._settled_at(home[:2]):
                 self._start_land(t_us)
                 self._phase = "descend"
         if self._phase in ("descend", "down", "approach"):
@@ -505,6 +507,11 @@ class Vehicle:
             return False
         self.path.set_position(t_us, target, math.nan)
         return True
+
+    def _reference_at(self, xy, tol_m: float = 0.01) -> bool:
+        """Whether the shaped position reference has arrived at ``xy`` (NED m) horizontally."""
+        ref = self.path.reference_ned(self._time_us)
+        return math.hypot(ref[0] - xy[0], ref[1] - xy[1]) <= tol_m
 
     def _settled_at(self, xy) -> bool:
         d = math.hypot(self._pos_ned[0] - xy[0], self._pos_ned[1] - xy[1])

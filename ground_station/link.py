@@ -222,9 +222,21 @@ class VehicleLink:
 
     # --- vehicle state -----------------------------------------------------------------------
     def wait_heartbeat(self):
-        """The vehicle's first HEARTBEAT from component 1."""
-        msg = self.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == COMP_AUTOPILOT,
-                            self.config.heartbeat_timeout_s, "HEARTBEAT (component 1)")
+        """The vehicle's first HEARTBEAT from component 1.
+
+        HEARTBEATs come at 1 Hz of wall time, the telemetry streams at their rates in sim time: when
+        another message of the autopilot comes first, ask for a HEARTBEAT at once
+        (MAV_CMD_REQUEST_MESSAGE; its ACK is not waited for) instead of waiting up to a second."""
+        def from_autopilot(m):
+            return m.get_srcComponent() == COMP_AUTOPILOT
+        first = self.wait_for(from_autopilot, self.config.heartbeat_timeout_s, "a message of component 1")
+        msg = first if first.get_type() == "HEARTBEAT" else None
+        if msg is None:
+            self.send(mavlink.MAVLink_command_long_message(self.sysid, COMP_AUTOPILOT,
+                                                           mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                                           float(mavlink.MAVLINK_MSG_ID_HEARTBEAT), 0, 0, 0, 0, 0, 0))
+            msg = self.wait_for(lambda m: m.get_type() == "HEARTBEAT" and from_autopilot(m),
+                                self.config.heartbeat_timeout_s, "HEARTBEAT (component 1)")
         log.info("vehicle %d: heartbeat, type %d autopilot %d", self.sysid, msg.type, msg.autopilot)
         return msg
 

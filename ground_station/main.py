@@ -94,9 +94,19 @@ class _Progress:
             self.bar.close()
 
 
+WATCHDOG_PERIOD_WALL_S = 0.1  # the flight loop turns once per datagram: look at the children less often
+
+
 def _stack_watchdog(stack):
-    """A check that raises when a process of ``stack`` has died (naming it, with its log tail)."""
+    """A check that raises when a process of ``stack`` has died (naming it, with its log tail); it
+    polls the children at most every ``WATCHDOG_PERIOD_WALL_S``."""
+    next_wall = [0.0]
+
     def check() -> None:
+        now = time.monotonic()
+        if now < next_wall[0]:
+            return
+        next_wall[0] = now + WATCHDOG_PERIOD_WALL_S
         dead = stack.poll_dead()
         if dead:
             raise RuntimeError(stack.describe_death(dead[0], "a stack process died during the flight"))

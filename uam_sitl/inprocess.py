@@ -9,8 +9,9 @@ ordering"). For step k at sim time t_k (integer microseconds):
    sequence = the arming tick) switch at their exact times; vehicle targets enter the setpoint path
    in NED like a mission item, joint targets pass through the DO_SET_ACTUATOR normalisation (float32
    over the joint range) and the arm controller's target handling;
-3. the flight controller runs on the estimate and the arm state of t_k, giving the motor commands,
-   the vehicle state (with the expected acceleration) and the arm setpoint of t_k;
+3. the flight controller runs on the estimate of t_k and the arm state of t_{k-1} (on the first step,
+   at rest, the one of t_k), giving the motor commands, the vehicle state (with the expected
+   acceleration) and the arm setpoint of t_k;
 4. the joint controller answers the arm state of t_k with the vehicle state and arm setpoint of
    t_{k-1} (on the first step: none, the joints are held);
 5. the plant integrates to t_{k+1} with those commands held (zero-order hold).
@@ -194,6 +195,7 @@ def run_quad(spec: RunSpec, plant=None) -> RunResult:
     joint_targets = JointTargets(float(state.q[6]), float(state.q[7]))
     prev_vs = None
     prev_sp = None
+    prev_arm = None
     diverged = False
     for k in range(n):
         t = state.time_us
@@ -208,7 +210,9 @@ def run_quad(spec: RunSpec, plant=None) -> RunResult:
         arm_state = codec.ArmState(t, float(state.q[6]), float(state.q[7]), float(state.dq[6]),
                                    float(state.dq[7]), float(state.joint_torque[0]), float(state.joint_torque[1]))
         ref = path.flight_reference(t)
-        out = fc.update(t, est, (arm_state.q1, arm_state.q2, arm_state.dq1, arm_state.dq2), ref)
+        used = arm_state if prev_arm is None else prev_arm  # the autopilot's joints are one step old
+        out = fc.update(t, est, (used.q1, used.q2, used.dq1, used.dq2), ref)
+        prev_arm = arm_state
         vs = codec.VehicleState(t, tuple(est.pose), tuple(est.rates), tuple(out.expected_accel))
         sp = path.arm_setpoint(t)
         # arm controller: answers the arm state of t_k with the inputs of t_{k-1}

@@ -71,6 +71,7 @@ class Sim:
         self.state = self.plant.state
         self.prev_vs = None
         self.prev_sp = None
+        self.prev_arm = None
         self.log: list[tuple] = []  # (t_us, mode, armed, ned position, raw target NED, arm setpoint, joints)
         self.events: list = []
         self.out = None
@@ -89,7 +90,9 @@ class Sim:
         est = estimate_from_odometry(odometry_from_state(st))
         arm = codec.ArmState(t, float(st.q[6]), float(st.q[7]), float(st.dq[6]), float(st.dq[7]),
                              float(st.joint_torque[0]), float(st.joint_torque[1]))
-        out = self.vehicle.step(t, est, arm)
+        # as in SITL (ARCHITECTURE.md): the autopilot's joints are those of t_{k-1}
+        out = self.vehicle.step(t, est, arm if self.prev_arm is None else self.prev_arm)
+        self.prev_arm = arm
         self.out = out
         tau = (0.0, 0.0)
         sp = self.prev_sp if self.prev_sp is not None else codec.ArmSetpoint(t, 0.0, 0.0)

@@ -167,7 +167,8 @@ def test_rtl_climbs_returns_home_and_lands():
     peak = []
     assert sim.run(20.0, until=lambda s: (peak.append(-s.ned()[2]) or not s.vehicle.armed))
     assert max(peak) == pytest.approx(2.0, abs=0.15)
-    assert np.allclose(sim.ned()[:2], (0.0, 0.0), atol=0.35) and -sim.ned()[2] < 0.05
+    # it descends from home itself (the reference has arrived and the vehicle settled there)
+    assert np.allclose(sim.ned()[:2], (0.0, 0.0), atol=0.05) and -sim.ned()[2] < 0.05
 
 
 def test_rtl_and_land_denied_while_disarmed():
