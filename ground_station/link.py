@@ -229,7 +229,7 @@ class VehicleLink:
         (MAV_CMD_REQUEST_MESSAGE; its ACK is not waited for) instead of waiting up to a second."""
         def from_autopilot(m):
             return m.get_srcComponent() == COMP_AUTOPILOT
-        first = self.wait_for(from_autopilot, self.config.heartbeat_timeout_s, "a message of component 1")
+        first = self.wait_for(from_autopilot, self.config.heartbeat_timeout_s, "HEARTBEAT (component 1)")
         msg = first if first.get_type() == "HEARTBEAT" else None
         if msg is None:
             self.send(mavlink.MAVLink_command_long_message(self.sysid, COMP_AUTOPILOT,
