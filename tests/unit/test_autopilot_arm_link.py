@@ -1,0 +1,86 @@
+"""The autopilot's arm-state intake (``autopilot.arm_link.ArmLink``) without a Zenoh session: payloads
+go into its subscriber callback as Zenoh would deliver them, and ``arm_state_for`` hands out the state
+of a given step (the flight controller takes t_{k-1}'s, telemetry t_k's; ARCHITECTURE.md)."""
+
+import threading
+
+import pytest
+
+from autopilot.arm_link import ArmLink
+from uam_sitl import codec
+from uam_sitl.instance import endpoints
+
+STEP = 10_000
+
+
+class _Payload:
+    def __init__(self, data: bytes) -> None:
+        self._data = data
+
+    def to_bytes(self) -> bytes:
+        return self._data
+
+
+class _Sample:
+    def __init__(self, data: bytes) -> None:
+        self.payload = _Payload(data)
+
+
+def _state(t_us: int, q1: float = 0.0) -> codec.ArmState:
+    return codec.ArmState(t_us, q1, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def _deliver(link: ArmLink, st: codec.ArmState) -> None:
+    link._on_arm_state(_Sample(st.encode()))
+
+
+def test_the_state_of_the_asked_step_not_the_newest():
+    link = ArmLink(endpoints(0))
+    for k in range(1, 4):
+        _deliver(link, _state(k * STEP, q1=0.1 * k))
+    # t_k = 30 ms is here already: the controller still gets t_{k-1} = 20 ms, telemetry t_k
+    assert link.arm_state_for(2 * STEP, STEP, 0.5).time_us == 2 * STEP
+    assert link.arm_state_for(3 * STEP, STEP, 0.5).q1 == pytest.approx(0.3)
+    assert link.arm_state.time_us == 3 * STEP
+    assert link.counters["late_arm_state"] == 0
+
+
+def test_waits_for_the_step_while_the_bus_flows_then_takes_it():
+    link = ArmLink(endpoints(0))
+    _deliver(link, _state(STEP))
+    feeder = threading.Timer(0.02, _deliver, (link, _state(2 * STEP, q1=0.5)))
+    feeder.start()
+    try:
+        st = link.arm_state_for(2 * STEP, STEP, 5.0)  # the newest is of the step before: wait for it
+    finally:
+        feeder.join()
+    assert st.time_us == 2 * STEP and st.q1 == 0.5
+    assert link.counters["late_arm_state"] == 0
+
+
+def test_a_late_state_is_counted_and_the_older_one_used():
+    link = ArmLink(endpoints(0))
+    _deliver(link, _state(STEP))
+    st = link.arm_state_for(2 * STEP, STEP, 0.01)
+    assert st.time_us == STEP
+    assert link.counters["late_arm_state"] == 1
+
+
+def test_no_waiting_without_a_flowing_bus():
+    link = ArmLink(endpoints(0))
+    assert link.arm_state_for(STEP, STEP, 5.0) is None  # nothing ever came: at once, nothing made up
+    _deliver(link, _state(STEP))
+    assert link.arm_state_for(9 * STEP, STEP, 5.0).time_us == STEP  # stale bus: the newest, at once
+    assert link.arm_state_for(0, STEP, 5.0) is None  # before every state we have
+    assert link.counters["late_arm_state"] == 0
+
+
+def test_a_plant_restart_starts_the_history_over_and_garbage_is_counted():
+    link = ArmLink(endpoints(0))
+    for k in range(1, 4):
+        _deliver(link, _state(k * STEP))
+    _deliver(link, _state(STEP, q1=0.7))  # sim time went back
+    assert link.arm_state_for(3 * STEP, STEP, 0.01).q1 == 0.7  # only the new run's states count
+    link._on_arm_state(_Sample(b"\x00garbage"))
+    assert link.counters["bad_arm_state"] == 1
+    assert link.arm_state.q1 == 0.7
