@@ -68,10 +68,19 @@ COUNTERS = (
     "law_errors",          # the law raised or returned a non-finite torque (zero torque sent)
     "deferred",            # arm states answered by the worker (inputs not yet here), not inline
     "older_vehicle_state",  # answered with a vehicle state older than t_{k-1} (lockstep broken or late)
+    "reordered_inputs",    # a vehicle state or setpoint that arrived after a newer one (put back in order)
 )
 
 
 _DECLARE_TOKEN = object()  # worker-queue item: declare the liveliness token
+
+
+def _has_stamp(items, t_us: int) -> bool:
+    """Whether time-ordered ``items`` hold one stamped ``t_us`` (looks back from the newest only)."""
+    for item in reversed(items):
+        if item.time_us <= t_us:
+            return item.time_us == t_us
+    return False
 
 
 class _Limited:
@@ -272,17 +281,32 @@ class ArmNode:
     def push_vehicle_state(self, vs: VehicleState) -> None:
         with self._cond:
             self.counters["vehicle_states"] += 1
-            self._vehicle_states.append(vs)
+            self._insert_in_order(self._vehicle_states, vs)
             self._vs_stalled = False
             self._cond.notify_all()
 
     def push_setpoint(self, sp: ArmSetpoint) -> None:
         with self._cond:
             self.counters["setpoints"] += 1
-            self._setpoints.append(sp)
-            self._last_sp_time = sp.time_us
+            self._insert_in_order(self._setpoints, sp)
+            self._last_sp_time = max(sp.time_us, self._last_sp_time or sp.time_us)
             self._sp_stalled = False
             self._cond.notify_all()
+
+    def _insert_in_order(self, items: collections.deque, item) -> None:
+        """Under ``_cond``: add ``item`` to ``items`` kept in time order. Zenoh delivers one publisher's
+        samples in order on one link, but not always across the router and a direct peer link, so an
+        input can arrive after a newer one (counted ``reordered_inputs``); the answer must not depend
+        on that."""
+        later = []
+        while items and items[-1].time_us > item.time_us:
+            later.append(items.pop())
+        if later:
+            self.counters["reordered_inputs"] += 1
+        if not (items and items[-1].time_us == item.time_us):
+            items.append(item)
+        while later:
+            items.append(later.pop())
 
     def set_autopilot_alive(self, alive: bool) -> None:
         with self._cond:
@@ -349,19 +373,22 @@ class ArmNode:
         return not (need_vs or need_sp)
 
     def _vs_missing(self, prev: int, prev2: int | None) -> bool:
-        # In lockstep the vehicle state of t_{k-2} is here for sure (the answer to t_{k-1} used it), so
-        # only the one of t_{k-1} can be in flight. A newest state older than t_{k-2} means the plant is
-        # not waiting for the autopilot (free run before lockstep): nothing to wait for.
-        if not self._vehicle_states or prev2 is None:
+        # In lockstep the autopilot has published the vehicle state of t_{k-2} (the answer to t_{k-1}
+        # used it), so only the one of t_{k-1} can be in flight: wait for that stamp. A newest state
+        # older than t_{k-2} means the plant is not waiting for the autopilot (free run before
+        # lockstep): nothing to wait for.
+        if not self._vehicle_states or prev2 is None or self._vehicle_states[-1].time_us < prev2:
             return False
-        newest = self._vehicle_states[-1].time_us
-        return prev2 <= newest < prev
+        return not _has_stamp(self._vehicle_states, prev)
 
     def _sp_ready(self, prev: int, prev2: int | None) -> bool:
         # Wait for the setpoint of t_{k-1} only if the autopilot streams one per step (one of t_{k-2}
-        # arrived); an autopilot that publishes only on change is never waited for.
+        # or later arrived); an autopilot that publishes only on change is never waited for. Setpoints
+        # leave the queue when applied, those stamped before the answered state: t_{k-1}'s is still here.
         last = self._last_sp_time
-        return last is None or prev2 is None or last >= prev or last < prev2
+        if last is None or prev2 is None or last < prev2:
+            return True
+        return _has_stamp(self._setpoints, prev)
 
     def _missing_inputs(self, prev: int, prev2: int | None) -> tuple[bool, bool]:
         """(vehicle state of t_{k-1} missing, setpoint of t_{k-1} missing) -- those worth waiting for."""
@@ -431,6 +458,12 @@ class ArmNode:
             vs = None
         if vs is not None and self._prev_time is not None and vs.time_us < self._prev_time:
             self.counters["older_vehicle_state"] += 1
+            n = self.counters["older_vehicle_state"]
+            if self._limited.should(n):
+                log.warning("arm state t=%d us answered with the vehicle state of t=%d us, older than t_{k-1}=%d us "
+                            "(newest %s, t_{k-2}=%s, autopilot alive %s); %d so far", t, vs.time_us, self._prev_time,
+                            self._vehicle_states[-1].time_us if self._vehicle_states else None, self._prev2_time,
+                            self._autopilot_alive, n)
         return vs
 
     def answer(self, st: ArmState) -> ArmTorque:

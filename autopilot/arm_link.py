@@ -46,7 +46,7 @@ class ArmLink:
         self._arm_state: codec.ArmState | None = None
         self._history: collections.deque = collections.deque(maxlen=HISTORY)
         self.counters = {"arm_states": 0, "bad_arm_state": 0, "published": 0, "publish_errors": 0,
-                         "arm_alive_changes": 0, "late_arm_state": 0}
+                         "arm_alive_changes": 0, "late_arm_state": 0, "reordered_arm_state": 0}
 
     # --- lifecycle -----------------------------------------------------------------------------------
     def open(self) -> "ArmLink":
@@ -57,8 +57,12 @@ class ArmLink:
         self._session = bus.open_session(self.ep.zenoh_router)
         try:
             s = self._session
-            self._pub_setpoint = s.declare_publisher(self.ep.key_arm_setpoint, express=True)
-            self._pub_vehicle = s.declare_publisher(self.ep.key_vehicle_state, express=True)
+            # lockstep data: BLOCK, never DROP. Zenoh's default drops a sample when its transmit queue
+            # stays full for 1 ms, which a starved Zenoh thread on a loaded machine allows: the arm
+            # controller then answered with an older vehicle state and two runs parted
+            block = zenoh.CongestionControl.BLOCK
+            self._pub_setpoint = s.declare_publisher(self.ep.key_arm_setpoint, express=True, congestion_control=block)
+            self._pub_vehicle = s.declare_publisher(self.ep.key_vehicle_state, express=True, congestion_control=block)
             self._entities += [self._pub_setpoint, self._pub_vehicle]
             self._entities.append(s.declare_subscriber(self.ep.key_arm_state, self._on_arm_state))
             self._entities.append(s.liveliness().declare_token(self.ep.key_alive(OWN_PROCESS)))
@@ -96,12 +100,28 @@ class ArmLink:
                 log.warning("dropped arm state payload (%d so far): %s", n, exc)
             return
         with self._lock:
-            if self._history and st.time_us <= self._history[-1].time_us:
-                self._history.clear()  # sim time went back (plant restarted) or a duplicate: start over
-            self._history.append(st)
-            self._arm_state = st
             self.counters["arm_states"] += 1
+            self._take_in_order(st)
+            self._arm_state = self._history[-1]
             self._arm_state_cv.notify_all()
+
+    def _take_in_order(self, st: codec.ArmState) -> None:
+        """Under ``_lock``: keep the history in time order. Zenoh delivers the plant's states in order
+        on one link, but not always across the router and a direct peer link: one older than the
+        newest but within the history is put in its place (``reordered_arm_state``); one older than all
+        of it means the plant restarted (sim time went back), and the history starts over."""
+        h = self._history
+        if h and st.time_us < h[0].time_us:
+            h.clear()
+        later = []
+        while h and h[-1].time_us > st.time_us:
+            later.append(h.pop())
+        if later:
+            self.counters["reordered_arm_state"] += 1
+        if not (h and h[-1].time_us == st.time_us):
+            h.append(st)
+        while later:
+            h.append(later.pop())
 
     def _on_arm_alive(self, sample) -> None:
         alive = sample.kind == self._put_kind

@@ -50,7 +50,9 @@ class ArmBus:
         self._session = self._session_factory(ep.zenoh_router)
         try:
             s = self._session
-            self._pub = s.declare_publisher(ep.key_arm_state, express=True)  # no batching: one per step
+            # no batching (one per step) and BLOCK, never DROP: lockstep data (see autopilot.arm_link)
+            self._pub = s.declare_publisher(ep.key_arm_state, express=True,
+                                            congestion_control=zenoh.CongestionControl.BLOCK)
             self._entities.append(self._pub.declare_matching_listener(self._on_matching))
             self._matched = bool(self._pub.matching_status.matching)
             self._entities.append(s.declare_subscriber(ep.key_arm_torque, self._on_torque))

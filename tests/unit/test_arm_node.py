@@ -146,6 +146,36 @@ def test_late_vehicle_state_is_counted_once_then_not_waited_for():
     assert law.calls[-1][2].time_us == 3 * STEP
 
 
+def test_inputs_overtaken_by_newer_ones_are_waited_for_and_put_in_order():
+    """Zenoh can deliver the autopilot's t_{k-1} after its t_k (router vs direct peer link): the
+    answer to t_k still waits for, and uses, the vehicle state and setpoint of t_{k-1}."""
+    node, law = make_node(input_timeout_s=10.0)
+    node.set_autopilot_alive(True)
+    for k in range(2):
+        node.push_vehicle_state(vehicle(k * STEP, x=float(k)))
+        node.push_setpoint(ArmSetpoint(k * STEP, 0.1 * k, 0.0))
+        node.answer(arm(k * STEP))
+    node.answer(arm(2 * STEP))  # uses t_1
+    node.push_vehicle_state(vehicle(3 * STEP, x=3.0))  # t_3 overtook t_2
+    node.push_setpoint(ArmSetpoint(3 * STEP, 0.3, 0.0))
+
+    def late_inputs():
+        node.push_vehicle_state(vehicle(2 * STEP, x=2.0))
+        node.push_setpoint(ArmSetpoint(2 * STEP, 0.2, 0.0))
+    timer = threading.Timer(0.05, late_inputs)
+    timer.start()
+    try:
+        node.answer(arm(3 * STEP))
+    finally:
+        timer.cancel()
+    t, _st, vs, sp = law.calls[-1]
+    assert t == 3 * STEP and vs.time_us == 2 * STEP and vs.pose[0] == 2.0
+    assert sp.q1 == pytest.approx(0.2)  # the target of t_2, not t_3's
+    assert node.counters["reordered_inputs"] == 2 and node.counters["older_vehicle_state"] == 0
+    node.answer(arm(4 * STEP))  # t_3's inputs were here all along, in their place
+    assert law.calls[-1][2].time_us == 3 * STEP and law.calls[-1][3].q1 == pytest.approx(0.3)
+
+
 def test_no_wait_when_autopilot_not_alive():
     node, law = make_node(input_timeout_s=10.0)  # a wait would hang this test into its timeout
     node.push_vehicle_state(vehicle(0))

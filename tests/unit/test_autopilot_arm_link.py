@@ -75,12 +75,22 @@ def test_no_waiting_without_a_flowing_bus():
     assert link.counters["late_arm_state"] == 0
 
 
+def test_a_state_overtaken_by_a_newer_one_is_put_in_its_place():
+    link = ArmLink(endpoints(0))
+    _deliver(link, _state(STEP))
+    _deliver(link, _state(3 * STEP, q1=0.3))  # t = 20 ms comes after 30 ms (router vs direct link)
+    _deliver(link, _state(2 * STEP, q1=0.2))
+    assert link.arm_state_for(2 * STEP, STEP, 0.01).q1 == pytest.approx(0.2)
+    assert link.arm_state.time_us == 3 * STEP
+    assert link.counters["reordered_arm_state"] == 1 and link.counters["late_arm_state"] == 0
+
+
 def test_a_plant_restart_starts_the_history_over_and_garbage_is_counted():
     link = ArmLink(endpoints(0))
-    for k in range(1, 4):
+    for k in range(5, 8):
         _deliver(link, _state(k * STEP))
-    _deliver(link, _state(STEP, q1=0.7))  # sim time went back
-    assert link.arm_state_for(3 * STEP, STEP, 0.01).q1 == 0.7  # only the new run's states count
+    _deliver(link, _state(STEP, q1=0.7))  # sim time went back past everything kept: a new run
+    assert link.arm_state_for(6 * STEP, STEP, 0.01).q1 == 0.7  # only the new run's states count
     link._on_arm_state(_Sample(b"\x00garbage"))
     assert link.counters["bad_arm_state"] == 1
     assert link.arm_state.q1 == 0.7
