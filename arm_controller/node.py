@@ -75,14 +75,6 @@ COUNTERS = (
 _DECLARE_TOKEN = object()  # worker-queue item: declare the liveliness token
 
 
-def _has_stamp(items, t_us: int) -> bool:
-    """Whether time-ordered ``items`` hold one stamped ``t_us`` (looks back from the newest only)."""
-    for item in reversed(items):
-        if item.time_us <= t_us:
-            return item.time_us == t_us
-    return False
-
-
 class _Limited:
     """Log the first few occurrences of a problem, then every ``every``-th (bad input must not flood)."""
 
@@ -373,22 +365,21 @@ class ArmNode:
         return not (need_vs or need_sp)
 
     def _vs_missing(self, prev: int, prev2: int | None) -> bool:
-        # In lockstep the autopilot has published the vehicle state of t_{k-2} (the answer to t_{k-1}
-        # used it), so only the one of t_{k-1} can be in flight: wait for that stamp. A newest state
-        # older than t_{k-2} means the plant is not waiting for the autopilot (free run before
-        # lockstep): nothing to wait for.
-        if not self._vehicle_states or prev2 is None or self._vehicle_states[-1].time_us < prev2:
+        # In lockstep the vehicle state of t_{k-2} is here for sure (the answer to t_{k-1} used it), so
+        # only the one of t_{k-1} can be in flight: wait while the newest is older than t_{k-1}. A
+        # newest state older than t_{k-2} means the plant is not waiting for the autopilot (free run
+        # before lockstep), and one newer than t_{k-1} (the autopilot's first, at start-up) means
+        # t_{k-1}'s will not come: nothing to wait for. (Samples are kept in time order, so one that
+        # arrives after a newer one still takes its place.)
+        if not self._vehicle_states or prev2 is None:
             return False
-        return not _has_stamp(self._vehicle_states, prev)
+        return prev2 <= self._vehicle_states[-1].time_us < prev
 
     def _sp_ready(self, prev: int, prev2: int | None) -> bool:
         # Wait for the setpoint of t_{k-1} only if the autopilot streams one per step (one of t_{k-2}
-        # or later arrived); an autopilot that publishes only on change is never waited for. Setpoints
-        # leave the queue when applied, those stamped before the answered state: t_{k-1}'s is still here.
+        # arrived); an autopilot that publishes only on change is never waited for.
         last = self._last_sp_time
-        if last is None or prev2 is None or last < prev2:
-            return True
-        return _has_stamp(self._setpoints, prev)
+        return last is None or prev2 is None or last >= prev or last < prev2
 
     def _missing_inputs(self, prev: int, prev2: int | None) -> tuple[bool, bool]:
         """(vehicle state of t_{k-1} missing, setpoint of t_{k-1} missing) -- those worth waiting for."""

@@ -146,9 +146,9 @@ def test_late_vehicle_state_is_counted_once_then_not_waited_for():
     assert law.calls[-1][2].time_us == 3 * STEP
 
 
-def test_inputs_overtaken_by_newer_ones_are_waited_for_and_put_in_order():
-    """Zenoh can deliver the autopilot's t_{k-1} after its t_k (router vs direct peer link): the
-    answer to t_k still waits for, and uses, the vehicle state and setpoint of t_{k-1}."""
+def test_inputs_overtaken_by_newer_ones_take_their_place():
+    """Should t_{k-1}'s inputs arrive after t_k's (two links), they still answer t_k: kept in time
+    order, counted; one that arrives only after the answer shows as ``older_vehicle_state``."""
     node, law = make_node(input_timeout_s=10.0)
     node.set_autopilot_alive(True)
     for k in range(2):
@@ -158,22 +158,20 @@ def test_inputs_overtaken_by_newer_ones_are_waited_for_and_put_in_order():
     node.answer(arm(2 * STEP))  # uses t_1
     node.push_vehicle_state(vehicle(3 * STEP, x=3.0))  # t_3 overtook t_2
     node.push_setpoint(ArmSetpoint(3 * STEP, 0.3, 0.0))
-
-    def late_inputs():
-        node.push_vehicle_state(vehicle(2 * STEP, x=2.0))
-        node.push_setpoint(ArmSetpoint(2 * STEP, 0.2, 0.0))
-    timer = threading.Timer(0.05, late_inputs)
-    timer.start()
-    try:
-        node.answer(arm(3 * STEP))
-    finally:
-        timer.cancel()
+    node.push_vehicle_state(vehicle(2 * STEP, x=2.0))
+    node.push_setpoint(ArmSetpoint(2 * STEP, 0.2, 0.0))
+    node.answer(arm(3 * STEP))
     t, _st, vs, sp = law.calls[-1]
     assert t == 3 * STEP and vs.time_us == 2 * STEP and vs.pose[0] == 2.0
     assert sp.q1 == pytest.approx(0.2)  # the target of t_2, not t_3's
     assert node.counters["reordered_inputs"] == 2 and node.counters["older_vehicle_state"] == 0
-    node.answer(arm(4 * STEP))  # t_3's inputs were here all along, in their place
+    node.answer(arm(4 * STEP))  # t_3's inputs, in their place
     assert law.calls[-1][2].time_us == 3 * STEP and law.calls[-1][3].q1 == pytest.approx(0.3)
+    node.push_vehicle_state(vehicle(5 * STEP, x=5.0))  # t_4's never comes: older, counted, not waited for
+    node.push_setpoint(ArmSetpoint(5 * STEP, 0.3, 0.0))
+    node.answer(arm(5 * STEP))
+    assert law.calls[-1][2].time_us == 3 * STEP and node.counters["older_vehicle_state"] == 1
+    assert node.counters["late_vehicle_state"] == node.counters["late_setpoint"] == 0
 
 
 def test_no_wait_when_autopilot_not_alive():
