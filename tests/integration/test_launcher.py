@@ -236,9 +236,10 @@ def test_free_port_offset_skips_blocks_held_by_live_processes(tmp_path, monkeypa
 
     monkeypatch.setattr(testing, "RESERVATION_DIR", str(tmp_path))
     monkeypatch.setattr(testing, "_handed_out", set())
-    def block_free(slot):
-        tcp, udp = testing.stack_ports(2, slot * testing.OFFSET_STEP)
-        return all(testing._port_free(p, socket.SOCK_STREAM) for p in tcp) and \
+    def block_free(slot):  # the same test as free_port_offset's, the block's Zenoh port included
+        offset = slot * testing.OFFSET_STEP
+        tcp, udp = testing.stack_ports(2, offset)
+        return all(testing._port_free(p, socket.SOCK_STREAM) for p in tcp + [testing.ZENOH_BASE + offset]) and \
             all(testing._port_free(p, socket.SOCK_DGRAM) for p in udp)
 
     free = [slot for slot in testing.OFFSET_SLOTS if block_free(slot)][:2]  # not in use by a test beside us
