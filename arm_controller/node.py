@@ -8,7 +8,10 @@ Keys (``uam_sitl.instance.Endpoints``), payloads (``uam_sitl.codec``):
 - in:  ``uam/S/arm/state`` (plant), ``uam/S/arm/setpoint`` and ``uam/S/vehicle/state`` (autopilot),
   the autopilot's liveliness token ``uam/S/alive/autopilot``;
 - out: ``uam/S/arm/torque`` with ``time_us`` = the answered state's; the liveliness token
-  ``uam/S/alive/arm``, declared once a torque subscriber (the plant) is matched.
+  ``uam/S/alive/arm``, declared once a torque subscriber (the plant) is matched and the first arm
+  state has arrived: the plant waits for an answer to every state it publishes while the token is
+  there, so the token must not come before the plant's samples reach this node (a put right after a
+  subscriber is declared is lost, PITFALLS.md; seen: one step of the plant waiting out its bound).
 
 Ordering (ARCHITECTURE.md, "Time step and ordering"): the torque answering the arm state of t_k uses
 the vehicle state and the setpoints stamped before t_k, i.e. those of t_{k-1}. They are normally
@@ -120,6 +123,7 @@ class ArmNode:
         self._busy = False                     # an answer is being computed (inline or by the worker)
         self._pending = 0                      # arm states handed to the worker, not yet answered
         self._token = None                     # liveliness token uam/S/alive/arm, once torques can arrive
+        self._got_arm_state = False            # an arm state has arrived (the plant's samples reach us)
         self.on_torque: Callable[[ArmTorque], None] | None = None  # hook for tests and telemetry
 
     # --- life cycle ------------------------------------------------------------------------------------
@@ -222,6 +226,9 @@ class ArmNode:
         except CodecError as exc:
             self._garbled("arm_state", self.endpoints.key_arm_state, exc)
             return
+        if not self._got_arm_state:
+            self._got_arm_state = True
+            self._queue.put(_DECLARE_TOKEN)  # the plant's samples reach us now: we may say we are here
         with self._cond:
             inline = self._pending == 0 and not self._busy and self._ready_now(st)
             if inline:
@@ -335,9 +342,11 @@ class ArmNode:
     def _declare_token(self) -> None:
         if self._token is not None or self._session is None or self._stop.is_set():
             return
+        if not (self._got_arm_state and self.torque_matched()):
+            return  # the other of the two events queues this again
         key = self.endpoints.key_alive("arm")
         self._token = self._session.liveliness().declare_token(key)
-        log.info("torque subscriber (plant) matched: liveliness token %s declared", key)
+        log.info("torque subscriber (plant) matched and its arm states arrive: liveliness token %s declared", key)
 
     @property
     def token_declared(self) -> bool:

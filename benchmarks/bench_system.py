@@ -103,11 +103,14 @@ def _measure_rtt(session, ep, rounds, arm_proc, ArmState, ArmTorque) -> dict:
     session.declare_subscriber(ep.key_arm_torque, on_torque)
     pub = session.declare_publisher(ep.key_arm_state)
     deadline = time.monotonic() + 30
+    probe = ArmState(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0).encode()
     while not (alive.is_set() and pub.matching_status.matching):
         if arm_proc.poll() is not None:
             raise RuntimeError(f"uam-arm exited with {arm_proc.returncode}")
         if time.monotonic() > deadline:
             raise TimeoutError("the arm controller did not come up within 30 s")
+        if pub.matching_status.matching:
+            pub.put(probe)  # it declares its token once our states reach it (t = 0: not timed)
         time.sleep(0.02)
     rtts, lost = [], 0
     warmup = 50

@@ -48,8 +48,6 @@ def test_arm_process_answers_every_state_and_stops_on_sigterm(tmp_path):
         with zenoh_session_for(stack) as z:
             sub = z.declare_subscriber(ep.key_arm_torque, on_torque)
             other = z.declare_subscriber(stack.endpoints(0).key_arm_torque, lambda s: torques.append(None))
-            # an arm controller declares its token once a plant subscribes to its torques: now
-            stack.wait_ready(60)
             pub = z.declare_publisher(ep.key_arm_state)
             deadline = time.monotonic() + 20
             while not pub.matching_status.matching and time.monotonic() < deadline:
@@ -60,6 +58,13 @@ def test_arm_process_answers_every_state_and_stops_on_sigterm(tmp_path):
                 if wait_for(lambda: len(torques) > 0, 0.1):
                     break
             assert torques, "no torque from uam-arm"
+            # an arm controller says it is here (liveliness token) once a plant listens to its torques
+            # and the plant's states reach it: instance 2's now, instance 1's never (it heard no plant)
+            alive: set = set()
+            until = time.monotonic() + 10
+            while ep.key_alive("arm") not in alive and time.monotonic() < until:
+                alive = {str(r.ok.key_expr) for r in z.liveliness().get("uam/*/alive/arm", timeout=1.0) if r.ok}
+            assert alive == {ep.key_alive("arm")}
             pub.put(b"garbage")
             with cond:
                 torques.clear()

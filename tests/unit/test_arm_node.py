@@ -279,6 +279,9 @@ def test_zenoh_every_state_answered_once_and_garbage_counted(router):
         pub_sp = plant.declare_publisher(ep.key_arm_setpoint)
         assert _wait(lambda: pub_state.matching_status.matching and pub_vs.matching_status.matching
                      and pub_sp.matching_status.matching and node.torque_matched())
+        # matched, but no arm state has reached the node yet: it does not say it is here
+        assert not node.token_declared
+        pub_state.put(arm(0).encode())
         assert _wait(lambda: node.token_declared)
         assert _wait(lambda: [str(r.ok.key_expr) for r in plant.liveliness().get(ep.key_alive("arm"), timeout=1.0)
                               if r.ok] == [ep.key_alive("arm")])
@@ -291,7 +294,7 @@ def test_zenoh_every_state_answered_once_and_garbage_counted(router):
         pub_sp.put(ArmSetpoint(0, 5.0, 0.2).encode())  # out of range: clamped to pi/2
         # in a run it comes before the next arm state (lockstep): here, wait until it is in
         assert _wait(lambda: node.counters["setpoints"] == 1)
-        for k in range(n_states):
+        for k in range(1, n_states):  # arm(0) was answered above
             pub_state.put(arm(k * STEP).encode())
         assert got.wait(20.0)
         sub.undeclare()
@@ -302,7 +305,7 @@ def test_zenoh_every_state_answered_once_and_garbage_counted(router):
 
 
 @pytest.mark.timeout(60)
-def test_zenoh_follows_autopilot_liveliness_and_declares_token_once_plant_listens(router):
+def test_zenoh_follows_autopilot_liveliness_and_declares_token_once_plant_listens_and_is_heard(router):
     ep = endpoints(0, zenoh_router=router)
     node = ArmNode(ArmConfig(), ep, RecordingLaw())
     with node, open_session(router) as autopilot:
@@ -313,16 +316,23 @@ def test_zenoh_follows_autopilot_liveliness_and_declares_token_once_plant_listen
         assert not node.token_declared
         assert not [r for r in autopilot.liveliness().get(ep.key_alive("arm"), timeout=2.0) if r.ok]
         plant_sub = autopilot.declare_subscriber(ep.key_arm_torque, lambda s: None)
+        assert _wait(lambda: node.torque_matched())
+        assert not node.token_declared  # a plant listens, but none of its arm states has come yet
+        plant_pub = autopilot.declare_publisher(ep.key_arm_state)
+        assert _wait(lambda: plant_pub.matching_status.matching)
+        plant_pub.put(arm(0).encode())
         assert _wait(lambda: node.token_declared)
         assert _wait(lambda: [str(r.ok.key_expr) for r in autopilot.liveliness().get(ep.key_alive("arm"),
                                                                                      timeout=1.0)
                               if r.ok] == [ep.key_alive("arm")])
         plant_sub.undeclare()
+        plant_pub.undeclare()
         node.push_vehicle_state(vehicle(0))
         token.undeclare()
         assert _wait(lambda: not node.autopilot_alive)
+        before = node.counters["no_vehicle_state"]  # arm(0) above was answered without one
         assert node.answer(arm(STEP)) is not None
-        assert node.counters["no_vehicle_state"] == 1  # its last state was dropped with it
+        assert node.counters["no_vehicle_state"] == before + 1  # its last state was dropped with it
 
 
 def test_real_joint_law_after_warm_up_equals_a_fresh_one_and_holds_without_vehicle_state():
