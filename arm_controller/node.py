@@ -36,7 +36,7 @@ import threading
 import time
 from typing import Callable, Protocol
 
-from uam_sitl.codec import ArmSetpoint, ArmState, ArmTorque, CodecError, VehicleState
+from uam_sitl.codec import ArmSetpoint, ArmState, ArmTorque, CodecError, VehicleState, insert_in_time_order
 from uam_sitl.instance import Endpoints
 
 from .config import ArmConfig
@@ -293,19 +293,10 @@ class ArmNode:
             self._cond.notify_all()
 
     def _insert_in_order(self, items: collections.deque, item) -> None:
-        """Under ``_cond``: add ``item`` to ``items`` kept in time order. Zenoh delivers one publisher's
-        samples in order on one link, but not always across the router and a direct peer link, so an
-        input can arrive after a newer one (counted ``reordered_inputs``); the answer must not depend
-        on that."""
-        later = []
-        while items and items[-1].time_us > item.time_us:
-            later.append(items.pop())
-        if later:
+        """Under ``_cond``: add ``item`` to ``items`` in time order (``codec.insert_in_time_order``); one
+        that arrives after a newer one is counted ``reordered_inputs``."""
+        if insert_in_time_order(items, item):
             self.counters["reordered_inputs"] += 1
-        if not (items and items[-1].time_us == item.time_us):
-            items.append(item)
-        while later:
-            items.append(later.pop())
 
     def set_autopilot_alive(self, alive: bool) -> None:
         with self._cond:

@@ -106,22 +106,13 @@ class ArmLink:
             self._arm_state_cv.notify_all()
 
     def _take_in_order(self, st: codec.ArmState) -> None:
-        """Under ``_lock``: keep the history in time order. Zenoh delivers the plant's states in order
-        on one link, but not always across the router and a direct peer link: one older than the
-        newest but within the history is put in its place (``reordered_arm_state``); one older than all
-        of it means the plant restarted (sim time went back), and the history starts over."""
-        h = self._history
-        if h and st.time_us < h[0].time_us:
-            h.clear()
-        later = []
-        while h and h[-1].time_us > st.time_us:
-            later.append(h.pop())
-        if later:
+        """Under ``_lock``: keep the history in time order (``codec.insert_in_time_order``; one that
+        arrives after a newer one is counted ``reordered_arm_state``). One older than all of it means
+        the plant restarted (sim time went back), and the history starts over."""
+        if self._history and st.time_us < self._history[0].time_us:
+            self._history.clear()
+        if codec.insert_in_time_order(self._history, st):
             self.counters["reordered_arm_state"] += 1
-        if not (h and h[-1].time_us == st.time_us):
-            h.append(st)
-        while later:
-            h.append(later.pop())
 
     def _on_arm_alive(self, sample) -> None:
         alive = sample.kind == self._put_kind

@@ -279,7 +279,7 @@ class Autopilot:
             # an extra HEARTBEAT at once, besides the 1 Hz ones: a mode shorter than a second (a
             # takeoff at --speed max) is still seen, and clients waiting for a mode see it promptly
             self.broadcast(tm.heartbeat(self.vehicle.status))
-            self.telemetry.counters["heartbeats_on_change"] = self.telemetry.counters.get("heartbeats_on_change", 0) + 1
+            self.telemetry.counters["heartbeats_on_change"] += 1
 
     # --- GCS messages -----------------------------------------------------------------------------------
     def dispatch(self, rec, wall_s: float) -> None:

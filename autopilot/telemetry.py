@@ -353,7 +353,8 @@ class Telemetry:
         self.streams = {name: LinkStreams() for name in link_names}
         self._next_heartbeat_wall = 0.0
         self._chunk_id = 0
-        self.counters = {"heartbeats": 0, "stream_messages": 0, "interval_changes": 0, "requests": 0}
+        self.counters = {"heartbeats": 0, "heartbeats_on_change": 0, "stream_messages": 0, "interval_changes": 0,
+                         "requests": 0}
 
     # --- heartbeat (wall time) ------------------------------------------------------------------------
     def heartbeat_due(self, wall_s: float) -> bool:

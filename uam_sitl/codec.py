@@ -165,3 +165,20 @@ class VehicleState:
 
 
 MESSAGES = (ArmState, ArmTorque, ArmSetpoint, VehicleState)
+
+
+def insert_in_time_order(samples, sample) -> bool:
+    """Add ``sample`` to ``samples`` (a deque of payloads above, oldest first) keeping them in
+    ``time_us`` order; a second one with the same stamp is not added. Returns True when it went in
+    before a newer one: Zenoh delivers one publisher's samples in order on one link, but a consumer
+    must not depend on that across the router and a direct peer link."""
+    later = []
+    while samples and samples[-1].time_us > sample.time_us:
+        later.append(samples.pop())
+    inserted = not (samples and samples[-1].time_us == sample.time_us)
+    if inserted:
+        samples.append(sample)
+    reordered = inserted and bool(later)
+    while later:
+        samples.append(later.pop())
+    return reordered
