@@ -64,7 +64,6 @@ COUNTERS = (
     "clamped_targets",     # joint targets outside the range, clamped
     "nan_targets",         # joint targets NaN, ignored (joint keeps its target)
     "late_vehicle_state",  # vehicle state of t_{k-1} not there within input_timeout_s
-    "late_setpoint",       # setpoint of t_{k-1} not there within input_timeout_s
     "no_vehicle_state",    # torques computed without a vehicle state (joints held)
     "duplicate_arm_state",  # an arm state with the same time as the previous one
     "time_reset",          # sim time went back (plant restarted): history cleared
@@ -113,13 +112,11 @@ class ArmNode:
         # state guarded by _cond
         self._vehicle_states: collections.deque = collections.deque(maxlen=config.history)
         self._setpoints: collections.deque = collections.deque(maxlen=config.history)
-        self._last_sp_time: int | None = None  # newest setpoint time received
         self._targets = JointTargets()
         self._prev_time: int | None = None     # t_{k-1}: time of the previous arm state answered
         self._prev2_time: int | None = None    # t_{k-2}
         self._autopilot_alive = False
         self._vs_stalled = False               # a wait timed out; don't wait until new input arrives
-        self._sp_stalled = False
         self._busy = False                     # an answer is being computed (inline or by the worker)
         self._pending = 0                      # arm states handed to the worker, not yet answered
         self._token = None                     # liveliness token uam/S/alive/arm, once torques can arrive
@@ -131,7 +128,7 @@ class ArmNode:
         """Open the Zenoh session, declare publisher, subscribers and the liveliness token, start the worker."""
         import zenoh
 
-        from uam_sitl.bus import open_session
+        from uam_sitl.bus import direct, open_session
 
         factory = self._session_factory or open_session
         ep = self.endpoints
@@ -140,11 +137,11 @@ class ArmNode:
         self._publisher = s.declare_publisher(ep.key_arm_torque, congestion_control=zenoh.CongestionControl.BLOCK,
                                               express=True)
         self._entities = [
-            s.declare_subscriber(ep.key_vehicle_state, self._on_vehicle_state),
-            s.declare_subscriber(ep.key_arm_setpoint, self._on_setpoint),
+            s.declare_subscriber(ep.key_vehicle_state, direct(self._on_vehicle_state)),
+            s.declare_subscriber(ep.key_arm_setpoint, direct(self._on_setpoint)),
             s.liveliness().declare_subscriber(ep.key_alive("autopilot"), self._on_autopilot_liveliness,
                                               history=True),
-            s.declare_subscriber(ep.key_arm_state, self._on_arm_state),
+            s.declare_subscriber(ep.key_arm_state, direct(self._on_arm_state)),
         ]
         self._stop.clear()
         self._worker = threading.Thread(target=self._run_worker, name="arm-worker", daemon=True)
@@ -288,8 +285,6 @@ class ArmNode:
         with self._cond:
             self.counters["setpoints"] += 1
             self._insert_in_order(self._setpoints, sp)
-            self._last_sp_time = max(sp.time_us, self._last_sp_time or sp.time_us)
-            self._sp_stalled = False
             self._cond.notify_all()
 
     def _insert_in_order(self, items: collections.deque, item) -> None:
@@ -361,8 +356,7 @@ class ArmNode:
         prev = self._prev_time
         if prev is None or st.time_us <= prev or not self._autopilot_alive:
             return True
-        need_vs, need_sp = self._missing_inputs(prev, self._prev2_time)
-        return not (need_vs or need_sp)
+        return not self._vs_needed(prev, self._prev2_time)
 
     def _vs_missing(self, prev: int, prev2: int | None) -> bool:
         # In lockstep the vehicle state of t_{k-2} is here for sure (the answer to t_{k-1} used it), so
@@ -375,43 +369,29 @@ class ArmNode:
             return False
         return prev2 <= self._vehicle_states[-1].time_us < prev
 
-    def _sp_ready(self, prev: int, prev2: int | None) -> bool:
-        # Wait for the setpoint of t_{k-1} only if the autopilot streams one per step (one of t_{k-2}
-        # arrived); an autopilot that publishes only on change is never waited for.
-        last = self._last_sp_time
-        return last is None or prev2 is None or last >= prev or last < prev2
-
-    def _missing_inputs(self, prev: int, prev2: int | None) -> tuple[bool, bool]:
-        """(vehicle state of t_{k-1} missing, setpoint of t_{k-1} missing) -- those worth waiting for."""
-        need_vs = not self._vs_stalled and self._vs_missing(prev, prev2)
-        need_sp = not self._sp_stalled and not self._sp_ready(prev, prev2)
-        return need_vs, need_sp
+    def _vs_needed(self, prev: int, prev2: int | None) -> bool:
+        """The vehicle state of t_{k-1} is missing and worth waiting for. Setpoints are not waited for:
+        the autopilot publishes one only when it changes, and before that step's vehicle state on the
+        same session (autopilot.arm_link), so the setpoint of t_{k-1}, if any, is here once its vehicle
+        state is."""
+        return not self._vs_stalled and self._vs_missing(prev, prev2)
 
     def _wait_inputs(self, prev: int, prev2: int | None) -> None:
-        """Wait (under ``_cond``) for the inputs stamped t_{k-1} = ``prev``; count the late ones."""
+        """Wait (under ``_cond``) for the vehicle state stamped t_{k-1} = ``prev``; count a late one."""
         deadline = None
         while not self._stop.is_set() and self._autopilot_alive:
-            need_vs, need_sp = self._missing_inputs(prev, prev2)
-            if not (need_vs or need_sp):
+            if not self._vs_needed(prev, prev2):
                 return
             now = time.monotonic()
             if deadline is None:
                 deadline = now + self.config.input_timeout_s
             if now >= deadline:
-                if need_vs:
-                    self._vs_stalled = True
-                    self.counters["late_vehicle_state"] += 1
-                    n = self.counters["late_vehicle_state"]
-                    if self._limited.should(n):
-                        log.warning("vehicle state of t=%d us not here within %.3f s: using the newest (%d late)",
-                                    prev, self.config.input_timeout_s, n)
-                if need_sp:
-                    self._sp_stalled = True
-                    self.counters["late_setpoint"] += 1
-                    n = self.counters["late_setpoint"]
-                    if self._limited.should(n):
-                        log.warning("arm setpoint of t=%d us not here within %.3f s: using the newest (%d late)",
-                                    prev, self.config.input_timeout_s, n)
+                self._vs_stalled = True
+                self.counters["late_vehicle_state"] += 1
+                n = self.counters["late_vehicle_state"]
+                if self._limited.should(n):
+                    log.warning("vehicle state of t=%d us not here within %.3f s: using the newest (%d late)",
+                                prev, self.config.input_timeout_s, n)
                 return
             self._cond.wait(deadline - now)
 
@@ -421,7 +401,6 @@ class ArmNode:
                     t_us, self._prev_time)
         self._vehicle_states.clear()
         self._setpoints.clear()
-        self._last_sp_time = None
         self._prev_time = self._prev2_time = None
 
     def _select(self, st: ArmState) -> VehicleState | None:

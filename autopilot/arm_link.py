@@ -2,8 +2,11 @@
 
 Keys come from ``uam_sitl.instance.Endpoints`` and payloads from ``uam_sitl.codec`` only:
 
-* publishes ``uam/S/arm/setpoint`` (``codec.ArmSetpoint``, rad) and ``uam/S/vehicle/state``
-  (``codec.VehicleState``, model frame) once per plant step;
+* publishes ``uam/S/vehicle/state`` (``codec.VehicleState``, model frame) once per plant step, and
+  ``uam/S/arm/setpoint`` (``codec.ArmSetpoint``, rad) before it when the setpoint changed or
+  :data:`SETPOINT_REFRESH_US` of sim time passed (a restarted arm controller has its targets within a
+  second). Both ride one session, so a step's setpoint reaches the arm controller before that step's
+  vehicle state, and waiting for the vehicle state of t_{k-1} is waiting for its setpoint too;
 * subscribes ``uam/S/arm/state`` (``codec.ArmState``): the newest one is :attr:`ArmLink.arm_state`;
   :meth:`ArmLink.arm_state_for` hands out the one of a given step (the flight controller's coupling
   terms use t_{k-1}'s, telemetry's NAMED_VALUE_FLOAT q1/q2 t_k's);
@@ -29,6 +32,20 @@ log = logging.getLogger("autopilot.arm_link")
 ARM_PROCESS = "arm"
 OWN_PROCESS = "autopilot"
 HISTORY = 8  # arm states kept, newest last: enough for the steps the autopilot looks back
+SETPOINT_REFRESH_US = 1_000_000  # sim time between two publications of an unchanged arm setpoint
+
+
+def _setpoint_values(sp: codec.ArmSetpoint) -> tuple:
+    """The values of ``sp`` without its time, NaN made comparable (NaN == NaN here)."""
+    return tuple("nan" if v != v else v for v in (sp.q1, sp.q2, sp.dq1, sp.dq2, sp.ddq1, sp.ddq2))
+
+
+def setpoint_due(last: codec.ArmSetpoint | None, sp: codec.ArmSetpoint) -> bool:
+    """True if ``sp`` is to be published after ``last`` (the last one published): the first, a changed
+    one, one :data:`SETPOINT_REFRESH_US` or more after ``last``, or one from a sim clock that went back."""
+    if last is None or not 0 <= sp.time_us - last.time_us < SETPOINT_REFRESH_US:
+        return True
+    return _setpoint_values(sp) != _setpoint_values(last)
 
 
 class ArmLink:
@@ -45,11 +62,14 @@ class ArmLink:
         self._alive_news: collections.deque = collections.deque()
         self._arm_state: codec.ArmState | None = None
         self._history: collections.deque = collections.deque(maxlen=HISTORY)
+        self._last_setpoint: codec.ArmSetpoint | None = None  # the last one published
         self.counters = {"arm_states": 0, "bad_arm_state": 0, "published": 0, "publish_errors": 0,
+                         "setpoints_published": 0,
                          "arm_alive_changes": 0, "late_arm_state": 0, "reordered_arm_state": 0}
 
     # --- lifecycle -----------------------------------------------------------------------------------
     def open(self) -> "ArmLink":
+        self._last_setpoint = None
         import zenoh
 
         # before any declaration: the liveliness subscriber (history=True) may call back at once
@@ -64,7 +84,7 @@ class ArmLink:
             self._pub_setpoint = s.declare_publisher(self.ep.key_arm_setpoint, express=True, congestion_control=block)
             self._pub_vehicle = s.declare_publisher(self.ep.key_vehicle_state, express=True, congestion_control=block)
             self._entities += [self._pub_setpoint, self._pub_vehicle]
-            self._entities.append(s.declare_subscriber(self.ep.key_arm_state, self._on_arm_state))
+            self._entities.append(s.declare_subscriber(self.ep.key_arm_state, bus.direct(self._on_arm_state)))
             self._entities.append(s.liveliness().declare_token(self.ep.key_alive(OWN_PROCESS)))
             self._entities.append(s.liveliness().declare_subscriber(
                 self.ep.key_alive(ARM_PROCESS), self._on_arm_alive, history=True))
@@ -153,12 +173,16 @@ class ArmLink:
         return news
 
     def publish(self, vehicle_state: codec.VehicleState, arm_setpoint: codec.ArmSetpoint) -> None:
-        """Publish one step's vehicle state and arm setpoint (never raises: counted instead)."""
+        """Publish one step's arm setpoint (if due: :func:`setpoint_due`), then its vehicle state (never
+        raises: counted instead). The order matters: see the module docstring."""
         if self._session is None:
             return
         try:
+            if setpoint_due(self._last_setpoint, arm_setpoint):
+                self._pub_setpoint.put(arm_setpoint.encode())
+                self._last_setpoint = arm_setpoint
+                self.counters["setpoints_published"] += 1
             self._pub_vehicle.put(vehicle_state.encode())
-            self._pub_setpoint.put(arm_setpoint.encode())
             self.counters["published"] += 1
         except Exception as exc:  # noqa: BLE001 - the flight goes on without the bus
             self.counters["publish_errors"] += 1

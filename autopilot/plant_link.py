@@ -32,7 +32,9 @@ from uam_sitl.sensors import Odometry
 
 log = logging.getLogger("autopilot.plant_link")
 
-RETRY_WALL_S = 0.5
+# a refused connect on loopback costs microseconds: retry often, so a plant that starts listening just
+# after the autopilot's first try (every stack start) is connected within 50 ms, not half a second
+RETRY_WALL_S = 0.05
 CONNECT_TIMEOUT_WALL_S = 0.2
 LOCKSTEP_FLAG = 1  # HIL_ACTUATOR_CONTROLS.flags bit 0
 TX_QUEUE_MAX = 1 << 20  # bytes of actuator messages kept while the plant does not read
@@ -183,7 +185,7 @@ class PlantLink:
         except OSError as exc:
             self.counters["connect_failures"] += 1
             if self.counters["connect_failures"] in (1, 10) or self.counters["connect_failures"] % 100 == 0:
-                log.info("plant %s:%d not reachable yet (%s), retrying every %.1f s", self.host, self.port,
+                log.info("plant %s:%d not reachable yet (%s), retrying every %.2f s", self.host, self.port,
                          exc, self.retry_wall_s)
             return False
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)

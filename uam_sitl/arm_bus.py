@@ -55,7 +55,7 @@ class ArmBus:
                                             congestion_control=zenoh.CongestionControl.BLOCK)
             self._entities.append(self._pub.declare_matching_listener(self._on_matching))
             self._matched = bool(self._pub.matching_status.matching)
-            self._entities.append(s.declare_subscriber(ep.key_arm_torque, self._on_torque))
+            self._entities.append(s.declare_subscriber(ep.key_arm_torque, bus.direct(self._on_torque)))
             self._entities.append(s.liveliness().declare_subscriber(ep.key_alive("arm"), self._on_arm_alive,
                                                                     history=True))
             self._entities.append(s.liveliness().declare_token(ep.key_alive("sim")))

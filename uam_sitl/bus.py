@@ -38,5 +38,15 @@ def session_config(router: str, *, mode: str = "peer", listen: list[str] | None 
     return cfg
 
 
+def direct(callback) -> "zenoh.handlers.Callback":
+    """``callback`` run on the Zenoh thread that received the sample (``indirect=False``).
+
+    zenoh-python's default hands every sample to a Python thread of its own first: one more thread
+    wake-up per sample, on the lockstep path of every step. Direct callbacks must be quick and never
+    wait on anything a Zenoh thread has to deliver (decode, store, notify, at most one put).
+    """
+    return zenoh.handlers.Callback(callback, indirect=False)
+
+
 def open_session(router: str, *, mode: str = "peer") -> "zenoh.Session":
     return zenoh.open(session_config(router, mode=mode))

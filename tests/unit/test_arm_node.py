@@ -171,7 +171,7 @@ def test_inputs_overtaken_by_newer_ones_take_their_place():
     node.push_setpoint(ArmSetpoint(5 * STEP, 0.3, 0.0))
     node.answer(arm(5 * STEP))
     assert law.calls[-1][2].time_us == 3 * STEP and node.counters["older_vehicle_state"] == 1
-    assert node.counters["late_vehicle_state"] == node.counters["late_setpoint"] == 0
+    assert node.counters["late_vehicle_state"] == 0
 
 
 def test_no_wait_when_autopilot_not_alive():
@@ -183,24 +183,42 @@ def test_no_wait_when_autopilot_not_alive():
     assert len(law.calls) == 4
 
 
-def test_streamed_setpoint_is_waited_for():
+def test_setpoints_are_not_waited_for_only_the_vehicle_state():
+    """The autopilot publishes a setpoint only on change, before that step's vehicle state: a run of
+    per-step setpoints that stops must not make the node wait for one of t_{k-1} (it never comes)."""
+    node, law = make_node(input_timeout_s=10.0)  # a wait would hang this test into its timeout
+    node.set_autopilot_alive(True)
+    for k in range(3):  # shaping: one setpoint per step
+        node.push_setpoint(ArmSetpoint(k * STEP, 0.1 * k, 0.0))
+        node.push_vehicle_state(vehicle(k * STEP))
+        node.answer(arm(k * STEP))
+    node.push_vehicle_state(vehicle(3 * STEP))  # unchanged from t_3 on: no setpoint
+    node.answer(arm(3 * STEP))
+    node.answer(arm(4 * STEP))
+    assert law.calls[-1][3].q1 == pytest.approx(0.2)  # the last one published, t_2's
+    assert node.counters["late_vehicle_state"] == 0
+
+
+def test_the_vehicle_state_of_the_previous_step_is_waited_for_and_brings_its_setpoint():
     node, law = make_node(input_timeout_s=10.0)
     node.set_autopilot_alive(True)
     for k in range(2):
         node.push_vehicle_state(vehicle(k * STEP))
-        node.push_setpoint(ArmSetpoint(k * STEP, 0.1 * k, 0.0))
         node.answer(arm(k * STEP))
-    node.answer(arm(2 * STEP))  # the setpoint of t_1 is here
-    node.push_vehicle_state(vehicle(2 * STEP))
-    # one setpoint per step so far: the one of t_2 is waited for when the arm state of t_3 comes
-    timer = threading.Timer(0.05, node.push_setpoint, args=(ArmSetpoint(2 * STEP, 0.5, 0.0),))
+
+    def autopilot_step_2():  # setpoint first, then the vehicle state, as autopilot.arm_link does
+        node.push_setpoint(ArmSetpoint(2 * STEP, 0.5, 0.0))
+        node.push_vehicle_state(vehicle(2 * STEP, x=2.0))
+
+    node.answer(arm(2 * STEP))
+    timer = threading.Timer(0.05, autopilot_step_2)
     timer.start()
     try:
-        node.answer(arm(3 * STEP))
+        node.answer(arm(3 * STEP))  # waits for the vehicle state of t_2
     finally:
         timer.cancel()
-    assert law.calls[-1][3].q1 == 0.5
-    assert node.counters["late_setpoint"] == 0
+    assert law.calls[-1][2].time_us == 2 * STEP and law.calls[-1][3].q1 == 0.5
+    assert node.counters["late_vehicle_state"] == 0 and node.counters["deferred"] == 0
 
 
 def test_sim_time_going_back_resets_history():

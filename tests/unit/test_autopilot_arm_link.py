@@ -2,11 +2,12 @@
 go into its subscriber callback as Zenoh would deliver them, and ``arm_state_for`` hands out the state
 of a given step (the flight controller takes t_{k-1}'s, telemetry t_k's; ARCHITECTURE.md)."""
 
+import math
 import threading
 
 import pytest
 
-from autopilot.arm_link import ArmLink
+from autopilot.arm_link import SETPOINT_REFRESH_US, ArmLink, setpoint_due
 from uam_sitl import codec
 from uam_sitl.instance import endpoints
 
@@ -94,3 +95,39 @@ def test_a_plant_restart_starts_the_history_over_and_garbage_is_counted():
     link._on_arm_state(_Sample(b"\x00garbage"))
     assert link.counters["bad_arm_state"] == 1
     assert link.arm_state.q1 == 0.7
+
+
+def test_an_arm_setpoint_is_published_when_it_changes_or_a_second_passed():
+    sp = codec.ArmSetpoint
+    assert setpoint_due(None, sp(0, 0.0, 0.0))
+    last = sp(0, 0.1, 0.2)
+    assert not setpoint_due(last, sp(10_000, 0.1, 0.2))
+    assert setpoint_due(last, sp(10_000, 0.1, 0.2000001))
+    assert setpoint_due(last, sp(10_000, 0.1, 0.2, dq1=0.01))  # the feed-forward is part of it
+    assert setpoint_due(last, sp(SETPOINT_REFRESH_US, 0.1, 0.2))  # refreshed for a restarted arm controller
+    assert not setpoint_due(last, sp(SETPOINT_REFRESH_US - 10_000, 0.1, 0.2))
+    assert setpoint_due(sp(50_000, 0.1, 0.2), sp(0, 0.1, 0.2))  # the plant restarted
+    nan = sp(0, math.nan, 0.2)
+    assert not setpoint_due(nan, sp(10_000, math.nan, 0.2))  # NaN ("leave as is") equals NaN here
+    assert setpoint_due(nan, sp(10_000, 0.0, 0.2))
+
+
+class _Publisher:
+    def __init__(self, key: str, wire: list) -> None:
+        self.key, self.wire = key, wire
+
+    def put(self, payload: bytes) -> None:
+        self.wire.append((self.key, payload))
+
+
+def test_publish_sends_a_changed_setpoint_before_the_vehicle_state_and_an_unchanged_one_not_at_all():
+    link = ArmLink(endpoints(0))
+    wire: list = []
+    link._session = object()  # publish() only checks that a session is open
+    link._pub_setpoint, link._pub_vehicle = _Publisher("setpoint", wire), _Publisher("vehicle", wire)
+    vs = lambda t: codec.VehicleState(t, (0.0,) * 6, (0.0,) * 6)  # noqa: E731
+    for k, q1 in enumerate((0.0, 0.0, 0.3, 0.3)):
+        link.publish(vs(k * STEP), codec.ArmSetpoint(k * STEP, q1, 0.0))
+    assert [key for key, _ in wire] == ["setpoint", "vehicle", "vehicle", "setpoint", "vehicle", "vehicle"]
+    assert codec.ArmSetpoint.decode(wire[3][1]) == codec.ArmSetpoint(2 * STEP, 0.3, 0.0)
+    assert link.counters["setpoints_published"] == 2 and link.counters["published"] == 4
