@@ -29,6 +29,9 @@ class GcsConfig:
     # Flights armed in the stack's first ~0.3 sim s were seen to lift off a few steps later or earlier
     # from run to run (start-up of the lockstep); from 1 s on, the first 10 s were identical.
     arm_not_before_s: float = 1.0
+    # Niceness of the ground station's flying thread (0 = as started, up to 19): it only reads
+    # telemetry, so the lockstep processes it records go first on a busy machine (priority.py).
+    recording_niceness: int = 10
 
     def __post_init__(self) -> None:
         for name in ("heartbeat_timeout_s", "health_timeout_s", "command_ack_timeout_s",
@@ -40,5 +43,7 @@ class GcsConfig:
             raise ValueError(f"retries must be >= 1, got {self.retries}")
         if not self.arm_not_before_s >= 0:
             raise ValueError(f"arm_not_before_s must be >= 0, got {self.arm_not_before_s}")
+        if not 0 <= self.recording_niceness <= 19:
+            raise ValueError(f"recording_niceness must be in 0..19, got {self.recording_niceness}")
         if self.telemetry_interval_us <= 0:
             raise ValueError(f"telemetry_interval_us must be > 0, got {self.telemetry_interval_us}")

@@ -34,6 +34,7 @@ from uam_sitl.instance import add_endpoint_arguments, endpoints_from_args
 from uam_sitl.logutil import flush_logs, setup_logging
 
 from .config import GcsConfig
+from .priority import Spawner, lower_thread_priority
 
 log = logging.getLogger("gcs")
 
@@ -113,8 +114,10 @@ def _stack_watchdog(stack):
     return check
 
 
-def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_info: dict) -> dict:
-    """One flight (starting its own stack with --spawn); returns its recorded series."""
+def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_info: dict,
+            spawner: Spawner) -> dict:
+    """One flight (starting its own stack with --spawn, from ``spawner``'s thread); returns its
+    recorded series. The calling thread flies at ``cfg.recording_niceness`` (priority.py)."""
     from .link import VehicleLink
     from .paper import fly_paper
 
@@ -134,7 +137,7 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
                                        speed=str(args.speed or "max"), config=args.config,
                                        run_dir=str(out / f"stack-case{case}-{controller}"),
                                        port_offset=offset, zenoh_port=zenoh_port))
-            stack.start()
+            spawner.run(stack.start)
             stack.wait_ready(args.ready_timeout)
             ep = stack.endpoints(0)
             listen = args.listen or ep.host
@@ -142,6 +145,7 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
             ep = endpoints_from_args(args)
             listen = args.listen or "0.0.0.0"
         info["startup_wall_s"] = time.monotonic() - started
+        info["gcs_niceness"] = lower_thread_priority(cfg.recording_niceness)
         progress = _Progress(f"case {case} {controller.upper()}", not args.no_progress)
         try:
             with VehicleLink(listen, ep.gcs_port, ep.sysid, cfg, tlog_path=out / f"{name}.tlog") as link:
@@ -207,22 +211,23 @@ def run_paper(args) -> int:
     t_all = time.monotonic()
     results: dict = {}
     failures = []
-    for case in cases:
-        flights = {}
-        for ctrl in controllers:
-            try:
-                rec = fly_one(args, cfg, out, case, ctrl, run_info)
-            except Exception as exc:  # noqa: BLE001 - one failed flight is reported, the others still fly
-                log.error("case %d %s failed: %s", case, ctrl, exc, exc_info=log.isEnabledFor(logging.DEBUG))
-                print(f"uam-gcs: case {case} {ctrl}: FAILED: {exc}", file=sys.stderr)
-                run_info["flights"][f"case{case}_{ctrl}"]["error"] = str(exc)
-                failures.append((case, ctrl))
-                continue
-            write_series_csv(out / f"case{case}_{ctrl}.csv", rec["series"])
-            results[(case, ctrl)] = flight_indices(rec["series"])
-            flights[ctrl] = rec["series"]
-        if flights:
-            plot_case(out, case, flights)
+    with Spawner() as spawner:
+        for case in cases:
+            flights = {}
+            for ctrl in controllers:
+                try:
+                    rec = fly_one(args, cfg, out, case, ctrl, run_info, spawner)
+                except Exception as exc:  # noqa: BLE001 - one failed flight is reported, the others still fly
+                    log.error("case %d %s failed: %s", case, ctrl, exc, exc_info=log.isEnabledFor(logging.DEBUG))
+                    print(f"uam-gcs: case {case} {ctrl}: FAILED: {exc}", file=sys.stderr)
+                    run_info["flights"][f"case{case}_{ctrl}"]["error"] = str(exc)
+                    failures.append((case, ctrl))
+                    continue
+                write_series_csv(out / f"case{case}_{ctrl}.csv", rec["series"])
+                results[(case, ctrl)] = flight_indices(rec["series"])
+                flights[ctrl] = rec["series"]
+            if flights:
+                plot_case(out, case, flights)
     if results:
         write_indices_json(out / "indices.json", results)
         print(format_table(results))

@@ -275,20 +275,21 @@ class SimServer:
                          "lockstep" if self.lockstep else "free-run", self.counters)
 
     def _publish(self, state) -> None:
-        """Step k's arm state and MAVLink messages to the autopilot (HIL_GPS every gps_period_us).
+        """Step k's MAVLink messages to the autopilot (HIL_GPS every gps_period_us), then its arm state.
 
-        The arm state goes first: it travels further (through the router to the arm controller and the
-        autopilot, which both wait for it), so sending it first shortens every lockstep step."""
+        The autopilot's reply is the longer way round each step (measured: the torque is back first in
+        three steps of four), and the autopilot needs the joints of t_k only after its reply (its
+        flight controller takes those of t_{k-1}): the TCP frame goes first, the Zenoh put after it."""
         t_k = state.time_us
-        if self.arm_bus is not None:
-            q, dq, tau = state.q, state.dq, state.joint_torque
-            self.arm_bus.publish_state(codec.ArmState(t_k, float(q[6]), float(q[7]), float(dq[6]), float(dq[7]),
-                                                      float(tau[0]), float(tau[1])))
         if self.link.connected:
             with_gps = t_k >= self._next_gps_us
             if with_gps:
                 self._next_gps_us = t_k + self.config.gps_period_us
             self.link.send(encode_step(self.link.mav, state, self.setup, with_gps=with_gps))
+        if self.arm_bus is not None:
+            q, dq, tau = state.q, state.dq, state.joint_torque
+            self.arm_bus.publish_state(codec.ArmState(t_k, float(q[6]), float(q[7]), float(dq[6]), float(dq[7]),
+                                                      float(tau[0]), float(tau[1])))
 
     def _answers_in_lockstep(self, t_k: int, stop) -> bool:
         """Wait (bounded) for the actuator reply and the arm torque stamped ``t_k`` and take them; late
