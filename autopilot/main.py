@@ -179,7 +179,8 @@ class Autopilot:
         errors = sum(link.counters["rx_bad_crc"] + link.counters["rx_bad_frame"] + link.counters["rx_errors"]
                      for link in self.links.links)
         return tm.Snapshot(
-            time_us=self.time_us, status=self.vehicle.status, odometry=self._odometry, hil_gps=self.plant.hil_gps,
+            time_us=self.time_us, status_source=lambda: self.vehicle.status,
+            position_target=self.vehicle.position_target, odometry=self._odometry, hil_gps=self.plant.hil_gps,
             arm_state=self._arm_of_step,
             arm_setpoint=self._arm_setpoint, motors=self._motors, home=self.config.home, link_errors=errors)
 

@@ -18,9 +18,11 @@ NED and body FRD, straight from the plant's ODOMETRY (``uam_sitl.sensors.Odometr
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -71,14 +73,18 @@ DATA_STREAMS: dict[int, tuple[int, ...]] = {
 class Snapshot:
     """Everything the builders read, at sim time ``time_us``.
 
-    status: ``autopilot.vehicle.VehicleStatus``. odometry: newest ``uam_sitl.sensors.Odometry`` (NED/FRD)
-    or None. hil_gps: newest HIL_GPS message or None. arm_state: ``codec.ArmState`` or None.
-    arm_setpoint: the last ``codec.ArmSetpoint`` sent or None. motors: last motor commands (0..1).
-    home: ``uam_sitl.geo.Home`` of local NED. link_errors: bad frames counted on every link.
+    status_source: a function giving the ``autopilot.vehicle.VehicleStatus``, read as :attr:`status`
+    the first time a builder needs it (most steps' streams do not: it is not built per step for them).
+    position_target: the raw target in force (``autopilot.setpoints.PositionTarget``, NED) or None.
+    odometry: newest ``uam_sitl.sensors.Odometry`` (NED/FRD) or None. hil_gps: newest HIL_GPS message or
+    None. arm_state: ``codec.ArmState`` or None. arm_setpoint: the last ``codec.ArmSetpoint`` sent or None.
+    motors: last motor commands (0..1). home: ``uam_sitl.geo.Home`` of local NED. link_errors: bad frames
+    counted on every link.
     """
 
     time_us: int
-    status: object
+    status_source: Callable[[], object]
+    position_target: object | None
     odometry: object | None
     hil_gps: object | None
     arm_state: object | None
@@ -86,6 +92,11 @@ class Snapshot:
     motors: tuple
     home: geo.Home
     link_errors: int = 0
+
+    @functools.cached_property
+    def status(self):
+        """The vehicle's status at this snapshot (built once, on first use)."""
+        return self.status_source()
 
 
 def _ms(time_us: int) -> int:
@@ -189,14 +200,22 @@ _IGNORE_VEL = M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_
 _IGNORE_ACC = M.POSITION_TARGET_TYPEMASK_AX_IGNORE | M.POSITION_TARGET_TYPEMASK_AY_IGNORE | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
 
 
+def _vector_field(group, bits: int) -> tuple:
+    """(its ignore bits if not all finite else 0, x, y, z with non-finite parts as 0)."""
+    x, y, z = float(group[0]), float(group[1]), float(group[2])
+    if math.isfinite(x) and math.isfinite(y) and math.isfinite(z):
+        return 0, x, y, z
+    return bits, _f(x), _f(y), _f(z)
+
+
 def position_target_message(time_us: int, target) -> "M.MAVLink_position_target_local_ned_message":
     """POSITION_TARGET_LOCAL_NED of an ``autopilot.setpoints.PositionTarget`` (NaN parts -> ignore bits)."""
     mask = 0
     vals = []
     for group, bits in ((target.pos, _IGNORE_POS), (target.vel, _IGNORE_VEL), (target.acc, _IGNORE_ACC)):
-        if not all(math.isfinite(float(c)) for c in group):
-            mask |= bits
-        vals.extend(_f(c) for c in group)
+        ignore, *xyz = _vector_field(group, bits)
+        mask |= ignore
+        vals.extend(xyz)
     if not math.isfinite(float(target.yaw)):
         mask |= M.POSITION_TARGET_TYPEMASK_YAW_IGNORE
     if not math.isfinite(float(target.yaw_rate)):
@@ -206,7 +225,7 @@ def position_target_message(time_us: int, target) -> "M.MAVLink_position_target_
 
 
 def position_target_local_ned(s: Snapshot) -> list:
-    t = s.status.position_target
+    t = s.position_target
     return [] if t is None else [position_target_message(s.time_us, t)]
 
 

@@ -770,7 +770,8 @@ class Vehicle:
 
     # --- the step -----------------------------------------------------------------------------------------
     def _take_estimate(self, estimate) -> None:
-        ok = estimate is not None and np.all(np.isfinite(estimate.pose)) and np.all(np.isfinite(estimate.rates))
+        # the sum of finite values is finite; one NaN or inf makes it not (one check instead of twelve)
+        ok = estimate is not None and math.isfinite(float(estimate.pose.sum()) + float(estimate.rates.sum()))
         if not ok:
             self.counters["bad_estimates"] += 1
             self._estimate_ok = False
@@ -856,19 +857,22 @@ class Vehicle:
             out = self._controller.update(t_us, self._estimate, self._joints, ref)
             raw = np.asarray(out.motor_commands, dtype=float)
             accel_arr = np.asarray(out.expected_accel, dtype=float)
-            if not (np.all(np.isfinite(raw)) and np.all(np.isfinite(accel_arr))):
+            if math.isfinite(float(raw.sum()) + float(accel_arr.sum())):
+                motors = np.clip(raw, 0.0, 1.0)
+                accel = tuple(accel_arr.tolist())
+            else:
                 self.counters["controller_nonfinite"] += 1
                 log.error("flight controller gave non-finite output at %d us: %s", t_us, raw)
                 self._controller.reset()
-            motors = np.clip(np.nan_to_num(raw, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
-            accel = tuple(float(a) for a in np.nan_to_num(accel_arr, nan=0.0, posinf=0.0, neginf=0.0))
+                motors = np.clip(np.nan_to_num(raw, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
+                accel = tuple(np.nan_to_num(accel_arr, nan=0.0, posinf=0.0, neginf=0.0).tolist())
         if self._estimate is not None:
-            pose = tuple(float(v) for v in self._estimate.pose)
-            rates = tuple(float(v) for v in self._estimate.rates)
+            pose = tuple(self._estimate.pose.tolist())
+            rates = tuple(self._estimate.rates.tolist())
         else:
             pose, rates = (0.0,) * 6, (0.0,) * 6
         tgt, yaw = self.path.target_ned()
-        vel = tuple(float(v) for v in frames.vec_ned_from_model(ref.vel))
+        vel = tuple(frames.vec_ned_from_model(ref.vel).tolist())
         target = PositionTarget(tuple(float(v) for v in tgt), vel, (math.nan,) * 3, float(yaw), math.nan)
         self._last_output = StepOutput(motors, codec.VehicleState(t_us, pose, rates, accel), arm_sp, target)
         self._collect_mission_events()
@@ -908,6 +912,14 @@ class Vehicle:
         return self._control_config
 
     @property
+    def position_target(self) -> PositionTarget:
+        """The raw target in force (NED), as POSITION_TARGET_LOCAL_NED reports it."""
+        if self._last_output is not None:
+            return self._last_output.position_target
+        tgt, yaw = self.path.target_ned()
+        return PositionTarget(tuple(float(v) for v in tgt), yaw=float(yaw))
+
+    @property
     def status(self) -> VehicleStatus:
         from uam_sitl import geo
 
@@ -918,7 +930,6 @@ class Vehicle:
             sys_status = mavlink.MAV_STATE_CRITICAL
         else:
             sys_status = mavlink.MAV_STATE_ACTIVE if self._armed else mavlink.MAV_STATE_STANDBY
-        tgt, yaw = self.path.target_ned()
         return VehicleStatus(
             time_us=self._time_us, armed=self._armed, mode=self._mode, base_mode=base, custom_mode=custom,
             system_status=sys_status, landed_state=self.landed_state,
@@ -926,8 +937,7 @@ class Vehicle:
             sensors_present=SENSORS | PREARM, sensors_enabled=SENSORS | PREARM,
             sensors_healthy=self.sensors_healthy(),
             mission_seq=self.mission.current_seq, mission_total=self.mission.count, mission_state=self.mission.state,
-            position_target=(self._last_output.position_target if self._last_output is not None else
-                             PositionTarget(tuple(float(v) for v in tgt), yaw=float(yaw))),
+            position_target=self.position_target,
             joint_targets=tuple(float(v) for v in self.path.joint_targets()),
             plant_connected=self._plant_connected, arm_controller_alive=self._arm_alive, gcs_seen=self._gcs_seen,
             counters={**self.counters, **{f"params_{k}": v for k, v in self.params.counters.items()},
