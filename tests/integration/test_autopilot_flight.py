@@ -174,7 +174,8 @@ def test_bad_config_fails_at_start_naming_it(tmp_path):
 
 def test_arm_controller_liveliness_over_zenoh(tmp_path):
     """The autopilot on the bus: arming needs the arm controller alive; its loss is reported; the
-    autopilot publishes vehicle state + arm setpoints every step and shows joint state as telemetry."""
+    autopilot publishes the vehicle state every step, the (unchanged) arm setpoint once per sim second,
+    and shows joint state as telemetry."""
     from uam_sitl import codec
 
     with AutopilotStack(tmp_path, zenoh=True) as st:
@@ -205,10 +206,16 @@ def test_arm_controller_liveliness_over_zenoh(tmp_path):
                     alive = z.liveliness().get(ep.key_alive("autopilot"), timeout=5.0)
                     assert any(r.ok is not None for r in alive), "autopilot liveliness token not found"
                     pub.undeclare()
+                    deadline = time.monotonic() + 20  # at least 2.5 s of sim time on the bus
+                    while got["vehicle"] < 250 and time.monotonic() < deadline:
+                        time.sleep(0.05)
             finally:
                 for s in subs:
                     s.undeclare()
-            assert got["vehicle"] > 10 and got["setpoint"] > 10
+            assert got["vehicle"] >= 250
+            # the disarmed vehicle's joint setpoint never changes: refreshed each second of sim time
+            # (every 100 steps), not sent every step
+            assert 2 <= got["setpoint"] <= got["vehicle"] // 100 + 1
     log = st.log_text("autopilot")
     assert "dropped arm state payload" in log
 
