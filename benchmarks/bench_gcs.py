@@ -59,12 +59,20 @@ def run(quick: bool = False) -> dict:
         one_wall, one = _paper(Path(tmp) / "one", "--case", "1", "--controller", "ismc")
         flight = one["flights"]["case1_ismc"]
         rss = _rss(one)
+        cpu = {name.rsplit("-", 1)[0]: s for name, s in (flight.get("cpu_s") or {}).items()}
+        cpu["gcs"] = one.get("gcs_cpu_s")
+        total_cpu = sum(v for v in cpu.values() if v is not None)
         result = {
             "flight_wall_s": flight["flight_wall_s"],
             "flight_realtime_ratio": SEQUENCE_S / flight["flight_wall_s"],
             "paper_one_wall_s": one_wall,
             "paper_one_startup_s": flight.get("startup_wall_s"),
             "gcs_cpu_s": one.get("gcs_cpu_s"),
+            # CPU of every process of the one-flight command (start-up, flight, landing, outputs) and
+            # the cores it kept busy on average: what the wall-time figures above are made of
+            "paper_one_cpu_s": cpu,
+            "paper_one_cpu_total_s": total_cpu,
+            "paper_one_cores_busy": total_cpu / one_wall,
         }
         if quick:
             result["paper_six"] = "not run (--quick)"
@@ -76,8 +84,13 @@ def run(quick: bool = False) -> dict:
         result["peak_rss_mb"] = rss
         result["peak_rss_mb_max"] = max(rss.values()) if rss else None
         result["targets"] = {"paper_one_startup_s": "", "gcs_cpu_s": "", "peak_rss_mb_max": "<= 200",
+                             "paper_one_cpu_total_s": "", "paper_one_cores_busy": "",
+                             **{f"paper_one_cpu_s.{k}": "" for k in cpu},
                              **{f"peak_rss_mb.{k}": "<= 200" for k in rss}}
-        result["units"] = {"paper_one_startup_s": "s", "gcs_cpu_s": "s", "peak_rss_mb_max": "MB", **{f"peak_rss_mb.{k}": "MB" for k in rss}}
+        result["units"] = {"paper_one_startup_s": "s", "gcs_cpu_s": "s", "peak_rss_mb_max": "MB",
+                           "paper_one_cpu_total_s": "s", "paper_one_cores_busy": "cores",
+                           **{f"paper_one_cpu_s.{k}": "s" for k in cpu},
+                           **{f"peak_rss_mb.{k}": "MB" for k in rss}}
         return result
 
 

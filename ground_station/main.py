@@ -167,6 +167,7 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
         return {"series": series, "shaping_s": flight.shaping_s}
     finally:
         if stack is not None:
+            info["cpu_s"] = stack.cpu_seconds()  # per process, start-up to landing (benchmarks/bench_gcs)
             codes = stack.stop()
             info["exit_codes"] = codes
         info["total_wall_s"] = time.monotonic() - started
