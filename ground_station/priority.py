@@ -3,7 +3,8 @@
 At ``--speed max`` the plant, the autopilot and the arm controller run one step after the other as
 fast as two cores allow; the ground station only reads their telemetry (its UDP buffer absorbs a
 late read) and is in no step's path. Giving it a lower scheduling priority (a higher niceness) lets
-the autopilot, which sets the pace of every step, wake first: one flight took 9 % less wall time.
+the autopilot, which sets the pace of every step, wake first (six interleaved pairs of one-flight
+runs, niceness 0 against 10: 5.82 s against 5.64 s on average, five of the six pairs faster).
 
 Linux keeps niceness per thread, and a thread's processes and threads inherit it. So the flying
 thread lowers its own priority (:func:`lower_thread_priority`), and the stacks it flies are started
