@@ -136,7 +136,7 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
                                        disturbance="paper" if case == 2 else "none",
                                        speed=str(args.speed or "max"), config=args.config,
                                        run_dir=str(out / f"stack-case{case}-{controller}"),
-                                       port_offset=offset, zenoh_port=zenoh_port))
+                                       port_offset=offset, zenoh_port=zenoh_port, fork_server=True))
             spawner.run(stack.start)
             stack.wait_ready(args.ready_timeout)
             ep = stack.endpoints(0)
@@ -158,6 +158,11 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
         info["land_wall_s"] = flight.wall_s["land"]
         if stack is not None:
             info["peak_rss_mb"] = {c.name: peak_rss_mb(c.pid) for c in stack.children.values() if c.running()}
+            from uam_sitl import forkserver
+
+            template = forkserver.server_pid() if stack.options.fork_server else None
+            if template is not None:  # the process every one of the stack's was forked from
+                info["peak_rss_mb"]["forkserver"] = peak_rss_mb(template)
         info["counters"] = flight.counters
         info["t0_us"] = flight.t0_us
         info["shaping_s"] = flight.shaping_s
@@ -175,6 +180,16 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
 
 
 def run_paper(args) -> int:
+    with Spawner() as spawner:
+        return _run_paper(args, spawner)
+
+
+def _run_paper(args, spawner: Spawner) -> int:
+    if args.spawn:
+        from uam_sitl import forkserver
+
+        if forkserver.available():  # the stacks' template process loads while this one imports
+            spawner.run(forkserver.prestart)
     from .plots import plot_case
     from .report import flight_indices, format_table, write_indices_json, write_series_csv
 
@@ -212,23 +227,22 @@ def run_paper(args) -> int:
     t_all = time.monotonic()
     results: dict = {}
     failures = []
-    with Spawner() as spawner:
-        for case in cases:
-            flights = {}
-            for ctrl in controllers:
-                try:
-                    rec = fly_one(args, cfg, out, case, ctrl, run_info, spawner)
-                except Exception as exc:  # noqa: BLE001 - one failed flight is reported, the others still fly
-                    log.error("case %d %s failed: %s", case, ctrl, exc, exc_info=log.isEnabledFor(logging.DEBUG))
-                    print(f"uam-gcs: case {case} {ctrl}: FAILED: {exc}", file=sys.stderr)
-                    run_info["flights"][f"case{case}_{ctrl}"]["error"] = str(exc)
-                    failures.append((case, ctrl))
-                    continue
-                write_series_csv(out / f"case{case}_{ctrl}.csv", rec["series"])
-                results[(case, ctrl)] = flight_indices(rec["series"])
-                flights[ctrl] = rec["series"]
-            if flights:
-                plot_case(out, case, flights)
+    for case in cases:
+        flights = {}
+        for ctrl in controllers:
+            try:
+                rec = fly_one(args, cfg, out, case, ctrl, run_info, spawner)
+            except Exception as exc:  # noqa: BLE001 - one failed flight is reported, the others still fly
+                log.error("case %d %s failed: %s", case, ctrl, exc, exc_info=log.isEnabledFor(logging.DEBUG))
+                print(f"uam-gcs: case {case} {ctrl}: FAILED: {exc}", file=sys.stderr)
+                run_info["flights"][f"case{case}_{ctrl}"]["error"] = str(exc)
+                failures.append((case, ctrl))
+                continue
+            write_series_csv(out / f"case{case}_{ctrl}.csv", rec["series"])
+            results[(case, ctrl)] = flight_indices(rec["series"])
+            flights[ctrl] = rec["series"]
+        if flights:
+            plot_case(out, case, flights)
     if results:
         write_indices_json(out / "indices.json", results)
         print(format_table(results))

@@ -37,6 +37,7 @@ import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from . import forkserver
 from .config import ConfigError, load_config
 from .instance import LOOPBACK, Endpoints, endpoints
 
@@ -81,7 +82,9 @@ class StackOptions:
     zenoh_port: the router's TCP port on 127.0.0.1; processes: which kinds to start per instance;
     extra_args: ``((kind, (arg, ...)), ...)`` appended to that kind's command line;
     stop_timeout_s: wall-clock bound of ``stop()`` before SIGKILL; orphan_guard: children get
-    SIGTERM if the launcher dies (Linux).
+    SIGTERM if the launcher dies (Linux); fork_server: start the processes as forks of a warmed-up
+    template (``uam_sitl.forkserver``; Linux; ~0.9 s of start-up CPU less per process) instead of
+    fresh interpreters.
     """
 
     instances: int = 1
@@ -97,6 +100,7 @@ class StackOptions:
     extra_args: tuple = ()
     stop_timeout_s: float = 5.0
     orphan_guard: bool = True
+    fork_server: bool = False
 
     def __post_init__(self) -> None:
         if not 1 <= self.instances <= 254:
@@ -128,7 +132,7 @@ class Child:
     instance: int | None
     argv: list
     log_path: Path
-    popen: subprocess.Popen | None = None
+    popen: "subprocess.Popen | forkserver.ForkedProcess | None" = None
     reported: bool = False  # its death was already reported by poll_dead()
 
     @property
@@ -298,15 +302,19 @@ class Stack:
     def _spawn(self, name: str, kind: str, instance: int | None) -> Child:
         module = MODULES[kind]
         args = self.command(kind, instance)
-        if self.options.orphan_guard and sys.platform.startswith("linux"):
-            argv = _guarded_argv(module, args, os.getpid())
-        else:
-            argv = [sys.executable, "-m", module, *args]
         log_path = self.run_dir / f"{name}.log"
         env = dict(os.environ, PYTHONUNBUFFERED="1", MAVLINK20="1")
-        with open(log_path, "ab") as fh:
-            popen = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT,
-                                     env=env, close_fds=True)
+        if self.options.fork_server and forkserver.available():
+            popen = forkserver.ForkedProcess(module, args, log_path, env, title=f"uam-{name}")
+            argv = popen.args
+        else:
+            if self.options.orphan_guard and sys.platform.startswith("linux"):
+                argv = _guarded_argv(module, args, os.getpid())
+            else:
+                argv = [sys.executable, "-m", module, *args]
+            with open(log_path, "ab") as fh:
+                popen = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT,
+                                         env=env, close_fds=True)
         child = Child(name, kind, instance, argv, log_path, popen)
         with self._lock:
             self.children[name] = child

@@ -211,8 +211,11 @@ def _descendants(pid: int) -> list[int]:
 
 
 def _cmdline(pid: int) -> str:
+    """Command line and name (``comm``) of ``pid``: a process forked from the stacks' template keeps
+    the template's command line and carries its program in its name (``uam-autopilot-1``)."""
     try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+        cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+        return cmd + " " + Path(f"/proc/{pid}/comm").read_text().strip()
     except OSError:
         return ""
 
@@ -235,7 +238,7 @@ def test_autopilot_killed_in_flight_is_reported_and_everything_stops(tmp_path):
             assert time.monotonic() < deadline, "flight did not start"
             time.sleep(0.05)
         children = {p: _cmdline(p) for p in _descendants(proc.pid)}
-        autopilot = [p for p, c in children.items() if "autopilot.main" in c]
+        autopilot = [p for p, c in children.items() if "autopilot.main" in c or "uam-autopilot" in c]
         assert len(autopilot) == 1
         os.kill(autopilot[0], signal.SIGKILL)
         _, stderr = proc.communicate(timeout=60)
@@ -245,5 +248,9 @@ def test_autopilot_killed_in_flight_is_reported_and_everything_stops(tmp_path):
             proc.wait()
     assert proc.returncode == 1
     assert "a stack process died during the flight: autopilot-1" in stderr and "exit code -9" in stderr
-    left = [p for p, c in children.items() if _cmdline(p) == c]  # same pid, same command line: still there
-    assert not left, f"processes left behind: {[children[p][:80] for p in left]}"
+    # same pid, same command line: still there (the stacks' template ends once its starter has: allow
+    # it and its last children a moment to go)
+    deadline = time.monotonic() + 10
+    while (left := [p for p, c in children.items() if _cmdline(p) == c]) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not left, f"processes left behind: {[children[p][-80:] for p in left]}"
