@@ -81,10 +81,10 @@ def read_series_csv(path) -> dict:
 
 
 def format_table(results: dict, paper: dict | None = None) -> str:
-    """The terminal table of ``uam-sitl reproduce`` (its printer, ``uam_sitl.reproduce.format_table``):
+    """The terminal table of ``uam-sitl reproduce`` (its printer, ``uam_sitl.tables.format_table``):
     per case our indices beside the paper's, then plain statements of where SMC matches or beats ISMC
-    and where ISMC does not beat PID (``uam_sitl.reproduce.verdicts``)."""
-    from uam_sitl.reproduce import format_table as case_table, verdicts
+    and where ISMC does not beat PID (``uam_sitl.tables.verdicts``)."""
+    from uam_sitl.tables import format_table as case_table, verdicts
 
     paper = paper or paper_tables()
     doc = indices_document(results)

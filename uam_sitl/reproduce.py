@@ -35,11 +35,9 @@ import numpy as np
 from . import indices, inprocess, scenario
 from .config import ConfigError, load_config
 
-CASE_KEYS = {1: "table2_case1_no_disturbance", 2: "table3_case2_disturbance"}
-CONTROLLERS = ("ismc", "smc", "pid")
-UNITS = scenario.paper_tables()["indices_units"]
-# differences below these count as "matches" (the paper prints two decimals at best)
-_ABS_TOL = {"m": 1e-3, "rad": 1e-3, "s": 0.02, "%": 0.05}
+# the printed tables and their verdicts live in .tables (the ground station prints them too, without
+# importing the simulator); re-exported here
+from .tables import CASE_KEYS, CONTROLLERS, UNITS, compare, format_table, verdicts  # noqa: F401
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -75,57 +73,6 @@ def build_spec(plant: str, controller: str, case: int, model: str | None = None,
     if shaping_s is not None:
         spec = dataclasses.replace(spec, control=dataclasses.replace(spec.control, shaping_s=shaping_s))
     return spec
-
-
-def compare(ours: dict, other: dict) -> tuple[list, list]:
-    """(indices where ``other`` matches ``ours`` within rounding, indices where it is strictly better)
-    for two {index: value} dicts; smaller is better for every index."""
-    matches, beats = [], []
-    for name in indices.INDEX_NAMES:
-        a, b = ours[name], other[name]
-        tol = max(_ABS_TOL[UNITS[name]], 0.02 * abs(a))
-        if b < a - tol:
-            beats.append(name)
-        elif abs(b - a) <= tol:
-            matches.append(name)
-    return matches, beats
-
-
-def format_table(case: int, ours: dict, paper: dict) -> str:
-    """One case: rows = indices, columns = ours / paper per controller."""
-    ctrls = [c for c in CONTROLLERS if c in ours]
-    head = f"{'index':30s} {'unit':>4s}" + "".join(f" {c.upper() + ' ours':>11s} {c.upper() + ' paper':>11s}"
-                                                    for c in ctrls)
-    lines = [f"Case {case} ({'no disturbance' if case == 1 else 'disturbance'}) -- paper Table {case + 1}",
-             head, "-" * len(head)]
-    for name in indices.INDEX_NAMES:
-        row = f"{name:30s} {UNITS[name]:>4s}"
-        for c in ctrls:
-            row += f" {ours[c][name]:11.4f} {paper[c][name]:11.3f}"
-        lines.append(row)
-    return "\n".join(lines)
-
-
-def verdicts(ours: dict) -> list[str]:
-    """Plain statements of where SMC matches/beats ISMC and where ISMC does not beat PID."""
-    out = []
-    if "ismc" in ours and "smc" in ours:
-        m, b = compare(ours["ismc"], ours["smc"])
-        if b:
-            out.append("SMC beats ISMC on: " + ", ".join(b))
-        if m:
-            out.append("SMC matches ISMC on: " + ", ".join(m))
-        if not (m or b):
-            out.append("ISMC beats SMC on every index")
-    if "ismc" in ours and "pid" in ours:
-        m, b = compare(ours["ismc"], ours["pid"])
-        if not (m or b):
-            out.append("ISMC beats PID on every index")
-        if b:
-            out.append("PID beats ISMC on: " + ", ".join(b))
-        if m:
-            out.append("PID matches ISMC on: " + ", ".join(m))
-    return out
 
 
 def write_series(out: Path, case: int, controller: str, res: inprocess.RunResult) -> None:
