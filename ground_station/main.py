@@ -136,7 +136,7 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
                                        disturbance="paper" if case == 2 else "none",
                                        speed=str(args.speed or "max"), config=args.config,
                                        run_dir=str(out / f"stack-case{case}-{controller}"),
-                                       port_offset=offset, zenoh_port=zenoh_port, fork_server=True))
+                                       port_offset=offset, zenoh_port=zenoh_port))
             spawner.run(stack.start)
             stack.wait_ready(args.ready_timeout)
             ep = stack.endpoints(0)

@@ -83,8 +83,8 @@ class StackOptions:
     extra_args: ``((kind, (arg, ...)), ...)`` appended to that kind's command line;
     stop_timeout_s: wall-clock bound of ``stop()`` before SIGKILL; orphan_guard: children get
     SIGTERM if the launcher dies (Linux); fork_server: start the processes as forks of a warmed-up
-    template (``uam_sitl.forkserver``; Linux; ~0.9 s of start-up CPU less per process) instead of
-    fresh interpreters.
+    template (``uam_sitl.forkserver``; Linux; ~0.9 s of start-up CPU less per process, and ~10 %
+    shorter lockstep steps) instead of fresh interpreters (``[launcher] fork_server = false``).
     """
 
     instances: int = 1
@@ -100,7 +100,7 @@ class StackOptions:
     extra_args: tuple = ()
     stop_timeout_s: float = 5.0
     orphan_guard: bool = True
-    fork_server: bool = False
+    fork_server: bool = True
 
     def __post_init__(self) -> None:
         if not 1 <= self.instances <= 254:
@@ -483,6 +483,7 @@ class LauncherConfig:
     zenoh_port: int = ZENOH_PORT
     ready_timeout_s: float = 60.0
     stop_timeout_s: float = 5.0
+    fork_server: bool = True  # processes forked from a warmed-up template (StackOptions.fork_server)
 
 
 def add_arguments(parser) -> None:
@@ -507,7 +508,7 @@ def options_from_args(args) -> tuple[StackOptions, LauncherConfig]:
         opts = StackOptions(instances=cfg.instances, controller=cfg.controller, disturbance=cfg.disturbance,
                             speed=str(cfg.speed), config=args.config, run_dir=args.run_dir,
                             port_offset=cfg.port_offset, zenoh_port=cfg.zenoh_port, log_level=args.log_level,
-                            stop_timeout_s=cfg.stop_timeout_s)
+                            stop_timeout_s=cfg.stop_timeout_s, fork_server=cfg.fork_server)
     except ValueError as exc:
         raise ConfigError(f"{args.config}:[launcher] or options: {exc}" if args.config else str(exc)) from exc
     return opts, cfg

@@ -1,12 +1,13 @@
-"""Stacks started by forking the warmed-up template (``StackOptions(fork_server=True)``, what
-``uam-gcs paper --spawn`` uses): real processes on loopback, each with its own pid, log and exit code,
-reported and stopped like exec'd ones."""
+"""Stacks started by forking the warmed-up template (``StackOptions(fork_server=True)``, the default
+on Linux): real processes on loopback, each with its own pid, log and exit code, reported and stopped
+like exec'd ones (``fork_server=False``, checked beside them)."""
 
 from __future__ import annotations
 
 import os
 import signal
 import time
+from pathlib import Path
 
 import pytest
 
@@ -18,10 +19,10 @@ pytestmark = [pytest.mark.timeout(120),
               pytest.mark.skipif(not forkserver.available(), reason="the forkserver start method is POSIX-only")]
 
 
-def _stack(tmp_path, **kw) -> Stack:
+def _stack(tmp_path, fork_server: bool = True, **kw) -> Stack:
     offset, zenoh_port = free_port_offset(1)
     return Stack(StackOptions(instances=1, speed="max", run_dir=str(tmp_path / "run"), port_offset=offset,
-                              zenoh_port=zenoh_port, fork_server=True, **kw))
+                              zenoh_port=zenoh_port, fork_server=fork_server, **kw))
 
 
 def _gone(pid: int) -> bool:
@@ -32,8 +33,9 @@ def _gone(pid: int) -> bool:
     return False
 
 
-def test_forked_stack_comes_up_logs_into_its_files_and_stops_with_exit_code_0(tmp_path):
-    stack = _stack(tmp_path)
+@pytest.mark.parametrize("fork_server", [True, False], ids=["forked", "exec"])
+def test_stack_comes_up_logs_into_its_files_and_stops_with_exit_code_0(tmp_path, fork_server):
+    stack = _stack(tmp_path, fork_server)
     try:
         stack.start()
         stack.wait_ready(60)
@@ -41,6 +43,10 @@ def test_forked_stack_comes_up_logs_into_its_files_and_stops_with_exit_code_0(tm
         assert set(pids) == {"router", "sim-1", "autopilot-1", "arm-1"}
         assert len(set(pids.values())) == 4 and os.getpid() not in pids.values()
         assert all(c.running() for c in stack.children.values())
+        names = {c.name: Path(f"/proc/{c.pid}/comm").read_text().strip() for c in stack.children.values()}
+        if fork_server:  # named after their programs (the command line is the template's)
+            assert names == {"router": "uam-router", "sim-1": "uam-sim-1", "autopilot-1": "uam-autopilot-1",
+                             "arm-1": "uam-arm-1"}
         # each program's own start-up lines reach its own log (stdout/stderr redirected in the fork)
         deadline = time.monotonic() + 10
         while "PX4 simulator API listening" not in (tmp_path / "run" / "sim-1.log").read_text():
