@@ -83,7 +83,7 @@ class StackOptions:
     extra_args: ``((kind, (arg, ...)), ...)`` appended to that kind's command line;
     stop_timeout_s: wall-clock bound of ``stop()`` before SIGKILL; orphan_guard: children get
     SIGTERM if the launcher dies (Linux); fork_server: start the processes as forks of a warmed-up
-    template (``uam_sitl.forkserver``; Linux; ~0.9 s of start-up CPU less per process, and ~10 %
+    template (``uam_sitl.forkserver``; Linux; ~0.9 s of start-up CPU less per process, and ~15 %
     shorter lockstep steps) instead of fresh interpreters (``[launcher] fork_server = false``).
     """
 
