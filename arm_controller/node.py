@@ -358,23 +358,20 @@ class ArmNode:
             return True
         return not self._vs_needed(prev, self._prev2_time)
 
-    def _vs_missing(self, prev: int, prev2: int | None) -> bool:
-        # In lockstep the vehicle state of t_{k-2} is here for sure (the answer to t_{k-1} used it), so
-        # only the one of t_{k-1} can be in flight: wait while the newest is older than t_{k-1}. A
-        # newest state older than t_{k-2} means the plant is not waiting for the autopilot (free run
-        # before lockstep), and one newer than t_{k-1} (the autopilot's first, at start-up) means
-        # t_{k-1}'s will not come: nothing to wait for. (Samples are kept in time order, so one that
-        # arrives after a newer one still takes its place.)
-        if not self._vehicle_states or prev2 is None:
+    def _vs_needed(self, prev: int, prev2: int | None) -> bool:
+        """The vehicle state of t_{k-1} is missing and worth waiting for.
+
+        In lockstep the one of t_{k-2} is here for sure (the answer to t_{k-1} used it), so only the one
+        of t_{k-1} can be in flight: wait while the newest is older than t_{k-1}. A newest state older
+        than t_{k-2} means the plant is not waiting for the autopilot (free run before lockstep), and one
+        newer than t_{k-1} (the autopilot's first, at start-up) means t_{k-1}'s will not come: nothing to
+        wait for. (Samples are kept in time order, so one that arrives after a newer one still takes its
+        place.) Setpoints are not waited for: the autopilot publishes one only when it changes, and
+        before that step's vehicle state on the same session (autopilot.arm_link), so the setpoint of
+        t_{k-1}, if any, is here once its vehicle state is."""
+        if self._vs_stalled or not self._vehicle_states or prev2 is None:
             return False
         return prev2 <= self._vehicle_states[-1].time_us < prev
-
-    def _vs_needed(self, prev: int, prev2: int | None) -> bool:
-        """The vehicle state of t_{k-1} is missing and worth waiting for. Setpoints are not waited for:
-        the autopilot publishes one only when it changes, and before that step's vehicle state on the
-        same session (autopilot.arm_link), so the setpoint of t_{k-1}, if any, is here once its vehicle
-        state is."""
-        return not self._vs_stalled and self._vs_missing(prev, prev2)
 
     def _wait_inputs(self, prev: int, prev2: int | None) -> None:
         """Wait (under ``_cond``) for the vehicle state stamped t_{k-1} = ``prev``; count a late one."""

@@ -188,8 +188,7 @@ def _run_paper(args, spawner: Spawner) -> int:
     if args.spawn:
         from uam_sitl import forkserver
 
-        if forkserver.available():  # the stacks' template process loads while this one imports
-            spawner.run(forkserver.prestart)
+        spawner.run(forkserver.prestart)  # the stacks' template process loads while this one imports
     from .plots import plot_case
     from .report import flight_indices, format_table, write_indices_json, write_series_csv
 

@@ -9,7 +9,8 @@ runs, niceness 0 against 10: 5.82 s against 5.64 s on average, five of the six p
 Linux keeps niceness per thread, and a thread's processes and threads inherit it. So the flying
 thread lowers its own priority (:func:`lower_thread_priority`), and the stacks it flies are started
 by a :class:`Spawner` thread created before that, which keeps the original priority: the stack
-processes do not inherit the ground station's.
+processes do not inherit the ground station's. (With the fork server, the stack processes are forks
+of its template, which the spawner thread starts: they have its priority, the original.)
 """
 
 from __future__ import annotations

@@ -52,7 +52,9 @@ def prestart() -> None:
     """Start the template process now (it loads for ~1 s), so the first stack does not wait for it.
     Call it from a thread at the priority the processes should have: they inherit the template's.
     On a fresh install the kernels are compiled first (``uam_sitl.warmup``), as ``Stack.start`` does,
-    so the template only loads them."""
+    so the template only loads them. A no-op where the fork server is not :func:`available`."""
+    if not available():
+        return
     from .warmup import ensure_compiled
 
     ensure_compiled(echo=lambda text: log.warning("%s", text))
@@ -102,8 +104,9 @@ def _child(module: str, argv: list[str], log_path: str, env: dict[str, str], tit
     os.dup2(out, 2)
     os.close(null)
     os.close(out)
-    for sig in (signal.SIGINT, signal.SIGTERM):  # as in a fresh interpreter; each program installs its own
-        signal.signal(sig, signal.default_int_handler if sig == signal.SIGINT else signal.SIG_DFL)
+    # as in a fresh interpreter (each program installs its own handlers)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # kill -USR1 PID: every thread's stack in the log
     if env.get("PYTHONUNBUFFERED"):  # read at interpreter start, which was the template's
         sys.stdout.reconfigure(write_through=True)
@@ -112,15 +115,16 @@ def _child(module: str, argv: list[str], log_path: str, env: dict[str, str], tit
     code = 1
     try:
         code = importlib.import_module(module).main(list(argv))
-    except SystemExit as exc:  # argparse errors and the like: their code, as under python -m
-        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
-        if not isinstance(exc.code, int) and exc.code is not None:
-            print(exc.code, file=sys.stderr)
+    except SystemExit as exc:  # argparse errors and the like: as the interpreter treats them
+        code = exc.code
+        if code is not None and not isinstance(code, int):
+            print(code, file=sys.stderr)
+            code = 1
     except BaseException:  # noqa: BLE001 - what python -m would print before exiting 1
         import traceback
 
         traceback.print_exc()
-    exit_process(int(code or 0))
+    exit_process(code or 0)
 
 
 class ForkedProcess:
