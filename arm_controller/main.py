@@ -1,7 +1,7 @@
 """``uam-arm --instance I``: the arm controller process (Zenoh only, no MAVLink).
 
 Options: ``--config FILE`` (sections ``[arm]`` and ``[control]``), ``--controller ismc|smc|pid``,
-``--log-file``, ``--log-level`` and the common address options (``uam_sitl.instance``). Runs until
+``--log-file``, ``--log-level`` and the common address options (``uam_sitl.contracts.instance``). Runs until
 SIGINT/SIGTERM, then closes its Zenoh session and flushes its log.
 """
 
@@ -11,9 +11,9 @@ import argparse
 import logging
 import sys
 
-from uam_sitl.config import ConfigError, load_config, with_overrides
-from uam_sitl.instance import add_endpoint_arguments, endpoints_from_args
-from uam_sitl.logutil import StopFlag, flush_logs, setup_logging
+from uam_sitl.contracts.config import ConfigError, load_config, with_overrides
+from uam_sitl.contracts.instance import add_endpoint_arguments, endpoints_from_args
+from uam_sitl.contracts.logutil import StopFlag, flush_logs, setup_logging
 
 from .config import CONTROLLERS, ArmConfig
 
@@ -21,10 +21,10 @@ STATUS_PERIOD_S = 10.0  # wall-clock period of the counters line in the log
 
 
 def build_joint_law(controller: str, config_path=None):
-    """The joint control law (``autopilot.control.joint.JointController``) for ``controller``, with the
+    """The joint control law (``uam_sitl.control.joint.JointController``) for ``controller``, with the
     ``[control]`` section of ``config_path`` (gains, internal model, limits) over the paper's defaults."""
-    from autopilot.control.config import ControlConfig
-    from autopilot.control.joint import JointController
+    from uam_sitl.control.config import ControlConfig
+    from uam_sitl.control.joint import JointController
     from uam_sitl.model.dynamics import RobotModel
     from uam_sitl.model.params import preset
 
@@ -35,7 +35,7 @@ def build_joint_law(controller: str, config_path=None):
 def warm_up(law) -> None:
     """Run the law once on a resting arm and reset it: the compiled model kernels load on the first
     call (about 0.5 s), which must not delay the first answer of a lockstep run."""
-    from uam_sitl.codec import ArmSetpoint, ArmState
+    from uam_sitl.contracts.codec import ArmSetpoint, ArmState
 
     law.update(0, ArmState(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), None, ArmSetpoint(0, 0.0, 0.0))
     reset = getattr(law, "reset", None)
@@ -81,7 +81,7 @@ def main(argv=None) -> int:
     return 0
 
 
-from uam_sitl.logutil import exit_process  # noqa: E402 - the shared way out (no finalisation)
+from uam_sitl.contracts.logutil import exit_process
 
 
 def run_main() -> None:

@@ -1,9 +1,9 @@
 """The arm controller's Zenoh node: answers every arm state with one joint torque.
 
-Transport and ordering only; the control law is ``autopilot.control.joint.JointController`` (or any
+Transport and ordering only; the control law is ``uam_sitl.control.joint.JointController`` (or any
 object with the same ``update`` method), the target handling is ``arm_controller.targets``.
 
-Keys (``uam_sitl.instance.Endpoints``), payloads (``uam_sitl.codec``):
+Keys (``uam_sitl.contracts.instance.Endpoints``), payloads (``uam_sitl.contracts.codec``):
 
 - in:  ``uam/S/arm/state`` (plant), ``uam/S/arm/setpoint`` and ``uam/S/vehicle/state`` (autopilot),
   the autopilot's liveliness token ``uam/S/alive/autopilot``;
@@ -36,8 +36,15 @@ import threading
 import time
 from typing import Callable, Protocol
 
-from uam_sitl.codec import ArmSetpoint, ArmState, ArmTorque, CodecError, VehicleState, insert_in_time_order
-from uam_sitl.instance import Endpoints
+from uam_sitl.contracts.codec import (
+    ArmSetpoint,
+    ArmState,
+    ArmTorque,
+    CodecError,
+    VehicleState,
+    insert_in_time_order,
+)
+from uam_sitl.contracts.instance import Endpoints
 
 from .config import ArmConfig
 from .targets import JointTargets, apply_setpoint
@@ -46,7 +53,7 @@ log = logging.getLogger("arm_controller.node")
 
 
 class JointLaw(Protocol):
-    """What the node needs of the joint control law (``autopilot.control.joint.JointController``)."""
+    """What the node needs of the joint control law (``uam_sitl.control.joint.JointController``)."""
 
     def update(self, t_us: int, arm_state: ArmState, vehicle_state: VehicleState | None,
                arm_setpoint: ArmSetpoint) -> tuple[float, float]:
@@ -91,7 +98,7 @@ class ArmNode:
     """One arm controller. The constructor does no I/O; ``open()`` (or ``with``) starts it.
 
     ``law`` is the joint control law; ``session_factory(router) -> zenoh.Session`` opens the session
-    (default ``uam_sitl.bus.open_session``). ``counters`` counts every event of ``COUNTERS``.
+    (default ``uam_sitl.contracts.bus.open_session``). ``counters`` counts every event of ``COUNTERS``.
     """
 
     def __init__(self, config: ArmConfig, endpoints: Endpoints, law: JointLaw, *,
@@ -128,7 +135,7 @@ class ArmNode:
         """Open the Zenoh session, declare publisher, subscribers and the liveliness token, start the worker."""
         import zenoh
 
-        from uam_sitl.bus import direct, open_session
+        from uam_sitl.contracts.bus import direct, open_session
 
         factory = self._session_factory or open_session
         ep = self.endpoints

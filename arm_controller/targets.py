@@ -1,6 +1,6 @@
 """Joint targets of the arm controller: pure functions, no I/O.
 
-A setpoint (``uam_sitl.codec.ArmSetpoint``) updates the joint targets: a NaN angle leaves that joint's
+A setpoint (``uam_sitl.contracts.codec.ArmSetpoint``) updates the joint targets: a NaN angle leaves that joint's
 target as it is, an angle outside the configured joint range is clamped to it. Angles in rad, rates in
 rad/s, accelerations in rad/s^2, joint coordinates q1, q2 of the model (MODEL_NOTES.md).
 """
@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from uam_sitl.codec import ArmSetpoint
+from uam_sitl.contracts.codec import ArmSetpoint
 
 from .config import ArmConfig
 

@@ -1,2 +1,2 @@
-"""The ISMC autopilot: control laws (``autopilot.control``, socket-free), the flight logic
+"""The ISMC autopilot: control laws (``uam_sitl.control``, socket-free), the flight logic
 (modes, missions, parameters, failsafes) and the MAVLink faces towards the plant and ground stations."""

@@ -1,6 +1,6 @@
 """The autopilot's side of the onboard bus (Zenoh): arm setpoints out, joint state in, liveliness.
 
-Keys come from ``uam_sitl.instance.Endpoints`` and payloads from ``uam_sitl.codec`` only:
+Keys come from ``uam_sitl.contracts.instance.Endpoints`` and payloads from ``uam_sitl.contracts.codec`` only:
 
 * publishes ``uam/S/vehicle/state`` (``codec.VehicleState``, model frame) once per plant step, and
   ``uam/S/arm/setpoint`` (``codec.ArmSetpoint``, rad) before it when the setpoint changed or
@@ -24,8 +24,8 @@ import collections
 import logging
 import threading
 
-from uam_sitl import bus, codec
-from uam_sitl.instance import Endpoints
+from uam_sitl.contracts import bus, codec
+from uam_sitl.contracts.instance import Endpoints
 
 log = logging.getLogger("autopilot.arm_link")
 

@@ -23,7 +23,7 @@ import logging
 import math
 import struct
 
-from uam_sitl.mav import COMP_AUTOPILOT, mavlink
+from uam_sitl.contracts.mav import COMP_AUTOPILOT, mavlink
 
 log = logging.getLogger("autopilot.command_handler")
 

@@ -1,7 +1,7 @@
 """Modes, arming and failsafes: the commander's pure decisions and the events it reports.
 
 The :class:`~autopilot.vehicle.Vehicle` owns the state and calls these functions; nothing here does
-I/O. Modes use PX4's encoding (``uam_sitl.mav.PX4_MODES``; ``custom_mode = main << 16 | sub << 24``).
+I/O. Modes use PX4's encoding (``uam_sitl.contracts.mav.PX4_MODES``; ``custom_mode = main << 16 | sub << 24``).
 Severities are MAVLink's MAV_SEVERITY values.
 """
 
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from uam_sitl.mav import PX4_MODES, mavlink, px4_custom_mode, px4_mode_parts
+from uam_sitl.contracts.mav import PX4_MODES, mavlink, px4_custom_mode, px4_mode_parts
 
 # MAV_SEVERITY
 SEV_EMERGENCY = mavlink.MAV_SEVERITY_EMERGENCY

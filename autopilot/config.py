@@ -10,15 +10,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from uam_sitl.config import load_config
-from uam_sitl.geo import DEFAULT_HOME, Home
+from uam_sitl.contracts.config import load_config
+from uam_sitl.contracts.geo import DEFAULT_HOME, Home
 
 
 @dataclass(frozen=True)
 class AutopilotConfig:
     """Fixed settings of the flight logic.
 
-    home: geodetic origin of local NED (``uam_sitl.geo``; PX4 SITL's Zurich home by default).
+    home: geodetic origin of local NED (``uam_sitl.contracts.geo``; PX4 SITL's Zurich home by default).
     offboard_min_rate_hz: an OFFBOARD switch (or arming in it) needs a setpoint no older than
         1 / this rate (sim time), as PX4's 2 Hz proof of life.
     state_timeout_us: an estimate older than this (sim time) is stale (prearm check fails).

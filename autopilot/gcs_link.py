@@ -22,8 +22,8 @@ import logging
 import socket
 from dataclasses import dataclass
 
-from uam_sitl.instance import Endpoints
-from uam_sitl.mav import COMP_AUTOPILOT, mavlink, new_mavlink
+from uam_sitl.contracts.instance import Endpoints
+from uam_sitl.contracts.mav import COMP_AUTOPILOT, mavlink, new_mavlink
 
 log = logging.getLogger("autopilot.gcs_link")
 

@@ -27,17 +27,17 @@ import select
 import sys
 import time
 
-from uam_sitl import logutil
-from uam_sitl.config import ConfigError, load_config
-from uam_sitl.instance import Endpoints, add_endpoint_arguments, endpoints_from_args
-from uam_sitl.mav import COMP_AUTOPILOT, mavlink
+from uam_sitl.contracts import logutil
+from uam_sitl.contracts.config import ConfigError, load_config
+from uam_sitl.contracts.instance import Endpoints, add_endpoint_arguments, endpoints_from_args
+from uam_sitl.contracts.mav import COMP_AUTOPILOT, mavlink
 
 from . import telemetry as tm
 from .arm_link import ArmLink
 from .command_handler import CommandHandler, addressed_to_us
 from .config import AutopilotConfig, load_autopilot_config
-from .control.config import CONTROLLERS, ControlConfig
-from .estimator import estimate_from_odometry
+from uam_sitl.control.config import CONTROLLERS, ControlConfig
+from uam_sitl.control.estimator import estimate_from_odometry
 from .gcs_link import GcsLinks
 from .mission_protocol import MissionProtocol
 from .params import ParamStore

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from uam_sitl.mav import mavlink
+from uam_sitl.contracts.mav import mavlink
 
 log = logging.getLogger(__name__)
 
@@ -95,10 +95,10 @@ def item_from_float_fields(seq, frame, command, current, autocontinue, p1, p2, p
 
 
 def item_position_ned(item: MissionItem, home) -> tuple[float, float, float]:
-    """Position of a positional item in local NED (m) about ``home`` (``uam_sitl.geo.Home``).
+    """Position of a positional item in local NED (m) about ``home`` (``uam_sitl.contracts.geo.Home``).
 
     For NAV_LAND/NAV_TAKEOFF a horizontal position of 0, 0 means "here" and comes back as NaN."""
-    from uam_sitl import geo
+    from uam_sitl.contracts import geo
 
     if item.frame == FRAME_LOCAL_NED:
         n, e, d = item.x / LOCAL_SCALE, item.y / LOCAL_SCALE, float(item.z)

@@ -32,7 +32,7 @@ import logging
 import math
 from dataclasses import dataclass, field
 
-from uam_sitl.mav import mavlink
+from uam_sitl.contracts.mav import mavlink
 
 from .mission import MissionItem
 

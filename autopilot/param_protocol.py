@@ -20,7 +20,7 @@ import math
 import struct
 from collections import deque
 
-from uam_sitl.mav import mavlink
+from uam_sitl.contracts.mav import mavlink
 
 from .params import PARAM_INT32
 

@@ -1,6 +1,6 @@
 """The parameter store: definitions, checked sets, and persistence in the instance's state directory.
 
-Definitions are the control package's ``autopilot.control.config.PARAMETERS`` (controller choice and
+Definitions are the control package's ``uam_sitl.control.config.PARAMETERS`` (controller choice and
 gains) plus the autopilot's own (:data:`AUTOPILOT_PARAMETERS`, PX4 names and meanings where PX4 has
 them). Each parameter is INT32 or REAL32 (MAVLink MAV_PARAM_TYPE) with a range.
 
@@ -26,9 +26,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable
 
-from uam_sitl.mav import mavlink
+from uam_sitl.contracts.mav import mavlink
 
-from .control.config import PARAMETERS as CONTROL_PARAMETERS
+from uam_sitl.control.config import PARAMETERS as CONTROL_PARAMETERS
 
 log = logging.getLogger(__name__)
 

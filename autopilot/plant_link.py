@@ -10,9 +10,9 @@ The plant (``uam-sim``) is the TCP server. This module only moves and decodes by
   exactly one :meth:`PlantLink.send_actuators` (HIL_ACTUATOR_CONTROLS, ``time_usec = t_k``, flags bit 0 =
   lockstep). The plant sends ODOMETRY *before* the HIL_SENSOR of the same step (ARCHITECTURE.md).
 
-Frames: ODOMETRY arrives in NED/FRD; :func:`odometry_from_payload` returns ``uam_sitl.sensors.Odometry``
+Frames: ODOMETRY arrives in NED/FRD; :func:`odometry_from_payload` returns ``uam_sitl.plant.sensors.Odometry``
 (NED position, FRD->NED quaternion [w, x, y, z], NED velocity, FRD body rates), which
-``autopilot.estimator.estimate_from_odometry`` turns into the model-frame estimate.
+``uam_sitl.control.estimator.estimate_from_odometry`` turns into the model-frame estimate.
 """
 
 from __future__ import annotations
@@ -26,9 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from uam_sitl import geo
-from uam_sitl.mav import COMP_AUTOPILOT, mavlink, new_mavlink
-from uam_sitl.sensors import Odometry
+from uam_sitl.contracts import geo
+from uam_sitl.contracts.mav import COMP_AUTOPILOT, mavlink, new_mavlink
+from uam_sitl.plant.sensors import Odometry
 
 log = logging.getLogger("autopilot.plant_link")
 
@@ -90,7 +90,7 @@ _FRAME_BODY_FRD = mavlink.MAV_FRAME_BODY_FRD
 
 def odometry_from_payload(payload: bytes) -> Odometry:
     """ODOMETRY payload (MAVLink 2, zero-padded to full length) -> ``Odometry``: the hot path of every
-    step, the same result as ``uam_sitl.sim_link.odometry_from_message`` (pose LOCAL_NED; twist
+    step, the same result as ``uam_sitl.sim.sim_link.odometry_from_message`` (pose LOCAL_NED; twist
     BODY_FRD, rotated into NED, or LOCAL_NED). ValueError for other frames, non-finite fields or a
     non-unit quaternion."""
     f = _ODO.unpacker.unpack(payload)
@@ -121,7 +121,7 @@ def odometry_from_payload(payload: bytes) -> Odometry:
 
 def odometry_from_hil_state(msg, home: geo.Home) -> Odometry:
     """HIL_STATE_QUATERNION (ground truth quantised to degE7 / mm / cm/s) -> ``Odometry``: the fallback
-    state source. Position from latitude/longitude/altitude through ``uam_sitl.geo`` (NED about ``home``)."""
+    state source. Position from latitude/longitude/altitude through ``uam_sitl.contracts.geo`` (NED about ``home``)."""
     north, east, down = geo.ned_from_geodetic(home, geo.from_e7(msg.lat), geo.from_e7(msg.lon), msg.alt / 1000.0)
     f32 = np.float32
     q = np.array(msg.attitude_quaternion, dtype=f32)

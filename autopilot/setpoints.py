@@ -3,7 +3,7 @@
 A :class:`PositionTarget` is what the flight logic wants the vehicle to do, in MAVLink's world NED
 frame (metres, m/s, m/s^2; yaw in radians, NED: clockwise from north). The setpoint path turns the
 raw target into a smooth reference with the control package's shaper and converts it into the model
-frame (world NWU z-up) with ``uam_sitl.frames`` only. Offboard setpoints from
+frame (world NWU z-up) with ``uam_sitl.contracts.frames`` only. Offboard setpoints from
 SET_POSITION_TARGET_LOCAL_NED are checked and decoded here (type masks as MAVSDK sends them).
 """
 
@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from uam_sitl.linalg import matvec
+from uam_sitl.contracts.linalg import matvec
 
 
 def _nan3() -> tuple:
@@ -41,7 +41,7 @@ class PositionTarget:
 # --- the setpoint path: H2's shaper path plus velocity targets ---------------------------------------
 
 class TargetPath:
-    """Raw targets -> the controllers' references, around ``autopilot.control.reference.SetpointPath``.
+    """Raw targets -> the controllers' references, around ``uam_sitl.control.reference.SetpointPath``.
 
     Position/yaw targets (NED) and joint targets go through the control package's setpoint path (the
     same minimum-jerk path ``uam-sitl reproduce`` runs), so SITL and in-process fly the same references.
@@ -52,7 +52,7 @@ class TargetPath:
 
     def __init__(self, shaping_s: float, initial_ned=(0.0, 0.0, 0.0), initial_yaw_ned: float = 0.0,
                  joints=(0.0, 0.0)) -> None:
-        from .control.reference import SetpointPath
+        from uam_sitl.control.reference import SetpointPath
 
         self._path = SetpointPath(shaping_s, self._model4(initial_ned, initial_yaw_ned), joints)
         self._vel_mode = False
@@ -63,14 +63,14 @@ class TargetPath:
 
     @staticmethod
     def _model4(pos_ned, yaw_ned: float) -> np.ndarray:
-        from uam_sitl import frames
+        from uam_sitl.contracts import frames
 
         p = frames.vec_model_from_ned(pos_ned)
         return np.array([p[0], p[1], p[2], -yaw_ned])
 
     @property
     def path(self):
-        """The wrapped ``autopilot.control.reference.SetpointPath``."""
+        """The wrapped ``uam_sitl.control.reference.SetpointPath``."""
         return self._path
 
     @property
@@ -79,7 +79,7 @@ class TargetPath:
 
     def target_ned(self) -> tuple[np.ndarray, float]:
         """Current raw target: NED position (m) and yaw (rad, NED)."""
-        from uam_sitl import frames
+        from uam_sitl.contracts import frames
 
         if self._vel_mode:
             return self._vel_point[:3].copy(), float(self._vel_point[3])
@@ -88,7 +88,7 @@ class TargetPath:
 
     def reference_ned(self, t_us: int) -> np.ndarray:
         """Where the shaped position reference is at ``t_us`` (NED m): on its way to the target."""
-        from uam_sitl import frames
+        from uam_sitl.contracts import frames
 
         if self._vel_mode:
             return self._vel_point[:3].copy()
@@ -114,7 +114,7 @@ class TargetPath:
 
     def set_velocity(self, t_us: int, vel_ned, yaw_ned: float = math.nan, yaw_rate_ned: float = math.nan) -> None:
         """Move at ``vel_ned`` (m/s, NaN axes: 0) from ``t_us`` on, with a yaw or a yaw rate (rad, rad/s)."""
-        from uam_sitl import frames
+        from uam_sitl.contracts import frames
 
         if not self._vel_mode:
             p, _v, _a = self._path.vehicle.sample(t_us)
@@ -147,9 +147,9 @@ class TargetPath:
 
     def flight_reference(self, t_us: int):
         """The model-frame ``FlightReference`` at ``t_us`` (advances a velocity target: once per step)."""
-        from uam_sitl import frames
+        from uam_sitl.contracts import frames
 
-        from .control.reference import FlightReference
+        from uam_sitl.control.reference import FlightReference
 
         if not self._vel_mode:
             return self._path.flight_reference(t_us)

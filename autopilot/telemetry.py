@@ -12,7 +12,7 @@
 * TIMESYNC answered (tc1 = our sim time in ns, ts1 echoed); STATUSTEXT split into 50-character chunks.
 
 Every message is built from a :class:`Snapshot` by a pure builder function. Frames: MAVLink's world
-NED and body FRD, straight from the plant's ODOMETRY (``uam_sitl.sensors.Odometry``). Time fields:
+NED and body FRD, straight from the plant's ODOMETRY (``uam_sitl.plant.sensors.Odometry``). Time fields:
 ``time_boot_ms``/``time_usec`` are sim time; SYSTEM_TIME.time_unix_usec is wall time.
 """
 
@@ -26,8 +26,8 @@ from typing import Callable
 
 import numpy as np
 
-from uam_sitl import frames, geo
-from uam_sitl.mav import mavlink
+from uam_sitl.contracts import frames, geo
+from uam_sitl.contracts.mav import mavlink
 
 M = mavlink
 FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # the PX4 release (1.15.0) whose MAVLink face this mimics
@@ -76,9 +76,9 @@ class Snapshot:
     status_source: a function giving the ``autopilot.vehicle.VehicleStatus``, read as :attr:`status`
     the first time a builder needs it (most steps' streams do not: it is not built per step for them).
     position_target: the raw target in force (``autopilot.setpoints.PositionTarget``, NED) or None.
-    odometry: newest ``uam_sitl.sensors.Odometry`` (NED/FRD) or None. hil_gps: newest HIL_GPS message or
+    odometry: newest ``uam_sitl.plant.sensors.Odometry`` (NED/FRD) or None. hil_gps: newest HIL_GPS message or
     None. arm_state: ``codec.ArmState`` or None. arm_setpoint: the last ``codec.ArmSetpoint`` sent or None.
-    motors: last motor commands (0..1). home: ``uam_sitl.geo.Home`` of local NED. link_errors: bad frames
+    motors: last motor commands (0..1). home: ``uam_sitl.contracts.geo.Home`` of local NED. link_errors: bad frames
     counted on every link.
     """
 

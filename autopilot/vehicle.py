@@ -26,16 +26,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from uam_sitl import codec, frames
-from uam_sitl.mav import mavlink, px4_mode_parts
+from uam_sitl.contracts import codec, frames
+from uam_sitl.contracts.mav import mavlink, px4_mode_parts
 
 from .commander import (FORCE_ARM_MAGIC, LANDED_IN_AIR, LANDED_LANDING, LANDED_ON_GROUND, LANDED_TAKEOFF,
                         MODE_CUSTOM, SEV_CRITICAL, SEV_INFO, SEV_WARNING, ArmedChanged, LandDetector, ModeChanged,
                         StatusText, dll_failsafe_mode, mode_from_parts, offboard_stream_ok, prearm_failures)
 from .config import AutopilotConfig
-from .control.config import PARAMETERS as CONTROL_PARAMETERS
-from .control.config import ControlConfig, config_with_params
-from .control.reference import denormalise_joint
+from uam_sitl.control.config import PARAMETERS as CONTROL_PARAMETERS
+from uam_sitl.control.config import ControlConfig, config_with_params
+from uam_sitl.control.reference import denormalise_joint
 from .mission import (MISSION_STATE_ACTIVE, MISSION_STATE_COMPLETE, MISSION_STATE_NOT_STARTED,
                       MISSION_STATE_PAUSED, Goto, Land,
                       MissionCurrent, MissionItem, MissionItemReached, MissionStore, SetJoints, Takeoff)
@@ -112,7 +112,7 @@ def default_controller_factory(control_config):
     """H2's flight cascade with its internal model (``ControlConfig.model`` / ``.params``)."""
     from uam_sitl.model.dynamics import RobotModel
 
-    from .control.cascade import FlightController
+    from uam_sitl.control.cascade import FlightController
 
     return FlightController(control_config, RobotModel(control_config.model, control_config.params))
 
@@ -125,8 +125,8 @@ def warm_up_controllers(control_config) -> None:
 
     import numpy as np
 
-    from .control.reference import FlightReference
-    from .estimator import Estimate
+    from uam_sitl.control.reference import FlightReference
+    from uam_sitl.control.estimator import Estimate
 
     for kind in ("ismc", "smc", "pid"):
         fc = default_controller_factory(dataclasses.replace(control_config, controller=kind))
@@ -822,7 +822,7 @@ class Vehicle:
     def step(self, time_us: int, estimate, arm: codec.ArmState | None) -> StepOutput:
         """Run the flight logic and the controller for the plant state at ``time_us`` (sim us).
 
-        ``estimate``: ``autopilot.estimator.Estimate`` (model frame) of the same step, ``arm``: the
+        ``estimate``: ``uam_sitl.control.estimator.Estimate`` (model frame) of the same step, ``arm``: the
         newest joint state (None: none yet). A step also counts as news from the plant."""
         t_us = int(time_us)
         self.counters["steps"] += 1
@@ -921,7 +921,7 @@ class Vehicle:
 
     @property
     def status(self) -> VehicleStatus:
-        from uam_sitl import geo
+        from uam_sitl.contracts import geo
 
         lat, lon, alt = geo.geodetic_from_ned(self.config.home, *self.home_ned)
         custom = MODE_CUSTOM[self._mode]

@@ -67,8 +67,8 @@ def _is_ack(data: bytes) -> bool:
 
 def command_rtt(n: int = 300, period_s: float = 0.02, startup_timeout_s: float = 90.0) -> dict:
     """Round trips (ms) of ``n`` COMMAND_LONGs against a real autopilot + plant at --speed 1."""
-    from uam_sitl.mav import mavlink
-    from uam_sitl.instance import endpoints
+    from uam_sitl.contracts.mav import mavlink
+    from uam_sitl.contracts.instance import endpoints
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_autopilot_"))
     offset, procs, logs = _spawn_stack(tmp)
@@ -130,10 +130,10 @@ def control_step(n: int = 1000, warmup: int = 150) -> dict:
     from autopilot.config import AutopilotConfig
     from autopilot.main import Autopilot
     from autopilot.params import ParamStore
-    from uam_sitl.instance import endpoints
-    from uam_sitl.mav import COMP_SIM, mavlink, new_mavlink
-    from uam_sitl.plant import Plant, PlantConfig
-    from uam_sitl.sim_link import SensorSetup, encode_step
+    from uam_sitl.contracts.instance import endpoints
+    from uam_sitl.contracts.mav import COMP_SIM, mavlink, new_mavlink
+    from uam_sitl.plant.plant import Plant, PlantConfig
+    from uam_sitl.sim.sim_link import SensorSetup, encode_step
 
     config = AutopilotConfig(require_arm_controller=False)
     ap = Autopilot(endpoints(0), config, ParamStore(), zenoh=False)  # GCS links never opened: no UDP

@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from uam_sitl.model.rotors import command_from_thrust, wrench_matrix
-from uam_sitl.plant import Plant, PlantConfig
+from uam_sitl.plant.plant import Plant, PlantConfig
 
 
 def _smoothstep(s: float) -> float:
@@ -118,7 +118,7 @@ def cold_compile_s() -> float:
     import sys
     import tempfile
 
-    code = "from uam_sitl.plant import Plant; Plant().step((0.5,) * 4, (0.0, 0.0))"
+    code = "from uam_sitl.plant.plant import Plant; Plant().step((0.5,) * 4, (0.0, 0.0))"
     with tempfile.TemporaryDirectory() as tmp:
         env = dict(os.environ, NUMBA_CACHE_DIR=tmp)
         t = time.perf_counter()

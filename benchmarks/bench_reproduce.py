@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 import time
 
-from uam_sitl import inprocess
+from uam_sitl.paper import inprocess
 
 RUNS = [(ctrl, case) for case in (1, 2) for ctrl in ("ismc", "smc", "pid")]
 

@@ -23,9 +23,9 @@ import subprocess
 import sys
 import time
 
-from uam_sitl.mav import new_mavlink
+from uam_sitl.contracts.mav import new_mavlink
 from uam_sitl.model.rotors import RotorConfig, command_from_thrust
-from uam_sitl.plant import PlantConfig
+from uam_sitl.plant.plant import PlantConfig
 from uam_sitl.testing import free_port
 
 WARMUP_STEPS = 500
@@ -59,7 +59,7 @@ def run(quick: bool = False, steps: int | None = None) -> dict:
     hover = float(command_from_thrust(RotorConfig(), cfg.uam_params.total_mass * cfg.uam_params.g / 4.0))
     controls = [hover] * 4 + [0.0] * 12
     port = free_port("tcp")
-    proc = subprocess.Popen([sys.executable, "-m", "uam_sitl.sim_main", "--sim-port", str(port), "--no-zenoh",
+    proc = subprocess.Popen([sys.executable, "-m", "uam_sitl.sim.main", "--sim-port", str(port), "--no-zenoh",
                              "--speed", "max", "--lockstep-timeout", "5", "--log-level", "WARNING"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     sock = None

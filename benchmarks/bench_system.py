@@ -62,16 +62,16 @@ def _wait_for_line(path: Path, text: str, proc, timeout_s: float) -> None:
 
 def zenoh_round_trip(rounds: int = ZENOH_ROUNDS, *, instance: int = 0) -> dict:
     """Median / p99 of the arm state -> torque round trip (microseconds) through a real ``uam-arm``."""
-    from uam_sitl.bus import open_session
-    from uam_sitl.codec import ArmState, ArmTorque
-    from uam_sitl.instance import endpoints
-    from uam_sitl.router import READY_LINE
+    from uam_sitl.contracts.bus import open_session
+    from uam_sitl.contracts.codec import ArmState, ArmTorque
+    from uam_sitl.contracts.instance import endpoints
+    from uam_sitl.orchestration.router import READY_LINE
 
     router = f"tcp/127.0.0.1:{free_port()}"
     ep = endpoints(instance, zenoh_router=router)
     with tempfile.TemporaryDirectory(prefix="uam-bench-") as tmp:
         tmp = Path(tmp)
-        with _process([sys.executable, "-m", "uam_sitl.router", "--listen", router], tmp / "router.log") as rp:
+        with _process([sys.executable, "-m", "uam_sitl.orchestration.router", "--listen", router], tmp / "router.log") as rp:
             _wait_for_line(tmp / "router.log", READY_LINE, rp, 20)
             with _process([sys.executable, "-m", "arm_controller.main", "--instance", str(instance),
                            "--zenoh", router, "--log-level", "WARNING"], tmp / "arm.log") as ap:

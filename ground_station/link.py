@@ -23,7 +23,14 @@ import struct
 import time
 from typing import Callable, Iterable
 
-from uam_sitl.mav import COMP_AUTOPILOT, GCS_COMPID, GCS_SYSID, mavlink, new_mavlink, px4_custom_mode
+from uam_sitl.contracts.mav import (
+    COMP_AUTOPILOT,
+    GCS_COMPID,
+    GCS_SYSID,
+    mavlink,
+    new_mavlink,
+    px4_custom_mode,
+)
 
 log = logging.getLogger("gcs.link")
 

@@ -7,7 +7,7 @@ Without ``--spawn`` it flies the vehicle of a stack that is already running; the
 plant's option, and the arm controller's law its own, so start that stack to match the flight:
 ``uam-sitl up --controller ismc`` for case 1 (``--disturbance paper`` for case 2), then
 ``uam-gcs paper --case 1 --controller ismc``. With ``--spawn`` it starts a fresh stack per
-(case, controller) with ``uam_sitl.launcher.Stack`` on free ports (``--speed max`` by default) and
+(case, controller) with ``uam_sitl.orchestration.launcher.Stack`` on free ports (``--speed max`` by default) and
 stops it afterwards, also on failure.
 
 Outputs under ``--out`` (default ``runs/<timestamp>/``): ``case<C>_<ctrl>.tlog`` (MAVLink log, both
@@ -28,10 +28,10 @@ import sys
 import time
 from pathlib import Path
 
-from autopilot.control.config import CONTROLLERS
-from uam_sitl.config import ConfigError, load_config
-from uam_sitl.instance import add_endpoint_arguments, endpoints_from_args
-from uam_sitl.logutil import flush_logs, setup_logging
+from uam_sitl.control.config import CONTROLLERS
+from uam_sitl.contracts.config import ConfigError, load_config
+from uam_sitl.contracts.instance import add_endpoint_arguments, endpoints_from_args
+from uam_sitl.contracts.logutil import flush_logs, setup_logging
 
 from .config import GcsConfig
 from .priority import Spawner, lower_thread_priority
@@ -49,7 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--case", choices=tuple(CASES), default="both", help="1 no disturbance, 2 disturbance, both")
     p.add_argument("--controller", choices=CONTROLLERS + ("all",), default="all")
-    p.add_argument("--spawn", action="store_true", help="start a fresh stack per flight (uam_sitl.launcher.Stack)")
+    p.add_argument("--spawn", action="store_true", help="start a fresh stack per flight (uam_sitl.orchestration.launcher.Stack)")
     p.add_argument("--speed", default=None, help="with --spawn: sim speed 1, a factor F or max (default max)")
     p.add_argument("--out", default=None, help="output folder (default runs/<timestamp>/)")
     p.add_argument("--listen", default=None,
@@ -128,8 +128,8 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
     started = time.monotonic()
     try:
         if args.spawn:
-            from uam_sitl.launcher import Stack, StackOptions
-            from uam_sitl.testing import free_port_offset  # port blocks reserved across processes
+            from uam_sitl.orchestration.launcher import Stack, StackOptions
+            from uam_sitl.testing import free_port_offset
 
             offset, zenoh_port = free_port_offset(1)
             stack = Stack(StackOptions(instances=1, controller=controller,
@@ -158,7 +158,7 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
         info["land_wall_s"] = flight.wall_s["land"]
         if stack is not None:
             info["peak_rss_mb"] = {c.name: peak_rss_mb(c.pid) for c in stack.children.values() if c.running()}
-            from uam_sitl import forkserver
+            from uam_sitl.orchestration import forkserver
 
             template = forkserver.server_pid() if stack.options.fork_server else None
             if template is not None:  # the process every one of the stack's was forked from
@@ -186,7 +186,7 @@ def run_paper(args) -> int:
 
 def _run_paper(args, spawner: Spawner) -> int:
     if args.spawn:
-        from uam_sitl import forkserver
+        from uam_sitl.orchestration import forkserver
 
         spawner.run(forkserver.prestart)  # the stacks' template process loads while this one imports
     from .plots import plot_case
@@ -201,7 +201,7 @@ def _run_paper(args, spawner: Spawner) -> int:
         print("uam-gcs: --speed needs --spawn (the running stack's plant sets its own speed)", file=sys.stderr)
         return 2
     if args.speed is not None:
-        from uam_sitl.launcher import _check_speed
+        from uam_sitl.orchestration.launcher import _check_speed
 
         try:
             _check_speed(args.speed)
@@ -211,7 +211,7 @@ def _run_paper(args, spawner: Spawner) -> int:
     if args.out:
         out = Path(args.out)
     else:
-        from uam_sitl.launcher import default_run_dir
+        from uam_sitl.orchestration.launcher import default_run_dir
 
         out = default_run_dir()
     out.mkdir(parents=True, exist_ok=True)

@@ -1,6 +1,6 @@
 """The paper's flight (Section 4) flown through MAVLink: mission building (pure) and the flight itself.
 
-The scenario (``uam_sitl.scenario.paper_targets``, NED) becomes a mission in MAV_FRAME_LOCAL_NED:
+The scenario (``uam_sitl.scenario.sequence.paper_targets``, NED) becomes a mission in MAV_FRAME_LOCAL_NED:
 
     WP(0, 0, -1, yaw 30 deg) -> NAV_DELAY 10 s -> WP(0, 1, -1) -> NAV_DELAY 10 s -> WP(1, 1, -1)
     -> NAV_DELAY 10 s -> DO_SET_ACTUATOR(q1 target, NaN) -> NAV_DELAY 10 s
@@ -25,12 +25,12 @@ import math
 import time
 from dataclasses import dataclass, field
 
-from autopilot.control.config import CONTROLLERS
-from autopilot.control.reference import denormalise_joint, normalise_joint
-from uam_sitl.mav import PX4_MODES, mavlink, mode_name, px4_custom_mode
+from uam_sitl.control.config import CONTROLLERS
+from uam_sitl.control.reference import denormalise_joint, normalise_joint
+from uam_sitl.contracts.mav import PX4_MODES, mavlink, mode_name, px4_custom_mode
 import dataclasses
 
-from uam_sitl.scenario import DURATION_US, Target, paper_targets
+from uam_sitl.scenario.sequence import DURATION_US, Target, paper_targets
 
 from .recorder import Recorder
 

@@ -2,7 +2,7 @@
 
 Per case: the 3-D trajectory (Figures 5 / 9), position and attitude against time (Figures 6 / 10),
 joint angles against time (Figures 7 / 11); for case 2 the disturbance (Figure 8) from
-``uam_sitl.disturbance``. Every controller flown is overlaid; the raw setpoints are dashed. The time
+``uam_sitl.plant.disturbance``. Every controller flown is overlaid; the raw setpoints are dashed. The time
 axis is sim seconds since the sequence started. Heights are drawn up (-z of NED) like the paper.
 """
 
@@ -90,9 +90,9 @@ def plot_joints(path, case: int, flights: dict) -> Path:
 
 
 def plot_disturbance(path, duration_s: float = 50.0) -> Path:
-    """Figure 8: the plant's ``paper`` disturbance, drawn by ``uam_sitl.disturbance.plot_disturbance``
+    """Figure 8: the plant's ``paper`` disturbance, drawn by ``uam_sitl.plant.disturbance.plot_disturbance``
     (its one definition; time since lift-off)."""
-    from uam_sitl.disturbance import plot_disturbance as draw
+    from uam_sitl.plant.disturbance import plot_disturbance as draw
 
     fig = plt.figure(figsize=(9, 7))
     draw(fig, "paper", t_end_s=duration_s)

@@ -13,7 +13,7 @@ indices and the plots need:
 :meth:`Recorder.series` aligns them on the LOCAL_POSITION_NED time grid of the sequence window and adds
 the raw scenario targets (``*_tgt``) and the shaped references (``*_ref``): the joints' as the
 autopilot reports them (``q1_sp``, ``q2_sp``), the vehicle's (x, y, z, yaw) recomputed with the
-autopilot's own shaper (``autopilot.control.shaping.Shaper``, minimum jerk over ``UAM_SHAPE_T``),
+autopilot's own shaper (``uam_sitl.control.shaping.Shaper``, minimum jerk over ``UAM_SHAPE_T``),
 from rest at the first sample, with the targets switching at the scenario's times.
 :func:`find_sequence_start` places the sequence start exactly from the observed raw targets. Samples are stored by sim time, so a message that repeats a time replaces
 the earlier one (counted in ``counters['duplicate']``); a missing sample is counted in
@@ -27,8 +27,8 @@ import math
 
 import numpy as np
 
-from autopilot.control.shaping import min_jerk
-from uam_sitl.scenario import DURATION_US, paper_targets, target_at
+from uam_sitl.control.shaping import min_jerk
+from uam_sitl.scenario.sequence import DURATION_US, paper_targets, target_at
 
 # Column order of the series and of the CSV. Units: t_s sim seconds since the sequence started;
 # positions NED metres; angles radians (attitude NED/FRD, joints as the model defines them).
@@ -100,7 +100,7 @@ class Recorder:
                 self._put(self.joints[column], msg.time_boot_ms * 1000, msg.value)
 
     def mission_complete(self) -> bool:
-        from uam_sitl.mav import mavlink
+        from uam_sitl.contracts.mav import mavlink
 
         return self.mission_current is not None and self.mission_current[1] == mavlink.MISSION_STATE_COMPLETE
 
@@ -191,7 +191,7 @@ def shaped_reference(t_us: np.ndarray, raw: np.ndarray, initial: float, shaping_
     starting at rest at ``initial`` (pure function).
 
     Transitions that start at rest (the previous one finished: the paper's steps are 10 s apart) are
-    the rest-to-rest ``autopilot.control.shaping.min_jerk``, evaluated here for all samples at once;
+    the rest-to-rest ``uam_sitl.control.shaping.min_jerk``, evaluated here for all samples at once;
     only a target that changes during a running transition needs the ``Shaper`` itself (compiled
     code, about 60 MB more memory in this process), which is then used for the whole channel."""
     t_us = np.asarray(t_us, dtype=np.int64)
@@ -212,7 +212,7 @@ def shaped_reference(t_us: np.ndarray, raw: np.ndarray, initial: float, shaping_
 
 
 def _shaped_by_shaper(t_us: np.ndarray, raw: np.ndarray, initial: float, shaping_s: float) -> np.ndarray:
-    from autopilot.control.shaping import Shaper
+    from uam_sitl.control.shaping import Shaper
 
     shaper = Shaper(1, shaping_s, [initial])
     out = np.empty(len(t_us))

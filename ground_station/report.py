@@ -1,7 +1,7 @@
 """What a run of ``uam-gcs paper`` writes: the indices (JSON, terminal table) and the time series (CSV).
 
-The indices come from ``uam_sitl.indices.compute_indices``, the same function ``uam-sitl reproduce``
-uses. Its input per channel (``uam_sitl.scenario.CHANNELS``: x, y, z, yaw, q1, q2) is
+The indices come from ``uam_sitl.scenario.indices.compute_indices``, the same function ``uam-sitl reproduce``
+uses. Its input per channel (``uam_sitl.scenario.sequence.CHANNELS``: x, y, z, yaw, q1, q2) is
 ``(t_us, actual, shaped reference, raw target)``:
 
 - actual: LOCAL_POSITION_NED x/y/z (NED m), ATTITUDE yaw (NED rad), NAMED_VALUE_FLOAT q1/q2 (rad);
@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from autopilot.control.config import CONTROLLERS
-from uam_sitl.indices import INDEX_NAMES, compute_indices
-from uam_sitl.scenario import CHANNELS, paper_tables
+from uam_sitl.control.config import CONTROLLERS
+from uam_sitl.scenario.indices import INDEX_NAMES, compute_indices
+from uam_sitl.scenario.sequence import CHANNELS, paper_tables
 
 from .recorder import COLUMNS
 
@@ -38,7 +38,7 @@ def indices_input(series: dict) -> dict:
 
 
 def flight_indices(series: dict) -> dict:
-    """The six indices of one flight (``uam_sitl.indices`` definitions)."""
+    """The six indices of one flight (``uam_sitl.scenario.indices`` definitions)."""
     return compute_indices(indices_input(series))
 
 
@@ -81,10 +81,10 @@ def read_series_csv(path) -> dict:
 
 
 def format_table(results: dict, paper: dict | None = None) -> str:
-    """The terminal table of ``uam-sitl reproduce`` (its printer, ``uam_sitl.tables.format_table``):
+    """The terminal table of ``uam-sitl reproduce`` (its printer, ``uam_sitl.scenario.tables.format_table``):
     per case our indices beside the paper's, then plain statements of where SMC matches or beats ISMC
-    and where ISMC does not beat PID (``uam_sitl.tables.verdicts``)."""
-    from uam_sitl.tables import format_table as case_table, verdicts
+    and where ISMC does not beat PID (``uam_sitl.scenario.tables.verdicts``)."""
+    from uam_sitl.scenario.tables import format_table as case_table, verdicts
 
     paper = paper or paper_tables()
     doc = indices_document(results)

@@ -15,8 +15,8 @@ import sys
 import time
 from pathlib import Path
 
-from uam_sitl.instance import endpoints
-from uam_sitl.mav import mavlink, mavutil
+from uam_sitl.contracts.instance import endpoints
+from uam_sitl.contracts.mav import mavlink, mavutil
 from uam_sitl.testing import free_port_offset
 
 BIN = Path(sys.executable).parent
@@ -265,7 +265,7 @@ def raw_udp(port_to: int, payload: bytes, bind_port: int = 0) -> socket.socket:
 @contextlib.contextmanager
 def zenoh_router(endpoint: str):
     """A Zenoh router session in the test process (PITFALLS.md: always closed)."""
-    from uam_sitl import bus
+    from uam_sitl.contracts import bus
 
     s = bus.open_session(endpoint, mode="router")
     try:

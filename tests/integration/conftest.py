@@ -1,6 +1,6 @@
 """Shared pieces of the system tests (tests/integration/test_system_*.py).
 
-The stacks are started the way ``uam-sitl up`` starts them: :class:`uam_sitl.launcher.Stack` through the
+The stacks are started the way ``uam-sitl up`` starts them: :class:`uam_sitl.orchestration.launcher.Stack` through the
 reusable fixtures of :mod:`uam_sitl.testing` (``sitl_stack``, ``mavlink_link``, ``zenoh_session``), on
 free ports, stopped at teardown even when a test fails.
 
@@ -27,10 +27,10 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from uam_sitl.codec import ArmSetpoint, ArmState, ArmTorque, CodecError, VehicleState
-from uam_sitl.mav import PX4_MODES, new_mavlink
-from uam_sitl.plant import PlantConfig
-from uam_sitl.testing import mavlink_link, sitl_stack, zenoh_session  # noqa: F401 - fixtures (also a plugin)
+from uam_sitl.contracts.codec import ArmSetpoint, ArmState, ArmTorque, CodecError, VehicleState
+from uam_sitl.contracts.mav import PX4_MODES, new_mavlink
+from uam_sitl.plant.plant import PlantConfig
+from uam_sitl.testing import mavlink_link, sitl_stack, zenoh_session
 
 STEP_US = PlantConfig().step_us  # the plant's default step, us ([sim] step_us; the stacks here use defaults)
 SIGTERM_BOUND_S = 5.0  # every process ends within this of SIGTERM (INTERFACES.md)
@@ -194,7 +194,7 @@ class ZenohTap:
         self._session = None
 
     def open(self) -> "ZenohTap":
-        from uam_sitl.bus import open_session
+        from uam_sitl.contracts.bus import open_session
 
         self._session = open_session(self.router)
         for key in self.keys:
@@ -266,7 +266,7 @@ def start_paper_mission(link, targets=None, duration_us: int | None = None) -> N
     AUTO.MISSION and arm: the mission starts on the arming tick, as ``uam-gcs paper`` does it, without
     waiting for the flight."""
     from ground_station.paper import build_mission, mission_messages, read_joint_limits
-    from uam_sitl.scenario import DURATION_US, paper_targets
+    from uam_sitl.scenario.sequence import DURATION_US, paper_targets
 
     link.wait_heartbeat()
     link.wait_healthy()
@@ -358,8 +358,8 @@ def fly_recorded(run_dir, *, speed: str, steps: int, timeout_s: float, **options
     """Start a stack (autopilot 0 behind a :class:`MavlinkTap`), fly the paper's mission for ``steps``
     steps after the arming tick, stop the stack and return what was seen. Everything started here is
     stopped here, also on failure."""
-    from uam_sitl.instance import endpoints
-    from uam_sitl.launcher import Stack
+    from uam_sitl.contracts.instance import endpoints
+    from uam_sitl.orchestration.launcher import Stack
     from uam_sitl.testing import free_port_offset, stack_options
 
     offset, zport = free_port_offset(1)

@@ -10,8 +10,8 @@ import time
 
 import pytest
 
-from uam_sitl.codec import ArmState, ArmTorque
-from uam_sitl.launcher import Stack
+from uam_sitl.contracts.codec import ArmState, ArmTorque
+from uam_sitl.orchestration.launcher import Stack
 from uam_sitl.testing import stack_options, zenoh_session_for
 
 pytestmark = pytest.mark.integration

@@ -176,7 +176,7 @@ def test_arm_controller_liveliness_over_zenoh(tmp_path):
     """The autopilot on the bus: arming needs the arm controller alive; its loss is reported; the
     autopilot publishes the vehicle state every step, the (unchanged) arm setpoint once per sim second,
     and shows joint state as telemetry."""
-    from uam_sitl import codec
+    from uam_sitl.contracts import codec
 
     with AutopilotStack(tmp_path, zenoh=True) as st:
         with zenoh_router(st.zenoh_router) as z:
@@ -275,7 +275,7 @@ def test_port_clash_fails_at_start_naming_the_port(tmp_path):
     import socket
     import subprocess
 
-    from uam_sitl.instance import endpoints
+    from uam_sitl.contracts.instance import endpoints
     from uam_sitl.testing import free_port_offset
 
     from .autopilot_support import BIN

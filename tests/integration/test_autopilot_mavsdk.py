@@ -11,7 +11,7 @@ import math
 
 import pytest
 
-from uam_sitl import geo
+from uam_sitl.contracts import geo
 
 from .autopilot_support import AutopilotStack
 

@@ -14,7 +14,7 @@ import pytest
 
 from autopilot.param_protocol import decode_value, encode_value
 from autopilot.telemetry import CAPABILITIES
-from uam_sitl.geo import DEFAULT_HOME, to_e7
+from uam_sitl.contracts.geo import DEFAULT_HOME, to_e7
 
 from .autopilot_support import HEALTH_BITS, PREARM_BIT, AutopilotStack, M, raw_udp
 

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from uam_sitl import forkserver
-from uam_sitl.launcher import Stack, StackOptions
+from uam_sitl.orchestration import forkserver
+from uam_sitl.orchestration.launcher import Stack, StackOptions
 from uam_sitl.testing import free_port_offset
 
 pytestmark = [pytest.mark.timeout(120),
@@ -88,7 +88,7 @@ def test_a_forked_process_with_a_bad_option_exits_2_with_the_usage_error_in_its_
         deadline = time.monotonic() + 20
         while sim.running() and time.monotonic() < deadline:
             time.sleep(0.02)
-        assert sim.returncode == 2  # as `python -m uam_sitl.sim_main --no-such-option`
+        assert sim.returncode == 2  # as `python -m uam_sitl.sim.main --no-such-option`
         assert "--no-such-option" in sim.log_path.read_text()
     finally:
         stack.stop()
@@ -96,8 +96,8 @@ def test_a_forked_process_with_a_bad_option_exits_2_with_the_usage_error_in_its_
 
 STARTER = """
 import sys, time
-from uam_sitl.launcher import Stack, StackOptions
-from uam_sitl.forkserver import server_pid
+from uam_sitl.orchestration.launcher import Stack, StackOptions
+from uam_sitl.orchestration.forkserver import server_pid
 if __name__ == "__main__":
     offset, zenoh_port = int(sys.argv[2]), int(sys.argv[3])
     stack = Stack(StackOptions(instances=1, speed="max", run_dir=sys.argv[1], port_offset=offset,

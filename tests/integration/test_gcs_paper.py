@@ -1,10 +1,10 @@
 """``uam-gcs paper --spawn`` end to end: real processes on loopback (router, plant, autopilot, arm
-controller started by the ground station through ``uam_sitl.launcher.Stack``), case 1 with ISMC.
+controller started by the ground station through ``uam_sitl.orchestration.launcher.Stack``), case 1 with ISMC.
 
 Checks: every output exists; indices.json has the paper's schema; the .tlog reads back with pymavlink
 and holds the mission upload and the flight; the flown indices agree with the in-process reference
-(``uam-sitl reproduce --plant quad``: ``uam_sitl.inprocess.run(quad_spec(...))`` through the same
-``uam_sitl.indices``) within 10 % per index; the flown ISMC meets the bounds of the control issue
+(``uam-sitl reproduce --plant quad``: ``uam_sitl.paper.inprocess.run(quad_spec(...))`` through the same
+``uam_sitl.scenario.indices``) within 10 % per index; the flown ISMC meets the bounds of the control issue
 (issue 3, item 4); two ``--speed max`` runs give identical indices.json; a ``--speed 1`` run flies
 the same flight as ``--speed max`` within 1e-6 m (marked slow: 50 s of real time).
 
@@ -24,8 +24,8 @@ from pathlib import Path
 
 import pytest
 
-from uam_sitl.indices import INDEX_NAMES
-from uam_sitl.scenario import paper_tables
+from uam_sitl.scenario.indices import INDEX_NAMES
+from uam_sitl.scenario.sequence import paper_tables
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(900)]
 
@@ -87,7 +87,7 @@ def test_outputs_exist_and_indices_have_the_paper_schema(two_runs):
 
 
 def test_tlog_reads_back(two_runs):
-    from uam_sitl.mav import mavutil
+    from uam_sitl.contracts.mav import mavutil
 
     out, _ = two_runs[0]
     log = mavutil.mavlink_connection(str(out / "case1_ismc.tlog"))
@@ -101,9 +101,9 @@ def test_tlog_reads_back(two_runs):
 
 
 def test_flown_indices_agree_with_the_in_process_reproduction(two_runs):
-    from uam_sitl.indices import compute_indices
-    from uam_sitl.inprocess import run
-    from uam_sitl.reproduce import build_spec
+    from uam_sitl.scenario.indices import compute_indices
+    from uam_sitl.paper.inprocess import run
+    from uam_sitl.paper.reproduce import build_spec
 
     out, _ = two_runs[0]
     flown = json.loads((out / "indices.json").read_text())["table2_case1_no_disturbance"]["ismc"]
@@ -117,7 +117,7 @@ def test_flown_ismc_meets_the_control_bounds(two_runs):
     """Issue 3, item 4, for the quad with the default shaping: settling <= 2 s, overshoot <= 5 %,
     steady-state error <= 0.01 m / 0.01 rad, arm excursion while the vehicle moves <= 0.05 rad."""
     from ground_station.report import indices_input, read_series_csv
-    from uam_sitl.indices import excursion_during
+    from uam_sitl.scenario.indices import excursion_during
 
     out, _ = two_runs[0]
     ismc = json.loads((out / "indices.json").read_text())["table2_case1_no_disturbance"]["ismc"]

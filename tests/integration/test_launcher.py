@@ -19,19 +19,28 @@ import time
 
 import pytest
 
-from uam_sitl.launcher import Stack, StackError
-from uam_sitl.testing import (free_port_offset, mavlink_connection, mavlink_link, running_stack,  # noqa: F401
-                              sitl_stack, stack_options, wait_heartbeat, zenoh_session, zenoh_session_for)
+from uam_sitl.orchestration.launcher import Stack, StackError
+from uam_sitl.testing import (
+    free_port_offset,
+    mavlink_connection,
+    mavlink_link,
+    running_stack,
+    sitl_stack,
+    stack_options,
+    wait_heartbeat,
+    zenoh_session,
+    zenoh_session_for,
+)
 
 pytestmark = pytest.mark.integration
 START_TIMEOUT_S = 90.0
 
 
 class Launcher:
-    """``python -m uam_sitl.cli up ...`` (= ``uam-sitl up``) with its merged output read by a thread."""
+    """``python -m uam_sitl.orchestration.cli up ...`` (= ``uam-sitl up``) with its merged output read by a thread."""
 
     def __init__(self, args: list[str]) -> None:
-        self.proc = subprocess.Popen([sys.executable, "-m", "uam_sitl.cli", "up", *args], stdout=subprocess.PIPE,
+        self.proc = subprocess.Popen([sys.executable, "-m", "uam_sitl.orchestration.cli", "up", *args], stdout=subprocess.PIPE,
                                      stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True,
                                      start_new_session=True)
         self.lines: list[str] = []
@@ -210,7 +219,7 @@ def test_router_command_fails_clearly_when_its_port_is_taken():
         taken.bind(("127.0.0.1", 0))
         taken.listen(1)
         port = taken.getsockname()[1]
-        proc = subprocess.run([sys.executable, "-m", "uam_sitl.cli", "router", "--listen", f"tcp/127.0.0.1:{port}"],
+        proc = subprocess.run([sys.executable, "-m", "uam_sitl.orchestration.cli", "router", "--listen", f"tcp/127.0.0.1:{port}"],
                               capture_output=True, text=True, timeout=50)
     assert proc.returncode == 1
     assert f"cannot open a Zenoh router on tcp/127.0.0.1:{port}" in proc.stderr
@@ -221,7 +230,7 @@ def test_up_bad_config_fails_naming_file_and_key_before_starting_anything(tmp_pa
     for text, key in (("[launcher]\ninstancez = 2\n", "instancez"), ("[launcher]\ninstances = 0\n", "instances")):
         bad = tmp_path / "bad-launcher.toml"
         bad.write_text(text)
-        proc = subprocess.run([sys.executable, "-m", "uam_sitl.cli", "up", "--config", str(bad),
+        proc = subprocess.run([sys.executable, "-m", "uam_sitl.orchestration.cli", "up", "--config", str(bad),
                                "--run-dir", str(tmp_path / "run")], capture_output=True, text=True, timeout=50)
         assert proc.returncode == 2, proc.stderr
         assert key in proc.stderr

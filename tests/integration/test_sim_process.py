@@ -20,10 +20,10 @@ from pathlib import Path
 
 import pytest
 
-from uam_sitl import bus, codec, instance
-from uam_sitl.mav import mavutil
+from uam_sitl.contracts import bus, codec, instance
+from uam_sitl.contracts.mav import mavutil
 from uam_sitl.model.rotors import RotorConfig, command_from_thrust
-from uam_sitl.plant import PlantConfig
+from uam_sitl.plant.plant import PlantConfig
 from uam_sitl.testing import free_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
@@ -54,7 +54,7 @@ class SimProcess:
     def __init__(self, tmp_path: Path, *args: str, zenoh: str | None = None) -> None:
         self.port = free_port("tcp")
         self.log_path = tmp_path / f"sim-{self.port}.log"
-        cmd = [sys.executable, "-m", "uam_sitl.sim_main", "--sim-port", str(self.port),
+        cmd = [sys.executable, "-m", "uam_sitl.sim.main", "--sim-port", str(self.port),
                "--log-file", str(self.log_path), "--log-level", "INFO", *args]
         cmd += ["--zenoh", zenoh] if zenoh else ["--no-zenoh"]
         self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -270,7 +270,7 @@ def test_sigterm_exits_cleanly_and_logs_counters(start_sim):
 def test_bad_config_file_fails_naming_it(tmp_path, content, expected):
     path = tmp_path / "bad_sim.toml"
     path.write_text(content)
-    r = subprocess.run([sys.executable, "-m", "uam_sitl.sim_main", "--config", str(path), "--no-zenoh",
+    r = subprocess.run([sys.executable, "-m", "uam_sitl.sim.main", "--config", str(path), "--no-zenoh",
                         "--sim-port", str(free_port("tcp"))], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
     assert str(path) in r.stderr and expected in r.stderr
@@ -283,7 +283,7 @@ def test_bad_config_file_fails_naming_it(tmp_path, content, expected):
     (["--model", "nope"], "--model"),
 ])
 def test_bad_option_fails_naming_it(args, expected):
-    r = subprocess.run([sys.executable, "-m", "uam_sitl.sim_main", "--no-zenoh",
+    r = subprocess.run([sys.executable, "-m", "uam_sitl.sim.main", "--no-zenoh",
                         "--sim-port", str(free_port("tcp")), *args], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
     assert expected in r.stderr

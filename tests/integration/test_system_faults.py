@@ -20,7 +20,7 @@ import time
 
 import pytest
 
-from uam_sitl.mav import PX4_MODES, mavlink, px4_custom_mode
+from uam_sitl.contracts.mav import PX4_MODES, mavlink, px4_custom_mode
 from uam_sitl.testing import running_stack
 
 from .conftest import SIGTERM_BOUND_S, ZenohTap, start_paper_mission, vehicle_link

@@ -12,7 +12,7 @@ import time
 
 import pytest
 
-from uam_sitl.scenario import Target
+from uam_sitl.scenario.sequence import Target
 
 from .conftest import ZenohTap, logged_counters, start_paper_mission, vehicle_link
 

@@ -24,7 +24,7 @@ import time
 import pytest
 
 from autopilot.telemetry import DEFAULT_RATES_HZ
-from uam_sitl.mav import mavlink
+from uam_sitl.contracts.mav import mavlink
 from uam_sitl.testing import mavlink_connection, running_stack
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]

@@ -1,4 +1,4 @@
-"""Test harness: the real plant (``uam_sitl.plant.Plant``), the arm's joint controller and a
+"""Test harness: the real plant (``uam_sitl.plant.plant.Plant``), the arm's joint controller and a
 :class:`~autopilot.vehicle.Vehicle`, stepped in-process in the lockstep order of docs/ARCHITECTURE.md
 (no sockets). Used by the ``test_autopilot_*`` tests."""
 
@@ -7,13 +7,13 @@ from __future__ import annotations
 import numpy as np
 
 from autopilot.config import AutopilotConfig
-from autopilot.control.config import ControlConfig
-from autopilot.estimator import estimate_from_odometry
+from uam_sitl.control.config import ControlConfig
+from uam_sitl.control.estimator import estimate_from_odometry
 from autopilot.params import ParamStore
 from autopilot.vehicle import Vehicle
-from uam_sitl import codec
-from uam_sitl.plant import Plant, PlantConfig
-from uam_sitl.sensors import odometry_from_state
+from uam_sitl.contracts import codec
+from uam_sitl.plant.plant import Plant, PlantConfig
+from uam_sitl.plant.sensors import odometry_from_state
 
 STEP_US = 10_000
 
@@ -33,13 +33,13 @@ class JointPD:
 
 
 class RealArm:
-    """The arm controller's logic as ``uam_sitl.inprocess`` runs it: target handling
+    """The arm controller's logic as ``uam_sitl.paper.inprocess`` runs it: target handling
     (``arm_controller.targets.apply_setpoint``) + the control package's ``JointController``."""
 
     def __init__(self, control: ControlConfig):
         from arm_controller.config import ArmConfig
         from arm_controller.targets import JointTargets
-        from autopilot.control.joint import JointController
+        from uam_sitl.control.joint import JointController
         from uam_sitl.model.dynamics import RobotModel
 
         self.cfg = ArmConfig()

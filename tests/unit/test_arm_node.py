@@ -14,11 +14,11 @@ import pytest
 
 from arm_controller.config import ArmConfig
 from arm_controller.node import ArmNode
-from uam_sitl.bus import open_session
-from uam_sitl.codec import ArmSetpoint, ArmState, ArmTorque, VehicleState
-from uam_sitl.config import ConfigError, load_config
-from uam_sitl.instance import endpoints
-from uam_sitl.router import open_router
+from uam_sitl.contracts.bus import open_session
+from uam_sitl.contracts.codec import ArmSetpoint, ArmState, ArmTorque, VehicleState
+from uam_sitl.contracts.config import ConfigError, load_config
+from uam_sitl.contracts.instance import endpoints
+from uam_sitl.orchestration.router import open_router
 from uam_sitl.testing import free_port
 
 STEP = 10_000  # us

@@ -8,8 +8,8 @@ import threading
 import pytest
 
 from autopilot.arm_link import SETPOINT_REFRESH_US, ArmLink, setpoint_due
-from uam_sitl import codec
-from uam_sitl.instance import endpoints
+from uam_sitl.contracts import codec
+from uam_sitl.contracts.instance import endpoints
 
 STEP = 10_000
 

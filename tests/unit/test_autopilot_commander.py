@@ -2,7 +2,7 @@
 
 from autopilot.commander import (MODE_CUSTOM, LandDetector, dll_failsafe_mode, mode_from_custom, mode_from_parts,
                                  offboard_stream_ok, prearm_failures)
-from uam_sitl.mav import PX4_MODES, px4_custom_mode
+from uam_sitl.contracts.mav import PX4_MODES, px4_custom_mode
 
 
 def test_px4_mode_encoding_round_trips_and_unknown_modes_are_none():

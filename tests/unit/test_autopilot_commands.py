@@ -10,7 +10,7 @@ from autopilot.commander import ArmedChanged, ModeChanged, StatusText, mode_from
 from autopilot.config import AutopilotConfig
 from autopilot.params import ParamStore
 from autopilot.vehicle import Vehicle
-from uam_sitl.mav import mavlink, px4_custom_mode
+from uam_sitl.contracts.mav import mavlink, px4_custom_mode
 
 from .autopilot_sim import Sim
 

@@ -3,8 +3,8 @@
 import pytest
 
 from autopilot.config import AutopilotConfig, load_autopilot_config
-from uam_sitl.config import ConfigError
-from uam_sitl.geo import DEFAULT_HOME
+from uam_sitl.contracts.config import ConfigError
+from uam_sitl.contracts.geo import DEFAULT_HOME
 
 
 def test_defaults_without_a_file():

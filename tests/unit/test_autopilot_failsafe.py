@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from autopilot.commander import ModeChanged
-from uam_sitl.mav import mavlink
+from uam_sitl.contracts.mav import mavlink
 
 from .autopilot_sim import Sim
 
@@ -121,7 +121,7 @@ def test_plant_link_loss_marks_sensors_unhealthy_disarms_and_motors_stay_off_on_
 def test_non_finite_estimates_are_counted_and_motors_cut():
     sim = flying()
     v = sim.vehicle
-    from autopilot.estimator import Estimate
+    from uam_sitl.control.estimator import Estimate
     bad = Estimate(sim.t_us, np.full(6, np.nan), np.zeros(6))
     out = v.step(sim.t_us, bad, None)
     assert v.counters["bad_estimates"] == 1

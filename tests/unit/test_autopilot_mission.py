@@ -8,8 +8,9 @@ import pytest
 from autopilot.mission import (MISSION_STATE_ACTIVE, MISSION_STATE_COMPLETE, MISSION_STATE_NOT_STARTED,
                                MissionCurrent, MissionItem, MissionItemReached, MissionStore,
                                item_from_float_fields, item_position_ned)
-from uam_sitl import geo, scenario
-from uam_sitl.mav import mavlink, px4_custom_mode
+from uam_sitl.contracts import geo
+from uam_sitl.scenario import sequence as scenario
+from uam_sitl.contracts.mav import mavlink, px4_custom_mode
 
 from .autopilot_sim import Sim
 
@@ -216,8 +217,8 @@ def test_mission_flight_reaches_its_targets_and_holds_after_the_last_item():
 
 def test_vehicle_flies_the_same_trajectory_as_the_in_process_reference_loop():
     """SITL and ``uam-sitl reproduce`` share the setpoint path: the Vehicle flying the uploaded mission
-    (armed at t = 0) follows ``uam_sitl.inprocess.run_quad``'s trajectory."""
-    from uam_sitl.inprocess import RunSpec, run_quad
+    (armed at t = 0) follows ``uam_sitl.paper.inprocess.run_quad``'s trajectory."""
+    from uam_sitl.paper.inprocess import RunSpec, run_quad
 
     duration_us = scenario.DURATION_US
     ref = run_quad(RunSpec(duration_us=duration_us))

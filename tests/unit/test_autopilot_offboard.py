@@ -7,7 +7,7 @@ import pytest
 
 from autopilot.setpoints import (FRAME_BODY_NED, FRAME_LOCAL_NED, FRAME_LOCAL_OFFSET_NED, MASK_POS_VEL,
                                  MASK_POSITION, MASK_VELOCITY, SetpointError, decode_offboard)
-from uam_sitl.mav import mavlink
+from uam_sitl.contracts.mav import mavlink
 
 from .autopilot_sim import Sim
 

@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from autopilot.control.config import PARAMETERS
+from uam_sitl.control.config import PARAMETERS
 from autopilot.params import (PARAM_INT32, PARAM_REAL32, ParamStore, default_definitions, default_state_dir,
                               float32)
 

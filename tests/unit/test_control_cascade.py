@@ -6,12 +6,12 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.control.allocation import Allocator, allocate_thrusts
-from autopilot.control.cascade import FlightController, FullyActuatedController, attitude_from_force
-from autopilot.control.config import ControlConfig, IsmcGains
-from autopilot.control.joint import JointController
-from autopilot.control.reference import FlightReference, denormalise_joint, normalise_joint
-from uam_sitl import codec, frames
+from uam_sitl.control.allocation import Allocator, allocate_thrusts
+from uam_sitl.control.cascade import FlightController, FullyActuatedController, attitude_from_force
+from uam_sitl.control.config import ControlConfig, IsmcGains
+from uam_sitl.control.joint import JointController
+from uam_sitl.control.reference import FlightReference, denormalise_joint, normalise_joint
+from uam_sitl.contracts import codec, frames
 from uam_sitl.model.dynamics import RobotModel
 from uam_sitl.model.rotors import RotorConfig, command_from_thrust, thrust_from_command, wrench_matrix
 
@@ -110,7 +110,7 @@ def test_lyapunov_decreases_outside_boundary_layer_closed_loop(controller):
 
 
 def _hover_state(z=1.0):
-    from autopilot.estimator import Estimate
+    from uam_sitl.control.estimator import Estimate
 
     return Estimate(0, np.array([0.0, 0.0, z, 0.0, 0.0, 0.0]), np.zeros(6))
 

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.control import config as cc
-from autopilot.control.laws import IsmcLaw, PidLaw, SmcLaw, make_law, sat
-from autopilot.control.shaping import Shaper, min_jerk, quintic_coefficients
+from uam_sitl.control import config as cc
+from uam_sitl.control.laws import IsmcLaw, PidLaw, SmcLaw, make_law, sat
+from uam_sitl.control.shaping import Shaper, min_jerk, quintic_coefficients
 
 
 def double_integrator(law, e0, steps=3000, dt=1e-3):
@@ -141,7 +141,7 @@ def test_parameter_table_maps_to_config():
 
 
 def test_control_config_from_toml_nested_tables(tmp_path):
-    from uam_sitl.config import ConfigError, load_config
+    from uam_sitl.contracts.config import ConfigError, load_config
 
     p = tmp_path / "c.toml"
     p.write_text('[control]\ncontroller = "smc"\nshaping_s = 1.5\n[control.ismc]\nk1 = 6.0\n'
@@ -158,7 +158,7 @@ def test_control_config_from_toml_nested_tables(tmp_path):
 
 
 def test_setpoint_path_converts_ned_targets_to_the_model_frame_and_shapes_them():
-    from autopilot.control.reference import SetpointPath
+    from uam_sitl.control.reference import SetpointPath
 
     path = SetpointPath(2.0)
     path.set_vehicle_target_ned(0, 1.0, 2.0, -3.0, math.pi / 6)  # north, east, down, yaw (NED)

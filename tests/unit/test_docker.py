@@ -19,7 +19,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-from uam_sitl.instance import endpoints
+from uam_sitl.contracts.instance import endpoints
 
 ROOT = Path(__file__).resolve().parents[2]
 DOCKER = ROOT / "docker"

@@ -14,8 +14,8 @@ from ground_station.config import GcsConfig
 from ground_station.link import VehicleLink
 from ground_station.paper import fly_paper
 from ground_station.report import flight_indices
-from uam_sitl.mav import PX4_MODES, mavlink, px4_custom_mode
-from uam_sitl.scenario import DURATION_US, target_at
+from uam_sitl.contracts.mav import PX4_MODES, mavlink, px4_custom_mode
+from uam_sitl.scenario.sequence import DURATION_US, target_at
 
 from .test_gcs_link import FakeVehicle
 

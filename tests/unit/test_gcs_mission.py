@@ -1,4 +1,4 @@
-"""The paper's mission as the ground station uploads it: built from uam_sitl.scenario, joint targets
+"""The paper's mission as the ground station uploads it: built from uam_sitl.scenario.sequence, joint targets
 normalised over the vehicle's joint ranges, encoded as MISSION_ITEM_INT in MAV_FRAME_LOCAL_NED."""
 
 import math
@@ -7,8 +7,8 @@ import pytest
 
 from ground_station.paper import (LOCAL_XY_SCALE, JointLimits, build_mission, mission_messages, normalise,
                                   sequence_start)
-from uam_sitl.mav import mavlink, new_mavlink
-from uam_sitl.scenario import DURATION_US, paper_targets
+from uam_sitl.contracts.mav import mavlink, new_mavlink
+from uam_sitl.scenario.sequence import DURATION_US, paper_targets
 
 LIMITS = JointLimits(-math.pi / 2, math.pi / 2, -math.pi / 2, math.pi / 2)
 WP, DELAY, ACT = mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_DELAY, mavlink.MAV_CMD_DO_SET_ACTUATOR

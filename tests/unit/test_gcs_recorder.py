@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from ground_station.recorder import COLUMNS, Recorder, shaped_reference
-from uam_sitl.mav import mavlink
-from uam_sitl.scenario import paper_targets, target_at
+from uam_sitl.contracts.mav import mavlink
+from uam_sitl.scenario.sequence import paper_targets, target_at
 
 STEP_MS = 10
 
@@ -140,7 +140,7 @@ def test_sequence_start_unknown_when_the_switch_sample_was_lost():
 
 
 def test_shaped_reference_equals_the_autopilots_shaper():
-    from autopilot.control.shaping import Shaper
+    from uam_sitl.control.shaping import Shaper
 
     def by_shaper(t, raw, initial, T):
         sh = Shaper(1, T, [initial])

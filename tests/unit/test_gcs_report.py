@@ -1,4 +1,4 @@
-"""Report outputs: indices.json in exactly the paper_tables.json layout, computed by uam_sitl.indices;
+"""Report outputs: indices.json in exactly the paper_tables.json layout, computed by uam_sitl.scenario.indices;
 CSV round trip; the terminal table; the plots are written as PNG files."""
 
 import json
@@ -9,8 +9,8 @@ import pytest
 
 from ground_station import plots, report
 from ground_station.recorder import COLUMNS, shaped_reference
-from uam_sitl import indices
-from uam_sitl.scenario import paper_tables, target_at
+from uam_sitl.scenario import indices
+from uam_sitl.scenario.sequence import paper_tables, target_at
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

@@ -1,9 +1,9 @@
-"""uam_sitl.indices on synthetic signals whose indices are known in closed form."""
+"""uam_sitl.scenario.indices on synthetic signals whose indices are known in closed form."""
 
 import numpy as np
 import pytest
 
-from uam_sitl import indices
+from uam_sitl.scenario import indices
 
 T_US = np.arange(0, 20_000_001, 10_000, dtype=np.int64)  # 0..20 s at 100 Hz
 TS = T_US * 1e-6

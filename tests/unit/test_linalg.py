@@ -1,8 +1,8 @@
-"""uam_sitl.linalg: fixed-order products agree with numpy and do not depend on memory alignment."""
+"""uam_sitl.contracts.linalg: fixed-order products agree with numpy and do not depend on memory alignment."""
 
 import numpy as np
 
-from uam_sitl.linalg import inverse, matmul, matvec
+from uam_sitl.contracts.linalg import inverse, matmul, matvec
 
 
 def test_products_and_inverse_match_numpy():

@@ -19,9 +19,9 @@ from autopilot.mission_protocol import ITEM_TIMEOUT_WALL_S, MAX_RETRIES, Mission
 from autopilot.param_protocol import ParamProtocol, decode_value, encode_value
 from autopilot.params import ParamStore
 from autopilot.plant_link import PlantLink
-from uam_sitl.mav import mavlink as M
-from uam_sitl.mav import new_mavlink
-from uam_sitl.sim_link import odometry_from_message
+from uam_sitl.contracts.mav import mavlink as M
+from uam_sitl.contracts.mav import new_mavlink
+from uam_sitl.sim.sim_link import odometry_from_message
 
 
 # --- plant stream -------------------------------------------------------------------------------------

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from uam_sitl.config import ConfigError, load_config
+from uam_sitl.contracts.config import ConfigError, load_config
 from uam_sitl.model.params import PHYSICAL
 from uam_sitl.model.rotors import RotorConfig, command_from_thrust
-from uam_sitl.plant import Plant, PlantConfig
+from uam_sitl.plant.plant import Plant, PlantConfig
 
 pytestmark = pytest.mark.timeout(60)
 

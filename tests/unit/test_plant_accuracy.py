@@ -9,7 +9,7 @@ from scipy.integrate import solve_ivp
 from benchmarks.bench_plant import record_flight
 from uam_sitl.model.dynamics import model_id
 from uam_sitl.model.rotors import command_from_thrust, rotor_config_vector
-from uam_sitl.plant import PlantConfig, plant_rhs
+from uam_sitl.plant.plant import PlantConfig, plant_rhs
 
 pytestmark = pytest.mark.timeout(120)
 

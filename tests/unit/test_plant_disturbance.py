@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from uam_sitl import disturbance as dist
-from uam_sitl.frames import euler_rates_to_body_rates_matrix
+from uam_sitl.plant import disturbance as dist
+from uam_sitl.contracts.frames import euler_rates_to_body_rates_matrix
 
 
 def test_none_is_zero_and_unknown_kind_fails():

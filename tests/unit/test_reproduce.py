@@ -9,7 +9,8 @@ import json
 import numpy as np
 import pytest
 
-from uam_sitl import indices, inprocess, reproduce, scenario
+from uam_sitl.scenario import indices, sequence as scenario
+from uam_sitl.paper import inprocess, reproduce
 
 pytestmark = pytest.mark.timeout(900)
 
@@ -75,8 +76,8 @@ def test_stiffer_joint_loop_meets_the_case2_bounds():
     """docs/control_stiff_joints.toml (joint loop W = 80): case 2 meets every ISMC bound."""
     from pathlib import Path
 
-    from autopilot.control.config import ControlConfig
-    from uam_sitl.config import load_config
+    from uam_sitl.control.config import ControlConfig
+    from uam_sitl.contracts.config import load_config
 
     toml = Path(__file__).resolve().parents[2] / "docs" / "control_stiff_joints.toml"
     control = load_config(toml, ControlConfig, "control")
@@ -139,7 +140,7 @@ def test_cli_bad_options_fail_with_a_clear_message(tmp_path, capsys):
 
 
 def test_ideal_spec_takes_only_the_gains_of_a_config():
-    from autopilot.control.config import ControlConfig, IsmcGains
+    from uam_sitl.control.config import ControlConfig, IsmcGains
 
     cfg = ControlConfig(ismc=IsmcGains(k1=7.0), shaping_s=1.0, model="full", params="physical")
     spec = reproduce.build_spec("ideal", "smc", 1, control=cfg)

@@ -6,10 +6,10 @@ import struct
 import numpy as np
 import pytest
 
-from uam_sitl import codec, frames
-from uam_sitl.config import ConfigError, load_config, from_dict
-from uam_sitl.instance import endpoints
-from uam_sitl.mav import PX4_MODES, mode_name, px4_custom_mode, px4_mode_parts
+from uam_sitl.contracts import codec, frames
+from uam_sitl.contracts.config import ConfigError, load_config, from_dict
+from uam_sitl.contracts.instance import endpoints
+from uam_sitl.contracts.mav import PX4_MODES, mode_name, px4_custom_mode, px4_mode_parts
 
 
 # --- frames -----------------------------------------------------------------------------------------

@@ -1,12 +1,13 @@
-"""HIL sensor functions (uam_sitl.sensors) and the geodesy (uam_sitl.geo): frames, units, noise."""
+"""HIL sensor functions (uam_sitl.plant.sensors) and the geodesy (uam_sitl.contracts.geo): frames, units, noise."""
 
 import math
 
 import numpy as np
 import pytest
 
-from uam_sitl import frames, geo, sensors
-from uam_sitl.state import PlantState
+from uam_sitl.contracts import frames, geo
+from uam_sitl.plant import sensors
+from uam_sitl.plant.state import PlantState
 
 G = 9.81
 

@@ -9,12 +9,18 @@ import time
 import numpy as np
 import pytest
 
-from uam_sitl import instance, sensors
-from uam_sitl.mav import mavlink, new_mavlink
-from uam_sitl.sim_link import BadActuatorError, SensorSetup, actuator_command_from_message, encode_step, \
-    odometry_from_message
-from uam_sitl.sim_main import SimConfig, SimServer, parse_speed
-from uam_sitl.state import PlantState
+from uam_sitl.contracts import instance
+from uam_sitl.plant import sensors
+from uam_sitl.contracts.mav import mavlink, new_mavlink
+from uam_sitl.sim.sim_link import (
+    BadActuatorError,
+    SensorSetup,
+    actuator_command_from_message,
+    encode_step,
+    odometry_from_message,
+)
+from uam_sitl.sim.main import SimConfig, SimServer, parse_speed
+from uam_sitl.plant.state import PlantState
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -299,8 +305,8 @@ def test_replies_without_lockstep_flag_are_used_in_free_run(server):
 
 
 def test_sim_config_file_splits_process_and_physics_keys(tmp_path):
-    from uam_sitl.config import ConfigError
-    from uam_sitl.sim_main import build_parser, configure, load_sim_config
+    from uam_sitl.contracts.config import ConfigError
+    from uam_sitl.sim.main import build_parser, configure, load_sim_config
 
     path = tmp_path / "uam.toml"
     path.write_text("[sim]\nspeed = 'max'\nlockstep_timeout_s = 1.5\nstep_us = 5000\nmodel = 'paper'\n"
@@ -322,7 +328,7 @@ def test_sim_config_file_splits_process_and_physics_keys(tmp_path):
 
 
 def test_pacer_real_time_factor_and_re_anchoring():
-    from uam_sitl.sim_main import Pacer
+    from uam_sitl.sim.main import Pacer
 
     p = Pacer()
     assert p.delay(2.0, 0, now=100.0) == 0.0  # anchors

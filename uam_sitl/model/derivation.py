@@ -246,7 +246,7 @@ def clear_numba_cache() -> int:
     """
     pkg = Path(__file__).resolve().parents[1]
     n = 0
-    for cache_dir in (pkg / "__pycache__", pkg / "model" / "__pycache__"):
+    for cache_dir in pkg.rglob("__pycache__"):
         for pattern in ("*.nbi", "*.nbc"):
             for f in cache_dir.glob(pattern):
                 f.unlink(missing_ok=True)

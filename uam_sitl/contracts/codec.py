@@ -1,0 +1,184 @@
+"""Every Zenoh payload of the project, in one place (INTERFACES.md, "Onboard bus").
+
+Wire format: little-endian ``struct``; a 4-byte header ``b"UA" + kind + schema version`` then the
+fields. A payload that does not decode raises :class:`CodecError` (the receiver drops it, counts it
+and logs it). Times are sim time in integer microseconds. Angles in radians, SI units.
+
+Frames: ``VehicleState`` is in the model frame (world NWU z-up, ZYX Euler angles, see
+``uam_sitl.contracts.frames``), i.e. the first six generalised coordinates and their time derivatives.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+
+SCHEMA_VERSION = 1
+_MAGIC = b"UA"
+
+
+class CodecError(ValueError):
+    """A payload that is not a valid message of the expected kind and schema version."""
+
+
+def _header(kind: int) -> bytes:
+    return _MAGIC + bytes((kind, SCHEMA_VERSION))
+
+
+def _check(payload: bytes, kind: int, body: struct.Struct, name: str) -> tuple:
+    if not isinstance(payload, (bytes, bytearray, memoryview)):
+        raise CodecError(f"{name}: payload is {type(payload).__name__}, not bytes")
+    payload = bytes(payload)
+    if len(payload) != 4 + body.size:
+        raise CodecError(f"{name}: {len(payload)} bytes, expected {4 + body.size}")
+    if payload[:2] != _MAGIC or payload[2] != kind:
+        raise CodecError(f"{name}: wrong magic/kind {payload[:3]!r}")
+    if payload[3] != SCHEMA_VERSION:
+        raise CodecError(f"{name}: schema version {payload[3]}, this build speaks {SCHEMA_VERSION}")
+    return body.unpack_from(payload, 4)
+
+
+def _finite(name: str, values) -> None:
+    for v in values:
+        if not math.isfinite(v):
+            raise CodecError(f"{name}: non-finite field {v!r}")
+
+
+# --- uam/S/arm/state: plant -> arm controller, autopilot -------------------------------------------
+_ARM_STATE = struct.Struct("<Q6d")
+
+
+@dataclass(frozen=True)
+class ArmState:
+    """Joint state at sim time ``time_us``: angles (rad), rates (rad/s), torques applied (N m)."""
+
+    time_us: int
+    q1: float
+    q2: float
+    dq1: float
+    dq2: float
+    tau1: float
+    tau2: float
+
+    KIND = 1
+
+    def encode(self) -> bytes:
+        return _header(self.KIND) + _ARM_STATE.pack(self.time_us, self.q1, self.q2, self.dq1, self.dq2,
+                                                    self.tau1, self.tau2)
+
+    @classmethod
+    def decode(cls, payload: bytes) -> "ArmState":
+        t, *vals = _check(payload, cls.KIND, _ARM_STATE, "ArmState")
+        _finite("ArmState", vals)
+        return cls(t, *vals)
+
+
+# --- uam/S/arm/torque: arm controller -> plant -------------------------------------------------------
+_ARM_TORQUE = struct.Struct("<Q2d")
+
+
+@dataclass(frozen=True)
+class ArmTorque:
+    """Joint motor torques (N m) answering the arm state of sim time ``time_us``."""
+
+    time_us: int
+    tau1: float
+    tau2: float
+
+    KIND = 2
+
+    def encode(self) -> bytes:
+        return _header(self.KIND) + _ARM_TORQUE.pack(self.time_us, self.tau1, self.tau2)
+
+    @classmethod
+    def decode(cls, payload: bytes) -> "ArmTorque":
+        t, *vals = _check(payload, cls.KIND, _ARM_TORQUE, "ArmTorque")
+        _finite("ArmTorque", vals)
+        return cls(t, *vals)
+
+
+# --- uam/S/arm/setpoint: autopilot -> arm controller ---------------------------------------------------
+_ARM_SETPOINT = struct.Struct("<Q6d")
+
+
+@dataclass(frozen=True)
+class ArmSetpoint:
+    """Joint references at sim time ``time_us``: angle (rad), rate (rad/s), acceleration (rad/s^2).
+
+    NaN in ``q1``/``q2`` means "leave that joint's target as it is"; rates and accelerations are the
+    feed-forward of the shaped reference (0 for a raw step).
+    """
+
+    time_us: int
+    q1: float
+    q2: float
+    dq1: float = 0.0
+    dq2: float = 0.0
+    ddq1: float = 0.0
+    ddq2: float = 0.0
+
+    KIND = 3
+
+    def encode(self) -> bytes:
+        return _header(self.KIND) + _ARM_SETPOINT.pack(self.time_us, self.q1, self.q2, self.dq1, self.dq2,
+                                                       self.ddq1, self.ddq2)
+
+    @classmethod
+    def decode(cls, payload: bytes) -> "ArmSetpoint":
+        t, q1, q2, *ff = _check(payload, cls.KIND, _ARM_SETPOINT, "ArmSetpoint")
+        for v in (q1, q2):  # NaN allowed (leave as is), inf never
+            if math.isinf(v):
+                raise CodecError(f"ArmSetpoint: infinite target {v!r}")
+        _finite("ArmSetpoint", ff)
+        return cls(t, q1, q2, *ff)
+
+
+# --- uam/S/vehicle/state: autopilot -> arm controller ----------------------------------------------------
+_VEHICLE_STATE = struct.Struct("<Q18d")
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """The UAV's pose, velocities and commanded accelerations at sim time ``time_us``, model frame.
+
+    ``pose`` = [x, y, z, phi, theta, psi] (m, rad; world NWU z-up, ZYX Euler), ``rates`` its time
+    derivative (m/s, rad/s: Euler-angle rates, not body rates), ``accel`` the acceleration the flight
+    controller expects (m/s^2, rad/s^2), used by the arm controller's coupling feed-forward.
+    """
+
+    time_us: int
+    pose: tuple
+    rates: tuple
+    accel: tuple = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    KIND = 4
+
+    def encode(self) -> bytes:
+        return _header(self.KIND) + _VEHICLE_STATE.pack(self.time_us, *self.pose, *self.rates, *self.accel)
+
+    @classmethod
+    def decode(cls, payload: bytes) -> "VehicleState":
+        t, *vals = _check(payload, cls.KIND, _VEHICLE_STATE, "VehicleState")
+        _finite("VehicleState", vals)
+        return cls(t, tuple(vals[0:6]), tuple(vals[6:12]), tuple(vals[12:18]))
+
+
+MESSAGES = (ArmState, ArmTorque, ArmSetpoint, VehicleState)
+
+
+def insert_in_time_order(samples, sample) -> bool:
+    """Add ``sample`` to ``samples`` (a deque of payloads above, oldest first) keeping them in
+    ``time_us`` order; a second one with the same stamp is not added. Returns True when it went in
+    before a newer one: Zenoh delivers one publisher's samples in order on one link, but a consumer
+    must not depend on that across the router and a direct peer link."""
+    later = []
+    while samples and samples[-1].time_us > sample.time_us:
+        later.append(samples.pop())
+    inserted = not (samples and samples[-1].time_us == sample.time_us)
+    if inserted:
+        samples.append(sample)
+    reordered = inserted and bool(later)
+    while later:
+        samples.append(later.pop())
+    return reordered

@@ -1,0 +1,278 @@
+"""The flight cascade of the paper's Figure 3 for the underactuated quad-X, plus the fully actuated
+controller of the paper's numerical experiment.
+
+``FlightController`` (one tick per plant step, commands held between ticks), model frame throughout
+(world NWU z-up, body FLU, ZYX Euler; generalised coordinates q = [x, y, z, phi, theta, psi, q1, q2]):
+
+1. position loop: the law (ISMC / SMC / PID, ``config.ismc`` / ``config.pid``) on x, y, z gives the
+   commanded world acceleration a (m/s^2, clipped to the limits); with the internal model's D, C + G
+   the world force the rotors must produce is
+       F = D_pp a + D_pj ddq_j + (C + G)_p
+   (ddq_j: the joints' expected acceleration, the shaped reference's, as coupling feed-forward; the
+   attitude acceleration is left out here: it is not known yet, and last tick's made the loop ring);
+2. thrust and attitude target: body z must point along F, so with the yaw reference psi_d
+   theta_d = atan2(F'_x, F'_z), phi_d = atan2(-F'_y, |(F'_x, F'_z)|), F' = Rz(-psi_d) F, the tilt
+   clipped to ``limits.max_tilt_rad``; the total thrust is T = F . b3 (b3: the current body z axis);
+3. attitude loop: the law with ``config.att_ismc`` / ``config.att_pid`` on [phi, theta, psi], with
+   the target's rate (finite difference) as feed-forward, gives alpha (rad/s^2); the Euler-coordinate
+   torques u_E = M_att alpha + D_ap a + D_aj ddq_j + (C + G)_a become body moments tau = W^-T u_E
+   (omega_body = W Euler rates). M_att = D_aa - D_aj D_jj^-1 D_ja (Schur complement) when the joint
+   controller does not cancel alpha (``joint_feedforward`` != "full"): the joints then swing with
+   the body, and the attitude loop accounts for their inertia;
+4. allocation (``allocation.Allocator``): [T, tau] -> 4 motor commands, priorities roll/pitch > thrust
+   > yaw; with ``motor_lag_compensation`` within the rotor thrusts reachable in one step, commanding
+   the speeds that reach them (the controller's own model of its rotor speeds, reset = motors at
+   rest). Where the allocation or the tilt limit cut a demand, the integrals of the loops that asked
+   for it stop integrating in that direction (anti-windup).
+
+``FullyActuatedController``: the paper's numerical experiment: the law on all eight coordinates and
+u = D v + C + G applied directly as generalised forces (N, N m).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from uam_sitl.contracts import frames
+
+from uam_sitl.control.allocation import Allocator
+from uam_sitl.control.config import ControlConfig
+from uam_sitl.control.laws import law_gains, make_law
+from uam_sitl.control.reference import FlightReference
+from uam_sitl.contracts.linalg import matmul, matvec
+
+
+@dataclass(frozen=True)
+class FlightOutput:
+    """One tick of the flight controller.
+
+    motor_commands: (4,) 0..1, PX4 order. thrust: N along body z (allocated). moments: (3,) N m body
+    FLU (allocated). attitude_target: [phi_d, theta_d, psi_d] rad. expected_accel: (6,) the
+    accelerations the controller expects of [x, y, z, phi, theta, psi] (m/s^2, rad/s^2), the arm
+    controller's coupling feed-forward. saturated: (4,) bool, allocation cut [T, tau_x, tau_y, tau_z].
+    """
+
+    motor_commands: np.ndarray
+    thrust: float
+    moments: np.ndarray
+    attitude_target: np.ndarray
+    expected_accel: np.ndarray
+    saturated: np.ndarray
+
+
+def attitude_from_force(F, yaw: float, max_tilt: float) -> tuple[float, float, bool]:
+    """(phi_d, theta_d, clipped): the roll/pitch that point body z along world force F (N, NWU) at yaw
+    ``yaw`` (rad), the tilt (angle of body z from the vertical) limited to ``max_tilt`` rad (pure)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    fx = c * F[0] + s * F[1]
+    fy = -s * F[0] + c * F[1]
+    fz = max(float(F[2]), 1e-6)  # never command the vehicle upside down
+    horiz = math.hypot(fx, fy)
+    clipped = False
+    lim = math.tan(max_tilt) * fz
+    if horiz > lim:
+        fx, fy = fx * lim / horiz, fy * lim / horiz
+        clipped = True
+    theta = math.atan2(fx, fz)
+    phi = math.atan2(-fy, math.hypot(fx, fz))
+    return phi, theta, clipped
+
+
+def body_moments_from_euler_torques(u_E, cf: float, sf: float, ct: float, st: float) -> np.ndarray:
+    """tau_body (N m, FLU) with u_E = W^T tau_body, W = [[1, 0, -st], [0, cf, sf ct], [0, -sf, cf ct]]
+    (cos/sin of phi and theta given; closed form of W^-T, pure)."""
+    u0, u1, u2 = float(u_E[0]), float(u_E[1]), float(u_E[2])
+    # W^T = [[1, 0, 0], [0, cf, -sf], [-st, sf ct, cf ct]]: rows 1-2 give tau_y, tau_z from tau_x = u0
+    t0 = u0
+    r = (u2 + st * t0) / ct  # = sf tau_y + cf tau_z
+    t1 = cf * u1 + sf * r
+    t2 = -sf * u1 + cf * r
+    return np.array([t0, t1, t2])
+
+
+class FlightController:
+    """Position -> thrust + attitude -> moments -> motor commands (module docstring).
+
+    ``model``: a ``uam_sitl.model.dynamics.RobotModel`` (the controller's internal model).
+    ``step_us``: the tick used for the integrals on the first call (later: the time between calls).
+    """
+
+    def __init__(self, config: ControlConfig, model, step_us: int = 10_000):
+        self.model = model
+        self.step_us = int(step_us)
+        self.allocator = Allocator.from_rotors(config.rotors)
+        self.config = config
+        self._build_laws()
+        self.reset()
+
+    def _build_laws(self) -> None:
+        c = self.config
+        self._accel_limit = np.array([c.limits.max_accel_xy, c.limits.max_accel_xy, c.limits.max_accel_z])
+        self.pos_law = make_law(c.controller, c.ismc, c.pid, 3, c.limits.integral_limit_pos)
+        self.att_law = make_law(c.controller, c.att_ismc, c.att_pid, 3, c.limits.integral_limit_att)
+
+    def reset(self) -> None:
+        """Zero the integrals and the memory of the last tick."""
+        self.pos_law.reset()
+        self.att_law.reset()
+        self._last_t = None
+        self._alpha = np.zeros(3)
+        self._sat = np.zeros(4, dtype=bool)
+        self._tilt_clipped = False
+        self._att_d_prev = None
+        self._att_rate_prev = np.zeros(2)
+        self._omega = None  # internal model of the rotor speeds (rad/s), for the lag compensation
+
+    def update_config(self, config: ControlConfig) -> None:
+        """New gains / limits in flight, keeping the integrals; a new controller kind starts its own
+        integrals at zero. The internal model is kept (it is chosen at start)."""
+        old = self.config
+        self.config = config
+        if config.controller != old.controller:
+            self._build_laws()
+        else:
+            self.pos_law.set_gains(law_gains(config.controller, config.ismc, config.pid))
+            self.att_law.set_gains(law_gains(config.controller, config.att_ismc, config.att_pid))
+            self.pos_law.integral_limit = config.limits.integral_limit_pos
+            self._accel_limit = np.array([config.limits.max_accel_xy, config.limits.max_accel_xy,
+                                          config.limits.max_accel_z])
+            self.att_law.integral_limit = config.limits.integral_limit_att
+        if config.rotors != old.rotors:
+            self.allocator = Allocator.from_rotors(config.rotors)
+
+    def _dt(self, t_us: int) -> float:
+        if self._last_t is None or t_us <= self._last_t:
+            dt = self.step_us * 1e-6
+        else:
+            dt = (t_us - self._last_t) * 1e-6
+        self._last_t = t_us
+        return dt
+
+    def update(self, t_us: int, estimate, joints, ref: FlightReference) -> FlightOutput:
+        """One tick at sim time ``t_us``.
+
+        estimate: ``uam_sitl.control.estimator.Estimate`` (pose [x, y, z, phi, theta, psi], rates: their
+        time derivatives; model frame). joints: [q1, q2, dq1, dq2] (rad, rad/s), e.g. from the last
+        ``uam/S/arm/state``; their accelerations are taken as ``ref.joint_acc``. ref: the shaped
+        reference (model frame).
+        """
+        dt = self._dt(t_us)
+        lim = self.config.limits
+        q = np.empty(8)
+        dq = np.empty(8)
+        q[0:6] = estimate.pose
+        dq[0:6] = estimate.rates
+        q[6], q[7], dq[6], dq[7] = joints[0], joints[1], joints[2], joints[3]
+        D, h = self.model.mass_matrix_and_bias(q, dq)
+        ddq_j = np.zeros(2) if ref.joint_acc is None else np.asarray(ref.joint_acc, dtype=float)
+        M = D[0:6, 0:6]
+        hv = h[0:6] + matvec(D[0:6, 6:8], ddq_j)  # the joints assumed to follow their reference
+        if self.config.joint_feedforward == "full":
+            M_att = M[3:6, 3:6]
+        else:
+            # the joint controller does not compensate the attitude acceleration alpha, so the joints
+            # also accelerate by -D_jj^-1 D_ja alpha: the attitude sees the Schur complement inertia
+            a11, a12, a22 = D[6, 6], D[6, 7], D[7, 7]
+            inv = np.array([[a22, -a12], [-a12, a11]]) / (a11 * a22 - a12 * a12)
+            M_att = M[3:6, 3:6] - matmul(D[3:6, 6:8], matmul(inv, D[6:8, 3:6]))
+
+        # 1. position loop -> world force
+        freeze_p = np.array([self._tilt_clipped, self._tilt_clipped, self._sat[0]])
+        a = self.pos_law.accel(ref.pos - q[0:3], ref.vel - dq[0:3], ref.acc, dt,
+                               limit=self._accel_limit, freeze=freeze_p)
+        F = matvec(M[0:3, 0:3], a) + hv[0:3]
+
+        # 2. attitude target and thrust
+        phi_d, theta_d, self._tilt_clipped = attitude_from_force(F, ref.yaw, lim.max_tilt_rad)
+        cf, sf = math.cos(q[3]), math.sin(q[3])
+        ct, st = math.cos(q[4]), math.sin(q[4])
+        cp, sp = math.cos(q[5]), math.sin(q[5])
+        b3 = (cp * st * cf + sp * sf, sp * st * cf - cp * sf, ct * cf)  # body z in the world
+        thrust = float(F[0] * b3[0] + F[1] * b3[1] + F[2] * b3[2])
+
+        # 3. attitude loop -> body moments; the target's rate and acceleration by finite differences
+        att_d = np.array([phi_d, theta_d])
+        if self._att_d_prev is None or not self.config.attitude_feedforward:
+            rate_d = np.zeros(2)
+        else:
+            rate_d = (att_d - self._att_d_prev) / dt
+        acc_d = (rate_d - self._att_rate_prev) / dt if self.config.attitude_feedforward > 1 else np.zeros(2)
+        self._att_d_prev, self._att_rate_prev = att_d, rate_d
+        e_att = np.array([phi_d - q[3], theta_d - q[4], frames.wrap_pi(ref.yaw - q[5])])
+        de_att = np.array([rate_d[0] - dq[3], rate_d[1] - dq[4], ref.yaw_rate - dq[5]])
+        freeze_a = self._sat[1:4]
+        alpha = self.att_law.accel(e_att, de_att, np.array([acc_d[0], acc_d[1], ref.yaw_acc]), dt, freeze=freeze_a)
+        u_E = matvec(M_att, alpha) + matvec(M[3:6, 0:3], a) + hv[3:6]
+        tau = body_moments_from_euler_torques(u_E, cf, sf, ct, st)
+
+        # 4. allocation
+        if self.config.motor_lag_compensation:
+            alloc = self._allocate_lag_compensated(thrust, tau, dt)
+        else:
+            alloc = self.allocator.allocate(thrust, tau)
+        self._sat = alloc.saturated
+        self._alpha = alpha
+        return FlightOutput(alloc.commands, float(alloc.wrench[0]), alloc.wrench[1:4].copy(),
+                            np.array([phi_d, theta_d, ref.yaw]), np.concatenate([a, alpha]), alloc.saturated)
+
+
+    def _allocate_lag_compensated(self, thrust: float, tau, dt: float):
+        """Allocation that inverts the first-order motor lag over one step.
+
+        The controller keeps its own model of the rotor speeds (w_hat, rad/s, from its own commands).
+        Held over dt, a command c gives the speed c w_max + (w_hat - c w_max) a at the end of the step,
+        a = exp(-dt / tau_motor): the thrusts reachable in one step are bounded by c = 0 and c = 1,
+        the allocation respects those bounds (same priorities), and the command is the one that
+        reaches the allocated thrust at the end of the step.
+        """
+        rc = self.config.rotors
+        a = math.exp(-dt / rc.tau_motor)
+        if self._omega is None:  # first tick after reset: the motors are at rest (disarmed)
+            self._omega = np.zeros(4)
+        w_lo = a * self._omega
+        w_hi = w_lo + (1.0 - a) * rc.omega_max
+        omega = self._omega
+
+        def command(f):
+            w = np.sqrt(np.maximum(f, 0.0) / rc.kf)
+            return (w - a * omega) / ((1.0 - a) * rc.omega_max)
+
+        alloc = self.allocator.allocate(thrust, tau, rc.kf * w_lo * w_lo, rc.kf * w_hi * w_hi, command)
+        w_cmd = alloc.commands * rc.omega_max
+        self._omega = w_cmd + (self._omega - w_cmd) * a
+        return alloc
+
+
+class FullyActuatedController:
+    """The paper's numerical experiment: the law on all 8 coordinates, u = D(q) v + C + G (N, N m).
+
+    References are arrays of 8 (model frame, rad for angles); no limits besides the integral clamp.
+    """
+
+    def __init__(self, config: ControlConfig, model, step_us: int = 1_000):
+        self.config = config
+        self.model = model
+        self.step_us = int(step_us)
+        self.law = make_law(config.controller, config.ismc, config.pid, 8, np.inf)
+        self._last_t = None
+
+    def reset(self) -> None:
+        self.law.reset()
+        self._last_t = None
+
+    def update(self, t_us: int, q, dq, q_ref, dq_ref, ddq_ref) -> np.ndarray:
+        """Generalised forces (8,) at sim time ``t_us`` for state (q, dq) and the reference."""
+        if self._last_t is None or t_us <= self._last_t:
+            dt = self.step_us * 1e-6
+        else:
+            dt = (t_us - self._last_t) * 1e-6
+        self._last_t = t_us
+        q = np.asarray(q, dtype=float)
+        e = np.asarray(q_ref, dtype=float) - q
+        e[5] = frames.wrap_pi(e[5])
+        v = self.law.accel(e, np.asarray(dq_ref, dtype=float) - dq, ddq_ref, dt)
+        D, h = self.model.mass_matrix_and_bias(q, np.asarray(dq, dtype=float))
+        return matvec(D, v) + h

@@ -1,0 +1,93 @@
+"""The joint controller of the arm (paper Figure 3, "manipulator controller").
+
+The law (ISMC / SMC / PID with the paper's gains ``config.ismc`` / ``config.pid``, or
+``config.joint_ismc`` / ``config.joint_pid`` when set) on q1, q2 gives
+the commanded joint accelerations v (rad/s^2); the joint torques (N m) are the joint rows of the
+internal model
+    tau_j = D_jj v + D_jv a_v + (C + G)_j
+with the vehicle's pose, rates and expected acceleration a_v (model frame, from
+``uam/S/vehicle/state``): the coupling with the vehicle's motion is compensated. Which part of a_v is
+used is ``config.joint_feedforward``: "translational" (default: x, y, z), "full" (also the attitude
+accelerations), "none". The default leaves out the attitude acceleration: it is the attitude loop's
+high-bandwidth command, one step old when the arm controller gets it, and fed through D_q1theta
+(as large as the arm's own inertia) it closes a fast loop between the two computed-torque
+controllers that made even a hover oscillate in the tests; the pose and rates (C + G) stay in. Without a vehicle
+state the vehicle is taken as level and at rest (no coupling feed-forward) and the joints are held
+on their setpoint. Torques are clipped to ``limits.max_joint_torque``; a clipped joint stops
+integrating in that direction (anti-windup).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from uam_sitl.control.config import ControlConfig, joint_gains
+from uam_sitl.control.laws import law_gains, make_law
+from uam_sitl.contracts.linalg import matvec
+
+
+class JointController:
+    """Arm state (+ vehicle state) + arm setpoint -> joint torques (see module docstring).
+
+    ``model``: the controller's internal ``RobotModel``. ``step_us``: tick assumed on the first call.
+    """
+
+    def __init__(self, config: ControlConfig, model, step_us: int = 10_000):
+        self.config = config
+        self.model = model
+        self.step_us = int(step_us)
+        self.law = make_law(config.controller, *joint_gains(config), 2, config.limits.integral_limit_joint)
+        self._last_t = None
+        self._D = None
+        self._h = None
+
+    def reset(self) -> None:
+        self.law.reset()
+        self._last_t = None
+
+    def update_config(self, config: ControlConfig) -> None:
+        """New gains / limits in flight (integrals kept; a new controller kind starts from zero)."""
+        if config.controller != self.config.controller:
+            self.law = make_law(config.controller, *joint_gains(config), 2,
+                                config.limits.integral_limit_joint)
+        else:
+            self.law.set_gains(law_gains(config.controller, *joint_gains(config)))
+            self.law.integral_limit = config.limits.integral_limit_joint
+        self.config = config
+
+    def update(self, t_us: int, arm_state, vehicle_state, arm_setpoint) -> tuple[float, float]:
+        """Joint torques (N m) at sim time ``t_us``.
+
+        arm_state: ``codec.ArmState`` (q1, q2, dq1, dq2); vehicle_state: ``codec.VehicleState`` or None;
+        arm_setpoint: ``codec.ArmSetpoint`` (targets and their feed-forward rate / acceleration).
+        """
+        if self._last_t is None or t_us <= self._last_t:
+            dt = self.step_us * 1e-6
+        else:
+            dt = (t_us - self._last_t) * 1e-6
+        self._last_t = t_us
+        q = np.zeros(8)
+        dq = np.zeros(8)
+        a_v = np.zeros(6)
+        if vehicle_state is not None:
+            q[0:6] = vehicle_state.pose
+            dq[0:6] = vehicle_state.rates
+            if self.config.joint_feedforward == "full":
+                a_v[:] = vehicle_state.accel
+            elif self.config.joint_feedforward == "translational":
+                a_v[0:3] = vehicle_state.accel[0:3]
+        q[6], q[7], dq[6], dq[7] = arm_state.q1, arm_state.q2, arm_state.dq1, arm_state.dq2
+        sp = arm_setpoint
+        e = np.array([sp.q1 - q[6], sp.q2 - q[7]])
+        de = np.array([sp.dq1 - dq[6], sp.dq2 - dq[7]])
+        D, h = self.model.mass_matrix_and_bias(q, dq)
+        # the commanded acceleration's room within the torque limit decides the clipping
+        rest = matvec(D[6:8, 0:6], a_v) + h[6:8]
+        v = self.law.accel(e, de, np.array([sp.ddq1, sp.ddq2]), dt)
+        tau = matvec(D[6:8, 6:8], v) + rest
+        tmax = self.config.limits.max_joint_torque
+        clipped = np.abs(tau) > tmax
+        if clipped.any():
+            tau = np.clip(tau, -tmax, tmax)
+            self.law.last_clipped = clipped
+        return float(tau[0]), float(tau[1])

@@ -1,0 +1,28 @@
+"""Imported once by the fork server's template process (``uam_sitl.orchestration.forkserver``): the programs a
+stack runs, and their compiled kernels loaded, so that a forked child starts without either.
+
+Opens nothing (no Zenoh session, socket or file): the template is forked for every process.
+"""
+
+from __future__ import annotations
+
+import arm_controller.main  # noqa: F401 - imported for the children
+import autopilot.main  # noqa: F401
+import uam_sitl.orchestration.router  # noqa: F401
+import uam_sitl.sim.main  # noqa: F401
+from arm_controller.main import build_joint_law, warm_up
+from uam_sitl.control.config import ControlConfig
+from autopilot.vehicle import warm_up_controllers
+from uam_sitl.plant.plant import Plant, PlantConfig
+
+
+def _load_kernels() -> None:
+    plant = Plant(PlantConfig())
+    for _ in range(2):
+        plant.step([0.1, 0.1, 0.1, 0.1], [0.0, 0.0])
+    warm_up_controllers(ControlConfig())
+    for controller in ("ismc", "smc", "pid"):
+        warm_up(build_joint_law(controller))
+
+
+_load_kernels()

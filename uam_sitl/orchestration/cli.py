@@ -1,0 +1,42 @@
+"""``uam-sitl``: the one command of the plant package.
+
+Subcommands (each implemented in its own module, which provides ``add_arguments(parser)`` and
+``run(args) -> int``):
+
+- ``up``        start a Zenoh router and N vehicle stacks (``uam_sitl.orchestration.launcher``)
+- ``router``    a Zenoh router alone, a Python session in router mode (``uam_sitl.orchestration.router``)
+- ``reproduce`` the paper's Section 4 in-process, no sockets (``uam_sitl.paper.reproduce``)
+- ``warmup``    compile and cache the numba kernels once (``uam_sitl.orchestration.warmup``)
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+SUBCOMMANDS = {
+    "up": ("uam_sitl.orchestration.launcher", "start the router and N vehicle stacks (plant, autopilot, arm controller)"),
+    "router": ("uam_sitl.orchestration.router", "run a Zenoh router (Python session in router mode)"),
+    "reproduce": ("uam_sitl.paper.reproduce", "reproduce the paper's Section 4 in-process and print the indices"),
+    "warmup": ("uam_sitl.orchestration.warmup", "compile and cache every numba kernel (done once per install)"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="uam-sitl", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name, (module, helptext) in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=helptext, description=helptext)
+        importlib.import_module(module).add_arguments(p)
+        p.set_defaults(_module=module)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(importlib.import_module(args._module).run(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,564 @@
+"""``uam-sitl up``: a Zenoh router and N vehicle stacks (plant, autopilot, arm controller) as processes.
+
+The logic is the :class:`Stack` class, used by ``uam-sitl up``, by ``uam-gcs paper --spawn`` and by the
+test fixtures (``uam_sitl.testing``)::
+
+    with Stack(StackOptions(instances=2, speed="max")) as stack:   # start() + stop()
+        stack.wait_ready(30)                 # every process's liveliness token is seen
+        ep = stack.endpoints(0)              # uam_sitl.contracts.instance.Endpoints of instance 0
+
+Processes are plain subprocesses of the same interpreter (``python -m <module>``); the launcher never
+holds a Zenoh session while it starts them (PITFALLS.md: never fork with a session open). Instance ``i``
+has system id ``i + 1``, ports ``uam_sitl.contracts.instance.endpoints(i, port_offset=...)`` and keys
+``uam/<i+1>/...``. Every process writes its stdout+stderr to ``<run_dir>/<name>.log``
+(``router``, ``sim-1``, ``autopilot-1``, ``arm-1``, ...); each autopilot gets a fresh parameter
+directory ``<run_dir>/state-<S>`` so no persisted parameters leak into a spawned stack.
+
+Stopping: SIGTERM to the vehicle processes, then to the router, SIGKILL to whatever is left after
+``stop_timeout_s`` (5 s). On Linux each child also gets SIGTERM if the launcher dies
+(``PR_SET_PDEATHSIG``), so a killed test run leaves nothing behind. Call ``start()``/``stop()`` from
+the same thread: that signal follows the thread that started the child.
+"""
+
+from __future__ import annotations
+
+import atexit
+import dataclasses
+import datetime
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import weakref
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from uam_sitl.orchestration import forkserver
+from uam_sitl.contracts.config import ConfigError, load_config
+from uam_sitl.contracts.instance import LOOPBACK, Endpoints, endpoints
+
+log = logging.getLogger("uam_sitl.orchestration.launcher")
+
+PROCESS_KINDS = ("sim", "autopilot", "arm")  # per instance, started in this order
+MODULES = {  # process kind -> module run with ``python -m``
+    "router": "uam_sitl.orchestration.router",
+    "sim": "uam_sitl.sim.main",
+    "autopilot": "autopilot.main",
+    "arm": "arm_controller.main",
+}
+CONTROLLERS = ("ismc", "smc", "pid")
+DISTURBANCES = ("none", "paper")
+ZENOH_PORT = 7447
+TAIL_LINES = 20
+
+
+class StackError(RuntimeError):
+    """A stack that cannot start or become ready; the message names the process and shows its log tail."""
+
+
+def _check_speed(value: str) -> str:
+    if value == "max":
+        return value
+    try:
+        f = float(value)
+    except ValueError:
+        raise ValueError(f"speed must be 1, a factor F > 0 or max, got {value!r}") from None
+    if not f > 0:
+        raise ValueError(f"speed must be > 0, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class StackOptions:
+    """What ``uam-sitl up`` starts (TOML ``[launcher]`` for the same fields, command line over it).
+
+    instances: number of vehicles (sysids 1..N); controller, disturbance, speed: passed to the
+    processes (``--speed`` 1 | factor | max); config: TOML file given to every process; run_dir:
+    the log folder (default ``runs/<timestamp>/``); port_offset: shifts every MAVLink/TCP port;
+    zenoh_port: the router's TCP port on 127.0.0.1; processes: which kinds to start per instance;
+    extra_args: ``((kind, (arg, ...)), ...)`` appended to that kind's command line;
+    stop_timeout_s: wall-clock bound of ``stop()`` before SIGKILL; orphan_guard: children get
+    SIGTERM if the launcher dies (Linux); fork_server: start the processes as forks of a warmed-up
+    template (``uam_sitl.orchestration.forkserver``; Linux; ~0.9 s of start-up CPU less per process, and ~15 %
+    shorter lockstep steps) instead of fresh interpreters (``[launcher] fork_server = false``).
+    """
+
+    instances: int = 1
+    controller: str = "ismc"
+    disturbance: str = "none"
+    speed: str = "1"
+    config: str | None = None
+    run_dir: str | None = None
+    port_offset: int = 0
+    zenoh_port: int = ZENOH_PORT
+    log_level: str = "INFO"
+    processes: tuple = PROCESS_KINDS
+    extra_args: tuple = ()
+    stop_timeout_s: float = 5.0
+    orphan_guard: bool = True
+    fork_server: bool = True
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.instances <= 254:
+            raise ValueError(f"instances must be 1..254, got {self.instances}")
+        if self.controller not in CONTROLLERS:
+            raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}")
+        if self.disturbance not in DISTURBANCES:
+            raise ValueError(f"disturbance must be one of {', '.join(DISTURBANCES)}, got {self.disturbance!r}")
+        _check_speed(str(self.speed))
+        if not 0 < self.zenoh_port < 65536:
+            raise ValueError(f"zenoh_port must be 1..65535, got {self.zenoh_port}")
+        unknown = set(self.processes) - set(PROCESS_KINDS)
+        if unknown:
+            raise ValueError(f"processes: unknown kind(s) {sorted(unknown)}; known {PROCESS_KINDS}")
+        if self.stop_timeout_s <= 0:
+            raise ValueError(f"stop_timeout_s must be > 0, got {self.stop_timeout_s}")
+
+    @property
+    def zenoh_endpoint(self) -> str:
+        return f"tcp/{LOOPBACK}:{self.zenoh_port}"
+
+
+@dataclass
+class Child:
+    """One started process: its name (``sim-1``), kind, instance (None for the router), command and log."""
+
+    name: str
+    kind: str
+    instance: int | None
+    argv: list
+    log_path: Path
+    popen: "subprocess.Popen | forkserver.ForkedProcess | None" = None
+    reported: bool = False  # its death was already reported by poll_dead()
+
+    @property
+    def pid(self) -> int | None:
+        return self.popen.pid if self.popen else None
+
+    @property
+    def returncode(self) -> int | None:
+        return self.popen.poll() if self.popen else None
+
+    def running(self) -> bool:
+        return self.popen is not None and self.popen.poll() is None
+
+
+def log_tail(path, lines: int = TAIL_LINES) -> str:
+    """The last ``lines`` lines of the text file ``path`` ('' if it does not exist)."""
+    try:
+        with open(path, "rb") as fh:
+            fh.seek(0, os.SEEK_END)
+            size = fh.tell()
+            fh.seek(max(0, size - 64 * 1024))
+            data = fh.read().decode("utf-8", "replace")
+    except OSError:
+        return ""
+    return "\n".join(data.splitlines()[-lines:])
+
+
+def default_run_dir(base: str | os.PathLike = "runs") -> Path:
+    """``runs/<UTC timestamp>/`` (a suffix is added if it exists already)."""
+    stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%d-%H%M%S")
+    path = Path(base) / stamp
+    n = 1
+    while path.exists():
+        path = Path(base) / f"{stamp}-{n}"
+        n += 1
+    return path
+
+
+def _guarded_argv(module: str, args: list, parent_pid: int) -> list:
+    """``python -c`` that sets PR_SET_PDEATHSIG = SIGTERM, exits if the parent is already gone, then
+    runs ``module`` as ``__main__`` with ``args`` (one interpreter, no extra exec). SIGUSR1 makes the
+    child dump every thread's Python stack into its log (``kill -USR1 PID`` on a hung process)."""
+    code = (
+        "import ctypes, faulthandler, os, runpy, signal, sys\n"
+        f"ctypes.CDLL(None, use_errno=True).prctl(1, {int(signal.SIGTERM)}, 0, 0, 0)\n"
+        "faulthandler.register(signal.SIGUSR1, all_threads=True)\n"
+        f"os.getppid() == {parent_pid} or sys.exit(3)\n"
+        f"sys.argv = [{module!r}] + sys.argv[1:]\n"
+        f"runpy.run_module({module!r}, run_name='__main__', alter_sys=True)\n"
+    )
+    return [sys.executable, "-c", code, *args]
+
+
+_LIVE_STACKS: "weakref.WeakSet[Stack]" = weakref.WeakSet()
+
+
+@atexit.register
+def _stop_live_stacks() -> None:  # last resort: an interpreter that exits stops what it started
+    for stack in list(_LIVE_STACKS):
+        try:
+            stack.stop()
+        except Exception:  # noqa: BLE001
+            pass
+
+
+class Stack:
+    """A router plus ``options.instances`` vehicle stacks. No I/O in the constructor.
+
+    ``start()`` creates the run folder and starts the processes (router first, waiting until it
+    accepts TCP connections); ``wait_ready(timeout)`` waits until every process's liveliness token
+    is seen; ``stop()`` ends them all; ``endpoints(i)`` gives instance i's addresses; ``alive()``
+    tells whether every process still runs; ``poll_dead()`` reports each death once.
+    """
+
+    def __init__(self, options: StackOptions | None = None) -> None:
+        self.options = options or StackOptions()
+        self.run_dir: Path | None = Path(self.options.run_dir) if self.options.run_dir else None
+        self.children: dict[str, Child] = {}
+        self._lock = threading.Lock()
+        self._started = False
+
+    # --- addresses -------------------------------------------------------------------------------------
+    def endpoints(self, instance: int) -> Endpoints:
+        if not 0 <= instance < self.options.instances:
+            raise IndexError(f"instance {instance} not in this stack (0..{self.options.instances - 1})")
+        return endpoints(instance, port_offset=self.options.port_offset, zenoh_router=self.options.zenoh_endpoint)
+
+    @property
+    def zenoh_endpoint(self) -> str:
+        return self.options.zenoh_endpoint
+
+    def endpoint_table(self) -> str:
+        """The table ``uam-sitl up`` prints: per instance its sysid, ports and Zenoh keys."""
+        rows = [("inst", "sysid", "sim tcp", "GCS udp (local)", "API udp (local)", "zenoh keys")]
+        for i in range(self.options.instances):
+            ep = self.endpoints(i)
+            rows.append((str(i), str(ep.sysid), f"{ep.host}:{ep.sim_port}", f"{ep.gcs_port} ({ep.gcs_local_port})",
+                         f"{ep.api_port} ({ep.api_local_port})", f"{ep.ns}/{{arm/state,arm/torque,arm/setpoint,"
+                         f"vehicle/state,alive/*}}"))
+        widths = [max(len(r[c]) for r in rows) for c in range(len(rows[0]))]
+        lines = ["  ".join(cell.ljust(w) for cell, w in zip(r, widths)).rstrip() for r in rows]
+        lines.insert(1, "  ".join("-" * w for w in widths))
+        lines.append(f"zenoh router: {self.zenoh_endpoint}   logs: {self.run_dir}")
+        lines.append("MAVLink: a GCS listens on udp GCS port (QGC/MAVProxy: udpin:0.0.0.0:PORT), "
+                     "MAVSDK on the API port (udpin://0.0.0.0:PORT)")
+        return "\n".join(lines)
+
+    # --- command lines ---------------------------------------------------------------------------------
+    def _extra(self, kind: str) -> list:
+        out: list = []
+        for k, args in self.options.extra_args:
+            if k == kind:
+                out.extend(str(a) for a in args)
+        return out
+
+    def command(self, kind: str, instance: int | None = None) -> list:
+        """The arguments (after the module) of process ``kind`` of ``instance``."""
+        o = self.options
+        if kind == "router":
+            return ["--listen", o.zenoh_endpoint, "--log-level", o.log_level]
+        common = ["--instance", str(instance), "--port-offset", str(o.port_offset), "--zenoh", o.zenoh_endpoint,
+                  "--log-level", o.log_level]
+        if o.config:
+            common += ["--config", str(o.config)]
+        if kind == "sim":
+            args = common + ["--speed", str(o.speed), "--disturbance", o.disturbance]
+        elif kind == "autopilot":
+            args = common + ["--controller", o.controller, "--state-dir", str(self._state_dir(instance))]
+        elif kind == "arm":
+            args = common + ["--controller", o.controller]
+        else:
+            raise ValueError(f"unknown process kind {kind!r}")
+        return args + self._extra(kind)
+
+    def _state_dir(self, instance: int) -> Path:
+        return self.run_dir / f"state-{instance + 1}"
+
+    # --- life cycle ------------------------------------------------------------------------------------
+    def start(self, router_timeout_s: float = 10.0) -> "Stack":
+        """Create the run folder, start the router (and wait until it accepts TCP), then every vehicle
+        process. Raises StackError (after stopping what it started) if the router does not come up."""
+        if self._started:
+            raise StackError("stack already started")
+        # a fresh install compiles its kernels once here, not in three processes racing their deadlines
+        from uam_sitl.orchestration.warmup import ensure_compiled
+
+        ensure_compiled(echo=lambda text: log.warning("%s", text))
+        if self.run_dir is None:
+            self.run_dir = default_run_dir()
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self._started = True
+        _LIVE_STACKS.add(self)
+        try:
+            self._spawn("router", "router", None)
+            self._wait_router(router_timeout_s)
+            for i in range(self.options.instances):
+                self._state_dir(i).mkdir(parents=True, exist_ok=True)
+                for kind in PROCESS_KINDS:
+                    if kind in self.options.processes:
+                        self._spawn(f"{kind}-{i + 1}", kind, i)
+        except BaseException:
+            self.stop()
+            raise
+        log.info("stack started in %s: %s", self.run_dir, ", ".join(f"{c.name}[{c.pid}]" for c in self.children.values()))
+        return self
+
+    def _spawn(self, name: str, kind: str, instance: int | None) -> Child:
+        module = MODULES[kind]
+        args = self.command(kind, instance)
+        log_path = self.run_dir / f"{name}.log"
+        env = dict(os.environ, PYTHONUNBUFFERED="1", MAVLINK20="1")
+        if self.options.fork_server and forkserver.available():
+            popen = forkserver.ForkedProcess(module, args, log_path, env, title=f"uam-{name}")
+            argv = popen.args
+        else:
+            if self.options.orphan_guard and sys.platform.startswith("linux"):
+                argv = _guarded_argv(module, args, os.getpid())
+            else:
+                argv = [sys.executable, "-m", module, *args]
+            with open(log_path, "ab") as fh:
+                popen = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT,
+                                         env=env, close_fds=True)
+        child = Child(name, kind, instance, argv, log_path, popen)
+        with self._lock:
+            self.children[name] = child
+        log.debug("started %s pid %d: %s %s", name, popen.pid, module, " ".join(args))
+        return child
+
+    def _wait_router(self, timeout_s: float) -> None:
+        router = self.children["router"]
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if not router.running():
+                raise StackError(self.describe_death(router, "the Zenoh router exited at start"))
+            try:
+                with socket.create_connection((LOOPBACK, self.options.zenoh_port), timeout=0.2):
+                    return
+            except OSError:
+                pass
+            if time.monotonic() > deadline:
+                raise StackError(f"the Zenoh router did not listen on {self.zenoh_endpoint} within {timeout_s} s\n"
+                                 + log_tail(router.log_path))
+            time.sleep(0.02)
+
+    def restart(self, name: str) -> Child:
+        """Start process ``name`` (``arm-1``, ...) again with the same command line, after it ended."""
+        old = self.children[name]
+        if old.running():
+            raise StackError(f"{name} is still running (pid {old.pid})")
+        return self._spawn(name, old.kind, old.instance)
+
+    def send_signal(self, name: str, sig: int = signal.SIGKILL) -> None:
+        """Send ``sig`` to process ``name`` (fault tests: kill one process in flight)."""
+        child = self.children[name]
+        if child.running():
+            child.popen.send_signal(sig)
+
+    def expected_tokens(self) -> list[str]:
+        """The liveliness keys of every vehicle process (``uam/S/alive/<kind>``)."""
+        return [self.endpoints(i).key_alive(kind) for i in range(self.options.instances)
+                for kind in PROCESS_KINDS if kind in self.options.processes]
+
+    def wait_ready(self, timeout: float = 30.0, cancel=None) -> None:
+        """Wait until every vehicle process's liveliness token is seen on the router (a real signal,
+        no sleeps). Raises StackError naming the process if one dies or the timeout passes, or if
+        ``cancel()`` (optional callable) returns True (e.g. a SIGINT while starting)."""
+        from uam_sitl.contracts.bus import open_session
+
+        expected = set(self.expected_tokens())
+        deadline = time.monotonic() + timeout
+        seen: set[str] = set()
+        with open_session(self.zenoh_endpoint) as session:
+            while True:
+                for child in list(self.children.values()):
+                    if not child.running():
+                        raise StackError(self.describe_death(child, "a process exited while the stack started"))
+                try:
+                    for reply in session.liveliness().get(f"{self.endpoints(0).key_prefix}/*/alive/*",
+                                                          timeout=0.5):
+                        if reply.ok is not None:
+                            seen.add(str(reply.ok.key_expr))
+                except Exception as exc:  # noqa: BLE001 - not connected yet: retry
+                    log.debug("liveliness query failed: %s", exc)
+                missing = expected - seen
+                if cancel is not None and cancel():
+                    raise StackError("start cancelled")
+                if not missing:
+                    log.info("stack ready: %d processes alive", len(expected))
+                    return
+                if time.monotonic() > deadline:
+                    raise StackError(f"stack not ready after {timeout} s: no liveliness token from "
+                                     f"{', '.join(sorted(missing))}\n"
+                                     + "\n".join(f"--- {c.name} (pid {c.pid}) log tail:\n{log_tail(c.log_path, 8)}"
+                                                 for c in self.children.values()))
+                time.sleep(0.05)
+
+    def alive(self) -> bool:
+        """True while every started process runs."""
+        return self._started and all(c.running() for c in self.children.values())
+
+    def poll_dead(self) -> list[Child]:
+        """The processes that ended since the last call (each reported once)."""
+        out = []
+        with self._lock:
+            for c in self.children.values():
+                if not c.reported and c.popen is not None and c.popen.poll() is not None:
+                    c.reported = True
+                    out.append(c)
+        return out
+
+    def describe_death(self, child: Child, what: str = "exited") -> str:
+        return (f"{what}: {child.name} (pid {child.pid}) exit code {child.returncode}; "
+                f"last lines of {child.log_path}:\n{log_tail(child.log_path)}")
+
+    def cpu_seconds(self) -> dict[str, float]:
+        """CPU time (user + system, s) used so far by each running process (Linux /proc)."""
+        out = {}
+        tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+        for c in list(self.children.values()):
+            if not c.running():
+                continue
+            try:
+                with open(f"/proc/{c.pid}/stat") as fh:
+                    fields = fh.read().rsplit(")", 1)[1].split()
+                out[c.name] = (int(fields[11]) + int(fields[12])) / tick
+            except (OSError, IndexError, ValueError):
+                continue
+        return out
+
+    def stop(self) -> dict[str, int | None]:
+        """SIGTERM every vehicle process, then the router; SIGKILL what is left after
+        ``stop_timeout_s``. Returns ``{name: exit code}``. Idempotent."""
+        with self._lock:
+            children = list(self.children.values())
+        if not self._started:
+            return {c.name: c.returncode for c in children}
+        cpu = self.cpu_seconds()
+        if cpu:
+            log.info("CPU time used (s): %s", ", ".join(f"{k} {v:.2f}" for k, v in cpu.items()))
+        total = self.options.stop_timeout_s
+        deadline = time.monotonic() + total
+        vehicles = [c for c in children if c.kind != "router"]
+        routers = [c for c in children if c.kind == "router"]
+        for group, share in ((vehicles, 0.7), (routers, 1.0)):
+            for c in group:
+                if c.running():
+                    try:
+                        c.popen.send_signal(signal.SIGTERM)
+                    except ProcessLookupError:
+                        pass
+            group_deadline = time.monotonic() + max(0.0, deadline - time.monotonic()) * share
+            for c in group:
+                try:
+                    c.popen.wait(timeout=max(0.0, group_deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass
+        for c in children:
+            if c.running():
+                log.warning("%s (pid %d) did not stop within %.1f s of SIGTERM: SIGKILL", c.name, c.pid, total)
+                c.popen.kill()
+            if c.popen is not None:
+                try:
+                    c.popen.wait(timeout=2.0)
+                except subprocess.TimeoutExpired:  # pragma: no cover - SIGKILL does not fail
+                    pass
+        self._started = False
+        _LIVE_STACKS.discard(self)
+        return {c.name: c.returncode for c in children}
+
+    def __enter__(self) -> "Stack":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+# --- uam-sitl up ---------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class LauncherConfig:
+    """TOML ``[launcher]``: defaults of ``uam-sitl up`` (the command line overrides them)."""
+
+    instances: int = 1
+    controller: str = "ismc"
+    disturbance: str = "none"
+    speed: str = "1"
+    port_offset: int = 0
+    zenoh_port: int = ZENOH_PORT
+    ready_timeout_s: float = 60.0
+    stop_timeout_s: float = 5.0
+    fork_server: bool = True  # processes forked from a warmed-up template (StackOptions.fork_server)
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--instances", "-n", type=int, default=None, help="number of vehicles (default 1)")
+    parser.add_argument("--controller", choices=CONTROLLERS, default=None, help="flight and joint law (default ismc)")
+    parser.add_argument("--disturbance", choices=DISTURBANCES, default=None, help="plant disturbance (default none)")
+    parser.add_argument("--speed", default=None, help="sim speed: 1 (real time), a factor F, or max (default 1)")
+    parser.add_argument("--config", default=None, help="TOML file given to every process (also [launcher])")
+    parser.add_argument("--run-dir", default=None, help="folder of every process's log (default runs/<timestamp>/)")
+    parser.add_argument("--port-offset", type=int, default=None, help="shift every MAVLink/TCP port by N")
+    parser.add_argument("--zenoh-port", type=int, default=None, help=f"Zenoh router TCP port (default {ZENOH_PORT})")
+    parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+
+
+def options_from_args(args) -> tuple[StackOptions, LauncherConfig]:
+    """StackOptions from the ``[launcher]`` section of ``--config`` overridden by the command line."""
+    cfg = load_config(args.config, LauncherConfig, "launcher")
+    cfg = dataclasses.replace(cfg, **{k: getattr(args, k) for k in
+                                      ("instances", "controller", "disturbance", "speed", "port_offset", "zenoh_port")
+                                      if getattr(args, k, None) is not None})
+    try:
+        opts = StackOptions(instances=cfg.instances, controller=cfg.controller, disturbance=cfg.disturbance,
+                            speed=str(cfg.speed), config=args.config, run_dir=args.run_dir,
+                            port_offset=cfg.port_offset, zenoh_port=cfg.zenoh_port, log_level=args.log_level,
+                            stop_timeout_s=cfg.stop_timeout_s, fork_server=cfg.fork_server)
+    except ValueError as exc:
+        raise ConfigError(f"{args.config}:[launcher] or options: {exc}" if args.config else str(exc)) from exc
+    return opts, cfg
+
+
+def run(args) -> int:
+    from uam_sitl.contracts.logutil import StopFlag, flush_logs, setup_logging
+
+    setup_logging("launcher", args.log_level)
+    try:
+        opts, cfg = options_from_args(args)
+    except ConfigError as exc:
+        print(f"uam-sitl up: {exc}", file=sys.stderr)
+        return 2
+    stop = StopFlag().install()
+    stack = Stack(opts)
+    try:
+        stack.start()
+        launcher_log = logging.FileHandler(stack.run_dir / "launcher.log")
+        launcher_log.setFormatter(logging.getLogger().handlers[0].formatter)
+        logging.getLogger().addHandler(launcher_log)
+        stack.wait_ready(cfg.ready_timeout_s, cancel=stop.is_set)
+    except StackError as exc:
+        log.error("%s", exc)
+        stack.stop()
+        flush_logs()
+        return 1
+    print(stack.endpoint_table(), flush=True)
+    print("READY: all processes up; Ctrl-C or SIGTERM stops them", flush=True)
+    try:
+        while not stop.wait(0.2):
+            for child in stack.poll_dead():
+                log.error("%s", stack.describe_death(child, "process died"))
+    finally:
+        codes = stack.stop()
+        log.info("stack stopped (%s): exit codes %s", stop.signal_name or "exit", codes)
+        flush_logs()
+    return 0
+
+
+def main(argv=None) -> int:
+    """``python -m uam_sitl.orchestration.launcher``: the same as ``uam-sitl up``."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="uam-sitl up", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    from uam_sitl.contracts.logutil import exit_process
+
+    exit_process(main())  # no interpreter finalisation (see uam_sitl.contracts.logutil.exit_process)

@@ -1,0 +1,162 @@
+"""``uam-sitl reproduce``: the paper's Section 4 in-process (no sockets), beside its Tables 2 and 3.
+
+    uam-sitl reproduce [--plant ideal|quad] [--model paper|full] [--params paper|physical]
+                       [--case 1|2|both] [--controller ismc|smc|pid|all] [--shaping S]
+                       [--config FILE] [--out DIR]
+
+``--plant ideal`` is the paper's numerical experiment: fully actuated (the law's generalised forces
+applied directly), ``paper`` model and PAPER preset (Table 1 as printed) for plant and controller, raw
+steps, 1 kHz control standing for the paper's variable-step ode45. ``--plant quad`` (default) is the
+underactuated quad-X with the same plant code as the SITL (``full`` model, PHYSICAL preset, 10 ms step,
+the default reference shaping); the controllers' internal model follows ``--model``/``--params``,
+or with ``--config`` is its ``[control]`` section's ``model``/``params`` (default full/physical).
+
+Writes to ``--out`` (default ``runs/reproduce-<plant>-<UTC time>/``):
+- ``indices.json``: the indices in the schema of ``paper_tables.json`` (``table2_case1_no_disturbance``
+  / ``table3_case2_disturbance`` -> controller -> index name -> value), only the cases run;
+- ``details.json``: per run the step responses, the arm's excursion while the vehicle moves,
+  divergence, wall time and the configuration;
+- ``series_case<K>_<controller>.npz`` (all recorded arrays) and ``.csv`` (the six channels).
+Prints our numbers beside the paper's and says where SMC matches or beats ISMC and where ISMC does
+not beat PID. Exit status 1 if a run diverged.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+from uam_sitl.scenario import indices, sequence as scenario
+from uam_sitl.paper import inprocess
+from uam_sitl.contracts.config import ConfigError, load_config
+
+# the printed tables and their verdicts live in .tables (the ground station prints them too, without
+# importing the simulator); re-exported here
+from uam_sitl.scenario.tables import CASE_KEYS, CONTROLLERS, UNITS, compare, format_table, verdicts
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--plant", choices=("ideal", "quad"), default="quad",
+                   help="ideal: the paper's fully actuated experiment; quad: the underactuated vehicle (default)")
+    p.add_argument("--model", choices=("paper", "full"), default=None,
+                   help="plant (and controller) model (default: paper for ideal, full for quad)")
+    p.add_argument("--params", choices=("paper", "physical"), default=None,
+                   help="parameter preset (default: paper for ideal, physical for quad)")
+    p.add_argument("--case", choices=("1", "2", "both"), default="both", help="1: no disturbance, 2: disturbance")
+    p.add_argument("--controller", choices=CONTROLLERS + ("all",), default="all")
+    p.add_argument("--shaping", type=float, default=None, metavar="S",
+                   help="minimum-jerk time of the setpoint path (s), 0 = raw steps (quad only)")
+    p.add_argument("--config", default=None,
+                   help="TOML file; its [control] section configures the controllers (ideal: only the gains)")
+    p.add_argument("--out", default=None, help="output directory (default runs/reproduce-<plant>-<time>/)")
+
+
+def build_spec(plant: str, controller: str, case: int, model: str | None = None, params: str | None = None,
+               shaping_s: float | None = None, control=None) -> inprocess.RunSpec:
+    """The RunSpec of one run (module docstring for the defaults)."""
+    if plant == "ideal":
+        spec = inprocess.ideal_spec(controller, case, model or "paper")
+        ctrl = spec.control
+        if control is not None:  # its gains; model, preset and raw steps stay the experiment's
+            ctrl = dataclasses.replace(control, controller=controller, model=ctrl.model, params=ctrl.params,
+                                       shaping_s=0.0)
+        if params is not None:
+            spec = dataclasses.replace(spec, params=params)
+            ctrl = dataclasses.replace(ctrl, params=params)
+        return dataclasses.replace(spec, control=ctrl)
+    spec = inprocess.quad_spec(controller, case, model or "full", params or "physical", control=control)
+    if shaping_s is not None:
+        spec = dataclasses.replace(spec, control=dataclasses.replace(spec.control, shaping_s=shaping_s))
+    return spec
+
+
+def write_series(out: Path, case: int, controller: str, res: inprocess.RunResult) -> None:
+    stem = out / f"series_case{case}_{controller}"
+    np.savez_compressed(stem.with_suffix(".npz"), t_us=res.t_us, actual=res.actual, shaped=res.shaped,
+                        raw=res.raw, q=res.q, motor=res.motor, torque=res.torque, att_target=res.att_target,
+                        channels=np.array(inprocess.CHANNEL_NAMES))
+    cols = ["t_s"] + [f"{c}_{k}" for c in inprocess.CHANNEL_NAMES for k in ("actual", "shaped", "raw")]
+    data = np.column_stack([res.t_us * 1e-6] + [arr[:, i] for i in range(6)
+                                                 for arr in (res.actual, res.shaped, res.raw)])
+    np.savetxt(stem.with_suffix(".csv"), data, delimiter=",", header=",".join(cols), comments="", fmt="%.7g")
+
+
+def reproduce(plant: str, cases, controllers, model=None, params=None, shaping_s=None, control=None,
+              out: Path | None = None, echo=print) -> dict:
+    """Run every (case, controller); returns {"indices": schema dict, "details": ..., "diverged": bool}."""
+    table: dict = {}
+    details: dict = {}
+    diverged = False
+    for case in cases:
+        key = CASE_KEYS[case]
+        table[key] = {}
+        for ctrl in controllers:
+            spec = build_spec(plant, ctrl, case, model, params, shaping_s, control)
+            t0 = time.perf_counter()
+            res = inprocess.run(spec)
+            wall = time.perf_counter() - t0
+            series = res.series()
+            ix = indices.compute_indices(series)
+            table[key][ctrl] = ix
+            diverged |= res.diverged
+            details[f"{key}/{ctrl}"] = {
+                "diverged": res.diverged,
+                "sim_s": float(res.t_us[-1] * 1e-6 + spec.step_us * 1e-6) if len(res.t_us) else 0.0,
+                "wall_s": wall,
+                "arm_excursion_while_vehicle_moves_rad": indices.excursion_during(series, ["q1", "q2"],
+                                                                                   ["x", "y", "z"]),
+                "steps": indices.step_metrics(series),
+                "plant_counters": res.counters,
+                "spec": {"plant": spec.plant, "model": spec.model, "params": spec.params,
+                         "step_us": spec.step_us, "control": dataclasses.asdict(spec.control)},
+            }
+            echo(f"  case {case} {ctrl:4s}: {wall:5.1f} s wall{'  DIVERGED' if res.diverged else ''}")
+            if out is not None:
+                write_series(out, case, ctrl, res)
+    return {"indices": table, "details": details, "diverged": diverged}
+
+
+def run(args) -> int:
+    cases = (1, 2) if args.case == "both" else (int(args.case),)
+    controllers = CONTROLLERS if args.controller == "all" else (args.controller,)
+    control = None
+    if args.config is not None:
+        from uam_sitl.control.config import ControlConfig
+
+        try:
+            control = load_config(args.config, ControlConfig, "control")
+        except ConfigError as exc:
+            print(f"uam-sitl reproduce: {exc}")
+            return 2
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    out = Path(args.out) if args.out else Path("runs") / f"reproduce-{args.plant}-{stamp}"
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"uam-sitl reproduce --plant {args.plant}: writing to {out}/")
+    try:
+        result = reproduce(args.plant, cases, controllers, args.model, args.params, args.shaping, control, out)
+    except ValueError as exc:  # e.g. a negative --shaping: name it, no traceback
+        print(f"uam-sitl reproduce: {exc}")
+        return 2
+    (out / "indices.json").write_text(json.dumps(result["indices"], indent=2) + "\n")
+    (out / "details.json").write_text(json.dumps(result["details"], indent=2, default=float) + "\n")
+    paper = scenario.paper_tables()
+    for case in cases:
+        key = CASE_KEYS[case]
+        print()
+        print(format_table(case, result["indices"][key], paper[key]))
+        for line in verdicts(result["indices"][key]):
+            print("  " + line)
+        exc = {c: result["details"][f"{key}/{c}"]["arm_excursion_while_vehicle_moves_rad"] for c in controllers}
+        print("  arm excursion while the vehicle moves (rad): "
+              + ", ".join(f"{c.upper()} {v:.4f}" for c, v in exc.items()))
+    print("\nIndex definitions: uam_sitl/indices.py; why ours differ from the paper's: docs/CONTROL.md")
+    if result["diverged"]:
+        print("uam-sitl reproduce: a run DIVERGED (see details.json)")
+        return 1
+    return 0

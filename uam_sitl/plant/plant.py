@@ -1,0 +1,437 @@
+"""The simulated vehicle: rigid-body model + rotors + ground contact + disturbance, stepped in sim time.
+
+``Plant(config).step(motor_commands, joint_torques)`` advances one ``step_us`` with the commands held
+constant (zero-order hold) by fixed-step RK4 in ``substeps`` sub-steps. The state integrated is
+[q (8), dq (8), omega_rotor (4)]: model frame (world NWU z-up, body FLU, ZYX Euler, see
+uam_sitl/frames.py), rotor speeds in rad/s. The motor lag is integrated in the same RK4 stages.
+The whole step (sub-steps, RK4 stages, model, rotors, contact) is one numba call.
+
+Generalised force in flight: u = [R e_z T, W^T tau_body, tau_joint] + disturbance, with the rotor
+thrust T and body moments tau_body = A[1:] @ thrusts from ``uam_sitl.model.rotors.wrench_matrix``.
+
+Ground contact (flat ground, rigid landing gear): z = 0 is the resting height of the body origin (the
+gear keeps the hanging arm clear of the ground). On the ground the base (x, y, z, phi, theta, psi) is
+held still and only the joints move (driven by their torques and gravity); at the start of every
+sub-step the plant lifts off when the free 8-DOF dynamics would accelerate it upward (thrust above
+weight). A body origin that comes down to z < 0 touches down inelastically: z = 0, base velocities
+zero, roll and pitch levelled (the gear settles flat), yaw kept. With q = 0, dq = 0 and motors off
+the state is exactly stationary (bit for bit).
+
+The returned PlantState carries q'' at its own time under the inputs just applied (what an
+accelerometer reads then), and the joint torques and disturbance that acted over the step that ended
+there (the disturbance is evaluated at the start of each step and held, like the commands).
+
+Bad commands (non-finite, out of range, wrong shape) are clamped or rejected, counted in
+``counters`` and logged; the plant keeps going (also through a diverged integration, which can only
+come from the Euler angles' gimbal lock at |theta| = 90 deg: counted, last state held).
+Deterministic: same inputs, same outputs, bit for bit.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from uam_sitl.plant import disturbance as dist_mod
+from uam_sitl.model.dynamics import mass_and_bias, model_id, solve_spd
+from uam_sitl.model.params import preset, UAMParams
+from uam_sitl.model.rotors import RotorConfig, rotor_config_vector
+from uam_sitl.plant.state import PlantState
+
+log = logging.getLogger(__name__)
+
+N_STATE = 20  # q (8), dq (8), rotor speeds (4)
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Plant options (TOML section ``[sim]`` or part of it; defaults are the SITL defaults).
+
+    model: "full" (3-D multibody, SITL default) | "paper" (planar).
+    params: UAMParams preset, "physical" (default) | "paper" (Table 1 as printed, see model/params.py).
+    step_us: one step of sim time (us); commands are held over it.
+    substeps: RK4 sub-steps per step (2 at 10 ms: 5 ms steps, 5e-6 m from the exact solution over the
+        test's 10 s flight; 4: 3e-7 m).
+    disturbance: "none" | "paper" (uam_sitl/disturbance.py), applied from the first lift-off on.
+    joint_torque_limit: |tau_joint| limit of the arm's motors (N m); larger commands are clamped.
+    rotors: rotor constants (uam_sitl/model/rotors.py).
+    initial_q, initial_dq: initial state (model frame); z = 0 means resting on the ground, z > 0
+        airborne (then the base velocities are kept).
+    initial_rotor_speed: rad/s (4).
+    noise_seed: seed of the optional sensor noise (the sensors use it; the physics is noise-free).
+    """
+
+    model: str = "full"
+    params: str = "physical"
+    step_us: int = 10_000
+    substeps: int = 2
+    disturbance: str = "none"
+    joint_torque_limit: float = 1.0
+    rotors: RotorConfig = field(default_factory=RotorConfig)
+    initial_q: tuple[float, ...] = (0.0,) * 8
+    initial_dq: tuple[float, ...] = (0.0,) * 8
+    initial_rotor_speed: tuple[float, ...] = (0.0,) * 4
+    noise_seed: int = 0
+
+    def __post_init__(self):
+        model_id(self.model)
+        preset(self.params)
+        dist_mod.check_kind(self.disturbance)
+        if not (isinstance(self.step_us, int) and self.step_us > 0):
+            raise ValueError(f"step_us must be a positive integer (us), got {self.step_us!r}")
+        if not (isinstance(self.substeps, int) and self.substeps >= 1):
+            raise ValueError(f"substeps must be an integer >= 1, got {self.substeps!r}")
+        if not (math.isfinite(self.joint_torque_limit) and self.joint_torque_limit > 0):
+            raise ValueError(f"joint_torque_limit must be > 0 (N m), got {self.joint_torque_limit!r}")
+        for name, n in (("initial_q", 8), ("initial_dq", 8), ("initial_rotor_speed", 4)):
+            v = getattr(self, name)
+            if len(v) != n or not all(math.isfinite(float(a)) for a in v):
+                raise ValueError(f"{name} must be {n} finite numbers, got {v!r}")
+        if self.initial_q[2] < 0:
+            raise ValueError(f"initial_q: z = {self.initial_q[2]} is below the ground (z >= 0)")
+        if abs(self.initial_q[4]) >= math.pi / 2:
+            raise ValueError("initial_q: |theta| must be below 90 deg (gimbal lock)")
+
+    @property
+    def uam_params(self) -> UAMParams:
+        return preset(self.params)
+
+
+# ----------------------------------------------------------------------------- compiled kernel
+
+@njit(cache=True)
+def _generalised_input(q, w, tau_j, dist, rp):
+    """Generalised force (8,) of rotor speeds w (rad/s), joint torques and disturbance.
+
+    ``rp`` = rotors.rotor_config_vector: [kf, tau_motor, omega_max, A (4x4 wrench matrix, row-major)];
+    body FLU [T, tau_x, tau_y, tau_z] = A @ (kf w^2).
+    """
+    kf = rp[0]
+    T = 0.0
+    tx = 0.0
+    ty = 0.0
+    tz = 0.0
+    for i in range(4):
+        ti = kf * w[i] * w[i]
+        T += rp[3 + i] * ti
+        tx += rp[7 + i] * ti
+        ty += rp[11 + i] * ti
+        tz += rp[15 + i] * ti
+    cf, sf = math.cos(q[3]), math.sin(q[3])
+    ct, st = math.cos(q[4]), math.sin(q[4])
+    cp, sp = math.cos(q[5]), math.sin(q[5])
+    u = dist.copy()
+    # world force R e_z T
+    u[0] += (cp * st * cf + sp * sf) * T
+    u[1] += (sp * st * cf - cp * sf) * T
+    u[2] += ct * cf * T
+    # u_E = W^T tau_body, W = [[1, 0, -st], [0, cf, sf ct], [0, -sf, cf ct]]
+    u[3] += tx
+    u[4] += cf * ty - sf * tz
+    u[5] += -st * tx + sf * ct * ty + cf * ct * tz
+    u[6] += tau_j[0]
+    u[7] += tau_j[1]
+    return u
+
+
+@njit(cache=True)
+def _free_accel(mid, x, tau_j, dist, p, rp):
+    """Accelerations (8,) of the free 8-DOF vehicle."""
+    q = x[0:8]
+    dq = x[8:16]
+    w = x[16:20]
+    D, h = mass_and_bias(mid, q, dq, p)
+    u = _generalised_input(q, w, tau_j, dist, rp)
+    return solve_spd(D, u - h)
+
+
+@njit(cache=True)
+def _ground_accel(mid, x, tau_j, dist, p, rp):
+    """Accelerations with the base held: only q1, q2 move (2x2 block of D)."""
+    q = x[0:8]
+    dq = x[8:16].copy()
+    dq[0:6] = 0.0
+    D, h = mass_and_bias(mid, q, dq, p)
+    r6 = tau_j[0] + dist[6] - h[6]
+    r7 = tau_j[1] + dist[7] - h[7]
+    a, b, d = D[6, 6], D[6, 7], D[7, 7]
+    det = a * d - b * b
+    ddq = np.zeros(8)
+    ddq[6] = (d * r6 - b * r7) / det
+    ddq[7] = (a * r7 - b * r6) / det
+    return ddq
+
+
+@njit(cache=True)
+def _rhs(mid, x, on_ground, w_cmd, tau_j, dist, p, rp):
+    """State derivative (20,): [dq, ddq, omega_rotor']."""
+    dx = np.empty(20)
+    if on_ground:
+        ddq = _ground_accel(mid, x, tau_j, dist, p, rp)
+        dx[0:6] = 0.0
+        dx[6:8] = x[14:16]
+    else:
+        ddq = _free_accel(mid, x, tau_j, dist, p, rp)
+        dx[0:8] = x[8:16]
+    dx[8:16] = ddq
+    inv_tau = 1.0 / rp[1]
+    for i in range(4):
+        dx[16 + i] = (w_cmd[i] - x[16 + i]) * inv_tau
+    return dx
+
+
+@njit(cache=True)
+def plant_rhs(mid, x, on_ground, w_cmd, tau_j, dist, p, rp):
+    """Public compiled right-hand side (the reference integrator of the tests uses it)."""
+    return _rhs(mid, x, on_ground, w_cmd, tau_j, dist, p, rp)
+
+
+@njit(cache=True)
+def plant_step_kernel(mid, x0, on_ground, w_cmd, tau_j, dist, p, rp, dt, substeps):
+    """Advance x (20,) by dt seconds in ``substeps`` RK4 sub-steps with inputs held.
+
+    Returns (x (20,), on_ground, ddq at the end (8,), index of the first sub-step at whose start the
+    vehicle lifted off or -1, number of lift-offs, number of touchdowns).
+    """
+    x = x0.copy()
+    h = dt / substeps
+    liftoff = -1
+    n_lift = 0
+    n_touch = 0
+    for k in range(substeps):
+        if on_ground:
+            a = _free_accel(mid, x, tau_j, dist, p, rp)
+            if a[2] > 0.0:
+                on_ground = False
+                n_lift += 1
+                if liftoff < 0:
+                    liftoff = k
+        k1 = _rhs(mid, x, on_ground, w_cmd, tau_j, dist, p, rp)
+        k2 = _rhs(mid, x + (0.5 * h) * k1, on_ground, w_cmd, tau_j, dist, p, rp)
+        k3 = _rhs(mid, x + (0.5 * h) * k2, on_ground, w_cmd, tau_j, dist, p, rp)
+        k4 = _rhs(mid, x + h * k3, on_ground, w_cmd, tau_j, dist, p, rp)
+        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        if on_ground:
+            for i in range(8, 14):
+                x[i] = 0.0
+        elif x[2] < 0.0:
+            # inelastic touchdown: on the ground, base still, levelled
+            x[2] = 0.0
+            x[3] = 0.0
+            x[4] = 0.0
+            for i in range(8, 14):
+                x[i] = 0.0
+            on_ground = True
+            n_touch += 1
+    if on_ground:
+        ddq = _ground_accel(mid, x, tau_j, dist, p, rp)
+    else:
+        ddq = _free_accel(mid, x, tau_j, dist, p, rp)
+    return x, on_ground, ddq, liftoff, n_lift, n_touch
+
+
+N_PACKED = 42  # [x (20), ddq (8), rotor thrust (4), joint torque (2), disturbance (8)]
+
+
+@njit(cache=True)
+def _step_packed(mid, x0, on_ground, w_cmd, tau_j, dist, p, rp, dt, substeps):
+    """``plant_step_kernel`` with its results packed in one fresh array (one allocation per step).
+
+    Returns (packed (42,), on_ground, first lift-off sub-step or -1, n lift-offs, n touchdowns, finite).
+    """
+    x, on_ground, ddq, liftoff, n_lift, n_touch = plant_step_kernel(
+        mid, x0, on_ground, w_cmd, tau_j, dist, p, rp, dt, substeps)
+    out = np.empty(N_PACKED)
+    finite = True
+    for i in range(20):
+        out[i] = x[i]
+        if not np.isfinite(x[i]):
+            finite = False
+    out[20:28] = ddq
+    for i in range(4):
+        out[28 + i] = rp[0] * x[16 + i] * x[16 + i]
+    out[32:34] = tau_j
+    out[34:42] = dist
+    return out, on_ground, liftoff, n_lift, n_touch, finite
+
+
+@njit(cache=True)
+def _clean(a, last, lo, hi):
+    """Commands ``a`` with non-finite values replaced by ``last`` and the rest clipped to [lo, hi].
+
+    Returns (clean (n,), number non-finite, number out of range).
+    """
+    n = a.shape[0]
+    out = np.empty(n)
+    n_bad = 0
+    n_clip = 0
+    for i in range(n):
+        v = a[i]
+        if not np.isfinite(v):
+            out[i] = last[i]
+            n_bad += 1
+        elif v < lo:
+            out[i] = lo
+            n_clip += 1
+        elif v > hi:
+            out[i] = hi
+            n_clip += 1
+        else:
+            out[i] = v
+    return out, n_bad, n_clip
+
+
+# ----------------------------------------------------------------------------- the plant
+
+class Plant:
+    """The vehicle. ``step()`` advances one ``config.step_us``; ``state`` is the current PlantState.
+
+    Construction does no I/O (the numba kernels compile or load from cache on first import).
+    """
+
+    COUNTER_NAMES = ("steps", "motor_nonfinite", "motor_out_of_range", "joint_nonfinite",
+                     "joint_torque_clamped", "commands_rejected", "liftoffs", "touchdowns",
+                     "state_nonfinite")
+
+    def __init__(self, config: PlantConfig | None = None):
+        self.config = config if config is not None else PlantConfig()
+        cfg = self.config
+        self._mid = model_id(cfg.model)
+        self._p = cfg.uam_params.model_vector()
+        self._rp = rotor_config_vector(cfg.rotors)
+        self._omega_max = cfg.rotors.omega_max
+        self._kf = cfg.rotors.kf
+        self._dt = cfg.step_us * 1e-6
+        self._step_us = cfg.step_us
+        self._substeps = cfg.substeps
+        self._tau_lim = cfg.joint_torque_limit
+        self._dist_kind = cfg.disturbance
+        self.counters: dict[str, int] = {k: 0 for k in self.COUNTER_NAMES}
+        self.reset()
+
+    def reset(self) -> PlantState:
+        """Back to the configured initial state at time 0 (counters kept)."""
+        cfg = self.config
+        x = np.zeros(N_STATE)
+        x[0:8] = cfg.initial_q
+        x[8:16] = cfg.initial_dq
+        x[16:20] = cfg.initial_rotor_speed
+        self._on_ground = bool(x[2] == 0.0)
+        if self._on_ground:
+            x[8:14] = 0.0
+        self._x = x
+        self._time_us = 0
+        self._airborne_since_us = None if self._on_ground else 0
+        self._motor = np.zeros(4)
+        self._tau = np.zeros(2)
+        self._dist = np.zeros(8)
+        ddq = self._accel()
+        self._state = self._make_state(ddq)
+        return self._state
+
+    def _accel(self) -> np.ndarray:
+        """Accelerations (8,) of the current state under the held inputs."""
+        dx = plant_rhs(self._mid, self._x, self._on_ground, self._motor * self._omega_max, self._tau,
+                       self._dist, self._p, self._rp)
+        return dx[8:16].copy()
+
+    @property
+    def state(self) -> PlantState:
+        return self._state
+
+    @property
+    def time_us(self) -> int:
+        return self._time_us
+
+    # -- input checking: clamp / reject, count, log
+
+    def _count(self, name: str, detail: str, k: int = 1) -> None:
+        before = self.counters[name]
+        n = self.counters[name] = before + k
+        if before == 0 or n // 1000 != before // 1000:
+            log.warning("plant: %s (%s; %d so far)", name.replace("_", " "), detail, n)
+
+    def _as_vector(self, values, n: int, what: str):
+        try:
+            a = np.asarray(values, dtype=np.float64)
+        except (TypeError, ValueError):
+            a = None
+        if a is None or a.shape != (n,):
+            self._count("commands_rejected", f"{what} {values!r} are not {n} numbers; last held")
+            return None
+        return a
+
+    def _clean_motor(self, motor_commands) -> np.ndarray:
+        a = self._as_vector(motor_commands, 4, "motor commands")
+        if a is None:
+            return self._motor
+        out, n_bad, n_clip = _clean(a, self._motor, 0.0, 1.0)
+        if n_bad:
+            self._count("motor_nonfinite", f"motor commands {a.tolist()}; last value held", n_bad)
+        if n_clip:
+            self._count("motor_out_of_range", f"motor commands {a.tolist()}; clamped to 0..1", n_clip)
+        return out
+
+    def _clean_joint(self, joint_torques) -> np.ndarray:
+        a = self._as_vector(joint_torques, 2, "joint torques")
+        if a is None:
+            return self._tau
+        lim = self._tau_lim
+        out, n_bad, n_clip = _clean(a, self._tau, -lim, lim)
+        if n_bad:
+            self._count("joint_nonfinite", f"joint torques {a.tolist()} N m; last value held", n_bad)
+        if n_clip:
+            self._count("joint_torque_clamped", f"joint torques {a.tolist()} N m; clamped to +-{lim}", n_clip)
+        return out
+
+    def step(self, motor_commands=(0.0, 0.0, 0.0, 0.0), joint_torques=(0.0, 0.0)) -> PlantState:
+        """Advance one step_us with ``motor_commands`` (4, 0..1, PX4 quad-X order) and
+        ``joint_torques`` (2, N m) held; returns the state at the new time."""
+        self._motor = self._clean_motor(motor_commands)
+        self._tau = self._clean_joint(joint_torques)
+        if self._dist_kind != "none" and self._airborne_since_us is not None:
+            t_s = (self._time_us - self._airborne_since_us) * 1e-6
+            self._dist = dist_mod.generalised_disturbance(self._dist_kind, t_s, self._x[0:8])
+        out, on_ground, liftoff, n_lift, n_touch, finite = _step_packed(
+            self._mid, self._x, self._on_ground, self._motor * self._omega_max, self._tau, self._dist,
+            self._p, self._rp, self._dt, self._substeps)
+        if not finite:
+            # only reachable through the Euler angles' gimbal lock (|theta| -> 90 deg): keep the
+            # process alive, hold the last finite state, make it visible
+            self._count("state_nonfinite", f"integration diverged at t = {self._time_us} us "
+                        f"(theta = {self._x[4]:.3f} rad, gimbal lock at +-pi/2); last state held")
+            out = np.concatenate((self._x, self._state.ddq, self._state.rotor_thrust, self._tau, self._dist))
+            on_ground, n_lift, n_touch = self._on_ground, 0, 0
+        if n_lift or n_touch:
+            self.counters["liftoffs"] += n_lift
+            self.counters["touchdowns"] += n_touch
+            if liftoff >= 0 and self._airborne_since_us is None:
+                self._airborne_since_us = self._time_us + (liftoff * self.config.step_us) // self._substeps
+                log.info("plant: lift-off at t = %d us", self._airborne_since_us)
+        self._x = out[0:20].copy()
+        self._on_ground = on_ground
+        self._time_us += self._step_us
+        self.counters["steps"] += 1
+        self._state = PlantState(self._time_us, out[0:8], out[8:16], out[20:28], out[16:20], out[28:32],
+                                 out[32:34], out[34:42], on_ground, self._airborne_since_us)
+        return self._state
+
+    def _make_state(self, ddq) -> PlantState:
+        x = self._x
+        w = x[16:20].copy()
+        return PlantState(
+            time_us=self._time_us,
+            q=x[0:8].copy(),
+            dq=x[8:16].copy(),
+            ddq=ddq,
+            rotor_speed=w,
+            rotor_thrust=self._kf * w * w,
+            joint_torque=self._tau.copy(),
+            disturbance=self._dist.copy(),
+            on_ground=self._on_ground,
+            airborne_since_us=self._airborne_since_us,
+        )

@@ -1,0 +1,278 @@
+"""Reusable test helpers for SITL integration tests: free ports, a running stack, a MAVLink link and a
+Zenoh session, all cleaned up even when the test fails.
+
+Plain context managers (any test runner, scripts)::
+
+    from uam_sitl.testing import running_stack, mavlink_connection, zenoh_session_for
+    with running_stack(instances=2, speed="max") as stack:          # free ports picked for you
+        with mavlink_connection(stack, 1) as link:                  # HEARTBEAT of sysid 2 seen
+            link.mav.command_long_send(...)
+        with zenoh_session_for(stack) as z:
+            z.declare_subscriber(stack.endpoints(0).key_arm_torque, print)
+
+pytest fixtures (this module is a pytest plugin, entry point ``uam_sitl``; or import the fixture
+names into a test module / ``conftest.py``), each a factory whose products are stopped at teardown::
+
+    def test_two(sitl_stack, mavlink_link, zenoh_session):
+        stack = sitl_stack(instances=2, controller="pid")   # started, ready
+        link = mavlink_link(stack, 0)                         # pymavlink mavutil connection
+        z = zenoh_session(stack)                              # zenoh.Session on the stack's router
+
+Ports: ``free_port_offset(instances)`` picks a ``port_offset`` and a Zenoh port such that every
+port of the stack is free now and no other test process holds the same block (a reservation file per
+block under ``$TMPDIR/uam-sitl-ports``), so tests run beside each other.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import random
+import socket
+import sys
+import threading
+import time
+
+from uam_sitl.contracts.instance import (
+    API_LOCAL_BASE,
+    API_REMOTE_BASE,
+    GCS_LOCAL_BASE,
+    GCS_PORT,
+    LOOPBACK,
+    SIM_TCP_BASE,
+)
+from uam_sitl.orchestration.launcher import Stack, StackOptions
+
+# Port blocks: offsets are multiples of OFFSET_STEP, so two stacks of up to 10 instances never share a
+# port (the layout's families differ by 10, 30, 40, 3990, 9990 ... never a multiple of 100), and every
+# port stays below the Linux ephemeral range (32768+), where the OS hands out ports. The Zenoh router
+# of a block listens on ZENOH_BASE + offset, which no other block's port can equal either.
+OFFSET_STEP = 100
+OFFSET_SLOTS = range(2, 131)  # offsets 200 .. 13000
+ZENOH_BASE = 7447
+RESERVATION_DIR = os.path.join(os.environ.get("TMPDIR", "/tmp"), "uam-sitl-ports")
+HEARTBEAT_TIMEOUT_S = 30.0
+READY_TIMEOUT_S = 60.0
+
+_handed_out: set[int] = set()  # slots given out by this process
+_handed_lock = threading.Lock()
+_rng = random.Random(os.getpid() ^ time.monotonic_ns())  # local RNG: spreads parallel test processes
+
+
+def _port_free(port: int, kind: int) -> bool:
+    with socket.socket(socket.AF_INET, kind) as s:
+        try:
+            s.bind((LOOPBACK, port))
+        except OSError:
+            return False
+    return True
+
+
+def free_port(kind: str = "tcp") -> int:
+    """A port on 127.0.0.1 that is free now (``kind`` tcp or udp), chosen by the OS."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM if kind == "tcp" else socket.SOCK_DGRAM) as s:
+        s.bind((LOOPBACK, 0))
+        return s.getsockname()[1]
+
+
+def stack_ports(instances: int, port_offset: int) -> tuple[list[int], list[int]]:
+    """(TCP ports, UDP ports) a stack of ``instances`` with ``port_offset`` binds (uam_sitl.contracts.instance layout)."""
+    tcp = [SIM_TCP_BASE + i + port_offset for i in range(instances)]
+    udp = [GCS_PORT + port_offset]
+    for i in range(instances):
+        udp += [GCS_LOCAL_BASE + i + port_offset, API_REMOTE_BASE + i + port_offset, API_LOCAL_BASE + i + port_offset]
+    return tcp, udp
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _reserve(slot: int) -> bool:
+    """Claim ``slot`` across processes (a file holding our pid; a dead owner's claim is taken over)."""
+    os.makedirs(RESERVATION_DIR, exist_ok=True)
+    path = os.path.join(RESERVATION_DIR, str(slot))
+    for _ in range(2):
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            try:
+                with open(path) as fh:
+                    owner = int(fh.read().strip() or 0)
+            except (OSError, ValueError):
+                owner = 0
+            if owner == os.getpid():
+                return True
+            if owner and _pid_alive(owner):
+                return False
+            with contextlib.suppress(OSError):
+                os.unlink(path)
+            continue
+        with os.fdopen(fd, "w") as fh:
+            fh.write(str(os.getpid()))
+        return True
+    return False
+
+
+def free_port_offset(instances: int = 1) -> tuple[int, int]:
+    """``(port_offset, zenoh_port)`` of a port block no other test process holds and whose ports are
+    all free on 127.0.0.1 now. Up to 10 instances (beyond, the default layout clashes with itself)."""
+    if not 1 <= instances <= 10:
+        raise ValueError(f"free_port_offset: 1..10 instances, got {instances}")
+    slots = list(OFFSET_SLOTS)
+    _rng.shuffle(slots)
+    for reuse in (False, True):  # first fresh slots, then our own earlier ones (their stacks stopped)
+        for slot in slots:
+            with _handed_lock:
+                if (slot in _handed_out) != reuse:
+                    continue
+            offset = slot * OFFSET_STEP
+            zport = ZENOH_BASE + offset
+            tcp, udp = stack_ports(instances, offset)
+            if not _reserve(slot):
+                continue
+            if all(_port_free(p, socket.SOCK_STREAM) for p in tcp + [zport]) and \
+                    all(_port_free(p, socket.SOCK_DGRAM) for p in udp):
+                with _handed_lock:
+                    _handed_out.add(slot)
+                return offset, zport
+    raise RuntimeError(f"no free port block for {instances} instance(s)")
+
+
+def stack_options(**options) -> StackOptions:
+    """StackOptions with free ports unless ``port_offset``/``zenoh_port`` are given."""
+    if "port_offset" not in options or "zenoh_port" not in options:
+        offset, zport = free_port_offset(options.get("instances", 1))
+        options.setdefault("port_offset", offset)
+        options.setdefault("zenoh_port", zport)
+    return StackOptions(**options)
+
+
+@contextlib.contextmanager
+def running_stack(ready_timeout: float = READY_TIMEOUT_S, **options):
+    """A started and ready :class:`Stack` (free ports by default); stopped on exit, also on error."""
+    stack = Stack(stack_options(**options))
+    try:
+        stack.start()
+        stack.wait_ready(ready_timeout)
+        yield stack
+    finally:
+        stack.stop()
+
+
+def wait_heartbeat(conn, sysid: int, timeout: float = HEARTBEAT_TIMEOUT_S):
+    """The first HEARTBEAT from ``sysid``, component 1 on ``conn``; TimeoutError after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while True:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            raise TimeoutError(f"no HEARTBEAT from system {sysid} within {timeout} s")
+        msg = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=min(left, 0.5))
+        if msg is not None and msg.get_srcSystem() == sysid and msg.get_srcComponent() == 1:
+            return msg
+
+
+def open_mavlink(stack: Stack, instance: int = 0, link: str = "api", timeout: float = HEARTBEAT_TIMEOUT_S):
+    """A pymavlink ``mavutil`` connection listening on instance ``instance``'s ``api`` port (one per
+    instance) or the ``gcs`` port (shared by every instance), after its HEARTBEAT arrived. The caller
+    closes it (or use :func:`mavlink_connection`)."""
+    from uam_sitl.contracts.mav import GCS_COMPID, GCS_SYSID, mavutil
+
+    ep = stack.endpoints(instance)
+    port = {"api": ep.api_port, "gcs": ep.gcs_port}[link]
+    conn = mavutil.mavlink_connection(f"udpin:{LOOPBACK}:{port}", source_system=GCS_SYSID,
+                                      source_component=GCS_COMPID)
+    try:
+        wait_heartbeat(conn, ep.sysid, timeout)
+    except BaseException:
+        conn.close()
+        raise
+    return conn
+
+
+@contextlib.contextmanager
+def mavlink_connection(stack: Stack, instance: int = 0, link: str = "api", timeout: float = HEARTBEAT_TIMEOUT_S):
+    """:func:`open_mavlink` as a context manager: the connection is closed on exit."""
+    conn = open_mavlink(stack, instance, link, timeout)
+    try:
+        yield conn
+    finally:
+        conn.close()
+
+
+@contextlib.contextmanager
+def zenoh_session_for(stack_or_endpoint):
+    """A Zenoh session (peer) on a stack's router (or an endpoint string); closed on exit."""
+    from uam_sitl.contracts.bus import open_session
+
+    endpoint = stack_or_endpoint if isinstance(stack_or_endpoint, str) else stack_or_endpoint.zenoh_endpoint
+    session = open_session(endpoint)
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+# --- pytest plugin ---------------------------------------------------------------------------------------
+# The fixtures exist only under pytest (loaded as a plugin or imported by a conftest/test module, pytest
+# is imported then); other users of the helpers above (``uam-gcs --spawn``) do not pay for importing it.
+pytest = sys.modules.get("pytest")
+
+if pytest is not None:
+
+    @pytest.fixture
+    def sitl_stack(tmp_path_factory):
+        """Factory: ``sitl_stack(instances=1, ready_timeout=60, **StackOptions fields)`` starts a stack
+        on free ports (logs under pytest's tmp dir unless ``run_dir`` is given), waits until it is ready
+        and returns it; every stack is stopped at teardown, pass or fail."""
+        stacks: list[Stack] = []
+
+        def make(ready_timeout: float = READY_TIMEOUT_S, **options) -> Stack:
+            options.setdefault("run_dir", str(tmp_path_factory.mktemp("sitl")))
+            stack = Stack(stack_options(**options))
+            stacks.append(stack)
+            stack.start()
+            stack.wait_ready(ready_timeout)
+            return stack
+
+        yield make
+        for stack in reversed(stacks):
+            stack.stop()
+
+    @pytest.fixture
+    def mavlink_link():
+        """Factory: ``mavlink_link(stack, instance=0, link="api")`` -> a pymavlink connection that has
+        seen the vehicle's HEARTBEAT; closed at teardown."""
+        conns = []
+
+        def make(stack: Stack, instance: int = 0, link: str = "api", timeout: float = HEARTBEAT_TIMEOUT_S):
+            conn = open_mavlink(stack, instance, link, timeout)
+            conns.append(conn)
+            return conn
+
+        yield make
+        for conn in conns:
+            conn.close()
+
+    @pytest.fixture
+    def zenoh_session():
+        """Factory: ``zenoh_session(stack_or_endpoint)`` -> an open zenoh.Session; closed at teardown."""
+        from uam_sitl.contracts.bus import open_session
+
+        sessions = []
+
+        def make(stack_or_endpoint):
+            ep = stack_or_endpoint if isinstance(stack_or_endpoint, str) else stack_or_endpoint.zenoh_endpoint
+            s = open_session(ep)
+            sessions.append(s)
+            return s
+
+        yield make
+        for s in sessions:
+            s.close()
