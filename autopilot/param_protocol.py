@@ -17,10 +17,9 @@ from __future__ import annotations
 
 import logging
 import math
-import struct
 from collections import deque
 
-from uam_sitl.contracts.mav import mavlink
+from uam_sitl.contracts.mav import decode_param_value, encode_param_value, mavlink
 
 from .params import PARAM_INT32
 
@@ -28,20 +27,6 @@ log = logging.getLogger("autopilot.param_protocol")
 
 PACE_PER_POLL = 8  # PARAM_VALUEs sent per loop turn while a list is being sent
 PACE_WALL_S = 0.002  # at least this long (wall) between two turns -> <= 4000 values/s
-
-
-def encode_value(value, param_type: int) -> float:
-    """The float carried in ``param_value`` for ``value`` (INT32: its bytes reinterpreted)."""
-    if param_type == PARAM_INT32:
-        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
-    return float(value)
-
-
-def decode_value(raw: float, param_type: int):
-    """Inverse of :func:`encode_value`: int for INT32 (bytes reinterpreted), float otherwise."""
-    if param_type == PARAM_INT32:
-        return struct.unpack("<i", struct.pack("<f", raw))[0]
-    return float(raw)
 
 
 def _param_id(raw) -> str:
@@ -70,7 +55,7 @@ class ParamProtocol:
         store = self.store
         ptype = store.param_type(name)
         return mavlink.MAVLink_param_value_message(
-            name.encode("ascii"), encode_value(store.get(name), ptype), ptype, store.count, store.index(name))
+            name.encode("ascii"), encode_param_value(store.get(name), ptype), ptype, store.count, store.index(name))
 
     def _send_value(self, reply, name: str) -> None:
         self._send(reply, self.value_message(name))
@@ -119,7 +104,7 @@ class ParamProtocol:
             self._statustext(mavlink.MAV_SEVERITY_WARNING, f"Param set: unknown {name}"[:50])
             return
         ptype = self.store.param_type(name)
-        value = decode_value(msg.param_value, ptype)
+        value = decode_param_value(msg.param_value, ptype)
         if ptype != PARAM_INT32 and msg.param_type == PARAM_INT32:
             log.info("PARAM_SET %s: sender claims INT32, the parameter is REAL32; read as REAL32", name)
         accepted, _now, reason = self.store.set(name, value)

@@ -32,7 +32,7 @@ TIMEOUT_S = 900.0
 
 def _paper(out: Path, *args: str) -> tuple[float, dict]:
     """Run ``uam-gcs paper --spawn ARGS --out OUT``; (wall seconds, run.json)."""
-    cmd = [sys.executable, "-m", "ground_station.main", "paper", "--spawn", "--no-progress", "--out", str(out), *args]
+    cmd = [sys.executable, "-m", "uam_sitl.orchestration.gcs", "paper", "--spawn", "--no-progress", "--out", str(out), *args]
     t = time.perf_counter()
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=TIMEOUT_S,
                          env=dict(os.environ, PYTHONUNBUFFERED="1"))

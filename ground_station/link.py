@@ -27,6 +27,9 @@ from uam_sitl.contracts.mav import (
     COMP_AUTOPILOT,
     GCS_COMPID,
     GCS_SYSID,
+    INT_PARAM_TYPES,
+    decode_param_value,
+    encode_param_value,
     mavlink,
     new_mavlink,
     px4_custom_mode,
@@ -39,9 +42,6 @@ REQUIRED_SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STAT
                     | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_GPS)
 PREARM_BIT = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 
-INT_PARAM_TYPES = (mavlink.MAV_PARAM_TYPE_UINT8, mavlink.MAV_PARAM_TYPE_INT8, mavlink.MAV_PARAM_TYPE_UINT16,
-                   mavlink.MAV_PARAM_TYPE_INT16, mavlink.MAV_PARAM_TYPE_UINT32, mavlink.MAV_PARAM_TYPE_INT32)
-
 
 class LinkError(RuntimeError):
     """The vehicle refused something or the protocol went wrong; the message says what."""
@@ -49,20 +49,6 @@ class LinkError(RuntimeError):
 
 class LinkTimeout(LinkError):
     """A bounded wait ended without the expected message."""
-
-
-def encode_param_value(value: float | int, param_type: int) -> float:
-    """The float PARAM_SET/PARAM_VALUE carry: integers byte-wise as PX4 does (int32 bits in the float)."""
-    if param_type in INT_PARAM_TYPES:
-        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
-    return float(value)
-
-
-def decode_param_value(value: float, param_type: int) -> float | int:
-    """Inverse of :func:`encode_param_value`."""
-    if param_type in INT_PARAM_TYPES:
-        return struct.unpack("<i", struct.pack("<f", value))[0]
-    return float(value)
 
 
 def sensors_healthy(msg) -> bool:

@@ -7,8 +7,9 @@ Without ``--spawn`` it flies the vehicle of a stack that is already running; the
 plant's option, and the arm controller's law its own, so start that stack to match the flight:
 ``uam-sitl up --controller ismc`` for case 1 (``--disturbance paper`` for case 2), then
 ``uam-gcs paper --case 1 --controller ismc``. With ``--spawn`` it starts a fresh stack per
-(case, controller) with ``uam_sitl.orchestration.launcher.Stack`` on free ports (``--speed max`` by default) and
-stops it afterwards, also on failure.
+(case, controller) on free ports (``--speed max`` by default) and stops it afterwards, also on
+failure; the stacks come from the :class:`ground_station.stacks.StackStarter` the ``uam-gcs`` command
+hands in (``uam_sitl.orchestration.gcs``: the launcher).
 
 Outputs under ``--out`` (default ``runs/<timestamp>/``): ``case<C>_<ctrl>.tlog`` (MAVLink log, both
 directions), ``case<C>_<ctrl>.csv`` (the recorded series, see ``ground_station.recorder.COLUMNS``),
@@ -29,12 +30,14 @@ import time
 from pathlib import Path
 
 from uam_sitl.control.config import CONTROLLERS
-from uam_sitl.contracts.config import ConfigError, load_config
+from uam_sitl.contracts.config import ConfigError, default_run_dir, load_config
 from uam_sitl.contracts.instance import add_endpoint_arguments, endpoints_from_args
 from uam_sitl.contracts.logutil import flush_logs, setup_logging
+from uam_sitl.contracts.speed import parse_speed
 
 from .config import GcsConfig
 from .priority import Spawner, lower_thread_priority
+from .stacks import StackRequest, StackStarter
 
 log = logging.getLogger("gcs")
 
@@ -49,7 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--case", choices=tuple(CASES), default="both", help="1 no disturbance, 2 disturbance, both")
     p.add_argument("--controller", choices=CONTROLLERS + ("all",), default="all")
-    p.add_argument("--spawn", action="store_true", help="start a fresh stack per flight (uam_sitl.orchestration.launcher.Stack)")
+    p.add_argument("--spawn", action="store_true", help="start a fresh stack per flight")
     p.add_argument("--speed", default=None, help="with --spawn: sim speed 1, a factor F or max (default max)")
     p.add_argument("--out", default=None, help="output folder (default runs/<timestamp>/)")
     p.add_argument("--listen", default=None,
@@ -95,27 +98,8 @@ class _Progress:
             self.bar.close()
 
 
-WATCHDOG_PERIOD_WALL_S = 0.1  # the flight loop turns once per datagram: look at the children less often
-
-
-def _stack_watchdog(stack):
-    """A check that raises when a process of ``stack`` has died (naming it, with its log tail); it
-    polls the children at most every ``WATCHDOG_PERIOD_WALL_S``."""
-    next_wall = [0.0]
-
-    def check() -> None:
-        now = time.monotonic()
-        if now < next_wall[0]:
-            return
-        next_wall[0] = now + WATCHDOG_PERIOD_WALL_S
-        dead = stack.poll_dead()
-        if dead:
-            raise RuntimeError(stack.describe_death(dead[0], "a stack process died during the flight"))
-    return check
-
-
 def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_info: dict,
-            spawner: Spawner) -> dict:
+            spawner: Spawner, stacks: StackStarter | None) -> dict:
     """One flight (starting its own stack with --spawn, from ``spawner``'s thread); returns its
     recorded series. The calling thread flies at ``cfg.recording_niceness`` (priority.py)."""
     from .link import VehicleLink
@@ -128,17 +112,10 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
     started = time.monotonic()
     try:
         if args.spawn:
-            from uam_sitl.orchestration.launcher import Stack, StackOptions
-            from uam_sitl.testing import free_port_offset
-
-            offset, zenoh_port = free_port_offset(1)
-            stack = Stack(StackOptions(instances=1, controller=controller,
-                                       disturbance="paper" if case == 2 else "none",
-                                       speed=str(args.speed or "max"), config=args.config,
-                                       run_dir=str(out / f"stack-case{case}-{controller}"),
-                                       port_offset=offset, zenoh_port=zenoh_port))
-            spawner.run(stack.start)
-            stack.wait_ready(args.ready_timeout)
+            stack = stacks.start(StackRequest(controller=controller, disturbance="paper" if case == 2 else "none",
+                                              speed=str(args.speed or "max"), config=args.config,
+                                              run_dir=str(out / f"stack-case{case}-{controller}"),
+                                              ready_timeout_s=args.ready_timeout), spawner.run)
             ep = stack.endpoints(0)
             listen = args.listen or ep.host
         else:
@@ -150,19 +127,14 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
         try:
             with VehicleLink(listen, ep.gcs_port, ep.sysid, cfg, tlog_path=out / f"{name}.tlog") as link:
                 flight = fly_paper(link, case, controller, cfg, progress=progress,
-                                   watchdog=_stack_watchdog(stack) if stack is not None else None)
+                                   watchdog=stack.check_alive if stack is not None else None)
         finally:
             progress.close()
         info["flight_wall_s"] = flight.wall_s["flight"]  # arm -> mission complete
         info["setup_wall_s"] = flight.wall_s["setup"]
         info["land_wall_s"] = flight.wall_s["land"]
         if stack is not None:
-            info["peak_rss_mb"] = {c.name: peak_rss_mb(c.pid) for c in stack.children.values() if c.running()}
-            from uam_sitl.orchestration import forkserver
-
-            template = forkserver.server_pid() if stack.options.fork_server else None
-            if template is not None:  # the process every one of the stack's was forked from
-                info["peak_rss_mb"]["forkserver"] = peak_rss_mb(template)
+            info["peak_rss_mb"] = stack.peak_rss_mb()
         info["counters"] = flight.counters
         info["t0_us"] = flight.t0_us
         info["shaping_s"] = flight.shaping_s
@@ -179,16 +151,18 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
         info["gcs_rss_mb_after"] = peak_rss_mb(os.getpid(), "VmRSS")
 
 
-def run_paper(args) -> int:
+def run_paper(args, stacks: StackStarter | None = None) -> int:
+    if args.spawn and stacks is None:
+        print("uam-gcs: --spawn needs the launcher: run the uam-gcs command "
+              "(python -m uam_sitl.orchestration.gcs)", file=sys.stderr)
+        return 2
     with Spawner() as spawner:
-        return _run_paper(args, spawner)
+        return _run_paper(args, spawner, stacks)
 
 
-def _run_paper(args, spawner: Spawner) -> int:
+def _run_paper(args, spawner: Spawner, stacks: StackStarter | None) -> int:
     if args.spawn:
-        from uam_sitl.orchestration import forkserver
-
-        spawner.run(forkserver.prestart)  # the stacks' template process loads while this one imports
+        spawner.run(stacks.prestart)  # the stacks' template process loads while this one imports
     from .plots import plot_case
     from .report import flight_indices, format_table, write_indices_json, write_series_csv
 
@@ -201,19 +175,12 @@ def _run_paper(args, spawner: Spawner) -> int:
         print("uam-gcs: --speed needs --spawn (the running stack's plant sets its own speed)", file=sys.stderr)
         return 2
     if args.speed is not None:
-        from uam_sitl.orchestration.launcher import _check_speed
-
         try:
-            _check_speed(args.speed)
+            parse_speed(args.speed)
         except ValueError as exc:
             print(f"uam-gcs: --speed: {exc}", file=sys.stderr)
             return 2
-    if args.out:
-        out = Path(args.out)
-    else:
-        from uam_sitl.orchestration.launcher import default_run_dir
-
-        out = default_run_dir()
+    out = Path(args.out) if args.out else default_run_dir()
     out.mkdir(parents=True, exist_ok=True)
     cases = CASES[args.case]
     controllers = CONTROLLERS if args.controller == "all" else (args.controller,)
@@ -230,7 +197,7 @@ def _run_paper(args, spawner: Spawner) -> int:
         flights = {}
         for ctrl in controllers:
             try:
-                rec = fly_one(args, cfg, out, case, ctrl, run_info, spawner)
+                rec = fly_one(args, cfg, out, case, ctrl, run_info, spawner, stacks)
             except Exception as exc:  # noqa: BLE001 - one failed flight is reported, the others still fly
                 log.error("case %d %s failed: %s", case, ctrl, exc, exc_info=log.isEnabledFor(logging.DEBUG))
                 print(f"uam-gcs: case {case} {ctrl}: FAILED: {exc}", file=sys.stderr)
@@ -261,12 +228,13 @@ def _exit_on_sigterm(signum, _frame) -> None:
     raise SystemExit(128 + signum)
 
 
-def main(argv=None) -> int:
+def main(argv=None, stacks: StackStarter | None = None) -> int:
+    """The ground station's command line; ``stacks`` starts the stacks of ``--spawn``."""
     args = build_parser().parse_args(argv)
     setup_logging("gcs", args.log_level)
     signal.signal(signal.SIGTERM, _exit_on_sigterm)
     if args.command == "paper":
-        return run_paper(args)
+        return run_paper(args, stacks)
     return 2  # pragma: no cover - argparse requires a command
 
 

@@ -232,7 +232,7 @@ class Client:
         return out + self.collect(settle, "COMMAND_ACK", lambda a: a.command == cmd)
 
     def set_param(self, name: str, value: float, ptype: int, timeout: float = 3.0):
-        from autopilot.param_protocol import encode_value
+        from uam_sitl.contracts.mav import encode_param_value as encode_value
 
         self.mav.param_set_send(self.target, 1, name.encode(), encode_value(value, ptype), ptype)
         return self.wait("PARAM_VALUE", timeout, lambda p: p.param_id == name)

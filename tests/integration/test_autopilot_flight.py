@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from autopilot.param_protocol import decode_value
+from uam_sitl.contracts.mav import decode_param_value as decode_value
 
 from .autopilot_support import HEALTH_BITS, PREARM_BIT, AutopilotStack, M, zenoh_router
 

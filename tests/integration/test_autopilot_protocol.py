@@ -12,7 +12,7 @@ import struct
 
 import pytest
 
-from autopilot.param_protocol import decode_value, encode_value
+from uam_sitl.contracts.mav import decode_param_value as decode_value, encode_param_value as encode_value
 from autopilot.telemetry import CAPABILITIES
 from uam_sitl.contracts.geo import DEFAULT_HOME, to_e7
 

@@ -37,7 +37,7 @@ ABS_FLOOR = {"max_position_tracking_error": 2e-3, "max_joint_tracking_error": 2e
 
 
 def run_gcs(out: Path, *extra: str) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, "-m", "ground_station.main", "paper", "--spawn", "--case", "1", "--controller", "ismc",
+    cmd = [sys.executable, "-m", "uam_sitl.orchestration.gcs", "paper", "--spawn", "--case", "1", "--controller", "ismc",
            "--out", str(out), "--no-progress", "--log-level", "INFO", *extra]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=dict(os.environ, PYTHONUNBUFFERED="1"))
@@ -153,7 +153,7 @@ def test_two_max_speed_runs_give_identical_indices(two_runs):
 
 
 def test_bad_options_are_clear_errors(tmp_path):
-    base = [sys.executable, "-m", "ground_station.main", "paper", "--out", str(tmp_path)]
+    base = [sys.executable, "-m", "uam_sitl.orchestration.gcs", "paper", "--out", str(tmp_path)]
     res = subprocess.run(base + ["--speed", "max"], capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "--speed needs --spawn" in res.stderr
     res = subprocess.run(base, capture_output=True, text=True, timeout=60)  # all six flights, no --spawn
@@ -186,7 +186,7 @@ def test_no_vehicle_fails_with_a_clear_error_after_the_bounded_wait(tmp_path):
 
     cfg = tmp_path / "gcs.toml"
     cfg.write_text("[gcs]\nheartbeat_timeout_s = 0.5\n")
-    res = subprocess.run([sys.executable, "-m", "ground_station.main", "paper", "--case", "1", "--controller",
+    res = subprocess.run([sys.executable, "-m", "uam_sitl.orchestration.gcs", "paper", "--case", "1", "--controller",
                           "ismc", "--out", str(tmp_path / "out"), "--config", str(cfg), "--listen", "127.0.0.1",
                           "--gcs-port", str(free_port("udp"))], capture_output=True, text=True, timeout=60)
     assert res.returncode == 1
@@ -225,7 +225,7 @@ def test_autopilot_killed_in_flight_is_reported_and_everything_stops(tmp_path):
     exit code; the ground station stops the rest of the stack and exits 1, leaving no process."""
     import time
 
-    cmd = [sys.executable, "-m", "ground_station.main", "paper", "--spawn", "--case", "1", "--controller", "ismc",
+    cmd = [sys.executable, "-m", "uam_sitl.orchestration.gcs", "paper", "--spawn", "--case", "1", "--controller", "ismc",
            "--out", str(tmp_path), "--no-progress", "--log-level", "INFO"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     children: dict[int, str] = {}

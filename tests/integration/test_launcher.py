@@ -241,18 +241,18 @@ def test_up_bad_config_fails_naming_file_and_key_before_starting_anything(tmp_pa
 def test_free_port_offset_skips_blocks_held_by_live_processes(tmp_path, monkeypatch):
     import socket
 
-    from uam_sitl import testing
+    from uam_sitl.orchestration import ports
 
-    monkeypatch.setattr(testing, "RESERVATION_DIR", str(tmp_path))
-    monkeypatch.setattr(testing, "_handed_out", set())
+    monkeypatch.setattr(ports, "RESERVATION_DIR", str(tmp_path))
+    monkeypatch.setattr(ports, "_handed_out", set())
     def block_free(slot):  # the same test as free_port_offset's, the block's Zenoh port included
-        offset = slot * testing.OFFSET_STEP
-        tcp, udp = testing.stack_ports(2, offset)
-        return all(testing._port_free(p, socket.SOCK_STREAM) for p in tcp + [testing.ZENOH_BASE + offset]) and \
-            all(testing._port_free(p, socket.SOCK_DGRAM) for p in udp)
+        offset = slot * ports.OFFSET_STEP
+        tcp, udp = ports.stack_ports(2, offset)
+        return all(ports._port_free(p, socket.SOCK_STREAM) for p in tcp + [ports.ZENOH_BASE + offset]) and \
+            all(ports._port_free(p, socket.SOCK_DGRAM) for p in udp)
 
-    free = [slot for slot in testing.OFFSET_SLOTS if block_free(slot)][:2]  # not in use by a test beside us
-    slots = free + [slot for slot in testing.OFFSET_SLOTS if slot not in free]
+    free = [slot for slot in ports.OFFSET_SLOTS if block_free(slot)][:2]  # not in use by a test beside us
+    slots = free + [slot for slot in ports.OFFSET_SLOTS if slot not in free]
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
                           text=True, timeout=30)
     dead_pid = int(dead.stdout)
@@ -260,11 +260,11 @@ def test_free_port_offset_skips_blocks_held_by_live_processes(tmp_path, monkeypa
     for slot in slots[2:]:
         (tmp_path / str(slot)).write_text(str(os.getppid()))
     (tmp_path / str(slots[1])).write_text(str(dead_pid))
-    got = {testing.free_port_offset(2)[0] for _ in range(2)}
-    assert got == {slots[0] * testing.OFFSET_STEP, slots[1] * testing.OFFSET_STEP}
+    got = {ports.free_port_offset(2)[0] for _ in range(2)}
+    assert got == {slots[0] * ports.OFFSET_STEP, slots[1] * ports.OFFSET_STEP}
     assert (tmp_path / str(slots[1])).read_text() == str(os.getpid())  # the dead owner's claim taken over
-    offset = slots[0] * testing.OFFSET_STEP
-    tcp, udp = testing.stack_ports(2, offset)
+    offset = slots[0] * ports.OFFSET_STEP
+    tcp, udp = ports.stack_ports(2, offset)
     assert len(set(tcp + udp)) == len(tcp + udp) == 2 + 1 + 3 * 2
     with socket.socket() as s:  # its ports really are free: a stack could bind them
         s.bind(("127.0.0.1", tcp[0]))

@@ -9,7 +9,8 @@ import threading
 import pytest
 
 from ground_station.config import GcsConfig
-from ground_station.link import LinkError, LinkTimeout, VehicleLink, decode_param_value, encode_param_value
+from ground_station.link import LinkError, LinkTimeout, VehicleLink
+from uam_sitl.contracts.mav import decode_param_value, encode_param_value
 from ground_station.paper import JointLimits, build_mission, mission_messages
 from uam_sitl.contracts.mav import mavlink, mavutil, new_mavlink
 from uam_sitl.scenario.sequence import paper_targets

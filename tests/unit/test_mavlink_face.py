@@ -16,7 +16,8 @@ from autopilot import telemetry as tm
 from autopilot.command_handler import CommandHandler
 from autopilot.mission import MissionItem
 from autopilot.mission_protocol import ITEM_TIMEOUT_WALL_S, MAX_RETRIES, MissionProtocol, item_from_msg
-from autopilot.param_protocol import ParamProtocol, decode_value, encode_value
+from autopilot.param_protocol import ParamProtocol
+from uam_sitl.contracts.mav import decode_param_value as decode_value, encode_param_value as encode_value
 from autopilot.params import ParamStore
 from autopilot.plant_link import PlantLink
 from uam_sitl.contracts.mav import mavlink as M

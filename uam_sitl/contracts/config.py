@@ -9,6 +9,8 @@ Nested dataclasses map to TOML tables.
 from __future__ import annotations
 
 import dataclasses
+import datetime
+import os
 import sys
 import typing
 from pathlib import Path
@@ -111,3 +113,14 @@ def with_overrides(obj, where: str = "option", **overrides):
         return dataclasses.replace(obj, **changes)
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"{where}: {exc}") from exc
+
+
+def default_run_dir(base: str | os.PathLike = "runs") -> Path:
+    """``runs/<UTC timestamp>/`` (a suffix is added if it exists already)."""
+    stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%d-%H%M%S")
+    path = Path(base) / stamp
+    n = 1
+    while path.exists():
+        path = Path(base) / f"{stamp}-{n}"
+        n += 1
+    return path

@@ -7,6 +7,7 @@ otherwise ``mavutil`` speaks MAVLink 1) and uses the ``common`` dialect.
 from __future__ import annotations
 
 import os
+import struct
 
 os.environ.setdefault("MAVLINK20", "1")
 os.environ.setdefault("MAVLINK_DIALECT", "common")
@@ -74,3 +75,23 @@ def new_mavlink(sysid: int, compid: int, file=None) -> "mavlink.MAVLink":
 
 
 __all__ = ["mavlink", "mavutil", "px4_custom_mode", "px4_mode_parts", "PX4_MODES", "mode_name", "new_mavlink"]
+
+
+# Integer parameter types travel in PARAM_VALUE/PARAM_SET's float ``param_value`` byte-wise, as PX4
+# does: the int32's little-endian bytes reinterpreted as a float32 (not the number converted).
+INT_PARAM_TYPES = (mavlink.MAV_PARAM_TYPE_UINT8, mavlink.MAV_PARAM_TYPE_INT8, mavlink.MAV_PARAM_TYPE_UINT16,
+                   mavlink.MAV_PARAM_TYPE_INT16, mavlink.MAV_PARAM_TYPE_UINT32, mavlink.MAV_PARAM_TYPE_INT32)
+
+
+def encode_param_value(value, param_type: int) -> float:
+    """The float ``param_value`` that carries ``value`` of MAV_PARAM_TYPE ``param_type``."""
+    if param_type in INT_PARAM_TYPES:
+        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+    return float(value)
+
+
+def decode_param_value(raw: float, param_type: int):
+    """Inverse of :func:`encode_param_value`: int for the integer types, float otherwise."""
+    if param_type in INT_PARAM_TYPES:
+        return struct.unpack("<i", struct.pack("<f", raw))[0]
+    return float(raw)

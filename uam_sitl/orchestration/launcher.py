@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import atexit
 import dataclasses
-import datetime
 import logging
 import os
 import signal
@@ -34,11 +33,12 @@ import sys
 import threading
 import time
 import weakref
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from uam_sitl.orchestration import forkserver
-from uam_sitl.contracts.config import ConfigError, load_config
+from uam_sitl.contracts.config import ConfigError, default_run_dir, load_config
+from uam_sitl.contracts.speed import parse_speed
 from uam_sitl.contracts.instance import LOOPBACK, Endpoints, endpoints
 
 log = logging.getLogger("uam_sitl.orchestration.launcher")
@@ -58,18 +58,6 @@ TAIL_LINES = 20
 
 class StackError(RuntimeError):
     """A stack that cannot start or become ready; the message names the process and shows its log tail."""
-
-
-def _check_speed(value: str) -> str:
-    if value == "max":
-        return value
-    try:
-        f = float(value)
-    except ValueError:
-        raise ValueError(f"speed must be 1, a factor F > 0 or max, got {value!r}") from None
-    if not f > 0:
-        raise ValueError(f"speed must be > 0, got {value!r}")
-    return value
 
 
 @dataclass(frozen=True)
@@ -109,7 +97,7 @@ class StackOptions:
             raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}")
         if self.disturbance not in DISTURBANCES:
             raise ValueError(f"disturbance must be one of {', '.join(DISTURBANCES)}, got {self.disturbance!r}")
-        _check_speed(str(self.speed))
+        parse_speed(str(self.speed))
         if not 0 < self.zenoh_port < 65536:
             raise ValueError(f"zenoh_port must be 1..65535, got {self.zenoh_port}")
         unknown = set(self.processes) - set(PROCESS_KINDS)
@@ -158,17 +146,6 @@ def log_tail(path, lines: int = TAIL_LINES) -> str:
     except OSError:
         return ""
     return "\n".join(data.splitlines()[-lines:])
-
-
-def default_run_dir(base: str | os.PathLike = "runs") -> Path:
-    """``runs/<UTC timestamp>/`` (a suffix is added if it exists already)."""
-    stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%d-%H%M%S")
-    path = Path(base) / stamp
-    n = 1
-    while path.exists():
-        path = Path(base) / f"{stamp}-{n}"
-        n += 1
-    return path
 
 
 def _guarded_argv(module: str, args: list, parent_pid: int) -> list:

@@ -1,0 +1,81 @@
+"""``uam-gcs``: the ground station program, given the launcher to start stacks for ``--spawn``.
+
+The ground station itself (``ground_station``) is a MAVLink client and imports no process code;
+this module is the one place that joins it to :class:`uam_sitl.orchestration.launcher.Stack`.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import Callable
+
+from ground_station import main as gcs_main
+from ground_station.main import build_parser, peak_rss_mb  # noqa: F401 - build_parser: the command line of uam-gcs
+from ground_station.stacks import StackRequest
+from uam_sitl.orchestration import forkserver
+from uam_sitl.orchestration.launcher import Stack, StackOptions
+from uam_sitl.orchestration.ports import free_port_offset
+
+WATCHDOG_PERIOD_WALL_S = 0.1  # the flight loop turns once per datagram: look at the children less often
+
+
+class LaunchedStack:
+    """A :class:`Stack` as the ground station sees it (``ground_station.stacks.RunningStack``)."""
+
+    def __init__(self, stack: Stack) -> None:
+        self._stack = stack
+        self._next_check = 0.0
+
+    def endpoints(self, instance: int):
+        return self._stack.endpoints(instance)
+
+    def check_alive(self) -> None:
+        now = time.monotonic()
+        if now < self._next_check:
+            return
+        self._next_check = now + WATCHDOG_PERIOD_WALL_S
+        dead = self._stack.poll_dead()
+        if dead:
+            raise RuntimeError(self._stack.describe_death(dead[0], "a stack process died during the flight"))
+
+    def peak_rss_mb(self) -> dict:
+        out = {c.name: peak_rss_mb(c.pid) for c in self._stack.children.values() if c.running()}
+        template = forkserver.server_pid() if self._stack.options.fork_server else None
+        if template is not None:  # the process every one of the stack's was forked from
+            out["forkserver"] = peak_rss_mb(template)
+        return out
+
+    def cpu_seconds(self) -> dict:
+        return self._stack.cpu_seconds()
+
+    def stop(self) -> dict:
+        return self._stack.stop()
+
+
+class LauncherStarter:
+    """``ground_station.stacks.StackStarter`` on the launcher, each stack on a free port block."""
+
+    def prestart(self) -> None:
+        forkserver.prestart()
+
+    def start(self, request: StackRequest, run_in: Callable) -> LaunchedStack:
+        offset, zenoh_port = free_port_offset(1)  # port blocks reserved across processes
+        stack = Stack(StackOptions(instances=1, controller=request.controller, disturbance=request.disturbance,
+                                   speed=request.speed, config=request.config, run_dir=request.run_dir,
+                                   port_offset=offset, zenoh_port=zenoh_port))
+        try:
+            run_in(stack.start)
+            stack.wait_ready(request.ready_timeout_s)
+        except BaseException:
+            stack.stop()
+            raise
+        return LaunchedStack(stack)
+
+
+def main(argv=None) -> int:
+    return gcs_main.main(argv, stacks=LauncherStarter())
+
+
+if __name__ == "__main__":
+    sys.exit(main())
