@@ -150,7 +150,7 @@ def control_step(n: int = 1000, warmup: int = 150) -> dict:
     pmav = new_mavlink(1, COMP_SIM)
     rx = new_mavlink(1, COMP_SIM)
     lat_us: list[float] = []
-    vehicle_us: list[float] = []  # the flight logic + controller alone (H4a/H2), for the breakdown
+    vehicle_us: list[float] = []  # the flight logic + controller alone, for the breakdown
     real_step = ap.vehicle.step
 
     def timed_step(*a, **kw):
