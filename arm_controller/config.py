@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-CONTROLLERS = ("ismc", "smc", "pid")
+from uam_sitl.control import registry
 
 # Joint ranges (rad), relative to the body as the model defines q1, q2 (MODEL_NOTES.md). One place:
 # the autopilot's ARM_Q*_MIN/MAX defaults should use these too.
@@ -25,7 +25,8 @@ class ArmConfig:
     """``[arm]``: joint range, controller choice and how long to wait for late inputs.
 
     q1_min .. q2_max: joint target range (rad); targets outside are clamped, logged and counted.
-    controller: joint law, ``ismc`` | ``smc`` | ``pid`` (gains come from the ``[control]`` section).
+    controller: joint law, a name of ``uam_sitl.control.registry`` (``ismc`` | ``smc`` | ``pid`` or a
+        plug-in's; gains come from the ``[control]`` section).
     input_timeout_s: wall-clock bound (s) on waiting for the vehicle state / setpoint of the previous
         step while the autopilot is alive (ARCHITECTURE.md, "Time step and ordering"). Below the
         plant's ``lockstep_timeout_s`` (0.5 s), so a late input still gives a torque in time; long
@@ -45,8 +46,9 @@ class ArmConfig:
     max_vehicle_state_age_us: int = 100_000
 
     def __post_init__(self) -> None:
-        if self.controller not in CONTROLLERS:
-            raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}")
+        if not registry.is_controller(self.controller):
+            raise ValueError(f"controller must be one of {', '.join(registry.controller_names())}, "
+                             f"got {self.controller!r}")
         for lo, hi, name in ((self.q1_min, self.q1_max, "q1"), (self.q2_min, self.q2_max, "q2")):
             if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
                 raise ValueError(f"{name}_min must be < {name}_max (finite), got {lo}, {hi}")

@@ -1,6 +1,7 @@
 """``uam-arm --instance I``: the arm controller process (Zenoh only, no MAVLink).
 
-Options: ``--config FILE`` (sections ``[arm]`` and ``[control]``), ``--controller ismc|smc|pid``,
+Options: ``--config FILE`` (sections ``[arm]`` and ``[control]``), ``--controller NAME`` (a name of
+``uam_sitl.control.registry``: ismc, smc, pid or a plug-in's),
 ``--log-file``, ``--log-level`` and the common address options (``uam_sitl.contracts.instance``). Runs until
 SIGINT/SIGTERM, then closes its Zenoh session and flushes its log.
 """
@@ -15,14 +16,17 @@ from uam_sitl.contracts.config import ConfigError, load_config, with_overrides
 from uam_sitl.contracts.instance import add_endpoint_arguments, endpoints_from_args
 from uam_sitl.contracts.logutil import StopFlag, flush_logs, setup_logging
 
-from .config import CONTROLLERS, ArmConfig
+from uam_sitl.control import registry
+
+from .config import ArmConfig
 
 STATUS_PERIOD_S = 10.0  # wall-clock period of the counters line in the log
 
 
 def build_joint_law(controller: str, config_path=None):
-    """The joint control law (``uam_sitl.control.joint.JointController``) for ``controller``, with the
-    ``[control]`` section of ``config_path`` (gains, internal model, limits) over the paper's defaults."""
+    """The joint control law (``uam_sitl.control.joint.JointController``) for ``controller`` (a name of
+    ``uam_sitl.control.registry``, which builds the law), with the ``[control]`` section of
+    ``config_path`` (gains, plug-in parameters, internal model, limits) over the paper's defaults."""
     from uam_sitl.control.config import ControlConfig
     from uam_sitl.control.joint import JointController
     from uam_sitl.model.dynamics import RobotModel
@@ -47,7 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uam-arm", description="UAM arm controller: arm state -> joint torques (Zenoh)")
     add_endpoint_arguments(p)
     p.add_argument("--config", default=None, help="TOML file (sections [arm], [control])")
-    p.add_argument("--controller", choices=CONTROLLERS, default=None, help="joint law (default: config, else ismc)")
+    p.add_argument("--controller", choices=registry.controller_names(), default=None,
+                   help="joint law (default: config, else ismc; plug-ins: uam-sitl controllers)")
     p.add_argument("--log-file", default=None, help="also log to this file")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return p

@@ -36,7 +36,8 @@ from . import telemetry as tm
 from .arm_link import ArmLink
 from .command_handler import CommandHandler, addressed_to_us
 from .config import AutopilotConfig, load_autopilot_config
-from uam_sitl.control.config import CONTROLLERS, ControlConfig
+from uam_sitl.control import registry
+from uam_sitl.control.config import ControlConfig
 from uam_sitl.control.estimator import estimate_from_odometry
 from .gcs_link import GcsLinks
 from .mission_protocol import MissionProtocol
@@ -388,8 +389,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uam-autopilot", description="the UAM autopilot (PX4-like MAVLink vehicle)")
     add_endpoint_arguments(p)
     p.add_argument("--config", default=None, help="TOML file; sections [autopilot] and [control]")
-    p.add_argument("--controller", default=None, choices=CONTROLLERS,
-                   help="set parameter UAM_CTRL at start (0 ismc, 1 smc, 2 pid)")
+    p.add_argument("--controller", default=None, choices=registry.controller_names(),
+                   help="set parameter UAM_CTRL at start (0 ismc, 1 smc, 2 pid, plug-ins: uam-sitl controllers)")
     p.add_argument("--state-dir", default=None,
                    help="directory of params.json (default $XDG_STATE_HOME/uam-sitl/instance-I)")
     p.add_argument("--state-source", default="odometry", choices=STATE_SOURCES,
@@ -414,7 +415,7 @@ def main(argv=None) -> int:
     params = ParamStore.for_instance(args.instance, args.state_dir)
     params.load()
     if args.controller is not None:
-        accepted, _, reason = params.set("UAM_CTRL", CONTROLLERS.index(args.controller))
+        accepted, _, reason = params.set("UAM_CTRL", registry.index_of(args.controller))
         if not accepted:
             log.error("--controller %s: %s", args.controller, reason)
             return 2

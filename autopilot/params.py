@@ -1,7 +1,7 @@
 """The parameter store: definitions, checked sets, and persistence in the instance's state directory.
 
-Definitions are the control package's ``uam_sitl.control.config.PARAMETERS`` (controller choice and
-gains) plus the autopilot's own (:data:`AUTOPILOT_PARAMETERS`, PX4 names and meanings where PX4 has
+Definitions are the controller registry's ``uam_sitl.control.registry.parameters()`` (controller
+choice, the built-in gains, every installed plug-in's parameters) plus the autopilot's own (:data:`AUTOPILOT_PARAMETERS`, PX4 names and meanings where PX4 has
 them). Each parameter is INT32 or REAL32 (MAVLink MAV_PARAM_TYPE) with a range.
 
 ``set`` refuses unknown names, read-only parameters, wrong types (a fraction for an INT32), NaN/inf and
@@ -28,7 +28,7 @@ from typing import Callable, Iterable
 
 from uam_sitl.contracts.mav import mavlink
 
-from uam_sitl.control.config import PARAMETERS as CONTROL_PARAMETERS
+from uam_sitl.control import registry
 
 log = logging.getLogger(__name__)
 
@@ -97,9 +97,9 @@ def _joint_range_check(name: str, value: float, values: dict) -> str | None:
 
 
 def control_param_defs() -> tuple[ParamDef, ...]:
-    """The control package's ``PARAMETERS`` as ParamDefs (int fields -> INT32, float -> REAL32)."""
+    """The registry's control parameters as ParamDefs (int fields -> INT32, float -> REAL32)."""
     out = []
-    for spec in CONTROL_PARAMETERS:
+    for spec in registry.parameters():
         ptype = PARAM_INT32 if spec.type is int else PARAM_REAL32
         out.append(ParamDef(spec.name, ptype, spec.type(spec.default), spec.min, spec.max, spec.description))
     return tuple(out)

@@ -33,8 +33,8 @@ from .commander import (FORCE_ARM_MAGIC, LANDED_IN_AIR, LANDED_LANDING, LANDED_O
                         MODE_CUSTOM, SEV_CRITICAL, SEV_INFO, SEV_WARNING, ArmedChanged, LandDetector, ModeChanged,
                         StatusText, dll_failsafe_mode, mode_from_parts, offboard_stream_ok, prearm_failures)
 from .config import AutopilotConfig
-from uam_sitl.control.config import PARAMETERS as CONTROL_PARAMETERS
-from uam_sitl.control.config import ControlConfig, config_with_params
+from uam_sitl.control.config import ControlConfig
+from uam_sitl.control.registry import config_with_params, parameters as control_parameters
 from uam_sitl.control.reference import denormalise_joint
 from .mission import (MISSION_STATE_ACTIVE, MISSION_STATE_COMPLETE, MISSION_STATE_NOT_STARTED,
                       MISSION_STATE_PAUSED, Goto, Land,
@@ -236,11 +236,11 @@ class Vehicle:
 
     # --- parameters -----------------------------------------------------------------------------------
     def _changed_control_params(self) -> dict:
-        return {spec.name: self.params.get(spec.name) for spec in CONTROL_PARAMETERS
+        return {spec.name: self.params.get(spec.name) for spec in control_parameters()
                 if spec.name in self.params and not self.params.is_default(spec.name)}
 
     def _on_param(self, name: str, value) -> None:
-        if name not in {spec.name for spec in CONTROL_PARAMETERS}:
+        if name not in {spec.name for spec in control_parameters()}:
             return
         try:
             cfg = config_with_params(self._control_config, {name: value})

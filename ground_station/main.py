@@ -1,6 +1,6 @@
 """``uam-gcs paper``: fly the paper's Section 4 through MAVLink and write the results.
 
-    uam-gcs paper [--case 1|2|both] [--controller ismc|smc|pid|all] [--spawn] [--speed 1|F|max]
+    uam-gcs paper [--case 1|2|both] [--controller ismc|smc|pid|PLUGIN|all] [--spawn] [--speed 1|F|max]
                   [--out DIR] [--instance I] [address options] [--config FILE]
 
 Without ``--spawn`` it flies the vehicle of a stack that is already running; the disturbance is the
@@ -28,7 +28,7 @@ import sys
 import time
 from pathlib import Path
 
-from uam_sitl.control.config import CONTROLLERS
+from uam_sitl.control import registry
 from uam_sitl.contracts.config import ConfigError, load_config
 from uam_sitl.contracts.instance import add_endpoint_arguments, endpoints_from_args
 from uam_sitl.contracts.logutil import flush_logs, setup_logging
@@ -48,7 +48,8 @@ def build_parser() -> argparse.ArgumentParser:
                        description="\n\n".join(__doc__.split("\n\n")[2:4]),
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--case", choices=tuple(CASES), default="both", help="1 no disturbance, 2 disturbance, both")
-    p.add_argument("--controller", choices=CONTROLLERS + ("all",), default="all")
+    p.add_argument("--controller", choices=registry.controller_names() + ("all",), default="all",
+                   help="a law of the registry (plug-ins: uam-sitl controllers) or all of them (default)")
     p.add_argument("--spawn", action="store_true", help="start a fresh stack per flight (uam_sitl.orchestration.launcher.Stack)")
     p.add_argument("--speed", default=None, help="with --spawn: sim speed 1, a factor F or max (default max)")
     p.add_argument("--out", default=None, help="output folder (default runs/<timestamp>/)")
@@ -216,7 +217,7 @@ def _run_paper(args, spawner: Spawner) -> int:
         out = default_run_dir()
     out.mkdir(parents=True, exist_ok=True)
     cases = CASES[args.case]
-    controllers = CONTROLLERS if args.controller == "all" else (args.controller,)
+    controllers = registry.controller_names() if args.controller == "all" else (args.controller,)
     if not args.spawn and len(cases) * len(controllers) > 1:
         print("uam-gcs: without --spawn, fly one --case and one --controller against a stack started to match "
               "(each flight needs a fresh vehicle at the origin; the stack sets the disturbance and the arm's law)",

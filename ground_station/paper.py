@@ -25,7 +25,7 @@ import math
 import time
 from dataclasses import dataclass, field
 
-from uam_sitl.control.config import CONTROLLERS
+from uam_sitl.control import registry
 from uam_sitl.control.reference import denormalise_joint, normalise_joint
 from uam_sitl.contracts.mav import PX4_MODES, mavlink, mode_name, px4_custom_mode
 import dataclasses
@@ -177,8 +177,8 @@ def fly_paper(link, case: int, controller: str, config, *, progress=None, watchd
     :class:`~ground_station.link.VehicleLink`). ``progress(sim_s)`` is called as sim time advances;
     ``watchdog()`` is called in the flight loop and may raise (e.g. a spawned process died).
     Every wait is bounded (``config``: :class:`~ground_station.config.GcsConfig`)."""
-    if controller not in CONTROLLERS:
-        raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)}, got {controller!r}")
+    if not registry.is_controller(controller):
+        raise ValueError(f"controller must be one of {', '.join(registry.controller_names())}, got {controller!r}")
     recorder = Recorder()
     hb_clock = _HeartbeatClock(recorder)
     link.listeners.extend((recorder, hb_clock))
@@ -218,7 +218,7 @@ def _prepare(link, controller: str, config) -> tuple[float, JointLimits]:
     link.wait_healthy()
     if link.armed():
         raise RuntimeError("vehicle is already armed: the paper's flight starts from the ground, disarmed")
-    link.set_param("UAM_CTRL", CONTROLLERS.index(controller), mavlink.MAV_PARAM_TYPE_INT32)
+    link.set_param("UAM_CTRL", registry.index_of(controller), mavlink.MAV_PARAM_TYPE_INT32)
     shaping_s = float(link.read_param("UAM_SHAPE_T"))
     limits = read_joint_limits(link)
     items = build_mission(paper_targets(), limits, acceptance_radius_m=config.acceptance_radius_m)

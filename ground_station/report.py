@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from uam_sitl.control.config import CONTROLLERS
+from uam_sitl.control import registry
 from uam_sitl.scenario.indices import INDEX_NAMES, compute_indices
 from uam_sitl.scenario.sequence import CHANNELS, paper_tables
 
@@ -45,7 +45,7 @@ def flight_indices(series: dict) -> dict:
 def indices_document(results: dict) -> dict:
     """indices.json content from ``{(case, controller): indices}`` in the paper's table layout."""
     doc: dict = {}
-    order = {c: i for i, c in enumerate(CONTROLLERS)}
+    order = {c: i for i, c in enumerate(registry.controller_names())}
     for (case, controller), values in sorted(results.items(), key=lambda kv: (kv[0][0], order.get(kv[0][1], 99))):
         if case not in CASE_KEYS:
             raise ValueError(f"unknown case {case!r}")

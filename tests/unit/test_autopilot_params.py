@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from uam_sitl.control.config import PARAMETERS
+from uam_sitl.control import registry
 from autopilot.params import (PARAM_INT32, PARAM_REAL32, ParamStore, default_definitions, default_state_dir,
                               float32)
 
@@ -15,6 +15,7 @@ from .autopilot_sim import Sim
 def test_definitions_hold_the_control_table_and_the_autopilot_parameters():
     s = ParamStore(default_definitions(sysid=3))
     names = s.names()
+    PARAMETERS = registry.parameters()
     assert [p.name for p in PARAMETERS] == names[:len(PARAMETERS)]
     for name in ("MIS_TAKEOFF_ALT", "COM_OF_LOSS_T", "COM_DL_LOSS_T", "NAV_DLL_ACT", "ARM_Q1_MIN", "ARM_Q1_MAX",
                  "ARM_Q2_MIN", "ARM_Q2_MAX", "COM_DISARM_LAND", "RTL_RETURN_ALT", "MAV_SYS_ID", "UAM_CTRL"):

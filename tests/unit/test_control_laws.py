@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from uam_sitl.control import config as cc
+from uam_sitl.control.registry import Registry
 from uam_sitl.control.laws import IsmcLaw, PidLaw, SmcLaw, make_law, sat
 from uam_sitl.control.shaping import Shaper, min_jerk, quintic_coefficients
 
@@ -116,26 +117,27 @@ def test_min_jerk_boundary_conditions_and_raw_steps():
 
 
 def test_parameter_table_maps_to_config():
-    names = {p.name for p in cc.PARAMETERS}
+    reg = Registry()  # the built-in controllers only, whatever is installed
+    names = {p.name for p in reg.parameters()}
     for required in ("UAM_CTRL", "ISMC_K1", "ISMC_K2", "ISMC_W", "ISMC_Q", "ISMC_LAMBDA",
                      "PID_KP", "PID_KI", "PID_KD"):
         assert required in names
-    assert all(len(n) <= 16 for n in names) and len(names) == len(cc.PARAMETERS)
-    defaults = cc.param_values(cc.ControlConfig())
-    for p in cc.PARAMETERS:
+    assert all(len(n) <= 16 for n in names) and len(names) == len(reg.parameters())
+    defaults = reg.param_values(cc.ControlConfig())
+    for p in reg.parameters():
         assert defaults[p.name] == p.default and p.min <= p.default <= p.max
     assert defaults["ISMC_K1"] == 5.0 and defaults["PID_KD"] == 4.5 and defaults["UAM_CTRL"] == 0
-    cfg = cc.config_with_params(cc.ControlConfig(), {"UAM_CTRL": 1, "ISMC_W": 25.0, "ATT_PID_KP": 99})
+    cfg = reg.config_with_params(cc.ControlConfig(), {"UAM_CTRL": 1, "ISMC_W": 25.0, "ATT_PID_KP": 99})
     assert cfg.controller == "smc" and cfg.ismc.W == 25.0 and cfg.att_pid.kp == 99.0
     assert cfg.ismc.k1 == 5.0  # the rest untouched
     with pytest.raises(KeyError):
-        cc.config_with_params(cfg, {"NOPE": 1})
+        reg.config_with_params(cfg, {"NOPE": 1})
     with pytest.raises(ValueError, match="outside"):
-        cc.config_with_params(cfg, {"UAM_CTRL": 3})
+        reg.config_with_params(cfg, {"UAM_CTRL": 3})
     with pytest.raises(ValueError, match="integer"):
-        cc.config_with_params(cfg, {"UAM_CTRL": 0.5})
+        reg.config_with_params(cfg, {"UAM_CTRL": 0.5})
     with pytest.raises(ValueError, match="finite"):
-        cc.config_with_params(cfg, {"ISMC_K1": float("nan")})
+        reg.config_with_params(cfg, {"ISMC_K1": float("nan")})
     with pytest.raises(ValueError):
         cc.ControlConfig(controller="lqr")
 

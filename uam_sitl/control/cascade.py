@@ -4,7 +4,8 @@ controller of the paper's numerical experiment.
 ``FlightController`` (one tick per plant step, commands held between ticks), model frame throughout
 (world NWU z-up, body FLU, ZYX Euler; generalised coordinates q = [x, y, z, phi, theta, psi, q1, q2]):
 
-1. position loop: the law (ISMC / SMC / PID, ``config.ismc`` / ``config.pid``) on x, y, z gives the
+1. position loop: the law (``config.controller`` from ``registry``: ISMC / SMC / PID with
+   ``config.ismc`` / ``config.pid``, or a plug-in's position law) on x, y, z gives the
    commanded world acceleration a (m/s^2, clipped to the limits); with the internal model's D, C + G
    the world force the rotors must produce is
        F = D_pp a + D_pj ddq_j + (C + G)_p
@@ -40,7 +41,7 @@ from uam_sitl.contracts import frames
 
 from uam_sitl.control.allocation import Allocator
 from uam_sitl.control.config import ControlConfig
-from uam_sitl.control.laws import law_gains, make_law
+from uam_sitl.control import registry
 from uam_sitl.control.reference import FlightReference
 from uam_sitl.contracts.linalg import matmul, matvec
 
@@ -111,8 +112,8 @@ class FlightController:
     def _build_laws(self) -> None:
         c = self.config
         self._accel_limit = np.array([c.limits.max_accel_xy, c.limits.max_accel_xy, c.limits.max_accel_z])
-        self.pos_law = make_law(c.controller, c.ismc, c.pid, 3, c.limits.integral_limit_pos)
-        self.att_law = make_law(c.controller, c.att_ismc, c.att_pid, 3, c.limits.integral_limit_att)
+        self.pos_law = registry.make_law(c, "position", 3, c.limits.integral_limit_pos)
+        self.att_law = registry.make_law(c, "attitude", 3, c.limits.integral_limit_att)
 
     def reset(self) -> None:
         """Zero the integrals and the memory of the last tick."""
@@ -134,8 +135,8 @@ class FlightController:
         if config.controller != old.controller:
             self._build_laws()
         else:
-            self.pos_law.set_gains(law_gains(config.controller, config.ismc, config.pid))
-            self.att_law.set_gains(law_gains(config.controller, config.att_ismc, config.att_pid))
+            registry.retune(self.pos_law, config, "position")
+            registry.retune(self.att_law, config, "attitude")
             self.pos_law.integral_limit = config.limits.integral_limit_pos
             self._accel_limit = np.array([config.limits.max_accel_xy, config.limits.max_accel_xy,
                                           config.limits.max_accel_z])
@@ -256,7 +257,7 @@ class FullyActuatedController:
         self.config = config
         self.model = model
         self.step_us = int(step_us)
-        self.law = make_law(config.controller, config.ismc, config.pid, 8, np.inf)
+        self.law = registry.make_law(config, "full", 8, np.inf)
         self._last_t = None
 
     def reset(self) -> None:

@@ -1,4 +1,4 @@
-"""Controller configuration (TOML section ``[control]``) and the MAVLink parameters that map onto it.
+"""Controller configuration (TOML section ``[control]``).
 
 ``ControlConfig`` is a frozen dataclass; the paper's gains (Section 4) are the defaults of the loops the
 paper applies them to: every generalised coordinate in the fully actuated experiment, and in the
@@ -6,21 +6,17 @@ realistic cascade the position loop and the joint loop. The cascade's attitude l
 that has to be several times faster than the position loop it serves, so it has gains of its own
 (``att_ismc`` / ``att_pid``); see docs/CONTROL.md.
 
-``PARAMETERS`` is the one table of the MAVLink parameters (name <= 16 characters) that map to a field
-of ``ControlConfig``; the autopilot builds its parameter list from it and applies a set parameter with
-``config_with_params``. Units: SI, seconds, radians.
+Which controllers exist (the built-in laws and the plug-ins) and the MAVLink parameters that map onto
+this configuration are ``uam_sitl.control.registry``'s. Units: SI, seconds, radians.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Optional
 
 from uam_sitl.model.rotors import RotorConfig
-
-CONTROLLERS = ("ismc", "smc", "pid")  # index = value of parameter UAM_CTRL
 
 
 @dataclass(frozen=True)
@@ -85,7 +81,7 @@ class ControlLimits:
 class ControlConfig:
     """Everything the controllers need (TOML ``[control]``).
 
-    controller: "ismc" | "smc" | "pid"
+    controller: a name of ``uam_sitl.control.registry``: "ismc" | "smc" | "pid" or a plug-in's
     ismc, pid: the paper's gains: position and joint loops of the cascade, every coordinate of the
         fully actuated experiment
     att_ismc, att_pid: attitude loop of the cascade (roll, pitch, yaw)
@@ -103,6 +99,9 @@ class ControlConfig:
         that gets there (the controller's own model of its rotor speeds)
     joint_feedforward: which expected vehicle accelerations the joint controller compensates:
         "translational" (default), "full", "none" (docs/CONTROL.md says why)
+    law_params: values of plug-in parameters that differ from their declared defaults, as sorted
+        (name, value) pairs; TOML: a table ``[control.law_params]`` of NAME = value (or a list of
+        pairs). Built-in laws take their gains from the fields above.
     """
 
     controller: str = "ismc"
@@ -121,10 +120,15 @@ class ControlConfig:
     attitude_feedforward: int = 1
     motor_lag_compensation: bool = True
     joint_feedforward: str = "translational"
+    law_params: tuple = ()
 
     def __post_init__(self):
-        if self.controller not in CONTROLLERS:
-            raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}")
+        from uam_sitl.control import registry  # the registry builds on this module
+
+        if not registry.is_controller(self.controller):
+            raise ValueError(f"controller must be one of {', '.join(registry.controller_names())}, "
+                             f"got {self.controller!r}")
+        object.__setattr__(self, "law_params", _law_param_pairs(self.law_params))
         if self.model not in ("paper", "full"):
             raise ValueError(f"model must be 'paper' or 'full', got {self.model!r}")
         if self.params not in ("paper", "physical"):
@@ -137,108 +141,25 @@ class ControlConfig:
             raise ValueError(f"shaping_s must be >= 0 s, got {self.shaping_s!r}")
 
 
+def _law_param_pairs(value) -> tuple[tuple[str, float], ...]:
+    """``law_params`` as sorted (name, float) pairs, from a mapping or from pairs; finite values only."""
+    items = value.items() if isinstance(value, dict) else value
+    out = {}
+    for item in items:
+        try:
+            name, v = item
+        except (TypeError, ValueError):
+            raise ValueError(f"law_params: expected (name, value) pairs, got {item!r}") from None
+        if not isinstance(name, str) or isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ValueError(f"law_params: expected a name and a number, got {item!r}")
+        if not math.isfinite(v):
+            raise ValueError(f"law_params: {name} must be finite, got {v!r}")
+        if name in out:
+            raise ValueError(f"law_params: {name} given twice")
+        out[name] = float(v)
+    return tuple(sorted(out.items()))
+
+
 def joint_gains(cfg: "ControlConfig") -> tuple[IsmcGains, PidGains]:
     """(ISMC/SMC gains, PID gains) of the joint loop: ``joint_*`` when set, else the paper's ``ismc``/``pid``."""
     return (cfg.joint_ismc or cfg.ismc, cfg.joint_pid or cfg.pid)
-
-
-# --- MAVLink parameters ------------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class ParamSpec:
-    """One MAVLink parameter mapped to a ``ControlConfig`` field.
-
-    name: parameter id (<= 16 chars); path: dotted field path in ControlConfig; type: int or float;
-    default/min/max: in the parameter's units (for UAM_CTRL the index into CONTROLLERS).
-    """
-
-    name: str
-    path: str
-    type: type
-    default: float
-    min: float
-    max: float
-    description: str
-
-
-def _get(cfg, path: str):
-    obj = cfg
-    for part in path.split("."):
-        obj = getattr(obj, part)
-    return obj
-
-
-_DEFAULT = ControlConfig()
-
-
-def _row(name, path, typ, lo, hi, desc) -> ParamSpec:
-    value = _get(_DEFAULT, path)
-    default = CONTROLLERS.index(value) if path == "controller" else value
-    return ParamSpec(name, path, typ, typ(default), lo, hi, desc)
-
-
-PARAMETERS: tuple[ParamSpec, ...] = (
-    _row("UAM_CTRL", "controller", int, 0, 2, "Controller: 0 ISMC, 1 SMC, 2 PID"),
-    _row("ISMC_K1", "ismc.k1", float, 0.0, 100.0, "ISMC/SMC sliding surface gain on e (1/s), position+joints"),
-    _row("ISMC_K2", "ismc.k2", float, 0.0, 100.0, "ISMC sliding surface gain on int(e) (1/s^2)"),
-    _row("ISMC_W", "ismc.W", float, 0.0, 200.0, "ISMC/SMC reaching law linear gain W (1/s)"),
-    _row("ISMC_Q", "ismc.Q", float, 0.0, 100.0, "ISMC/SMC reaching law switching gain Q"),
-    _row("ISMC_LAMBDA", "ismc.lam", float, 0.001, 10.0, "ISMC/SMC boundary layer width lambda"),
-    _row("PID_KP", "pid.kp", float, 0.0, 1000.0, "PID proportional gain (1/s^2), position+joints"),
-    _row("PID_KI", "pid.ki", float, 0.0, 1000.0, "PID integral gain (1/s^3)"),
-    _row("PID_KD", "pid.kd", float, 0.0, 100.0, "PID derivative gain (1/s)"),
-    _row("ATT_ISMC_K1", "att_ismc.k1", float, 0.0, 200.0, "Attitude ISMC/SMC surface gain k1 (1/s)"),
-    _row("ATT_ISMC_K2", "att_ismc.k2", float, 0.0, 200.0, "Attitude ISMC integral gain k2 (1/s^2)"),
-    _row("ATT_ISMC_W", "att_ismc.W", float, 0.0, 400.0, "Attitude ISMC/SMC reaching gain W (1/s)"),
-    _row("ATT_ISMC_Q", "att_ismc.Q", float, 0.0, 100.0, "Attitude ISMC/SMC switching gain Q"),
-    _row("ATT_ISMC_LAM", "att_ismc.lam", float, 0.001, 10.0, "Attitude ISMC/SMC boundary layer lambda"),
-    _row("ATT_PID_KP", "att_pid.kp", float, 0.0, 5000.0, "Attitude PID proportional gain (1/s^2)"),
-    _row("ATT_PID_KI", "att_pid.ki", float, 0.0, 5000.0, "Attitude PID integral gain (1/s^3)"),
-    _row("ATT_PID_KD", "att_pid.kd", float, 0.0, 200.0, "Attitude PID derivative gain (1/s)"),
-    _row("UAM_TILT_MAX", "limits.max_tilt_rad", float, 0.05, 1.2, "Largest commanded roll/pitch (rad)"),
-    _row("UAM_SHAPE_T", "shaping_s", float, 0.0, 10.0, "Min-jerk setpoint transition time (s), 0 = steps"),
-)
-
-PARAMETERS_BY_NAME = {p.name: p for p in PARAMETERS}
-
-
-def param_values(cfg: ControlConfig) -> dict[str, float]:
-    """The current value of every parameter of ``PARAMETERS`` in ``cfg``."""
-    out = {}
-    for p in PARAMETERS:
-        v = _get(cfg, p.path)
-        out[p.name] = CONTROLLERS.index(v) if p.path == "controller" else p.type(v)
-    return out
-
-
-def _replace_path(obj, parts: list[str], value):
-    if len(parts) == 1:
-        return dataclasses.replace(obj, **{parts[0]: value})
-    child = getattr(obj, parts[0])
-    return dataclasses.replace(obj, **{parts[0]: _replace_path(child, parts[1:], value)})
-
-
-def config_with_params(cfg: ControlConfig, values: dict) -> ControlConfig:
-    """A copy of ``cfg`` with the parameters ``{name: value}`` applied.
-
-    Raises KeyError for an unknown name and ValueError for a value that is not finite, out of
-    [min, max], or not an integer where the parameter is one; ``cfg`` is never changed.
-    """
-    out = cfg
-    for name, value in values.items():
-        try:
-            spec = PARAMETERS_BY_NAME[name]
-        except KeyError:
-            raise KeyError(f"unknown control parameter {name!r}") from None
-        v = float(value)
-        if not math.isfinite(v):
-            raise ValueError(f"{name}: value must be finite, got {value!r}")
-        if v < spec.min or v > spec.max:
-            raise ValueError(f"{name}: {v} outside [{spec.min}, {spec.max}]")
-        if spec.type is int:
-            if v != int(v):
-                raise ValueError(f"{name}: integer expected, got {value!r}")
-            v = int(v)
-        new = CONTROLLERS[v] if spec.path == "controller" else v
-        out = _replace_path(out, spec.path.split("."), new)
-    return out

@@ -1,7 +1,8 @@
 """The joint controller of the arm (paper Figure 3, "manipulator controller").
 
-The law (ISMC / SMC / PID with the paper's gains ``config.ismc`` / ``config.pid``, or
-``config.joint_ismc`` / ``config.joint_pid`` when set) on q1, q2 gives
+The law (``config.controller`` from ``registry``: ISMC / SMC / PID with the paper's gains
+``config.ismc`` / ``config.pid``, or ``config.joint_ismc`` / ``config.joint_pid`` when set; or a
+plug-in's joint law) on q1, q2 gives
 the commanded joint accelerations v (rad/s^2); the joint torques (N m) are the joint rows of the
 internal model
     tau_j = D_jj v + D_jv a_v + (C + G)_j
@@ -21,8 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from uam_sitl.control.config import ControlConfig, joint_gains
-from uam_sitl.control.laws import law_gains, make_law
+from uam_sitl.control import registry
+from uam_sitl.control.config import ControlConfig
 from uam_sitl.contracts.linalg import matvec
 
 
@@ -36,7 +37,7 @@ class JointController:
         self.config = config
         self.model = model
         self.step_us = int(step_us)
-        self.law = make_law(config.controller, *joint_gains(config), 2, config.limits.integral_limit_joint)
+        self.law = registry.make_law(config, "joint", 2, config.limits.integral_limit_joint)
         self._last_t = None
         self._D = None
         self._h = None
@@ -48,10 +49,9 @@ class JointController:
     def update_config(self, config: ControlConfig) -> None:
         """New gains / limits in flight (integrals kept; a new controller kind starts from zero)."""
         if config.controller != self.config.controller:
-            self.law = make_law(config.controller, *joint_gains(config), 2,
-                                config.limits.integral_limit_joint)
+            self.law = registry.make_law(config, "joint", 2, config.limits.integral_limit_joint)
         else:
-            self.law.set_gains(law_gains(config.controller, *joint_gains(config)))
+            registry.retune(self.law, config, "joint")
             self.law.integral_limit = config.limits.integral_limit_joint
         self.config = config
 

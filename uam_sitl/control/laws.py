@@ -21,7 +21,8 @@ output was clipped by the caller's limit does not integrate an error that pushes
 limit; (2) a hard clamp |int(e)| <= ``integral_limit``.
 
 The arithmetic of one tick is one compiled kernel (``law_kernel``) shared by the three laws; the
-classes hold the state and the gains.
+classes hold the state and the gains, and are laws of the ``uam_sitl.control.protocol.ControlLaw``
+protocol (``set_params`` takes their gains).
 """
 
 from __future__ import annotations
@@ -103,6 +104,10 @@ class _Law:
         self.last_s = np.zeros(self.n)  # sliding variable of the last call (0 for PID)
         self.last_clipped = np.zeros(self.n, dtype=np.bool_)
         self._last_v = np.zeros(self.n)
+
+    def set_params(self, params) -> None:
+        """``ControlLaw.set_params``: the law's gains (``IsmcGains`` / ``PidGains``)."""
+        self.set_gains(params)
 
     def accel(self, e, de, dd_ref, dt: float, limit=None, freeze=None) -> np.ndarray:
         """Commanded acceleration of each channel.

@@ -7,6 +7,8 @@ Subcommands (each implemented in its own module, which provides ``add_arguments(
 - ``router``    a Zenoh router alone, a Python session in router mode (``uam_sitl.orchestration.router``)
 - ``reproduce`` the paper's Section 4 in-process, no sockets (``uam_sitl.paper.reproduce``)
 - ``warmup``    compile and cache the numba kernels once (``uam_sitl.orchestration.warmup``)
+- ``controllers`` list the controllers (built-in and plug-ins), their UAM_CTRL index and parameters
+  (``uam_sitl.orchestration.controllers``)
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ SUBCOMMANDS = {
     "router": ("uam_sitl.orchestration.router", "run a Zenoh router (Python session in router mode)"),
     "reproduce": ("uam_sitl.paper.reproduce", "reproduce the paper's Section 4 in-process and print the indices"),
     "warmup": ("uam_sitl.orchestration.warmup", "compile and cache every numba kernel (done once per install)"),
+    "controllers": ("uam_sitl.orchestration.controllers",
+                    "list the controllers (built-in and plug-ins) with their UAM_CTRL index and parameters"),
 }
 
 

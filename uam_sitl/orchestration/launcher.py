@@ -37,6 +37,7 @@ import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from uam_sitl.control import registry
 from uam_sitl.orchestration import forkserver
 from uam_sitl.contracts.config import ConfigError, load_config
 from uam_sitl.contracts.instance import LOOPBACK, Endpoints, endpoints
@@ -50,7 +51,6 @@ MODULES = {  # process kind -> module run with ``python -m``
     "autopilot": "autopilot.main",
     "arm": "arm_controller.main",
 }
-CONTROLLERS = ("ismc", "smc", "pid")
 DISTURBANCES = ("none", "paper")
 ZENOH_PORT = 7447
 TAIL_LINES = 20
@@ -105,8 +105,9 @@ class StackOptions:
     def __post_init__(self) -> None:
         if not 1 <= self.instances <= 254:
             raise ValueError(f"instances must be 1..254, got {self.instances}")
-        if self.controller not in CONTROLLERS:
-            raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}")
+        if not registry.is_controller(self.controller):
+            raise ValueError(f"controller must be one of {', '.join(registry.controller_names())}, "
+                             f"got {self.controller!r}")
         if self.disturbance not in DISTURBANCES:
             raise ValueError(f"disturbance must be one of {', '.join(DISTURBANCES)}, got {self.disturbance!r}")
         _check_speed(str(self.speed))
@@ -488,7 +489,8 @@ class LauncherConfig:
 
 def add_arguments(parser) -> None:
     parser.add_argument("--instances", "-n", type=int, default=None, help="number of vehicles (default 1)")
-    parser.add_argument("--controller", choices=CONTROLLERS, default=None, help="flight and joint law (default ismc)")
+    parser.add_argument("--controller", choices=registry.controller_names(), default=None,
+                        help="flight and joint law (default ismc; plug-ins: uam-sitl controllers)")
     parser.add_argument("--disturbance", choices=DISTURBANCES, default=None, help="plant disturbance (default none)")
     parser.add_argument("--speed", default=None, help="sim speed: 1 (real time), a factor F, or max (default 1)")
     parser.add_argument("--config", default=None, help="TOML file given to every process (also [launcher])")

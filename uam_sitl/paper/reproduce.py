@@ -1,7 +1,7 @@
 """``uam-sitl reproduce``: the paper's Section 4 in-process (no sockets), beside its Tables 2 and 3.
 
     uam-sitl reproduce [--plant ideal|quad] [--model paper|full] [--params paper|physical]
-                       [--case 1|2|both] [--controller ismc|smc|pid|all] [--shaping S]
+                       [--case 1|2|both] [--controller ismc|smc|pid|PLUGIN|all] [--shaping S]
                        [--config FILE] [--out DIR]
 
 ``--plant ideal`` is the paper's numerical experiment: fully actuated (the law's generalised forces
@@ -38,7 +38,8 @@ from uam_sitl.contracts.config import ConfigError, load_config
 
 # the printed tables and their verdicts live in .tables (the ground station prints them too, without
 # importing the simulator); re-exported here
-from uam_sitl.scenario.tables import CASE_KEYS, CONTROLLERS, UNITS, compare, format_table, verdicts
+from uam_sitl.control import registry
+from uam_sitl.scenario.tables import CASE_KEYS, UNITS, compare, format_table, verdicts
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -49,7 +50,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--params", choices=("paper", "physical"), default=None,
                    help="parameter preset (default: paper for ideal, physical for quad)")
     p.add_argument("--case", choices=("1", "2", "both"), default="both", help="1: no disturbance, 2: disturbance")
-    p.add_argument("--controller", choices=CONTROLLERS + ("all",), default="all")
+    p.add_argument("--controller", choices=registry.controller_names() + ("all",), default="all",
+                   help="a law of the registry (plug-ins: uam-sitl controllers) or all of them (default)")
     p.add_argument("--shaping", type=float, default=None, metavar="S",
                    help="minimum-jerk time of the setpoint path (s), 0 = raw steps (quad only)")
     p.add_argument("--config", default=None,
@@ -124,7 +126,7 @@ def reproduce(plant: str, cases, controllers, model=None, params=None, shaping_s
 
 def run(args) -> int:
     cases = (1, 2) if args.case == "both" else (int(args.case),)
-    controllers = CONTROLLERS if args.controller == "all" else (args.controller,)
+    controllers = registry.controller_names() if args.controller == "all" else (args.controller,)
     control = None
     if args.config is not None:
         from uam_sitl.control.config import ControlConfig

@@ -2,15 +2,17 @@
 statements of where SMC matches or beats ISMC and where ISMC does not beat PID.
 
 Shared by ``uam-sitl reproduce`` and ``uam-gcs paper``; imports neither the simulator nor the
-controllers (the ground station prints these without loading them).
+laws (the ground station prints these without loading them), only the controller registry for the
+column order (``UAM_CTRL`` order: ISMC, SMC, PID, then the plug-ins). A plug-in has no paper column
+value ("-").
 """
 
 from __future__ import annotations
 
+from uam_sitl.control import registry
 from uam_sitl.scenario import indices, sequence as scenario
 
 CASE_KEYS = {1: "table2_case1_no_disturbance", 2: "table3_case2_disturbance"}
-CONTROLLERS = ("ismc", "smc", "pid")
 UNITS = scenario.paper_tables()["indices_units"]
 # differences below these count as "matches" (the paper prints two decimals at best)
 _ABS_TOL = {"m": 1e-3, "rad": 1e-3, "s": 0.02, "%": 0.05}
@@ -32,7 +34,8 @@ def compare(ours: dict, other: dict) -> tuple[list, list]:
 
 def format_table(case: int, ours: dict, paper: dict) -> str:
     """One case: rows = indices, columns = ours / paper per controller."""
-    ctrls = [c for c in CONTROLLERS if c in ours]
+    order = registry.controller_names()
+    ctrls = [c for c in order if c in ours] + sorted(c for c in ours if c not in order)
     head = f"{'index':30s} {'unit':>4s}" + "".join(f" {c.upper() + ' ours':>11s} {c.upper() + ' paper':>11s}"
                                                     for c in ctrls)
     lines = [f"Case {case} ({'no disturbance' if case == 1 else 'disturbance'}) -- paper Table {case + 1}",
@@ -40,7 +43,8 @@ def format_table(case: int, ours: dict, paper: dict) -> str:
     for name in indices.INDEX_NAMES:
         row = f"{name:30s} {UNITS[name]:>4s}"
         for c in ctrls:
-            row += f" {ours[c][name]:11.4f} {paper[c][name]:11.3f}"
+            theirs = f"{paper[c][name]:11.3f}" if c in paper else f"{'-':>11s}"
+            row += f" {ours[c][name]:11.4f} {theirs}"
         lines.append(row)
     return "\n".join(lines)
 
