@@ -233,3 +233,33 @@ def test_the_plugin_holds_a_hover_in_the_cascade_with_the_real_arm(with_example)
     pos = sim.ned()
     assert abs(pos[2] + 2.5) < 0.05 and abs(pos[0]) < 0.02 and abs(pos[1]) < 0.02
     assert max(abs(j) for j in sim.log[-1][6]) < 0.02  # joints held at 0
+
+
+def test_every_controller_option_and_the_toml_take_the_plugin(with_example, tmp_path):
+    from arm_controller.main import build_parser as arm_parser
+    from autopilot.main import build_parser as autopilot_parser
+    from ground_station.main import build_parser as gcs_parser
+    from uam_sitl.contracts.config import load_config
+    from uam_sitl.orchestration.cli import build_parser as sitl_parser
+    from uam_sitl.orchestration.launcher import StackOptions
+    from uam_sitl.scenario.tables import format_table
+
+    assert sitl_parser().parse_args(["up", "--controller", "stsmc"]).controller == "stsmc"
+    assert sitl_parser().parse_args(["reproduce", "--controller", "stsmc"]).controller == "stsmc"
+    assert arm_parser().parse_args(["--controller", "stsmc"]).controller == "stsmc"
+    assert autopilot_parser().parse_args(["--controller", "stsmc"]).controller == "stsmc"
+    assert gcs_parser().parse_args(["paper", "--controller", "stsmc"]).controller == "stsmc"
+    assert StackOptions(controller="stsmc").controller == "stsmc"
+    with pytest.raises(SystemExit):
+        sitl_parser().parse_args(["up", "--controller", "lqr"])
+    p = tmp_path / "c.toml"
+    p.write_text('[control]\ncontroller = "stsmc"\n[control.law_params]\nSTW_W = 30.0\nSTW_K1 = 4\n')
+    cfg = load_config(p, ControlConfig, "control")
+    assert cfg.law_params == (("STW_K1", 4.0), ("STW_W", 30.0))
+    assert with_example.law_param_values(cfg)["STW_W"] == 30.0
+    # the tables: the plug-in's column after the built-ins', no paper value for it
+    ours = {c: {k: 0.0 for k in ("max_position_tracking_error", "max_joint_tracking_error", "settling_time_2pct",
+                                  "overshoot", "steady_state_position_error", "steady_state_joint_error")}
+            for c in ("stsmc", "pid", "ismc")}
+    head = format_table(1, ours, {"ismc": ours["ismc"], "pid": ours["pid"]}).splitlines()[1]
+    assert head.index("ISMC ours") < head.index("PID ours") < head.index("STSMC ours")

@@ -99,8 +99,8 @@ class ControlConfig:
         that gets there (the controller's own model of its rotor speeds)
     joint_feedforward: which expected vehicle accelerations the joint controller compensates:
         "translational" (default), "full", "none" (docs/CONTROL.md says why)
-    law_params: values of plug-in parameters that differ from their declared defaults, as sorted
-        (name, value) pairs; TOML: a table ``[control.law_params]`` of NAME = value (or a list of
+    law_params: values of plug-in parameters as sorted (name, value) pairs (one not listed has its
+        declared default); TOML: a table ``[control.law_params]`` of NAME = value (or a list of
         pairs). Built-in laws take their gains from the fields above.
     """
 
