@@ -4,15 +4,17 @@ Every COMMAND_LONG / COMMAND_INT addressed to us (target system 0 or ours, targe
 ours) gets exactly one COMMAND_ACK, sent to the sender with ``target_system/target_component`` = the
 sender's ids. Results come from the telemetry (:data:`TELEMETRY_COMMANDS`: SET_MESSAGE_INTERVAL,
 GET_MESSAGE_INTERVAL, REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES, GET_HOME_POSITION), from the
-``extra`` handlers (DO_SET_MISSION_CURRENT) or from ``Vehicle.command`` (everything else; the vehicle
-answers UNSUPPORTED for what it does not know).
+``extra`` handlers (DO_SET_MISSION_CURRENT) or from the vehicle: everything else is decoded here
+(:func:`decode_command`) into a typed request of ``autopilot.requests`` and answered by
+``Vehicle.request`` (UNSUPPORTED for what this vehicle does not know). The flight logic never sees
+MAV_CMD numbers or param tuples.
 
-Retries (PITFALLS.md: MAVSDK resends the same command 3 times, 0.5 s apart): the last vehicle command
+Retries (MAVSDK resends the same command 3 times, 0.5 s apart): the last vehicle command
 of each sender is remembered; a repeat of it (COMMAND_LONG with ``confirmation > 0``, or an identical
 COMMAND_INT) within :data:`RETRY_WINDOW_WALL_S` is answered with the remembered ACK and not run again.
 Telemetry commands are simply run again (they only send messages).
 
-SET_MODE -> ``Vehicle.set_mode`` and a COMMAND_ACK for MAV_CMD_DO_SET_MODE (as PX4 answers it).
+SET_MODE -> :func:`decode_set_mode` -> ``Vehicle.request`` and a COMMAND_ACK for MAV_CMD_DO_SET_MODE (as PX4 answers it).
 SET_POSITION_TARGET_LOCAL_NED -> ``Vehicle.offboard_setpoint``; rejected ones are counted and reported
 by STATUSTEXT at most every :data:`REJECT_TEXT_WALL_S`.
 """
@@ -23,7 +25,11 @@ import logging
 import math
 import struct
 
-from uam_sitl.contracts.mav import COMP_AUTOPILOT, mavlink
+from uam_sitl.contracts.mav import COMP_AUTOPILOT, mavlink, px4_mode_parts
+
+from .commander import mode_from_parts
+from .requests import (ArmRequest, JointRequest, LandRequest, MissionStartRequest, ModeRequest, RefusedRequest,
+                       Request, RtlRequest, TakeoffRequest, UnsupportedRequest, as_float)
 
 log = logging.getLogger("autopilot.command_handler")
 
@@ -58,10 +64,89 @@ def _int_or_none(v) -> int | None:
     return int(v)
 
 
+# --- decoding: MAVLink commands -> typed requests -----------------------------------------------------
+
+FORCE_ARM_MAGIC = 21196  # COMPONENT_ARM_DISARM param2: arm/disarm without checks (MAVLink spec)
+RELATIVE_ALT_FRAMES = (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+
+
+def decode_command(command: int, params, frame: int | None = None) -> Request:
+    """COMMAND_LONG / COMMAND_INT with its 7 params (``frame``: a COMMAND_INT's, None for COMMAND_LONG)
+    -> one request (pure).
+
+    Decoded: 400 arm/disarm (p1 1/0, p2 21196 = force), 22 takeoff (p4 yaw deg, p7 altitude AMSL, or
+    relative to home in a COMMAND_INT with a relative-altitude frame; NaN -> MIS_TAKEOFF_ALT), 21 land,
+    20 RTL, 176 DO_SET_MODE (p1 flags, p2 PX4 main mode, p3 sub mode), 300 MISSION_START (p1 first
+    item), 187 DO_SET_ACTUATOR (p1/p2 joints normalised -1..1, NaN = leave; p7 actuator set 0).
+    Anything else: :class:`UnsupportedRequest` (511/512/520 are answered by the telemetry, not here).
+    Params that cannot be flown whatever the vehicle's state: :class:`RefusedRequest`.
+    """
+    try:
+        p = [as_float(v) for v in params]
+    except TypeError:
+        p = []
+    if len(p) != 7:
+        return RefusedRequest(M.MAV_RESULT_FAILED, f"command {command}: expected 7 params")
+    decode = _DECODERS.get(int(command))
+    if decode is None:
+        return UnsupportedRequest(f"command {command}")
+    return decode(p, frame)
+
+
+def decode_set_mode(base_mode: int, custom_mode: int) -> Request:
+    """The SET_MODE message (base_mode must have CUSTOM_MODE_ENABLED; PX4 custom_mode) -> a request."""
+    if not int(base_mode) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        return RefusedRequest(M.MAV_RESULT_UNSUPPORTED, "SET_MODE without custom mode unsupported")
+    main, sub = px4_mode_parts(int(custom_mode))
+    return ModeRequest(mode_from_parts(main, sub), "SET_MODE")
+
+
+def _arm(p, _frame) -> Request:
+    force = p[1] == FORCE_ARM_MAGIC
+    if p[0] == 1.0:
+        return ArmRequest(True, force)
+    if p[0] == 0.0:
+        return ArmRequest(False, force)
+    return RefusedRequest(M.MAV_RESULT_DENIED, f"arm: param1 must be 0 or 1, got {p[0]:g}")
+
+
+def _takeoff(p, frame) -> Request:
+    return TakeoffRequest(alt_m=p[6], amsl=frame not in RELATIVE_ALT_FRAMES, yaw_deg=p[3])
+
+
+def _set_mode(p, _frame) -> Request:
+    if not all(math.isfinite(v) for v in p[0:3]):
+        return RefusedRequest(M.MAV_RESULT_DENIED, "set mode denied: params not finite")
+    if not int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        return RefusedRequest(M.MAV_RESULT_UNSUPPORTED, "set mode: only custom (PX4) modes")
+    return ModeRequest(mode_from_parts(int(p[1]), int(p[2])), "command")
+
+
+def _actuator(p, _frame) -> Request:
+    for i, v in enumerate(p[0:2]):
+        if not (math.isnan(v) or -1.0 <= v <= 1.0):
+            return RefusedRequest(M.MAV_RESULT_DENIED, f"actuator denied: param{i + 1} {v:g} outside -1..1")
+    if not (math.isnan(p[6]) or p[6] == 0.0):
+        return RefusedRequest(M.MAV_RESULT_DENIED, f"actuator denied: set index {p[6]:g}")
+    return JointRequest(p[0], p[1])
+
+
+_DECODERS = {
+    M.MAV_CMD_COMPONENT_ARM_DISARM: _arm,
+    M.MAV_CMD_NAV_TAKEOFF: _takeoff,
+    M.MAV_CMD_NAV_LAND: lambda _p, _f: LandRequest(),
+    M.MAV_CMD_NAV_RETURN_TO_LAUNCH: lambda _p, _f: RtlRequest(),
+    M.MAV_CMD_DO_SET_MODE: _set_mode,
+    M.MAV_CMD_MISSION_START: lambda p, _f: MissionStartRequest(p[0]),
+    M.MAV_CMD_DO_SET_ACTUATOR: _actuator,
+}
+
+
 class CommandHandler:
     """Answers commands for one vehicle.
 
-    vehicle: ``autopilot.vehicle.Vehicle``; telemetry: ``autopilot.telemetry.Telemetry``;
+    vehicle: ``autopilot.vehicle.Vehicle`` (``request(request, time_us) -> CommandResult``,
+    ``offboard_setpoint(...)``); telemetry: ``autopilot.telemetry.Telemetry``;
     snapshot(): the current ``telemetry.Snapshot``; time_us(): the current sim time;
     send(reply, msg): answer on the link/address a message came from; statustext(severity, text);
     extra: ``{command: fn(params) -> MAV_RESULT}`` answered here instead of by the vehicle (e.g. 224 by
@@ -107,8 +192,8 @@ class CommandHandler:
                 self.counters["not_for_us"] += 1
                 return True
             self.counters["set_modes"] += 1
-            result = self._vehicle_call(lambda: self.vehicle.set_mode(int(msg.base_mode), int(msg.custom_mode),
-                                                                      self._time_us()))
+            result = self._vehicle_call(lambda: self.vehicle.request(
+                decode_set_mode(int(msg.base_mode), int(msg.custom_mode)), self._time_us()).result)
             self._ack(reply, M.MAV_CMD_DO_SET_MODE, result)
             return True
         if t == "SET_POSITION_TARGET_LOCAL_NED":
@@ -158,7 +243,7 @@ class CommandHandler:
 
         def run() -> int:
             nonlocal text
-            res = self.vehicle.command(command, params, self._time_us(), frame=frame)
+            res = self.vehicle.request(decode_command(command, params, frame), self._time_us())
             text = res.text
             return res.result
 

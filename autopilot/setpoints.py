@@ -179,7 +179,7 @@ IGNORE_POS = IGNORE_PX | IGNORE_PY | IGNORE_PZ
 IGNORE_VEL = IGNORE_VX | IGNORE_VY | IGNORE_VZ
 IGNORE_ACC = IGNORE_AX | IGNORE_AY | IGNORE_AZ
 
-# MAVSDK's masks (PITFALLS.md): 2552 position + yaw, 2503 velocity + yaw, 2496 position + velocity + yaw
+# MAVSDK's masks: 2552 position + yaw, 2503 velocity + yaw, 2496 position + velocity + yaw
 MASK_POSITION = 2552
 MASK_VELOCITY = 2503
 MASK_POS_VEL = 2496

@@ -127,6 +127,7 @@ def command_rtt(n: int = 300, period_s: float = 0.02, startup_timeout_s: float =
 
 def control_step(n: int = 1000, warmup: int = 150) -> dict:
     """Per-step latency (us) of the autopilot in-process, state bytes in -> actuator bytes out."""
+    from autopilot.command_handler import decode_command
     from autopilot.config import AutopilotConfig
     from autopilot.main import Autopilot
     from autopilot.params import ParamStore
@@ -164,8 +165,9 @@ def control_step(n: int = 1000, warmup: int = 150) -> dict:
     try:
         for k in range(warmup + n):
             if k == warmup // 2:
-                r1 = ap.vehicle.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), ap.time_us)
-                r2 = ap.vehicle.command(mavlink.MAV_CMD_NAV_TAKEOFF, (math.nan,) * 7, ap.time_us)
+                r1 = ap.vehicle.request(decode_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0)),
+                                        ap.time_us)
+                r2 = ap.vehicle.request(decode_command(mavlink.MAV_CMD_NAV_TAKEOFF, (math.nan,) * 7), ap.time_us)
                 if r1.result != mavlink.MAV_RESULT_ACCEPTED or r2.result != mavlink.MAV_RESULT_ACCEPTED:
                     raise RuntimeError(f"benchmark vehicle did not arm/take off: {r1} {r2}")
             plant_sock.sendall(encode_step(pmav, plant.state, setup, with_gps=(k % 20 == 0)))

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from autopilot.command_handler import decode_command, decode_set_mode
 from autopilot.config import AutopilotConfig
 from uam_sitl.control.config import ControlConfig
 from uam_sitl.control.estimator import estimate_from_odometry
@@ -16,6 +17,16 @@ from uam_sitl.plant.plant import Plant, PlantConfig
 from uam_sitl.plant.sensors import odometry_from_state
 
 STEP_US = 10_000
+
+
+def mav_command(vehicle: Vehicle, cmd: int, params: tuple, t_us: int, frame=None):
+    """COMMAND_LONG / COMMAND_INT params as the MAVLink face hands them to the vehicle -> CommandResult."""
+    return vehicle.request(decode_command(cmd, params, frame), t_us)
+
+
+def mav_set_mode(vehicle: Vehicle, base_mode: int, custom_mode: int, t_us: int) -> int:
+    """The SET_MODE message as the MAVLink face hands it to the vehicle -> MAV_RESULT."""
+    return vehicle.request(decode_set_mode(base_mode, custom_mode), t_us).result
 
 
 class JointPD:
@@ -113,7 +124,7 @@ class Sim:
 
     def command(self, cmd: int, *params: float, frame=None):
         p = list(params) + [0.0] * (7 - len(params))
-        res = self.vehicle.command(cmd, tuple(p), self.t_us, frame=frame)
+        res = mav_command(self.vehicle, cmd, tuple(p), self.t_us, frame=frame)
         self.events.extend(self.vehicle.drain_events())
         return res
 

@@ -12,7 +12,7 @@ from autopilot.params import ParamStore
 from autopilot.vehicle import Vehicle
 from uam_sitl.contracts.mav import mavlink, px4_custom_mode
 
-from .autopilot_sim import Sim
+from .autopilot_sim import Sim, mav_command, mav_set_mode
 
 NAN = math.nan
 ACC, DEN, UNS, FAIL = (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED, mavlink.MAV_RESULT_UNSUPPORTED,
@@ -81,10 +81,10 @@ def test_takeoff_denied_while_disarmed_and_absurd_altitudes_denied():
     assert v.mode == "AUTO.LOITER"
     # a finite AMSL altitude is honoured; a relative frame in COMMAND_INT as well
     assert sim.command(22, NAN, NAN, NAN, NAN, NAN, NAN, 488.0 + 2.0).result == ACC
-    assert v._takeoff_alt == pytest.approx(2.0)
+    assert v.navigator.takeoff.alt_m == pytest.approx(2.0)
     assert sim.command(22, NAN, NAN, NAN, NAN, 0, 0, 3.0,
                        frame=mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT).result == ACC
-    assert v._takeoff_alt == pytest.approx(3.0)
+    assert v.navigator.takeoff.alt_m == pytest.approx(3.0)
     texts = [e for e in sim.events if isinstance(e, StatusText) and "takeoff denied" in e.text]
     assert len(texts) == 4
 
@@ -130,7 +130,7 @@ def test_bad_command_parameters_are_refused_and_change_nothing(cmd, params):
 def test_unknown_commands_are_unsupported_and_param_count_checked():
     sim = ready_sim()
     assert sim.command(31000, 1.0).result == UNS
-    assert sim.vehicle.command(400, (1.0, 0.0), sim.t_us).result == FAIL
+    assert mav_command(sim.vehicle, 400, (1.0, 0.0), sim.t_us).result == FAIL
     assert sim.vehicle.counters["commands_unsupported"] == 1
 
 
@@ -138,8 +138,8 @@ def test_do_set_mode_and_set_mode_message_use_px4_encoding():
     sim = ready_sim()
     v = sim.vehicle
     assert sim.command(176, CUSTOM, 3, 0).result == ACC and v.mode == "POSCTL"
-    assert v.set_mode(CUSTOM, px4_custom_mode(4, 6), sim.t_us) == ACC and v.mode == "AUTO.LAND"
-    assert v.set_mode(0, 0, sim.t_us) == UNS
+    assert mav_set_mode(v, CUSTOM, px4_custom_mode(4, 6), sim.t_us) == ACC and v.mode == "AUTO.LAND"
+    assert mav_set_mode(v, 0, 0, sim.t_us) == UNS
     # OFFBOARD without a setpoint stream, AUTO.MISSION without a mission: denied
     assert sim.command(176, CUSTOM, 6, 0).result == DEN and v.mode == "AUTO.LAND"
     assert sim.command(176, CUSTOM, 4, 4).result == DEN

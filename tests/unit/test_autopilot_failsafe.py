@@ -75,8 +75,8 @@ def test_arm_controller_loss_holds_position_freezes_the_arm_and_names_it():
     v = sim.vehicle
     assert sim.command(187, 0.5).result == mavlink.MAV_RESULT_ACCEPTED
     v.path.set_position(sim.t_us, (1.0, 0.0, -1.0))
-    v._mode = "OFFBOARD"  # as if an offboard flight were under way (setpoint stream aside)
-    v._sp_times = [sim.t_us] * 2
+    v.commander._mode = "OFFBOARD"  # as if an offboard flight were under way (setpoint stream aside)
+    v.navigator.offboard.times_us = [sim.t_us] * 2
     sim.run(0.5)  # both the joint and the vehicle are moving
     q_before = sim.out.arm_setpoint.q1
     assert 0.0 < q_before < math.pi / 4

@@ -12,7 +12,7 @@ from uam_sitl.contracts import geo
 from uam_sitl.scenario import sequence as scenario
 from uam_sitl.contracts.mav import mavlink, px4_custom_mode
 
-from .autopilot_sim import Sim
+from .autopilot_sim import Sim, mav_command, mav_set_mode
 
 LOCAL = mavlink.MAV_FRAME_LOCAL_NED
 MIS = mavlink.MAV_FRAME_MISSION
@@ -165,7 +165,7 @@ def _fly(items, seconds, *, no_auto_disarm=False):
         assert v.params.set("COM_DISARM_LAND", -1.0)[0]
     sim.run(0.2)
     assert v.mission.replace(items) == mavlink.MAV_MISSION_ACCEPTED
-    assert v.set_mode(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, px4_custom_mode(4, 4), sim.t_us) == 0
+    assert mav_set_mode(v, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, px4_custom_mode(4, 4), sim.t_us) == 0
     assert v.mode == "AUTO.MISSION" and not v.armed
     assert sim.command(400, 1.0).result == mavlink.MAV_RESULT_ACCEPTED
     arm_cmd_us = sim.t_us
@@ -225,10 +225,10 @@ def test_vehicle_flies_the_same_trajectory_as_the_in_process_reference_loop():
     sim = Sim(joints="real")
     v = sim.vehicle
     assert v.mission.replace(paper_mission()) == mavlink.MAV_MISSION_ACCEPTED
-    assert v.set_mode(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, px4_custom_mode(4, 4), 0) == 0
+    assert mav_set_mode(v, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, px4_custom_mode(4, 4), 0) == 0
     # armed before the first step, so the mission starts at t = 0 like the reference loop (forced:
     # the prearm checks need a plant step first)
-    assert v.command(400, (1.0, 21196.0, 0, 0, 0, 0, 0), 0).result == mavlink.MAV_RESULT_ACCEPTED
+    assert mav_command(v, 400, (1.0, 21196.0, 0, 0, 0, 0, 0), 0).result == mavlink.MAV_RESULT_ACCEPTED
     sim.run(duration_us / 1e6)
     assert v.armed_since_us == 0
     actual = np.array([row[3] for row in sim.log])

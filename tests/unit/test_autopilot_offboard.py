@@ -90,7 +90,7 @@ def test_offboard_needs_a_fresh_setpoint_then_flies_it_and_loss_falls_back_to_ho
     assert not v.offboard_setpoint(sim.t_us, 1, MASK_POSITION, (NAN, 0, 0), (NAN,) * 3, (NAN,) * 3, 0.0, NAN)
     assert v.counters["offboard_rejected"] == 1
     # loss: COM_OF_LOSS_T (1 s sim) without setpoints -> AUTO.LOITER with a STATUSTEXT
-    t_last = v._sp_times[-1]  # the last accepted setpoint
+    t_last = v.navigator.offboard.times_us[-1]  # the last accepted setpoint
     sim.run(3.0, until=lambda s: s.vehicle.mode != "OFFBOARD")
     assert v.mode == "AUTO.LOITER"
     assert 1_000_000 < sim.t_us - t_last <= 1_000_000 + 20_000

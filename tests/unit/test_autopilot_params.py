@@ -105,7 +105,7 @@ def test_gain_and_controller_changes_reach_the_flight_controller_in_flight():
     assert v.control_config.ismc.k1 == 7.0
     assert v.params.set("UAM_CTRL", 2)[0]
     assert v.control_config.controller == "pid"
-    assert v._controller.config.controller == "pid"  # the live controller got update_config
+    assert v.control.controller.config.controller == "pid"  # the live controller got update_config
     assert v.params.set("UAM_SHAPE_T", 0.0)[0]
     assert v.path.path.vehicle.duration_s == 0.0
 

@@ -19,6 +19,7 @@ from autopilot.mission_protocol import ITEM_TIMEOUT_WALL_S, MAX_RETRIES, Mission
 from autopilot.param_protocol import ParamProtocol, decode_value, encode_value
 from autopilot.params import ParamStore
 from autopilot.plant_link import PlantLink
+from autopilot.requests import TakeoffRequest
 from uam_sitl.contracts.mav import mavlink as M
 from uam_sitl.contracts.mav import new_mavlink
 from uam_sitl.sim.sim_link import odometry_from_message
@@ -209,12 +210,15 @@ def test_float_mission_item_converted_to_int_representation():
 
 # --- commands -----------------------------------------------------------------------------------------------
 class _Vehicle:
+    """Records the MAV_CMD of each request it is handed (22: a decoded takeoff) and denies takeoffs."""
+
     def __init__(self):
         self.calls = []
 
-    def command(self, command, params, time_us, *, frame=None):
-        self.calls.append(command)
-        return SimpleNamespace(result=M.MAV_RESULT_DENIED if command == 22 else M.MAV_RESULT_UNSUPPORTED, text=None)
+    def request(self, request, time_us):
+        takeoff = isinstance(request, TakeoffRequest)
+        self.calls.append(22 if takeoff else request)
+        return SimpleNamespace(result=M.MAV_RESULT_DENIED if takeoff else M.MAV_RESULT_UNSUPPORTED, text=None)
 
 
 def _handler():

@@ -1,23 +1,13 @@
-"""Modes, arming and failsafes: the commander's pure decisions and the events it reports.
+"""The commander's pure decisions: mode encoding, prearm checks, failsafe actions, the land detector.
 
-The :class:`~autopilot.vehicle.Vehicle` owns the state and calls these functions; nothing here does
-I/O. Modes use PX4's encoding (``uam_sitl.contracts.mav.PX4_MODES``; ``custom_mode = main << 16 | sub << 24``).
-Severities are MAVLink's MAV_SEVERITY values.
+The :class:`~autopilot.commander.commander.Commander` owns the state and calls these; nothing here
+does I/O. Modes use PX4's encoding (``uam_sitl.contracts.mav.PX4_MODES``;
+``custom_mode = main << 16 | sub << 24``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 from uam_sitl.contracts.mav import PX4_MODES, mavlink, px4_custom_mode, px4_mode_parts
-
-# MAV_SEVERITY
-SEV_EMERGENCY = mavlink.MAV_SEVERITY_EMERGENCY
-SEV_CRITICAL = mavlink.MAV_SEVERITY_CRITICAL
-SEV_ERROR = mavlink.MAV_SEVERITY_ERROR
-SEV_WARNING = mavlink.MAV_SEVERITY_WARNING
-SEV_NOTICE = mavlink.MAV_SEVERITY_NOTICE
-SEV_INFO = mavlink.MAV_SEVERITY_INFO
 
 # MAV_LANDED_STATE
 LANDED_UNDEFINED = mavlink.MAV_LANDED_STATE_UNDEFINED
@@ -32,8 +22,7 @@ DLL_HOLD = 1
 DLL_RTL = 2
 DLL_LAND = 3
 
-FORCE_ARM_MAGIC = 21196  # COMPONENT_ARM_DISARM param2: arm/disarm without checks (MAVLink spec)
-
+HOLD_MODES = ("POSCTL", "AUTO.LOITER")  # modes that hold the position where they start
 MODE_CUSTOM = {name: px4_custom_mode(*parts) for name, parts in PX4_MODES.items()}
 
 
@@ -54,33 +43,6 @@ def mode_from_parts(main_mode: int, sub_mode: int) -> str | None:
     if main_mode != PX4_MODES["AUTO.LOITER"][0]:
         sub_mode = 0  # PX4 ignores the sub mode outside AUTO
     return mode_from_custom(px4_custom_mode(main_mode, sub_mode))
-
-
-@dataclass(frozen=True)
-class StatusText:
-    """An operator message (MAVLink STATUSTEXT): MAV_SEVERITY and at most 50 characters of text."""
-
-    severity: int
-    text: str
-
-
-@dataclass(frozen=True)
-class ModeChanged:
-    """The flight mode changed at sim time ``time_us`` (mode names as in ``PX4_MODES``)."""
-
-    time_us: int
-    old: str
-    new: str
-    reason: str
-
-
-@dataclass(frozen=True)
-class ArmedChanged:
-    """Armed state changed at sim time ``time_us``."""
-
-    time_us: int
-    armed: bool
-    reason: str
 
 
 # --- pure decisions ---------------------------------------------------------------------------------

@@ -1,0 +1,92 @@
+"""The navigator (PX4's Navigator): the flight behaviour of each mode, one module each.
+
+The commander says which mode is on; :meth:`Navigator.enter` starts its behaviour (targets on the
+setpoint path), :meth:`Navigator.tick` runs it once per step. What the behaviours read and write is
+their :class:`~autopilot.navigator.context.NavContext`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..commander.rules import HOLD_MODES
+from .context import NavContext
+from .hold import hold_here
+from .joints import ArmJoints
+from .land import DESCEND, DOWN, LandMode
+from .mission import MissionMode
+from .offboard import OffboardMode
+from .rtl import RtlMode
+from .takeoff import TakeoffMode
+
+
+class Navigator:
+    """The behaviours (``takeoff``, ``land``, ``rtl``, ``mission``, ``offboard``; hold is a function)
+    and the joint targets (``joints``), over one context (``config``, ``params``, ``path``, ``intake``,
+    ``land`` detector, ``events``; ``mission``: the mission store)."""
+
+    def __init__(self, config, params, path, intake, land, mission, events) -> None:
+        self.ctx = ctx = NavContext(config, params, path, intake, land, events)
+        self.takeoff = TakeoffMode(ctx)
+        self.land = LandMode(ctx)
+        self.rtl = RtlMode(ctx, self.land)
+        self.joints = ArmJoints(ctx)
+        self.mission = MissionMode(ctx, mission, self.land, self.joints)
+        self.offboard = OffboardMode(ctx)
+
+    @property
+    def home_ned(self) -> np.ndarray:
+        return self.ctx.home_ned
+
+    @property
+    def alt_m(self) -> float:
+        """Height above home (m, up)."""
+        return self.ctx.alt
+
+    def set_home_here(self) -> None:
+        """Home on the ground below the vehicle."""
+        self.ctx.home_ned = np.array(self.ctx.on_ground_here())
+
+    def rest_at_vehicle(self) -> None:
+        """Rest every reference at the vehicle (on the ground when landed), keeping the joint targets."""
+        ctx = self.ctx
+        ctx.path.reset(ctx.pos_ned if not ctx.landed else ctx.on_ground_here(), ctx.yaw_ned)
+
+    def enter(self, mode: str, t_us: int) -> None:
+        """Start ``mode``'s behaviour (armed)."""
+        if mode in HOLD_MODES:
+            hold_here(self.ctx, t_us)
+        elif mode == "AUTO.TAKEOFF":
+            self.takeoff.enter(t_us)
+        elif mode == "AUTO.LAND":
+            self.land.start(t_us)
+        elif mode == "AUTO.RTL":
+            self.rtl.start(t_us)
+        elif mode == "AUTO.MISSION":
+            self.mission.enter(t_us)
+        elif mode == "OFFBOARD":
+            self.offboard.enter(t_us)
+
+    def tick(self, mode: str, t_us: int) -> None:
+        """One step of ``mode``'s behaviour (hold, takeoff and offboard need none)."""
+        if mode == "AUTO.MISSION":
+            self.mission.run(t_us)
+        elif mode == "AUTO.LAND":
+            self.land.tick(t_us)
+        elif mode == "AUTO.RTL":
+            self.rtl.tick(t_us)
+
+    def reset_phases(self) -> None:
+        """A new mode: no landing or return under way."""
+        self.land.reset()
+        self.rtl.reset()
+
+    def landing(self, mode: str) -> bool:
+        """Whether ``mode``'s behaviour is bringing the vehicle down (MAV_LANDED_STATE_LANDING)."""
+        phase = self.land.phase
+        return mode == "AUTO.LAND" or (mode == "AUTO.RTL" and phase in (DESCEND, DOWN)) or phase == DESCEND
+
+    def target_height_m(self) -> float:
+        """Height of the position target above the ground (m, up)."""
+        tgt, _ = self.ctx.path.target_ned()
+        return float(-(tgt[2] - self.ctx.ground_down))
