@@ -33,7 +33,7 @@ import numpy as np
 from uam_sitl.contracts import codec, geo
 from uam_sitl.control.config import ControlConfig
 
-from .commander import (MODE_CUSTOM, Commander, LandDetector, LinkFailsafes, LinkState, RequestHandler)
+from .commander import MODE_CUSTOM, Commander, LandDetector, LinkFailsafes, LinkState, RequestHandler
 from .config import AutopilotConfig
 from .control_step import (ControlStep, StateIntake, StepOutput, control_config_from_params,
                            default_controller_factory, position_target, warm_up_controllers)
@@ -220,8 +220,8 @@ class Vehicle:
         armed, mode, links = self.armed, self.mode, self.links
         return VehicleStatus(
             time_us=self.intake.time_us, armed=armed, mode=mode, base_mode=base_mode(armed),
-            custom_mode=MODE_CUSTOM[mode], system_status=system_status(plant_connected=links.plant_connected,
-                                                                        armed=armed),
+            custom_mode=MODE_CUSTOM[mode],
+            system_status=system_status(plant_connected=links.plant_connected, armed=armed),
             landed_state=self.landed_state, home_ned=tuple(float(v) for v in home), home_lat_deg=float(lat),
             home_lon_deg=float(lon), home_alt_m=float(alt),
             sensors_present=SENSORS | PREARM, sensors_enabled=SENSORS | PREARM,
