@@ -14,8 +14,9 @@ of each sender is remembered; a repeat of it (COMMAND_LONG with ``confirmation >
 COMMAND_INT) within :data:`RETRY_WINDOW_WALL_S` is answered with the remembered ACK and not run again.
 Telemetry commands are simply run again (they only send messages).
 
-SET_MODE -> :func:`decode_set_mode` -> ``Vehicle.request`` and a COMMAND_ACK for MAV_CMD_DO_SET_MODE (as PX4 answers it).
-SET_POSITION_TARGET_LOCAL_NED -> ``Vehicle.offboard_setpoint``; rejected ones are counted and reported
+SET_MODE -> :func:`decode_set_mode` -> ``Vehicle.request`` and a COMMAND_ACK for MAV_CMD_DO_SET_MODE
+(as PX4 answers it). SET_POSITION_TARGET_LOCAL_NED -> ``Vehicle.offboard_setpoint`` (decoded there:
+its relative frames need the vehicle's position and yaw); rejected ones are counted and reported
 by STATUSTEXT at most every :data:`REJECT_TEXT_WALL_S`.
 """
 
