@@ -210,10 +210,10 @@ def test_the_autopilot_parameter_table_holds_the_plugin_and_a_set_retunes_the_fl
     sim = Sim(params=store)
     v = sim.vehicle
     assert v.params.set("UAM_CTRL", 3)[0]
-    assert v.control_config.controller == "stsmc" and type(v._controller.pos_law).__name__ == "SuperTwistingLaw"
+    assert v.control_config.controller == "stsmc" and type(v.control.controller.pos_law).__name__ == "SuperTwistingLaw"
     assert v.params.set("STW_K1", 7.0)[0] and v.params.set("STW_ATT_ALPHA", 3.0)[0]
-    assert v._controller.pos_law.k1 == 7.0 and v._controller.att_law.alpha == 3.0
-    assert v._controller.pos_law.alpha == 1.0  # the attitude's parameter leaves the position law alone
+    assert v.control.controller.pos_law.k1 == 7.0 and v.control.controller.att_law.alpha == 3.0
+    assert v.control.controller.pos_law.alpha == 1.0  # the attitude's parameter leaves the position law alone
 
 
 def test_the_plugin_holds_a_hover_in_the_cascade_with_the_real_arm(with_example):
