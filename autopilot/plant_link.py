@@ -27,10 +27,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from uam_sitl.contracts import geo
+from uam_sitl.contracts.logutil import LimitedLog
 from uam_sitl.contracts.mav import COMP_AUTOPILOT, mavlink, new_mavlink
 from uam_sitl.plant.sensors import Odometry
 
 log = logging.getLogger("autopilot.plant_link")
+_limited = LimitedLog(log, first=10, every=1000)
+_first_only = LimitedLog(log, first=10, every=None)
+_retries = LimitedLog(log, first=1, every=100, level=logging.INFO)  # a plant not up yet is normal at start
 
 # a refused connect on loopback costs microseconds: retry often, so a plant that starts listening just
 # after the autopilot's first try (every stack start) is connected within 50 ms, not half a second
@@ -184,9 +188,8 @@ class PlantLink:
             sock = socket.create_connection((self.host, self.port), timeout=CONNECT_TIMEOUT_WALL_S)
         except OSError as exc:
             self.counters["connect_failures"] += 1
-            if self.counters["connect_failures"] in (1, 10) or self.counters["connect_failures"] % 100 == 0:
-                log.info("plant %s:%d not reachable yet (%s), retrying every %.2f s", self.host, self.port,
-                         exc, self.retry_wall_s)
+            _retries(self.counters["connect_failures"], "plant %s:%d not reachable yet (%s), retrying every %.2f s",
+                     self.host, self.port, exc, self.retry_wall_s)
             return False
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         sock.setblocking(False)
@@ -302,8 +305,7 @@ class PlantLink:
                 self.odometry = odometry_from_payload(payload[:_ODO_SIZE])
             except ValueError as exc:
                 self.counters["bad_odometry"] += 1
-                if self.counters["bad_odometry"] <= 10:
-                    log.warning("plant link: dropped ODOMETRY: %s", exc)
+                _first_only(self.counters["bad_odometry"], "plant link: dropped ODOMETRY: %s", exc)
             return None
         if msgid == mavlink.MAVLINK_MSG_ID_HIL_SENSOR:
             t = _TIME_US.unpack_from(payload)[0]
@@ -311,8 +313,7 @@ class PlantLink:
             if not advances:
                 self.counters["sensor_time_not_increasing"] += 1
                 n = self.counters["sensor_time_not_increasing"]
-                if n <= 10 or n % 1000 == 0:
-                    log.warning("plant link: HIL_SENSOR time %d after %d (%d so far)", t, self.last_sensor_time_us, n)
+                _limited(n, "plant link: HIL_SENSOR time %d after %d (%d so far)", t, self.last_sensor_time_us, n)
             else:
                 self.last_sensor_time_us = t
             self._hil_sensor = LazyMessage(frame, self._mav)

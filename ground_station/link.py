@@ -23,6 +23,7 @@ import struct
 import time
 from typing import Callable, Iterable
 
+from uam_sitl.contracts.logutil import LimitedLog
 from uam_sitl.contracts.mav import (
     COMP_AUTOPILOT,
     GCS_COMPID,
@@ -33,6 +34,7 @@ from uam_sitl.contracts.mav import (
 )
 
 log = logging.getLogger("gcs.link")
+_limited = LimitedLog(log, first=10, every=1000)
 
 # SYS_STATUS bits a flight needs: gyro, accel, mag, GPS present and healthy, prearm check healthy.
 REQUIRED_SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -153,8 +155,8 @@ class VehicleLink:
         for msg in msgs:
             if msg.get_type() == "BAD_DATA":
                 self.counters["bad_data"] += 1
-                if self.counters["bad_data"] <= 10 or self.counters["bad_data"] % 1000 == 0:
-                    log.warning("dropped undecodable bytes from %s (%d so far)", addr, self.counters["bad_data"])
+                _limited(self.counters["bad_data"], "dropped undecodable bytes from %s (%d so far)", addr,
+                         self.counters["bad_data"])
                 continue
             if msg.get_srcSystem() != self.sysid:
                 self.counters["other_system"] += 1

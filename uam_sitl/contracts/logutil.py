@@ -1,4 +1,5 @@
-"""Logging and shutdown shared by every process: line-buffered logs flushed on SIGINT/SIGTERM."""
+"""Logging and shutdown shared by every process: line-buffered logs flushed on SIGINT/SIGTERM, and
+:class:`LimitedLog` for events that may repeat without end (bad input must not flood a log)."""
 
 from __future__ import annotations
 
@@ -21,6 +22,35 @@ def setup_logging(name: str, level: str = "INFO", logfile: str | None = None) ->
         root.addHandler(h)
     root.setLevel(getattr(logging, level.upper(), logging.INFO))
     return logging.getLogger(name)
+
+
+class LimitedLog:
+    """Log an event that may repeat without end: its first ``first`` occurrences, then every
+    ``every``-th (``every`` None: none after the first ones).
+
+    ``count`` is the number of occurrences so far, kept by the caller (usually one of its counters);
+    the object keeps no state of its own, so one instance serves many events of a module.
+    """
+
+    def __init__(self, logger: logging.Logger, first: int = 5, every: int | None = 1000,
+                 level: int = logging.WARNING) -> None:
+        self.logger, self.first, self.every, self.level = logger, first, every, level
+
+    def should(self, count: int) -> bool:
+        """True when the ``count``-th occurrence is to be logged."""
+        return count <= self.first or (self.every is not None and count % self.every == 0)
+
+    def __call__(self, count: int, msg: str, *args, level: int | None = None, exc_info: bool = False) -> bool:
+        """Log ``msg % args`` if the ``count``-th occurrence is due (``exc_info``: with the exception
+        being handled); True when it was logged."""
+        if not self.should(count):
+            return False
+        self.logger.log(self.level if level is None else level, msg, *args, exc_info=exc_info)
+        return True
+
+    def so_far(self, count: int, msg: str, *args) -> bool:
+        """As calling it, with `` (N so far)`` appended to the message."""
+        return self(count, msg + " (%d so far)", *args, count)
 
 
 def flush_logs() -> None:

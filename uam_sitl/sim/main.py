@@ -36,10 +36,11 @@ from uam_sitl.sim.sim_link import (
     SensorSetup,
     SimLink,
     encode_step,
-    log_limited,
+    limited_log,
 )
 
 log = logging.getLogger("uam_sitl.sim")
+_limited = limited_log(log)
 
 SECTION = "sim"
 WAIT_SLICE_S = 0.1  # a lockstep wait looks at the stop flag this often (wall clock, s)
@@ -312,7 +313,7 @@ class SimServer:
             return False
         elif reply is None:
             n = self._count("late_replies")
-            log_limited(log, n, "no HIL_ACTUATOR_CONTROLS for t=%d us within %.3f s: holding the last command",
+            _limited.so_far(n, "no HIL_ACTUATOR_CONTROLS for t=%d us within %.3f s: holding the last command",
                         t_k, timeout)
         elif isinstance(reply, ActuatorCommand):
             self.motors = np.asarray(reply.motors, dtype=float)
@@ -329,7 +330,7 @@ class SimServer:
             return False
         if torque is None:
             n = self._count("late_torque")
-            log_limited(log, n, "no arm torque for t=%d us within %.3f s: holding the last torque", t_k, timeout)
+            _limited.so_far(n, "no arm torque for t=%d us within %.3f s: holding the last torque", t_k, timeout)
         else:
             self._counters["torque_in_lockstep"] += 1
             self.torques = np.array([torque.tau1, torque.tau2])
@@ -378,7 +379,7 @@ class SimServer:
                     found = cmd
                 else:
                     n = self._count("stale_replies")
-                    log_limited(log, n, "HIL_ACTUATOR_CONTROLS for t=%d us while waiting for t=%d us ignored",
+                    _limited.so_far(n, "HIL_ACTUATOR_CONTROLS for t=%d us while waiting for t=%d us ignored",
                                 cmd.time_us, t_k)
             if found is not None:
                 if isinstance(found, RejectedCommand):

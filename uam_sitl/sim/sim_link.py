@@ -33,6 +33,7 @@ from uam_sitl.contracts.mav import COMP_SIM, mavlink, new_mavlink
 from uam_sitl.plant.sensors import Odometry
 from uam_sitl.plant.state import PlantState
 from uam_sitl.contracts.linalg import matvec
+from uam_sitl.contracts.logutil import LimitedLog
 
 log = logging.getLogger("uam_sitl.sim.sim_link")
 
@@ -50,10 +51,13 @@ _ESTIMATOR_MOCAP = 6  # MAV_ESTIMATOR_TYPE_MOCAP: full-precision ground truth, l
 TX_BUFFER_LIMIT = 256 * 1024  # bytes queued for a peer that does not read before frames are dropped
 
 
-def log_limited(logger: logging.Logger, count: int, msg: str, *args) -> None:
-    """Log the 1st..5th occurrence of an event, then every 100th (``count`` = occurrences so far)."""
-    if count <= 5 or count % 100 == 0:
-        logger.warning(msg + " (%d so far)", *args, count)
+def limited_log(logger: logging.Logger) -> LimitedLog:
+    """The plant process's log of repeating problems: the 1st..5th occurrence of an event, then every
+    100th, as WARNING; ``.so_far(count, msg, *args)`` appends the count."""
+    return LimitedLog(logger, first=5, every=100)
+
+
+_limited = limited_log(log)
 
 
 # --- pure message functions ----------------------------------------------------------------------------
@@ -272,7 +276,7 @@ class SimLink:
             return
         if len(self._tx) > TX_BUFFER_LIMIT:
             self.counters["tx_dropped"] += 1
-            log_limited(log, self.counters["tx_dropped"], "autopilot is not reading: step messages dropped")
+            _limited.so_far(self.counters["tx_dropped"], "autopilot is not reading: step messages dropped")
             return
         self._tx += data
         self._flush()
@@ -323,7 +327,7 @@ class SimLink:
             msgs = self._parser.parse_buffer(data) or []
         except Exception as exc:  # noqa: BLE001 - a parser error must never stop the plant
             self.counters["bad_frames"] += 1
-            log_limited(log, self.counters["bad_frames"], "MAVLink parser error, bytes dropped: %s", exc)
+            _limited.so_far(self.counters["bad_frames"], "MAVLink parser error, bytes dropped: %s", exc)
             self._parser = new_mavlink(self.sysid, COMP_SIM)
             return []
         out = []
@@ -334,17 +338,17 @@ class SimLink:
                     cmd = actuator_command_from_message(m)
                 except BadActuatorError as exc:
                     self.counters["bad_actuator"] += 1
-                    log_limited(log, self.counters["bad_actuator"], "HIL_ACTUATOR_CONTROLS rejected: %s", exc)
+                    _limited.so_far(self.counters["bad_actuator"], "HIL_ACTUATOR_CONTROLS rejected: %s", exc)
                     out.append(RejectedCommand(int(m.time_usec), str(exc)))
                     continue
                 if cmd.clamped:
                     self.counters["clamped_actuator"] += 1
-                    log_limited(log, self.counters["clamped_actuator"],
+                    _limited.so_far(self.counters["clamped_actuator"],
                                 "HIL_ACTUATOR_CONTROLS out of 0..1 clamped: %s", list(m.controls[:N_MOTORS]))
                 out.append(cmd)
             elif mid < 0 or m.get_type() == "BAD_DATA":
                 self.counters["bad_frames"] += 1
-                log_limited(log, self.counters["bad_frames"], "garbled MAVLink dropped: %s",
+                _limited.so_far(self.counters["bad_frames"], "garbled MAVLink dropped: %s",
                             getattr(m, "reason", "bad data"))
             else:
                 self.counters["ignored_messages"] += 1  # e.g. HEARTBEAT: valid, nothing to do
