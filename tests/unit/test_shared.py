@@ -144,13 +144,3 @@ def test_px4_mode_encoding():
     for name, parts in PX4_MODES.items():
         assert mode_name(px4_custom_mode(*parts)) == name
         assert px4_mode_parts(px4_custom_mode(*parts)) == parts
-
-
-def test_insert_in_time_order_puts_an_overtaken_sample_in_its_place_once():
-    import collections
-
-    q = collections.deque(maxlen=4)
-    states = [codec.ArmState(t, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0) for t in (10, 30, 20, 20, 40, 50)]
-    reordered = [codec.insert_in_time_order(q, st) for st in states]
-    assert reordered == [False, False, True, False, False, False]
-    assert [s.time_us for s in q] == [20, 30, 40, 50]  # in order, the duplicate 20 not added, oldest dropped

@@ -1,4 +1,4 @@
-"""Zenoh session set-up shared by every process (PITFALLS.md, "Zenoh").
+"""Zenoh session set-up shared by every process, and :class:`BusNode`, one process's endpoint.
 
 Multicast scouting is off everywhere; processes are peers that connect to the router's explicit
 loopback endpoint (a peer opens even before the router is up and connects when it appears), and listen
@@ -9,8 +9,13 @@ hangs the interpreter at exit. Never fork a process that holds a session.
 from __future__ import annotations
 
 import json
+import logging
+import threading
+from typing import Callable
 
 import zenoh
+
+log = logging.getLogger("uam_sitl.contracts.bus")
 
 
 def session_config(router: str, *, mode: str = "peer", listen: list[str] | None = None) -> "zenoh.Config":
@@ -50,3 +55,114 @@ def direct(callback) -> "zenoh.handlers.Callback":
 
 def open_session(router: str, *, mode: str = "peer") -> "zenoh.Session":
     return zenoh.open(session_config(router, mode=mode))
+
+
+class BusNode:
+    """One process's endpoint on the onboard bus: its session and everything declared on it.
+
+    ``open(declare)`` opens the session towards ``router`` (``session_factory(router)``, default
+    :func:`open_session`) and runs ``declare(self)``, in which the owner declares its publishers,
+    subscribers and liveliness with the methods below; if anything fails, everything opened so far
+    is closed and the exception goes on. Entities declared later (a liveliness token declared once
+    its conditions hold) are closed with the rest. :meth:`close` undeclares in reverse order and
+    closes the session; it never raises and may be called twice. The constructor does no I/O.
+
+    Every publisher is one of lockstep data: ``express`` (no batching: one sample per step) and
+    congestion control BLOCK, never DROP. Zenoh's default drops a sample when its transmit queue
+    stays full for 1 ms, which a starved Zenoh thread on a loaded machine allows: a consumer then
+    answered with an older sample and two runs parted.
+    """
+
+    def __init__(self, router: str, *, session_factory: Callable | None = None) -> None:
+        self.router = router
+        self._session_factory = session_factory or open_session
+        self._session = None
+        self._entities: list = []
+        self._lock = threading.Lock()
+
+    @property
+    def session(self):
+        return self._session
+
+    @property
+    def is_open(self) -> bool:
+        return self._session is not None
+
+    def open(self, declare: Callable[["BusNode"], None] | None = None) -> "BusNode":
+        self._session = self._session_factory(self.router)
+        try:
+            if declare is not None:
+                declare(self)
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def close(self) -> None:
+        with self._lock:
+            entities, self._entities = self._entities, []
+            session, self._session = self._session, None
+        for ent in reversed(entities):
+            try:
+                ent.undeclare()
+            except Exception:  # noqa: BLE001 - closing the session below frees them anyway
+                pass
+        if session is not None:
+            try:
+                session.close()
+            except Exception as exc:  # noqa: BLE001 - closing must go on
+                log.warning("zenoh session close failed: %s", exc)
+
+    def __enter__(self) -> "BusNode":
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _keep(self, entity):
+        with self._lock:
+            if self._session is None:  # closed meanwhile (a late declaration from another thread)
+                closed = True
+            else:
+                closed = False
+                self._entities.append(entity)
+        if closed:
+            try:
+                entity.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
+        return entity
+
+    def _open_session(self):
+        if self._session is None:
+            raise RuntimeError("bus node is not open")
+        return self._session
+
+    # --- declarations -------------------------------------------------------------------------------
+    def publisher(self, key: str):
+        """A lockstep publisher of ``key`` (express, BLOCK)."""
+        return self._keep(self._open_session().declare_publisher(
+            key, express=True, congestion_control=zenoh.CongestionControl.BLOCK))
+
+    def subscriber(self, key: str, callback):
+        """A subscriber of ``key`` whose ``callback(sample)`` runs on the receiving Zenoh thread
+        (:func:`direct`: it must be quick and never wait on anything a Zenoh thread delivers)."""
+        return self._keep(self._open_session().declare_subscriber(key, direct(callback)))
+
+    def matching_listener(self, publisher, callback):
+        """``callback(status)`` whenever ``publisher`` gains its first or loses its last subscriber."""
+        return self._keep(publisher.declare_matching_listener(callback))
+
+    def token(self, key: str):
+        """The liveliness token ``key`` (gone when this node closes or its process dies)."""
+        return self._keep(self._open_session().liveliness().declare_token(key))
+
+    def liveliness_subscriber(self, key: str, callback):
+        """``callback(sample)`` for each appearance (PUT) and loss (DELETE) of the token ``key``,
+        starting with the tokens already there (history); on a Python thread of Zenoh's."""
+        return self._keep(self._open_session().liveliness().declare_subscriber(key, callback, history=True))
+
+
+def matched(publisher) -> bool:
+    """True when ``publisher`` has a subscriber now (a put before that is lost)."""
+    return publisher is not None and bool(publisher.matching_status.matching)

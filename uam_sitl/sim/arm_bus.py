@@ -6,26 +6,26 @@ every step, takes ``uam/S/arm/torque`` (``codec.ArmTorque``), declares the livel
 
 In lockstep the plant waits for the torque stamped t_k (:meth:`ArmBus.wait_torque`), but only while it
 can expect one: the arm controller's token is present *and* the state publisher has a matching
-subscriber (PITFALLS.md: a put before the subscriber is matched is lost, so waiting then would only
-time out). Otherwise it holds the last torque without waiting.
+subscriber (a put before the subscriber is matched is lost, so waiting then would only time out).
+Otherwise it holds the last torque without waiting.
 
-The constructor does no I/O; ``open()`` opens the session (``uam_sitl.contracts.bus``), ``close()`` closes it
-(always: a session left open hangs the interpreter at exit).
+The constructor does no I/O; ``open()`` opens the session (``uam_sitl.contracts.bus.BusNode``),
+``close()`` closes it (always: a session left open hangs the interpreter at exit).
 """
 
 from __future__ import annotations
 
 import logging
-import threading
-import time
 
 import zenoh
 
 from uam_sitl.contracts import bus, codec
 from uam_sitl.contracts.instance import Endpoints
-from uam_sitl.sim.sim_link import log_limited
+from uam_sitl.contracts.stamped import StampedBuffer
+from uam_sitl.sim.sim_link import limited_log
 
 log = logging.getLogger("uam_sitl.sim.arm_bus")
+_limited = limited_log(log)
 
 
 class ArmBus:
@@ -34,53 +34,34 @@ class ArmBus:
 
     def __init__(self, endpoints: Endpoints, *, session_factory=bus.open_session) -> None:
         self.endpoints = endpoints
-        self._session_factory = session_factory
-        self._session = None
+        self._bus = bus.BusNode(endpoints.zenoh_router, session_factory=session_factory)
         self._pub = None
-        self._entities: list = []
-        self._cond = threading.Condition()
-        self._latest: codec.ArmTorque | None = None
+        # the newest torque only: one older than it answers a step the plant has left
+        self._torques: StampedBuffer[codec.ArmTorque] = StampedBuffer(1)
+        self._cond = self._torques.cond
         self._arm_alive = False
         self._matched = False
         self.counters = {k: 0 for k in ("torque_received", "bad_torque", "stale_torque", "arm_appeared",
                                         "arm_lost")}
 
     def open(self) -> "ArmBus":
+        self._bus.open(self._declare)
         ep = self.endpoints
-        self._session = self._session_factory(ep.zenoh_router)
-        try:
-            s = self._session
-            # no batching (one per step) and BLOCK, never DROP: lockstep data (see autopilot.arm_link)
-            self._pub = s.declare_publisher(ep.key_arm_state, express=True,
-                                            congestion_control=zenoh.CongestionControl.BLOCK)
-            self._entities.append(self._pub.declare_matching_listener(self._on_matching))
-            self._matched = bool(self._pub.matching_status.matching)
-            self._entities.append(s.declare_subscriber(ep.key_arm_torque, bus.direct(self._on_torque)))
-            self._entities.append(s.liveliness().declare_subscriber(ep.key_alive("arm"), self._on_arm_alive,
-                                                                    history=True))
-            self._entities.append(s.liveliness().declare_token(ep.key_alive("sim")))
-        except Exception:
-            self.close()
-            raise
         log.info("arm bus on %s: publishing %s, taking %s", ep.zenoh_router, ep.key_arm_state, ep.key_arm_torque)
         return self
 
+    def _declare(self, node: bus.BusNode) -> None:
+        ep = self.endpoints
+        self._pub = node.publisher(ep.key_arm_state)
+        node.matching_listener(self._pub, self._on_matching)
+        self._matched = bus.matched(self._pub)
+        node.subscriber(ep.key_arm_torque, self._on_torque)
+        node.liveliness_subscriber(ep.key_alive("arm"), self._on_arm_alive)
+        node.token(ep.key_alive("sim"))
+
     def close(self) -> None:
-        for e in reversed(self._entities):
-            try:
-                e.undeclare()
-            except Exception:  # noqa: BLE001 - closing must not raise
-                pass
-        self._entities.clear()
-        if self._pub is not None:
-            try:
-                self._pub.undeclare()
-            except Exception:  # noqa: BLE001
-                pass
-            self._pub = None
-        if self._session is not None:
-            self._session.close()
-            self._session = None
+        self._bus.close()
+        self._pub = None
 
     def __enter__(self) -> "ArmBus":
         return self.open()
@@ -100,15 +81,12 @@ class ArmBus:
             with self._cond:
                 self.counters["bad_torque"] += 1
                 n = self.counters["bad_torque"]
-            log_limited(log, n, "arm torque payload dropped: %s", exc)
+            _limited.so_far(n, "arm torque payload dropped: %s", exc)
             return
         with self._cond:
             self.counters["torque_received"] += 1
-            if self._latest is None or torque.time_us >= self._latest.time_us:
-                self._latest = torque
-            else:
+            if self._torques.insert(torque):
                 self.counters["stale_torque"] += 1
-            self._cond.notify_all()
 
     def _on_arm_alive(self, sample) -> None:
         alive = sample.kind == zenoh.SampleKind.PUT
@@ -137,22 +115,10 @@ class ArmBus:
         self._pub.put(state.encode())
 
     def latest_torque(self) -> codec.ArmTorque | None:
-        with self._cond:
-            return self._latest
+        return self._torques.newest
 
     def wait_torque(self, time_us: int, deadline: float) -> codec.ArmTorque | None:
         """The torque stamped ``time_us``, waiting until ``deadline`` (``time.monotonic()``) at most.
-        Returns None when it did not come in time or the arm controller went away meanwhile."""
-        with self._cond:
-            while True:
-                latest = self._latest
-                if latest is not None and latest.time_us >= time_us:
-                    if latest.time_us == time_us:
-                        return latest
-                    return None  # newer than asked: this step's answer will not come any more
-                if not self._arm_alive:
-                    return None
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    return None
-                self._cond.wait(remaining)
+        Returns None when it did not come in time, a newer one came instead (this step's answer will
+        not come any more) or the arm controller went away meanwhile."""
+        return self._torques.wait_stamped(time_us, deadline, gone=lambda: not self._arm_alive)
