@@ -16,20 +16,23 @@ from uam_sitl.contracts.instance import add_endpoint_arguments, endpoints_from_a
 from uam_sitl.contracts.logutil import StopFlag, flush_logs, setup_logging
 
 from .config import CONTROLLERS, ArmConfig
+from .law import build_joint_law as build_from_config
 
 STATUS_PERIOD_S = 10.0  # wall-clock period of the counters line in the log
 
 
-def build_joint_law(controller: str, config_path=None):
-    """The joint control law (``uam_sitl.control.joint.JointController``) for ``controller``, with the
-    ``[control]`` section of ``config_path`` (gains, internal model, limits) over the paper's defaults."""
+def control_config(controller: str, config_path=None):
+    """The ``[control]`` section of ``config_path`` (gains, internal model, limits) over the paper's
+    defaults, with ``controller``: the configuration the joint law starts from."""
     from uam_sitl.control.config import ControlConfig
-    from uam_sitl.control.joint import JointController
-    from uam_sitl.model.dynamics import RobotModel
-    from uam_sitl.model.params import preset
 
-    ccfg = with_overrides(load_config(config_path, ControlConfig, "control"), "--controller", controller=controller)
-    return JointController(ccfg, RobotModel(ccfg.model, preset(ccfg.params)))
+    return with_overrides(load_config(config_path, ControlConfig, "control"), "--controller", controller=controller)
+
+
+def build_joint_law(controller: str, config_path=None):
+    """The joint control law for ``controller`` and the ``[control]`` section of ``config_path``
+    (built by ``arm_controller.law.build_joint_law``)."""
+    return build_from_config(control_config(controller, config_path))
 
 
 def warm_up(law) -> None:
@@ -59,7 +62,8 @@ def main(argv=None) -> int:
     log = setup_logging(f"arm-{ep.sysid}", args.log_level, args.log_file)
     try:
         cfg = with_overrides(load_config(args.config, ArmConfig, "arm"), "--controller", controller=args.controller)
-        law = build_joint_law(cfg.controller, args.config)
+        ccfg = control_config(cfg.controller, args.config)
+        law = build_from_config(ccfg)
         warm_up(law)
     except ConfigError as exc:
         log.error("bad configuration: %s", exc)
@@ -70,7 +74,7 @@ def main(argv=None) -> int:
 
     from .node import ArmNode
 
-    node = ArmNode(cfg, ep, law)
+    node = ArmNode(cfg, ep, law, control=ccfg, build_law=build_from_config)
     try:
         with node:
             while not stop.wait(STATUS_PERIOD_S):

@@ -1,4 +1,5 @@
-"""The autopilot's side of the onboard bus (Zenoh): arm setpoints out, joint state in, liveliness.
+"""The autopilot's side of the onboard bus (Zenoh): arm setpoints and the joint law out, joint state
+and acknowledgements in, liveliness.
 
 Keys come from ``uam_sitl.contracts.instance.Endpoints`` and payloads from ``uam_sitl.contracts.codec`` only:
 
@@ -7,32 +8,47 @@ Keys come from ``uam_sitl.contracts.instance.Endpoints`` and payloads from ``uam
   :data:`SETPOINT_REFRESH_US` of sim time passed (a restarted arm controller has its targets within a
   second). Both ride one session, so a step's setpoint reaches the arm controller before that step's
   vehicle state, and waiting for the vehicle state of t_{k-1} is waiting for its setpoint too;
+* publishes ``uam/S/arm/control`` (``codec.ArmControl``: the joint law in force, :func:`control_message`)
+  when the arm controller appears and whenever a parameter of the joint law changes, between two
+  steps, so it too comes before the next vehicle state; subscribes ``uam/S/arm/control_ack``
+  (``codec.ArmControlAck``), handed out by :meth:`ArmLink.take_acks`. :class:`ArmLawReport` follows
+  the answers: which law is in force on the arm, and what to tell the operator;
 * subscribes ``uam/S/arm/state`` (``codec.ArmState``): the newest one is :attr:`ArmLink.arm_state`;
   :meth:`ArmLink.arm_state_for` hands out the one of a given step (the flight controller's coupling
   terms use t_{k-1}'s, telemetry's NAMED_VALUE_FLOAT q1/q2 t_k's);
 * declares the liveliness token ``uam/S/alive/autopilot`` and watches ``uam/S/alive/arm``; changes are
   queued and handed out by :meth:`ArmLink.take_alive_news` in the autopilot's loop.
 
-Zenoh callbacks run on Zenoh's threads: they only decode, store the newest value and append to a
-queue. A payload that does not decode is dropped, counted (``bad_arm_state``) and logged. The
-constructor does no I/O; :meth:`open` opens the session, :meth:`close` closes it (PITFALLS.md).
+Zenoh callbacks run on Zenoh's threads: they only decode, store and append to a queue. A payload
+that does not decode is dropped, counted (``bad_arm_state``, ``bad_control_ack``) and logged. The
+constructor does no I/O; :meth:`open` opens the session (``uam_sitl.contracts.bus.BusNode``),
+:meth:`close` closes it.
 """
 
 from __future__ import annotations
 
 import collections
 import logging
-import threading
+import time
 
 from uam_sitl.contracts import bus, codec
 from uam_sitl.contracts.instance import Endpoints
+from uam_sitl.contracts.logutil import LimitedLog
+from uam_sitl.contracts.stamped import StampedBuffer
+from uam_sitl.control.config import CONTROLLERS, PARAMETERS, ControlConfig, joint_gains
 
 log = logging.getLogger("autopilot.arm_link")
+_limited = LimitedLog(log, first=10, every=1000)
+_first_only = LimitedLog(log, first=10, every=None)
 
 ARM_PROCESS = "arm"
 OWN_PROCESS = "autopilot"
 HISTORY = 8  # arm states kept, newest last: enough for the steps the autopilot looks back
 SETPOINT_REFRESH_US = 1_000_000  # sim time between two publications of an unchanged arm setpoint
+ACK_TIMEOUT_US = 1_000_000  # sim time the arm controller has to acknowledge a joint law
+# the parameters of the joint law: the controller and the gains of the loops the joints share
+JOINT_LAW_PARAMS = frozenset(p.name for p in PARAMETERS
+                             if p.path == "controller" or p.path.split(".")[0] in ("ismc", "pid"))
 
 
 def _setpoint_values(sp: codec.ArmSetpoint) -> tuple:
@@ -48,65 +64,133 @@ def setpoint_due(last: codec.ArmSetpoint | None, sp: codec.ArmSetpoint) -> bool:
     return _setpoint_values(sp) != _setpoint_values(last)
 
 
-class ArmLink:
-    """Zenoh session, publishers, subscriber and liveliness of one autopilot (see module docstring)."""
+def control_message(seq: int, time_us: int, cfg: ControlConfig) -> codec.ArmControl:
+    """The joint law of ``cfg`` as the arm controller is told it: controller, its UAM_CTRL index and
+    the joint loop's gains (``joint_gains``), numbered ``seq``, in force from after sim time ``time_us``."""
+    ismc, pid = joint_gains(cfg)
+    return codec.ArmControl(seq, time_us, cfg.controller, CONTROLLERS.index(cfg.controller),
+                            (ismc.k1, ismc.k2, ismc.W, ismc.Q, ismc.lam), (pid.kp, pid.ki, pid.kd))
 
-    def __init__(self, ep: Endpoints) -> None:
+
+class ArmLawReport:
+    """What the autopilot knows of the joint law on the arm controller (no Zenoh, sim time only).
+
+    :meth:`sent` numbers each configuration; :meth:`on_ack` takes the arm's answers, :meth:`poll`
+    looks for one not answered within ``timeout_us`` of sim time. Both return what the operator is to
+    be told, as (MAV_SEVERITY, text) pairs: a refusal or a missing answer is a WARNING, a change of
+    the law in force on the arm an INFO. :attr:`in_force`: the (controller, UAM_CTRL index) the arm
+    last acknowledged, None before its first answer.
+    """
+
+    WARNING = 4  # MAV_SEVERITY_WARNING
+    INFO = 6  # MAV_SEVERITY_INFO
+
+    def __init__(self, timeout_us: int = ACK_TIMEOUT_US) -> None:
+        self.timeout_us = timeout_us
+        self.seq = 0
+        self.outstanding: codec.ArmControl | None = None
+        self._sent_at_us = 0
+        self.in_force: tuple[str, int] | None = None
+        self.counters = {"controls_sent": 0, "controls_acked": 0, "controls_refused": 0, "control_ack_timeouts": 0,
+                         "control_acks_other": 0}
+
+    @property
+    def in_force_index(self) -> int | None:
+        return None if self.in_force is None else self.in_force[1]
+
+    def sent(self, time_us: int, cfg: ControlConfig) -> codec.ArmControl:
+        """The next configuration to send (the law of ``cfg`` at sim time ``time_us``); it is awaited."""
+        self.seq += 1
+        msg = control_message(self.seq, time_us, cfg)
+        self.outstanding = msg
+        self._sent_at_us = time_us
+        self.counters["controls_sent"] += 1
+        return msg
+
+    def forget(self) -> None:
+        """The arm controller is gone: nothing is awaited, its law is unknown until the next one says."""
+        self.outstanding = None
+        self.in_force = None
+
+    def on_ack(self, ack: codec.ArmControlAck) -> list[tuple[int, str]]:
+        out = []
+        before = self.in_force
+        self.in_force = (ack.controller, ack.index)
+        awaited = self.outstanding is not None and ack.seq == self.outstanding.seq
+        if not awaited:
+            self.counters["control_acks_other"] += 1  # an earlier one's, or one of another autopilot run
+        else:
+            self.outstanding = None
+        if not ack.accepted:
+            self.counters["controls_refused"] += 1
+            out.append((self.WARNING, f"arm refused law (keeps {ack.controller}): {ack.reason}"))
+        else:
+            self.counters["controls_acked"] += 1
+            if before is not None and before != self.in_force:
+                out.append((self.INFO, f"arm law {ack.controller} in force"))
+        return out
+
+    def poll(self, time_us: int) -> list[tuple[int, str]]:
+        if self.outstanding is None:
+            return []
+        if time_us < self._sent_at_us:  # the plant restarted: the wait starts over on the new clock
+            self._sent_at_us = time_us
+        if time_us - self._sent_at_us < self.timeout_us:
+            return []
+        late, self.outstanding = self.outstanding, None
+        self.counters["control_ack_timeouts"] += 1
+        return [(self.WARNING, f"arm did not ack law {late.controller} (seq {late.seq})")]
+
+
+class ArmLink:
+    """Zenoh session, publishers, subscribers and liveliness of one autopilot (see module docstring)."""
+
+    def __init__(self, ep: Endpoints, *, session_factory=None) -> None:
         self.ep = ep
-        self._session = None
+        self._bus = bus.BusNode(ep.zenoh_router, session_factory=session_factory)
         self._pub_setpoint = None
         self._pub_vehicle = None
-        self._entities: list = []
-        self._lock = threading.Lock()
-        self._arm_state_cv = threading.Condition(self._lock)
+        self._pub_control = None
+        self._history: StampedBuffer[codec.ArmState] = StampedBuffer(HISTORY)
+        self._lock = self._history.cond
         self._alive_news: collections.deque = collections.deque()
+        self._acks: collections.deque = collections.deque()
         self._arm_state: codec.ArmState | None = None
-        self._history: collections.deque = collections.deque(maxlen=HISTORY)
         self._last_setpoint: codec.ArmSetpoint | None = None  # the last one published
         self.counters = {"arm_states": 0, "bad_arm_state": 0, "published": 0, "publish_errors": 0,
                          "setpoints_published": 0,
-                         "arm_alive_changes": 0, "late_arm_state": 0, "reordered_arm_state": 0}
+                         "arm_alive_changes": 0, "late_arm_state": 0, "reordered_arm_state": 0,
+                         "controls_published": 0, "control_acks": 0, "bad_control_ack": 0}
 
     # --- lifecycle -----------------------------------------------------------------------------------
     def open(self) -> "ArmLink":
         self._last_setpoint = None
         import zenoh
 
-        # before any declaration: the liveliness subscriber (history=True) may call back at once
+        # before any declaration: the liveliness subscriber (history) may call back at once
         self._put_kind = zenoh.SampleKind.PUT
-        self._session = bus.open_session(self.ep.zenoh_router)
-        try:
-            s = self._session
-            # lockstep data: BLOCK, never DROP. Zenoh's default drops a sample when its transmit queue
-            # stays full for 1 ms, which a starved Zenoh thread on a loaded machine allows: the arm
-            # controller then answered with an older vehicle state and two runs parted
-            block = zenoh.CongestionControl.BLOCK
-            self._pub_setpoint = s.declare_publisher(self.ep.key_arm_setpoint, express=True, congestion_control=block)
-            self._pub_vehicle = s.declare_publisher(self.ep.key_vehicle_state, express=True, congestion_control=block)
-            self._entities += [self._pub_setpoint, self._pub_vehicle]
-            self._entities.append(s.declare_subscriber(self.ep.key_arm_state, bus.direct(self._on_arm_state)))
-            self._entities.append(s.liveliness().declare_token(self.ep.key_alive(OWN_PROCESS)))
-            self._entities.append(s.liveliness().declare_subscriber(
-                self.ep.key_alive(ARM_PROCESS), self._on_arm_alive, history=True))
-        except Exception:
-            self.close()
-            raise
+        self._bus.open(self._declare)
         log.info("zenoh: connected towards %s; arm state %s, alive %s", self.ep.zenoh_router,
                  self.ep.key_arm_state, self.ep.key_alive(ARM_PROCESS))
         return self
 
+    def _declare(self, node: bus.BusNode) -> None:
+        ep = self.ep
+        self._pub_setpoint = node.publisher(ep.key_arm_setpoint)
+        self._pub_vehicle = node.publisher(ep.key_vehicle_state)
+        self._pub_control = node.publisher(ep.key_arm_control)
+        node.subscriber(ep.key_arm_state, self._on_arm_state)
+        node.subscriber(ep.key_arm_control_ack, self._on_control_ack)
+        node.token(ep.key_alive(OWN_PROCESS))
+        node.liveliness_subscriber(ep.key_alive(ARM_PROCESS), self._on_arm_alive)
+
     def close(self) -> None:
-        for e in reversed(self._entities):
-            try:
-                e.undeclare()
-            except Exception:  # noqa: BLE001 - closing the session below frees them anyway
-                pass
-        self._entities = []
-        if self._session is not None:
-            try:
-                self._session.close()
-            finally:
-                self._session = None
+        self._bus.close()
+        self._pub_setpoint = self._pub_vehicle = self._pub_control = None
+
+    @property
+    def is_open(self) -> bool:
+        return self._bus.is_open
 
     # --- callbacks (Zenoh threads) ---------------------------------------------------------------------
     def _on_arm_state(self, sample) -> None:
@@ -116,23 +200,35 @@ class ArmLink:
             with self._lock:
                 self.counters["bad_arm_state"] += 1
                 n = self.counters["bad_arm_state"]
-            if n <= 10 or n % 1000 == 0:
-                log.warning("dropped arm state payload (%d so far): %s", n, exc)
+            _limited(n, "dropped arm state payload (%d so far): %s", n, exc)
             return
         with self._lock:
             self.counters["arm_states"] += 1
             self._take_in_order(st)
-            self._arm_state = self._history[-1]
-            self._arm_state_cv.notify_all()
+            self._arm_state = self._history.newest
 
     def _take_in_order(self, st: codec.ArmState) -> None:
-        """Under ``_lock``: keep the history in time order (``codec.insert_in_time_order``; one that
-        arrives after a newer one is counted ``reordered_arm_state``). One older than all of it means
-        the plant restarted (sim time went back), and the history starts over."""
-        if self._history and st.time_us < self._history[0].time_us:
+        """Under ``_lock``: keep the history in time order (one that arrives after a newer one is
+        counted ``reordered_arm_state``). One older than all of it means the plant restarted (sim time
+        went back), and the history starts over."""
+        oldest = self._history.oldest
+        if oldest is not None and st.time_us < oldest.time_us:
             self._history.clear()
-        if codec.insert_in_time_order(self._history, st):
+        if self._history.insert(st):
             self.counters["reordered_arm_state"] += 1
+
+    def _on_control_ack(self, sample) -> None:
+        try:
+            ack = codec.ArmControlAck.decode(sample.payload.to_bytes())
+        except codec.CodecError as exc:
+            with self._lock:
+                self.counters["bad_control_ack"] += 1
+                n = self.counters["bad_control_ack"]
+            _limited(n, "dropped arm control ack payload (%d so far): %s", n, exc)
+            return
+        with self._lock:
+            self.counters["control_acks"] += 1
+            self._acks.append(ack)
 
     def _on_arm_alive(self, sample) -> None:
         alive = sample.kind == self._put_kind
@@ -154,16 +250,15 @@ class ArmLink:
         which arrives first is a race; taking it by its stamp keeps lockstep runs deterministic.
         With no recent state (no bus, or a plant without one) it returns at once; on a timeout it
         counts ``late_arm_state`` and returns the newest older one (None when there is none)."""
+        history = self._history
         with self._lock:
-            st = self._arm_state
+            st = history.newest
             if st is not None and time_us - step_us <= st.time_us < time_us:
-                if not self._arm_state_cv.wait_for(
-                        lambda: self._arm_state is not None and self._arm_state.time_us >= time_us, timeout_s):
+                deadline = time.monotonic() + timeout_s
+                if not history.wait_until(lambda: history.newest is not None and history.newest.time_us >= time_us,
+                                          deadline):
                     self.counters["late_arm_state"] += 1
-            for old in reversed(self._history):
-                if old.time_us <= time_us:
-                    return old
-            return None
+            return history.at_or_before(time_us)
 
     def take_alive_news(self) -> list[bool]:
         """Arm controller liveliness changes since the last call, in order (True = alive)."""
@@ -172,10 +267,36 @@ class ArmLink:
             self._alive_news.clear()
         return news
 
+    def take_acks(self) -> list[codec.ArmControlAck]:
+        """The arm controller's acknowledgements since the last call, in order."""
+        with self._lock:
+            acks = list(self._acks)
+            self._acks.clear()
+        return acks
+
+    @property
+    def control_matched(self) -> bool:
+        """True when the arm controller's subscriber of ``uam/S/arm/control`` is connected (a put
+        before that is lost)."""
+        return bus.matched(self._pub_control)
+
+    def publish_control(self, ctl: codec.ArmControl) -> bool:
+        """Send the joint law ``ctl`` (never raises: counted instead); True when it went out."""
+        if self._pub_control is None:  # not open
+            return False
+        try:
+            self._pub_control.put(ctl.encode())
+        except Exception as exc:  # noqa: BLE001 - the flight goes on without the bus
+            self.counters["publish_errors"] += 1
+            _first_only(self.counters["publish_errors"], "zenoh publish failed: %s", exc)
+            return False
+        self.counters["controls_published"] += 1
+        return True
+
     def publish(self, vehicle_state: codec.VehicleState, arm_setpoint: codec.ArmSetpoint) -> None:
         """Publish one step's arm setpoint (if due: :func:`setpoint_due`), then its vehicle state (never
         raises: counted instead). The order matters: see the module docstring."""
-        if self._session is None:
+        if self._pub_vehicle is None:  # not open
             return
         try:
             if setpoint_due(self._last_setpoint, arm_setpoint):
@@ -186,5 +307,4 @@ class ArmLink:
             self.counters["published"] += 1
         except Exception as exc:  # noqa: BLE001 - the flight goes on without the bus
             self.counters["publish_errors"] += 1
-            if self.counters["publish_errors"] <= 10:
-                log.warning("zenoh publish failed: %s", exc)
+            _first_only(self.counters["publish_errors"], "zenoh publish failed: %s", exc)

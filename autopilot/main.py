@@ -12,7 +12,12 @@
   (``autopilot.mission_protocol``), HEARTBEAT / TIMESYNC / REQUEST_DATA_STREAM (``autopilot.telemetry``);
 * wall-clock work every loop turn: HEARTBEAT at 1 Hz, ``Vehicle.check_links`` (GCS heartbeat loss),
   arm controller liveliness news, mission re-requests, paced parameter lists, vehicle events ->
-  STATUSTEXT / MISSION_CURRENT / MISSION_ITEM_REACHED.
+  STATUSTEXT / MISSION_CURRENT / MISSION_ITEM_REACHED;
+* one joint law for the vehicle and the arm: when the arm controller appears and after every change
+  of a parameter of the joint law (``arm_link.JOINT_LAW_PARAMS``: UAM_CTRL, ISMC_*, PID_*), the law
+  the vehicle has in force goes to the arm controller (``uam/S/arm/control``); its acknowledgement,
+  a refusal or none within ``arm_link.ACK_TIMEOUT_US`` of sim time is reported (STATUSTEXT), and
+  telemetry names the law in force on the arm (NAMED_VALUE_FLOAT ``arm_ctrl``).
 
 The constructor does no I/O; :meth:`Autopilot.open` binds and connects, :meth:`Autopilot.run` loops
 until the stop flag is set, :meth:`Autopilot.close` releases everything. Counters of every part are
@@ -33,7 +38,7 @@ from uam_sitl.contracts.instance import Endpoints, add_endpoint_arguments, endpo
 from uam_sitl.contracts.mav import COMP_AUTOPILOT, mavlink
 
 from . import telemetry as tm
-from .arm_link import ArmLink
+from .arm_link import JOINT_LAW_PARAMS, ArmLawReport, ArmLink
 from .command_handler import CommandHandler, addressed_to_us
 from .config import AutopilotConfig, load_autopilot_config
 from uam_sitl.control.config import CONTROLLERS, ControlConfig
@@ -46,6 +51,7 @@ from .plant_link import PlantLink, SensorStep, odometry_from_hil_state
 from .vehicle import MissionCurrent, MissionItemReached, StatusText, Vehicle
 
 log = logging.getLogger("autopilot")
+_first_errors = logutil.LimitedLog(log, first=10, every=None)
 
 M = mavlink
 # The arm state of step t_k comes over Zenoh while HIL_SENSOR(t_k) comes over TCP: wait this long for
@@ -92,6 +98,9 @@ class Autopilot:
         self.plant = PlantLink(ep.host, ep.sim_port, ep.sysid)
         self.links = GcsLinks(ep)
         self.arm_link = ArmLink(ep) if zenoh else None
+        self.arm_law = ArmLawReport()
+        self._arm_alive = False
+        self._arm_law_due = False  # the joint law is to be sent once the arm controller listens
         self.telemetry = tm.Telemetry(ep.sysid, tuple(link.name for link in self.links.links))
         self.time_us = 0
         self._step_us = DEFAULT_STEP_US
@@ -114,6 +123,8 @@ class Autopilot:
         self.counters = {"steps": 0, "slow_steps": 0, "steps_without_state": 0, "stale_state": 0, "bad_hil_state": 0,
                          "step_errors": 0, "rx_own_echo": 0, "rx_unhandled": 0, "timesync": 0,
                          "statustexts": 0}
+        # after the Vehicle's own listener (registered when it was built): it has the new law in force
+        params.add_listener(self._on_param)
 
     # --- lifecycle ------------------------------------------------------------------------------------
     def open(self) -> "Autopilot":
@@ -145,7 +156,8 @@ class Autopilot:
         out = {f"autopilot.{k}": v for k, v in self.counters.items()}
         for name, part in (("plant", self.plant), ("commands", self.commands), ("params", self.param_proto),
                            ("mission", self.mission_proto), ("telemetry", self.telemetry),
-                           ("arm_link", self.arm_link), ("vehicle", self.vehicle), ("param_store", self.params)):
+                           ("arm_link", self.arm_link), ("arm_law", self.arm_law), ("vehicle", self.vehicle),
+                           ("param_store", self.params)):
             counters = getattr(part, "counters", None)
             if isinstance(counters, dict):
                 out.update({f"{name}.{k}": v for k, v in counters.items()})
@@ -182,7 +194,37 @@ class Autopilot:
             time_us=self.time_us, status_source=lambda: self.vehicle.status,
             position_target=self.vehicle.position_target, odometry=self._odometry, hil_gps=self.plant.hil_gps,
             arm_state=self._arm_of_step,
-            arm_setpoint=self._arm_setpoint, motors=self._motors, home=self.config.home, link_errors=errors)
+            arm_setpoint=self._arm_setpoint, motors=self._motors, home=self.config.home, link_errors=errors,
+            arm_law=self.arm_law.in_force_index)
+
+    # --- one joint law for the vehicle and the arm -----------------------------------------------------------
+    def _on_param(self, name: str, value) -> None:
+        if name in JOINT_LAW_PARAMS:
+            self._arm_law_due = True
+            self._send_arm_law()  # now, between two steps: before the next step's vehicle state
+
+    def _send_arm_law(self) -> None:
+        """The vehicle's joint law to the arm controller, if one is there and listens (else later)."""
+        link = self.arm_link
+        if link is None or not self._arm_law_due or not self._arm_alive or not link.control_matched:
+            return
+        self._arm_law_due = False
+        ctl = self.arm_law.sent(self.time_us, self.vehicle.control_config)
+        link.publish_control(ctl)
+        log.info("joint law %s (seq %d) sent to the arm controller at t=%d us", ctl.controller, ctl.seq, ctl.time_us)
+
+    def _follow_arm_law(self) -> None:
+        """The arm controller's answers and the missing ones -> STATUSTEXT."""
+        reports = []
+        for ack in self.arm_link.take_acks():
+            log.log(logging.INFO if ack.accepted else logging.WARNING,
+                    "arm controller: configuration %d %s, law %s in force%s", ack.seq,
+                    "accepted" if ack.accepted else "refused", ack.controller,
+                    f" ({ack.reason})" if ack.reason else "")
+            reports += self.arm_law.on_ack(ack)
+        reports += self.arm_law.poll(self.time_us)
+        for severity, text in reports:
+            self.statustext(severity, text)
 
     # --- the plant step -------------------------------------------------------------------------------
     def _state_for(self, step: SensorStep):
@@ -233,8 +275,8 @@ class Autopilot:
                 armed = bool(self.vehicle.armed)
             except Exception:  # noqa: BLE001 - answer the step even when the logic failed
                 self.counters["step_errors"] += 1
-                if self.counters["step_errors"] <= 10:
-                    log.exception("vehicle step failed at t=%d us; motors off", t)
+                _first_errors(self.counters["step_errors"], "vehicle step failed at t=%d us; motors off", t,
+                              level=logging.ERROR, exc_info=True)
         # the plant waits for this reply: send it first; the arm controller needs this step's vehicle
         # state only for the next arm state, which the plant publishes after stepping on this reply
         self.plant.send_actuators(t, motors, armed)
@@ -326,6 +368,13 @@ class Autopilot:
         if self.arm_link is not None:
             for alive in self.arm_link.take_alive_news():
                 self.vehicle.set_arm_controller_alive(alive, self.time_us)
+                self._arm_alive = alive
+                if alive:
+                    self._arm_law_due = True  # a (new) arm controller learns the law in force
+                else:
+                    self.arm_law.forget()
+            self._send_arm_law()
+            self._follow_arm_law()
         if wall_s >= self._next_check_wall:
             self._next_check_wall = wall_s + CHECK_LINKS_WALL_S
             self.vehicle.check_links(wall_s)

@@ -50,7 +50,7 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 10.0,
     M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
     M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
-    M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: 10.0,  # q1, q2, q1_sp, q2_sp (rad), four messages per sample
+    M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: 10.0,  # q1, q2, q1_sp, q2_sp (rad), arm_ctrl: a message each per sample
     M.MAVLINK_MSG_ID_VFR_HUD: 4.0,
     M.MAVLINK_MSG_ID_ODOMETRY: 0.0,  # full-precision pose, on request (e.g. 100 Hz for recording)
 }
@@ -79,7 +79,8 @@ class Snapshot:
     odometry: newest ``uam_sitl.plant.sensors.Odometry`` (NED/FRD) or None. hil_gps: newest HIL_GPS message or
     None. arm_state: ``codec.ArmState`` or None. arm_setpoint: the last ``codec.ArmSetpoint`` sent or None.
     motors: last motor commands (0..1). home: ``uam_sitl.contracts.geo.Home`` of local NED. link_errors: bad frames
-    counted on every link.
+    counted on every link. arm_law: the UAM_CTRL index of the joint law the arm controller acknowledged
+    (None: not known).
     """
 
     time_us: int
@@ -92,6 +93,7 @@ class Snapshot:
     motors: tuple
     home: geo.Home
     link_errors: int = 0
+    arm_law: int | None = None
 
     @functools.cached_property
     def status(self):
@@ -244,7 +246,8 @@ def mission_current(s: Snapshot) -> list:
 
 
 def named_value_floats(s: Snapshot) -> list:
-    """The arm as NAMED_VALUE_FLOAT: q1, q2 (measured, rad) and q1_sp, q2_sp (setpoint, rad)."""
+    """The arm as NAMED_VALUE_FLOAT: q1, q2 (measured, rad), q1_sp, q2_sp (setpoint, rad) and arm_ctrl
+    (UAM_CTRL index of the joint law in force on the arm controller, once it acknowledged one)."""
     out = []
     ms = _ms(s.time_us)
     if s.arm_state is not None:
@@ -255,6 +258,8 @@ def named_value_floats(s: Snapshot) -> list:
         for name, v in ((b"q1_sp", sp.q1), (b"q2_sp", sp.q2)):
             if math.isfinite(float(v)):
                 out.append(M.MAVLink_named_value_float_message(ms, name, float(v)))
+    if s.arm_law is not None:
+        out.append(M.MAVLink_named_value_float_message(ms, b"arm_ctrl", float(s.arm_law)))
     return out
 
 

@@ -164,21 +164,103 @@ class VehicleState:
         return cls(t, tuple(vals[0:6]), tuple(vals[6:12]), tuple(vals[12:18]))
 
 
-MESSAGES = (ArmState, ArmTorque, ArmSetpoint, VehicleState)
+# --- uam/S/arm/control: autopilot -> arm controller -------------------------------------------------------
+_ARM_CONTROL = struct.Struct("<IQB8s8d")
+NAME_LEN = 8  # bytes of a controller name on the wire (ASCII, NUL-padded)
+REASON_LEN = 48  # bytes of an acknowledgement's reason (UTF-8, NUL-padded, cut to fit)
 
 
-def insert_in_time_order(samples, sample) -> bool:
-    """Add ``sample`` to ``samples`` (a deque of payloads above, oldest first) keeping them in
-    ``time_us`` order; a second one with the same stamp is not added. Returns True when it went in
-    before a newer one: Zenoh delivers one publisher's samples in order on one link, but a consumer
-    must not depend on that across the router and a direct peer link."""
-    later = []
-    while samples and samples[-1].time_us > sample.time_us:
-        later.append(samples.pop())
-    inserted = not (samples and samples[-1].time_us == sample.time_us)
-    if inserted:
-        samples.append(sample)
-    reordered = inserted and bool(later)
-    while later:
-        samples.append(later.pop())
-    return reordered
+def _pack_text(text: str, size: int, name: str) -> bytes:
+    data = text.encode("utf-8")
+    if len(data) > size:
+        raise CodecError(f"{name}: {text!r} longer than {size} bytes")
+    return data
+
+
+def _unpack_text(raw: bytes, name: str, *, ascii_only: bool) -> str:
+    data = raw.rstrip(b"\0")
+    if b"\0" in data:
+        raise CodecError(f"{name}: NUL inside a text field")
+    try:
+        text = data.decode("ascii" if ascii_only else "utf-8")
+    except UnicodeDecodeError as exc:
+        raise CodecError(f"{name}: text field does not decode: {exc}") from None
+    if ascii_only and not text.isprintable():
+        raise CodecError(f"{name}: unprintable name {text!r}")
+    return text
+
+
+@dataclass(frozen=True)
+class ArmControl:
+    """The joint law the autopilot has in force, for the arm controller to use too.
+
+    ``seq``: sequence number of this configuration (the acknowledgement names it). ``time_us``: the
+    autopilot's sim time when it took effect there: the flight law uses it from the step after
+    ``time_us`` on, the arm controller for the arm states answered with a vehicle state newer than
+    ``time_us``. ``controller``: the law's name (``ismc``, ``smc``, ``pid``) and ``index`` its value of
+    parameter UAM_CTRL. ``ismc`` = (k1, k2, W, Q, lam), ``pid`` = (kp, ki, kd): the gains of the joint
+    loop (units as ``uam_sitl.control.config.IsmcGains`` / ``PidGains``). Every gain is finite.
+    """
+
+    seq: int
+    time_us: int
+    controller: str
+    index: int
+    ismc: tuple
+    pid: tuple
+
+    KIND = 5
+
+    def encode(self) -> bytes:
+        if len(self.ismc) != 5 or len(self.pid) != 3:
+            raise CodecError("ArmControl: ismc needs 5 gains, pid 3")
+        name = _pack_text(self.controller, NAME_LEN, "ArmControl")
+        return _header(self.KIND) + _ARM_CONTROL.pack(self.seq, self.time_us, self.index, name,
+                                                      *self.ismc, *self.pid)
+
+    @classmethod
+    def decode(cls, payload: bytes) -> "ArmControl":
+        seq, t, index, name, *gains = _check(payload, cls.KIND, _ARM_CONTROL, "ArmControl")
+        _finite("ArmControl", gains)
+        controller = _unpack_text(name, "ArmControl", ascii_only=True)
+        return cls(seq, t, controller, index, tuple(gains[0:5]), tuple(gains[5:8]))
+
+
+# --- uam/S/arm/control_ack: arm controller -> autopilot ---------------------------------------------------
+_ARM_CONTROL_ACK = struct.Struct(f"<IQ?B{NAME_LEN}s{REASON_LEN}s")
+
+
+@dataclass(frozen=True)
+class ArmControlAck:
+    """The arm controller's answer to the ``ArmControl`` numbered ``seq``.
+
+    ``accepted``: it is (or is going to be, at its step) the law in force; False: refused, ``reason``
+    says why, and the law in force stays. ``time_us``: sim time of the arm state from which the law
+    named here answers (accepted), or of the last one answered (refused). ``controller`` / ``index``:
+    the law in force on the arm after this configuration.
+    """
+
+    seq: int
+    time_us: int
+    accepted: bool
+    controller: str
+    index: int
+    reason: str = ""
+
+    KIND = 6
+
+    def encode(self) -> bytes:
+        reason = self.reason.encode("utf-8")[:REASON_LEN].decode("utf-8", errors="ignore").encode("utf-8")
+        name = _pack_text(self.controller, NAME_LEN, "ArmControlAck")
+        return _header(self.KIND) + _ARM_CONTROL_ACK.pack(self.seq, self.time_us, bool(self.accepted), self.index,
+                                                          name, reason)
+
+    @classmethod
+    def decode(cls, payload: bytes) -> "ArmControlAck":
+        seq, t, accepted, index, name, reason = _check(payload, cls.KIND, _ARM_CONTROL_ACK, "ArmControlAck")
+        return cls(seq, t, bool(accepted), _unpack_text(name, "ArmControlAck", ascii_only=True), index,
+                   _unpack_text(reason, "ArmControlAck", ascii_only=False))
+
+
+MESSAGES = (ArmState, ArmTorque, ArmSetpoint, VehicleState, ArmControl, ArmControlAck)
+

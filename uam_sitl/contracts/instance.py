@@ -56,6 +56,14 @@ class Endpoints:
     def key_vehicle_state(self) -> str:
         return f"{self.ns}/vehicle/state"
 
+    @property
+    def key_arm_control(self) -> str:
+        return f"{self.ns}/arm/control"
+
+    @property
+    def key_arm_control_ack(self) -> str:
+        return f"{self.ns}/arm/control_ack"
+
     def key_alive(self, process: str) -> str:
         """Liveliness token key of ``process`` (``sim``, ``autopilot``, ``arm``)."""
         return f"{self.ns}/alive/{process}"
