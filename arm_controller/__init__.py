@@ -3,6 +3,10 @@ with the joint torques of the joint law (``uam_sitl.control.joint.JointControlle
 
 - ``config``: ``ArmConfig`` (TOML ``[arm]``): joint ranges, controller, input wait bound.
 - ``targets``: pure target handling (clamp to the joint range, NaN keeps a joint's target).
-- ``node``: ``ArmNode``, the Zenoh wiring and the lockstep ordering (ARCHITECTURE.md).
+- ``inputs``: ``InputPolicy``, the pure t_{k-1} rule: which vehicle state and setpoint answer an arm state.
+- ``law``: ``build_joint_law`` (the one constructor) and ``LawInForce`` (the autopilot's law put in
+  force at a step boundary, acknowledged).
+- ``worker``: ``Answerer``, the threads: inline answers, the worker that waits for late inputs.
+- ``node``: ``ArmNode``, the Zenoh endpoint (``uam_sitl.contracts.bus.BusNode``).
 - ``main``: the command line (``uam-arm --instance I``).
 """

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 CONTROLLERS = ("ismc", "smc", "pid")
 
-# Joint ranges (rad), relative to the body as the model defines q1, q2 (MODEL_NOTES.md). One place:
+# Joint ranges (rad), relative to the body as the model defines q1, q2 (docs/MODEL.md). One place:
 # the autopilot's ARM_Q*_MIN/MAX defaults should use these too.
 Q1_MIN_DEFAULT = -math.pi / 2
 Q1_MAX_DEFAULT = math.pi / 2

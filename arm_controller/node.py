@@ -118,7 +118,11 @@ class ArmNode:
     def open(self) -> "ArmNode":
         """Open the Zenoh session, declare publishers and subscribers, start the worker; on any
         failure everything opened is closed again."""
-        self._bus.open(self._declare)
+        try:
+            self._bus.open(self._declare)
+        except BaseException:
+            self._answerer.stop()
+            raise
         ep = self.endpoints
         log.info("arm controller %d up: %s -> %s, controller %s, q1 [%.3f, %.3f], q2 [%.3f, %.3f] rad",
                  ep.sysid, ep.key_arm_state, ep.key_arm_torque, self.config.controller,

@@ -2,7 +2,7 @@
 
 A setpoint (``uam_sitl.contracts.codec.ArmSetpoint``) updates the joint targets: a NaN angle leaves that joint's
 target as it is, an angle outside the configured joint range is clamped to it. Angles in rad, rates in
-rad/s, accelerations in rad/s^2, joint coordinates q1, q2 of the model (MODEL_NOTES.md).
+rad/s, accelerations in rad/s^2, joint coordinates q1, q2 of the model (docs/MODEL.md).
 """
 
 from __future__ import annotations

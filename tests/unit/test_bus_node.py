@@ -106,3 +106,28 @@ def test_limited_log_logs_the_first_ones_then_every_nth(caplog):
     with caplog.at_level(logging.WARNING, logger="test.limited"):
         limited.so_far(4 * 10, "bad frame: %s", "x")
     assert caplog.records[0].getMessage() == "bad frame: x (40 so far)"
+
+
+def test_an_endpoint_whose_open_fails_closes_what_it_opened_and_stops_its_thread():
+    import threading
+
+    from arm_controller.config import ArmConfig
+    from arm_controller.node import ArmNode
+    from uam_sitl.contracts.instance import endpoints
+
+    class _NoMatching(_Entity):
+        def declare_matching_listener(self, callback):
+            raise RuntimeError("no matching listener")
+
+    class _FailingLate(_Session):  # fails on the last declaration, after the worker thread started
+        def declare_publisher(self, key, **opts):
+            return _NoMatching(self.log, f"pub:{key}")
+
+    ep = endpoints(0)
+    log: list = []
+    node = ArmNode(ArmConfig(), ep, law=None, session_factory=lambda router: _FailingLate(log))
+    with pytest.raises(RuntimeError, match="no matching listener"):
+        node.open()
+    assert log[-1] == ("close", "session")
+    assert ("undeclare", f"pub:{ep.key_arm_torque}") in log and ("undeclare", f"sub:{ep.key_arm_state}") in log
+    assert not any(t.name == "arm-worker" for t in threading.enumerate())
