@@ -213,6 +213,18 @@ class Autopilot:
         link.publish_control(ctl)
         log.info("joint law %s (seq %d) sent to the arm controller at t=%d us", ctl.controller, ctl.seq, ctl.time_us)
 
+    def follow_arm(self) -> None:
+        """The arm controller's liveliness news, the joint law to send it, its answers (each loop turn)."""
+        for alive in self.arm_link.take_alive_news():
+            self.vehicle.set_arm_controller_alive(alive, self.time_us)
+            self._arm_alive = alive
+            if alive:
+                self._arm_law_due = True  # a (new) arm controller learns the law in force
+            else:
+                self.arm_law.forget()
+        self._send_arm_law()
+        self._follow_arm_law()
+
     def _follow_arm_law(self) -> None:
         """The arm controller's answers and the missing ones -> STATUSTEXT."""
         reports = []
@@ -366,15 +378,7 @@ class Autopilot:
         for connected in self.plant.take_link_news():
             self.vehicle.set_plant_connected(connected)
         if self.arm_link is not None:
-            for alive in self.arm_link.take_alive_news():
-                self.vehicle.set_arm_controller_alive(alive, self.time_us)
-                self._arm_alive = alive
-                if alive:
-                    self._arm_law_due = True  # a (new) arm controller learns the law in force
-                else:
-                    self.arm_law.forget()
-            self._send_arm_law()
-            self._follow_arm_law()
+            self.follow_arm()
         if wall_s >= self._next_check_wall:
             self._next_check_wall = wall_s + CHECK_LINKS_WALL_S
             self.vehicle.check_links(wall_s)
