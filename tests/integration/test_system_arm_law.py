@@ -15,6 +15,7 @@ from uam_sitl.contracts.codec import ArmControl, ArmControlAck
 from uam_sitl.contracts.mav import mavlink
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+STEP_US = 10_000  # the plant's step
 
 
 def _wait_named(conn, name: str, value: float, timeout: float):
@@ -65,7 +66,9 @@ def test_param_set_uam_ctrl_changes_the_law_on_the_arm_and_a_refusal_is_reported
         sent = [c for c in seen["control"] if c.controller == "pid"]
         ack = next(a for a in seen["ack"] if a.controller == "pid")
     assert len(sent) == 1 and sent[0].index == 2 and ack.seq == sent[0].seq
-    assert ack.time_us > sent[0].time_us  # in force from a later step than the one it was set at
+    # set after the autopilot's step t_j, the flight law flies it from t_{j+1}; the arm from the answer
+    # made with the vehicle state of t_{j+1}, the one to t_{j+2}: a sim-time rule, the same in every run
+    assert ack.time_us == sent[0].time_us + 2 * STEP_US
     assert _wait_named(conn, "arm_ctrl", 2.0, 20) is not None, "telemetry did not follow the arm's law"
 
     # a configuration the arm refuses (its UAM_CTRL index names another law): the law stays, and the
