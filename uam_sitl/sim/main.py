@@ -314,7 +314,7 @@ class SimServer:
         elif reply is None:
             n = self._count("late_replies")
             _limited.so_far(n, "no HIL_ACTUATOR_CONTROLS for t=%d us within %.3f s: holding the last command",
-                        t_k, timeout)
+                            t_k, timeout)
         elif isinstance(reply, ActuatorCommand):
             self.motors = np.asarray(reply.motors, dtype=float)
             if not reply.lockstep:
@@ -380,7 +380,7 @@ class SimServer:
                 else:
                     n = self._count("stale_replies")
                     _limited.so_far(n, "HIL_ACTUATOR_CONTROLS for t=%d us while waiting for t=%d us ignored",
-                                cmd.time_us, t_k)
+                                    cmd.time_us, t_k)
             if found is not None:
                 if isinstance(found, RejectedCommand):
                     log.debug("step t=%d answered with a rejected command: holding", t_k)

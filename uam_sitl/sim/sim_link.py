@@ -344,12 +344,12 @@ class SimLink:
                 if cmd.clamped:
                     self.counters["clamped_actuator"] += 1
                     _limited.so_far(self.counters["clamped_actuator"],
-                                "HIL_ACTUATOR_CONTROLS out of 0..1 clamped: %s", list(m.controls[:N_MOTORS]))
+                                    "HIL_ACTUATOR_CONTROLS out of 0..1 clamped: %s", list(m.controls[:N_MOTORS]))
                 out.append(cmd)
             elif mid < 0 or m.get_type() == "BAD_DATA":
                 self.counters["bad_frames"] += 1
                 _limited.so_far(self.counters["bad_frames"], "garbled MAVLink dropped: %s",
-                            getattr(m, "reason", "bad data"))
+                                getattr(m, "reason", "bad data"))
             else:
                 self.counters["ignored_messages"] += 1  # e.g. HEARTBEAT: valid, nothing to do
         return out
