@@ -53,6 +53,11 @@ def test_param_set_uam_ctrl_changes_the_law_on_the_arm_and_a_refusal_is_reported
 
     z.declare_subscriber(ep.key_arm_control, recorder("control", ArmControl))
     z.declare_subscriber(ep.key_arm_control_ack, recorder("ack", ArmControlAck))
+    # declared last on this session: once the autopilot's vehicle states reach it, the autopilot knows
+    # of the subscribers above too (a put before that would be lost)
+    flowing = threading.Event()
+    z.declare_subscriber(ep.key_vehicle_state, lambda sample: flowing.set())
+    assert flowing.wait(20), "no vehicle state from the autopilot"
     conn = mavlink_link(stack, 0)
 
     # at start the arm controller was told the law the vehicle flies with, and said so
@@ -61,7 +66,9 @@ def test_param_set_uam_ctrl_changes_the_law_on_the_arm_and_a_refusal_is_reported
     conn.mav.param_set_send(ep.sysid, 1, b"UAM_CTRL", encode_value(2, mavlink.MAV_PARAM_TYPE_INT32),
                             mavlink.MAV_PARAM_TYPE_INT32)
     with cond:
-        assert cond.wait_for(lambda: any(a.accepted and a.controller == "pid" for a in seen["ack"]), 20), \
+        # both, in either order: the test hears the two publishers over different routes
+        assert cond.wait_for(lambda: any(a.accepted and a.controller == "pid" for a in seen["ack"])
+                             and any(c.controller == "pid" for c in seen["control"]), 20), \
             f"no acknowledgement of pid from the arm: {seen}"
         sent = [c for c in seen["control"] if c.controller == "pid"]
         ack = next(a for a in seen["ack"] if a.controller == "pid")
