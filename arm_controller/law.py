@@ -13,7 +13,7 @@ The swap is the flight law's (``autopilot.vehicle.Vehicle`` applying a parameter
 kind is a new law with fresh integral state; new gains of the same kind go into the law in force
 (``update_config``, its integrals kept). Every configuration is acknowledged on
 ``uam/S/arm/control_ack`` (``codec.ArmControlAck``): accepted when it comes in force, refused with
-the reason when it arrives.
+the reason when it arrives (or when its law cannot be built at its step: the law in force stays).
 
 No Zenoh and no threads here: the arm node calls it under its lock.
 """
@@ -120,7 +120,13 @@ class LawInForce:
         acks = []
         while self._pending and self._pending[0][0].time_us < prev_us:
             ctl, cfg = self._pending.pop(0)
-            self._put_in_force(cfg, t_us)
+            try:
+                self._put_in_force(cfg, t_us)
+            except Exception as exc:  # noqa: BLE001 - the law in force goes on answering
+                self.counters["controls_refused"] += 1
+                log.error("joint law %s could not be built (%s): the law in force stays", cfg.controller, exc)
+                acks.append(self._ack(ctl.seq, t_us, False, f"law not built: {exc}"))
+                continue
             self.seq = ctl.seq
             self.counters["controls_accepted"] += 1
             acks.append(self._ack(ctl.seq, t_us, True))
@@ -133,13 +139,14 @@ class LawInForce:
 
     def _put_in_force(self, cfg: ControlConfig, t_us: int) -> None:
         old = self.config
-        self.config = cfg
         if same_joint_law(old, cfg):
+            self.config = cfg
             return
-        self.counters["law_switches"] += 1
         if cfg.controller != old.controller or not hasattr(self.law, "update_config"):
             self.law = self.build(cfg)  # a new kind starts with fresh integral state
         else:
             self.law.update_config(cfg)  # new gains of the same kind: integrals kept
+        self.config = cfg
+        self.counters["law_switches"] += 1
         log.info("joint law %s (ismc %s, pid %s) in force from the arm state of t=%d us", cfg.controller,
                  joint_gains(cfg)[0], joint_gains(cfg)[1], t_us)

@@ -173,6 +173,18 @@ def test_without_a_control_config_every_control_is_refused():
     assert len(acks) == 1 and not acks[0].accepted and "no control configuration" in acks[0].reason
 
 
+def test_a_law_that_cannot_be_built_is_refused_at_its_step_and_the_law_in_force_stays():
+    def broken(cfg):
+        raise RuntimeError("no model")
+
+    law = _Law(ControlConfig())
+    law_in_force = LawInForce(law, ControlConfig(), build=broken)
+    assert law_in_force.offer(_control(1, 0, "pid"), None) is None
+    [ack] = law_in_force.due(STEP, 2 * STEP)
+    assert not ack.accepted and ack.controller == "ismc" and "no model" in ack.reason
+    assert law_in_force.law is law and law_in_force.counters["law_switches"] == 0
+
+
 def test_a_plant_restart_puts_waiting_controls_in_force():
     law_in_force = LawInForce(_Law(ControlConfig()), ControlConfig(), build=_Law)
     assert law_in_force.offer(_control(1, 9 * STEP), None) is None
