@@ -263,3 +263,26 @@ def test_every_controller_option_and_the_toml_take_the_plugin(with_example, tmp_
             for c in ("stsmc", "pid", "ismc")}
     head = format_table(1, ours, {"ismc": ours["ismc"], "pid": ours["pid"]}).splitlines()[1]
     assert head.index("ISMC ours") < head.index("PID ours") < head.index("STSMC ours")
+
+
+def test_the_arm_takes_a_plugin_law_with_its_parameters_from_the_autopilot(with_example):
+    """What the autopilot sends for a plug-in (controller, index, parameters) is what the arm puts in
+    force; a parameter the plug-in does not declare, or out of its range, is refused with the reason."""
+    from arm_controller.law import LawInForce, build_joint_law, control_config_for
+    from autopilot.arm_link import control_message, joint_law_params
+    from uam_sitl.contracts.codec import ArmControl
+
+    assert {"STW_K1", "STW_ATT_W"} <= joint_law_params()  # a change of them goes to the arm
+    flying = registry.config_with_params(ControlConfig(), {"UAM_CTRL": 3, "STW_K1": 7.0})
+    sent = ArmControl.decode(control_message(1, 20_000, flying).encode())
+    assert sent.controller == "stsmc" and sent.index == 3 and dict(sent.law_params) == {"STW_K1": 7.0}
+    cfg = control_config_for(sent, ControlConfig())
+    assert cfg.controller == "stsmc" and dict(cfg.law_params) == {"STW_K1": 7.0}
+    arm = LawInForce(build_joint_law(ControlConfig()), ControlConfig())
+    assert arm.offer(sent, 10_000) is None  # waits for its step
+    acks = arm.due(30_000, 40_000)
+    assert [a.accepted for a in acks] == [True] and arm.controller == "stsmc" and arm.index == 3
+    assert type(arm.law.law).__name__ == "SuperTwistingLaw"
+    for bad in ((("NOT_DECLARED", 1.0),), (("STW_K1", 1e6),)):
+        ack = arm.offer(dataclasses.replace(sent, seq=2, law_params=bad), 40_000)
+        assert ack is not None and not ack.accepted and "law_params" in ack.reason
