@@ -9,9 +9,13 @@ uses. Its input per channel (``uam_sitl.scenario.sequence.CHANNELS``: x, y, z, y
 - shaped reference: the reference the controller tracked (``ground_station.recorder``: the joints'
   as the autopilot reports them, the vehicle's through the autopilot's own shaper).
 
-``indices.json`` has exactly the layout of the paper's tables in ``paper_tables.json``:
+``indices.json`` has the layout of the paper's tables in ``paper_tables.json``:
 ``{"table2_case1_no_disturbance" | "table3_case2_disturbance": {"ismc"|"smc"|"pid": {index: value}}}``,
-only the cases and controllers that were flown, nothing run-dependent (two runs compare equal).
+each controller's dict holding the paper's six (``INDEX_NAMES``) and after them the indices the paper
+does not have (``EXTRA_INDEX_NAMES``; definitions in ``uam_sitl.scenario.indices``), only the cases and
+controllers that were flown, nothing run-dependent (two runs compare equal). The ground station records
+no command series (motor commands, joint torques), so the effort and chattering indices
+(``OPTIONAL_INDEX_NAMES``) are absent here; ``uam-sitl reproduce`` has them.
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from uam_sitl.control.config import CONTROLLERS
-from uam_sitl.scenario.indices import INDEX_NAMES, compute_indices
+from uam_sitl.scenario.indices import ALL_INDEX_NAMES, INDEX_NAMES, compute_indices
 from uam_sitl.scenario.sequence import CHANNELS, paper_tables
 
 from .recorder import COLUMNS
@@ -38,12 +42,14 @@ def indices_input(series: dict) -> dict:
 
 
 def flight_indices(series: dict) -> dict:
-    """The six indices of one flight (``uam_sitl.scenario.indices`` definitions)."""
+    """The indices of one flight (``uam_sitl.scenario.indices.compute_indices``: the paper's six, then
+    ours; no command series)."""
     return compute_indices(indices_input(series))
 
 
 def indices_document(results: dict) -> dict:
-    """indices.json content from ``{(case, controller): indices}`` in the paper's table layout."""
+    """indices.json content from ``{(case, controller): indices}`` in the paper's table layout: per
+    controller the six (all required), then every other known index given, in ``ALL_INDEX_NAMES`` order."""
     doc: dict = {}
     order = {c: i for i, c in enumerate(CONTROLLERS)}
     for (case, controller), values in sorted(results.items(), key=lambda kv: (kv[0][0], order.get(kv[0][1], 99))):
@@ -52,7 +58,8 @@ def indices_document(results: dict) -> dict:
         missing = [k for k in INDEX_NAMES if k not in values]
         if missing:
             raise ValueError(f"case {case} {controller}: missing indices {', '.join(missing)}")
-        doc.setdefault(CASE_KEYS[case], {})[controller] = {k: float(values[k]) for k in INDEX_NAMES}
+        doc.setdefault(CASE_KEYS[case], {})[controller] = {k: float(values[k]) for k in ALL_INDEX_NAMES
+                                                           if k in values}
     return doc
 
 
@@ -82,8 +89,8 @@ def read_series_csv(path) -> dict:
 
 def format_table(results: dict, paper: dict | None = None) -> str:
     """The terminal table of ``uam-sitl reproduce`` (its printer, ``uam_sitl.scenario.tables.format_table``):
-    per case our indices beside the paper's, then plain statements of where SMC matches or beats ISMC
-    and where ISMC does not beat PID (``uam_sitl.scenario.tables.verdicts``)."""
+    per case our indices beside the paper's, the ratios to ISMC, then plain statements of where SMC and
+    PID beat, lose to or match ISMC (``uam_sitl.scenario.tables.verdicts``)."""
     from uam_sitl.scenario.tables import format_table as case_table, verdicts
 
     paper = paper or paper_tables()

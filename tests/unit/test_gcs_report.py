@@ -62,7 +62,10 @@ def test_indices_json_has_exactly_the_paper_schema(tmp_path):
     for key in loaded:
         assert set(loaded[key]) == set(paper[key])
         for ctrl in loaded[key]:
-            assert set(loaded[key][ctrl]) == set(paper[key][ctrl])
+            # the paper's six first, then ours (no command series at the ground station: no effort)
+            assert list(loaded[key][ctrl])[:6] == list(indices.INDEX_NAMES)
+            assert set(indices.INDEX_NAMES) == set(paper[key][ctrl])
+            assert list(loaded[key][ctrl])[6:] == list(indices.EXTRA_INDEX_NAMES)
             assert all(isinstance(v, float) and math.isfinite(v) for v in loaded[key][ctrl].values())
 
 
@@ -93,9 +96,15 @@ def test_table_shows_ours_beside_the_papers():
     row = next(line for line in text.splitlines() if line.startswith("overshoot"))
     assert row.split()[-2:] == [f"{one['overshoot']:.4f}", "23.500"]  # ours beside the paper's
     both = report.format_table({(1, "ismc"): one, (1, "pid"): report.flight_indices(synthetic_series(0.8))})
-    # the verdicts of uam-sitl reproduce: slower PID, same zero overshoot and steady state here
-    assert both.rstrip().splitlines()[-1] == \
-        "  PID matches ISMC on: overshoot, steady_state_position_error, steady_state_joint_error"
+    # the verdicts of uam-sitl reproduce: slower PID, same zero overshoot and steady state here; the
+    # first-order responses lead the 1 s minimum-jerk reference, the slower one by less: RMS within 10 %
+    lines = both.rstrip().splitlines()
+    assert "  ISMC beats PID on: max_position_tracking_error, max_joint_tracking_error, settling_time_2pct, " \
+        "settling_excess_s, disturbance_excursion_position, disturbance_excursion_joint" in lines
+    assert lines[-1] == "  PID matches ISMC on: overshoot, steady_state_position_error, steady_state_joint_error, " \
+        "max_abs_bias_position, max_abs_bias_joint, rms_position_tracking_error, rms_joint_tracking_error, " \
+        "final_position_error, final_joint_error"
+    assert "PID/ISMC" in lines[1]
 
 
 def test_plots_are_written(tmp_path):

@@ -98,7 +98,13 @@ def test_quad_ismc_beats_pid(quad_runs, case):
     assert pid_better == []
     for name in ("max_position_tracking_error", "max_joint_tracking_error", "overshoot"):
         assert ismc[name] < pid[name]  # strictly better where the shaping does not decide
-    assert set(matches) <= {"settling_time_2pct", "steady_state_position_error", "steady_state_joint_error"}
+    # where both laws reach their targets: the shaping decides settling (within a sample or 10 %),
+    # and without a disturbance bias, final and steady-state errors are below 0.1 mm / 0.1 mrad for both
+    assert set(matches) <= {"settling_time_2pct", "steady_state_position_error", "steady_state_joint_error",
+                            "settling_excess_s", "max_abs_bias_position", "max_abs_bias_joint",
+                            "final_position_error", "final_joint_error"}
+    if case == 2:  # the disturbance separates them on everything but the shaping-decided settling
+        assert set(matches) <= {"settling_time_2pct"}
 
 
 def test_compare_and_verdicts_say_where_smc_matches_or_beats():
@@ -111,6 +117,18 @@ def test_compare_and_verdicts_say_where_smc_matches_or_beats():
     assert any(t.startswith("PID matches ISMC on:") for t in text)
 
 
+def test_commands_give_the_effort_and_chattering_indices(quad_runs):
+    res = quad_runs[1, "ismc"][0]
+    commands = reproduce.command_series(res.spec, res)
+    assert set(commands) == {"thrust", "tau1", "tau2"}
+    ix = indices.compute_indices(res.series(), commands=commands)
+    assert 15.0 < ix["rms_thrust"] < 20.0  # about the 1.73 kg UAM's weight, 17 N
+    assert ix["rms_joint_torque"] > 0.0 and ix["thrust_variation_per_s"] > 0.0
+    ideal = inprocess.RunResult(inprocess.ideal_spec("ismc", 1), res.t_us, res.actual, res.shaped, res.raw,
+                                res.q, res.motor, res.torque, res.att_target)
+    assert set(reproduce.command_series(ideal.spec, ideal)) == {"tau1", "tau2"}  # no rotors
+
+
 def test_cli_writes_paper_schema_and_prints_table(tmp_path, capsys):
     p = argparse.ArgumentParser()
     reproduce.add_arguments(p)
@@ -120,7 +138,13 @@ def test_cli_writes_paper_schema_and_prints_table(tmp_path, capsys):
     paper = scenario.paper_tables()
     assert set(data) == {"table2_case1_no_disturbance"}
     assert set(data["table2_case1_no_disturbance"]) == {"ismc"}
-    assert set(data["table2_case1_no_disturbance"]["ismc"]) == set(paper["table2_case1_no_disturbance"]["ismc"])
+    ours = data["table2_case1_no_disturbance"]["ismc"]
+    assert list(ours)[:6] == list(indices.INDEX_NAMES)  # the paper's six first, then ours
+    assert set(indices.INDEX_NAMES) == set(paper["table2_case1_no_disturbance"]["ismc"])
+    assert set(ours) == set(indices.ALL_INDEX_NAMES) - {"recovery_time_s"}  # commands given, no onset
+    details = json.loads((tmp_path / "details.json").read_text())["table2_case1_no_disturbance/ismc"]
+    assert len(details["phases"]) == 5 and set(details["phases"]["4"]) >= {"q2", "thrust", "tau1", "tau2"}
+    assert details["phases"]["4"]["q2"]["overshoot_pct"] == pytest.approx(ours["overshoot"], abs=0.1)
     npz = np.load(tmp_path / "series_case1_ismc.npz")
     assert npz["actual"].shape == (5000, 6)
     out = capsys.readouterr().out

@@ -14,11 +14,12 @@ or with ``--config`` is its ``[control]`` section's ``model``/``params`` (defaul
 Writes to ``--out`` (default ``runs/reproduce-<plant>-<UTC time>/``):
 - ``indices.json``: the indices in the schema of ``paper_tables.json`` (``table2_case1_no_disturbance``
   / ``table3_case2_disturbance`` -> controller -> index name -> value), only the cases run;
-- ``details.json``: per run the step responses, the arm's excursion while the vehicle moves,
-  divergence, wall time and the configuration;
+- ``details.json``: per run the step responses, the per-phase indices (``indices.phase_indices``, with
+  the commanded thrust and joint torques), the arm's excursion while the vehicle moves, divergence,
+  wall time and the configuration;
 - ``series_case<K>_<controller>.npz`` (all recorded arrays) and ``.csv`` (the six channels).
-Prints our numbers beside the paper's and says where SMC matches or beats ISMC and where ISMC does
-not beat PID. Exit status 1 if a run diverged.
+Prints our numbers beside the paper's, the indices the paper does not have, each controller's ratio
+to ISMC and where SMC and PID beat, lose to or match ISMC (``uam_sitl.scenario.tables``). Exit status 1 if a run diverged.
 """
 
 from __future__ import annotations
@@ -35,6 +36,8 @@ import numpy as np
 from uam_sitl.scenario import indices, sequence as scenario
 from uam_sitl.paper import inprocess
 from uam_sitl.contracts.config import ConfigError, load_config
+from uam_sitl.model.rotors import thrust_from_command
+from uam_sitl.plant.plant import PlantConfig
 
 # the printed tables and their verdicts live in .tables (the ground station prints them too, without
 # importing the simulator); re-exported here
@@ -87,6 +90,17 @@ def write_series(out: Path, case: int, controller: str, res: inprocess.RunResult
     np.savetxt(stem.with_suffix(".csv"), data, delimiter=",", header=",".join(cols), comments="", fmt="%.7g")
 
 
+def command_series(spec: inprocess.RunSpec, res: inprocess.RunResult) -> dict:
+    """The command inputs of ``indices.compute_indices``: total commanded thrust (N; the rotors'
+    steady-state thrust of the motor commands, quad only: the ideal plant has no rotors) and the
+    joint torques (N m)."""
+    commands = {"tau1": res.torque[:, 0], "tau2": res.torque[:, 1]}
+    if spec.plant == "quad":
+        rotors = PlantConfig(model=spec.model, params=spec.params, step_us=spec.step_us).rotors
+        commands["thrust"] = thrust_from_command(rotors, res.motor).sum(axis=1)
+    return commands
+
+
 def reproduce(plant: str, cases, controllers, model=None, params=None, shaping_s=None, control=None,
               out: Path | None = None, echo=print) -> dict:
     """Run every (case, controller); returns {"indices": schema dict, "details": ..., "diverged": bool}."""
@@ -102,7 +116,8 @@ def reproduce(plant: str, cases, controllers, model=None, params=None, shaping_s
             res = inprocess.run(spec)
             wall = time.perf_counter() - t0
             series = res.series()
-            ix = indices.compute_indices(series)
+            commands = command_series(spec, res)
+            ix = indices.compute_indices(series, commands=commands)
             table[key][ctrl] = ix
             diverged |= res.diverged
             details[f"{key}/{ctrl}"] = {
@@ -112,6 +127,8 @@ def reproduce(plant: str, cases, controllers, model=None, params=None, shaping_s
                 "arm_excursion_while_vehicle_moves_rad": indices.excursion_during(series, ["q1", "q2"],
                                                                                    ["x", "y", "z"]),
                 "steps": indices.step_metrics(series),
+                "phase_bounds_us": indices.phase_bounds(series),
+                "phases": indices.phase_indices(series, commands),
                 "plant_counters": res.counters,
                 "spec": {"plant": spec.plant, "model": spec.model, "params": spec.params,
                          "step_us": spec.step_us, "control": dataclasses.asdict(spec.control)},
@@ -155,7 +172,7 @@ def run(args) -> int:
         exc = {c: result["details"][f"{key}/{c}"]["arm_excursion_while_vehicle_moves_rad"] for c in controllers}
         print("  arm excursion while the vehicle moves (rad): "
               + ", ".join(f"{c.upper()} {v:.4f}" for c, v in exc.items()))
-    print("\nIndex definitions: uam_sitl/indices.py; why ours differ from the paper's: docs/CONTROL.md")
+    print("\nIndex definitions: uam_sitl/scenario/indices.py; why ours differ from the paper's: docs/CONTROL.md")
     if result["diverged"]:
         print("uam-sitl reproduce: a run DIVERGED (see details.json)")
         return 1

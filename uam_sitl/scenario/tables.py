@@ -1,5 +1,10 @@
-"""The terminal tables of the paper's indices: ours beside the paper's (Tables 2 and 3) and plain
-statements of where SMC matches or beats ISMC and where ISMC does not beat PID.
+"""The terminal tables of the indices: ours beside the paper's (Tables 2 and 3), the indices the paper
+does not have, each controller's ratio to ISMC, and plain statements of which controller beats which.
+
+The verdict rule (``judge``): on one index (smaller is better for all of them), B beats A where
+|A - B| exceeds both ``REL_MARGIN`` (10 %) of the larger of |A|, |B| and the index's resolution
+(``indices.RESOLUTION``: 0.1 mm, 0.1 mrad, one 10 ms sample, 0.01 %, ...; a difference of exactly
+one resolution step does not exceed it); otherwise they match.
 
 Shared by ``uam-sitl reproduce`` and ``uam-gcs paper``; imports neither the simulator nor the
 controllers (the ground station prints these without loading them).
@@ -7,61 +12,100 @@ controllers (the ground station prints these without loading them).
 
 from __future__ import annotations
 
-from uam_sitl.scenario import indices, sequence as scenario
+from uam_sitl.scenario import indices
 
 CASE_KEYS = {1: "table2_case1_no_disturbance", 2: "table3_case2_disturbance"}
 CONTROLLERS = ("ismc", "smc", "pid")
-UNITS = scenario.paper_tables()["indices_units"]
-# differences below these count as "matches" (the paper prints two decimals at best)
-_ABS_TOL = {"m": 1e-3, "rad": 1e-3, "s": 0.02, "%": 0.05}
+UNITS = indices.UNITS
+REL_MARGIN = 0.10
+BASELINE = "ismc"  # the ratios and verdicts are against this controller
+
+
+def judge(name: str, a: float, b: float) -> str:
+    """"better" / "worse" / "matches": B against A on index ``name`` (the rule in the module docstring)."""
+    diff = abs(b - a)
+    # a difference of exactly one resolution step (e.g. one sample) is at the limit, not beyond it
+    if diff > REL_MARGIN * max(abs(a), abs(b)) and diff > indices.RESOLUTION[name] * (1.0 + 1e-9):
+        return "better" if b < a else "worse"
+    return "matches"
 
 
 def compare(ours: dict, other: dict) -> tuple[list, list]:
-    """(indices where ``other`` matches ``ours`` within rounding, indices where it is strictly better)
-    for two {index: value} dicts; smaller is better for every index."""
+    """(indices where ``other`` matches ``ours``, indices where ``other`` is better) under ``judge``,
+    over every index both dicts have, in ``indices.ALL_INDEX_NAMES`` order."""
     matches, beats = [], []
-    for name in indices.INDEX_NAMES:
-        a, b = ours[name], other[name]
-        tol = max(_ABS_TOL[UNITS[name]], 0.02 * abs(a))
-        if b < a - tol:
-            beats.append(name)
-        elif abs(b - a) <= tol:
-            matches.append(name)
+    for name in indices.ALL_INDEX_NAMES:
+        if name in ours and name in other:
+            verdict = judge(name, ours[name], other[name])
+            if verdict == "better":
+                beats.append(name)
+            elif verdict == "matches":
+                matches.append(name)
     return matches, beats
 
 
+def ratio_cell(name: str, base: float, value: float) -> str:
+    """``value / base`` with two decimals, ``=`` appended where ``judge`` says they match."""
+    mark = "=" if judge(name, base, value) == "matches" else " "
+    if base == 0.0:
+        return ("-" if value == 0.0 else "inf") + mark
+    return f"{value / base:.2f}{mark}"
+
+
+def _num(v: float) -> str:
+    """11 characters: four decimals, or three significant digits for values below 0.01."""
+    return f"{v:11.4f}" if v == 0.0 or abs(v) >= 0.01 else f"{v:11.2e}"
+
+
 def format_table(case: int, ours: dict, paper: dict) -> str:
-    """One case: rows = indices, columns = ours / paper per controller."""
+    """One case: rows = indices; columns = ours / paper per controller (the paper's six), then every
+    other index we have (no paper value), then each controller's ratio to ISMC."""
     ctrls = [c for c in CONTROLLERS if c in ours]
-    head = f"{'index':30s} {'unit':>4s}" + "".join(f" {c.upper() + ' ours':>11s} {c.upper() + ' paper':>11s}"
-                                                    for c in ctrls)
+    others = [c for c in ctrls if c != BASELINE] if BASELINE in ours else []
+    head = f"{'index':30s} {'unit':>5s}" + "".join(f" {c.upper() + ' ours':>11s} {c.upper() + ' paper':>11s}"
+                                                     for c in ctrls)
+    head += "".join(f" {c.upper() + '/' + BASELINE.upper():>10s}" for c in others)
     lines = [f"Case {case} ({'no disturbance' if case == 1 else 'disturbance'}) -- paper Table {case + 1}",
              head, "-" * len(head)]
-    for name in indices.INDEX_NAMES:
-        row = f"{name:30s} {UNITS[name]:>4s}"
+    names = [n for n in indices.ALL_INDEX_NAMES if all(n in ours[c] for c in ctrls)]
+    for name in names:
+        row = f"{name:30s} {UNITS[name]:>5s}"
         for c in ctrls:
-            row += f" {ours[c][name]:11.4f} {paper[c][name]:11.3f}"
+            ref = paper.get(c, {}).get(name)
+            row += _num(ours[c][name]) + (f" {ref:11.3f}" if ref is not None else f" {'-':>11s}")
+        row += "".join(f" {ratio_cell(name, ours[BASELINE][name], ours[c][name]):>10s}" for c in others)
         lines.append(row)
+        if name == indices.INDEX_NAMES[-1] and len(names) > len(indices.INDEX_NAMES):
+            lines.append("  (not in the paper:)")
+    if others:
+        lines.append(f"  ratio = controller / {BASELINE.upper()} (< 1: smaller, i.e. better); '=': "
+                     f"within 10 % or the index's resolution, a match")
     return "\n".join(lines)
 
 
-def verdicts(ours: dict) -> list[str]:
-    """Plain statements of where SMC matches/beats ISMC and where ISMC does not beat PID."""
+def _verdicts_against(ours: dict, other: str) -> list[str]:
+    base, o = BASELINE.upper(), other.upper()
+    matches, beats = compare(ours[BASELINE], ours[other])
+    common = [n for n in indices.ALL_INDEX_NAMES if n in ours[BASELINE] and n in ours[other]]
+    loses = [n for n in common if n not in matches and n not in beats]
     out = []
-    if "ismc" in ours and "smc" in ours:
-        m, b = compare(ours["ismc"], ours["smc"])
-        if b:
-            out.append("SMC beats ISMC on: " + ", ".join(b))
-        if m:
-            out.append("SMC matches ISMC on: " + ", ".join(m))
-        if not (m or b):
-            out.append("ISMC beats SMC on every index")
-    if "ismc" in ours and "pid" in ours:
-        m, b = compare(ours["ismc"], ours["pid"])
-        if not (m or b):
-            out.append("ISMC beats PID on every index")
-        if b:
-            out.append("PID beats ISMC on: " + ", ".join(b))
-        if m:
-            out.append("PID matches ISMC on: " + ", ".join(m))
+    if loses and not (matches or beats):
+        out.append(f"{base} beats {o} on every index")
+    if beats:
+        out.append(f"{o} beats {base} on: " + ", ".join(beats))
+    if loses and (matches or beats):
+        out.append(f"{base} beats {o} on: " + ", ".join(loses))
+    if matches:
+        out.append(f"{o} matches {base} on: " + ", ".join(matches))
+    return out
+
+
+def verdicts(ours: dict) -> list[str]:
+    """Plain statements, for SMC and for PID against ISMC, of where each beats, loses to or matches
+    it (``judge``)."""
+    out = []
+    if BASELINE in ours:
+        for other in CONTROLLERS:
+            if other != BASELINE and other in ours:
+                out += _verdicts_against(ours, other)
     return out
