@@ -4,6 +4,10 @@ Per case: the 3-D trajectory (Figures 5 / 9), position and attitude against time
 joint angles against time (Figures 7 / 11); for case 2 the disturbance (Figure 8) from
 ``uam_sitl.plant.disturbance``. Every controller flown is overlaid; the raw setpoints are dashed. The time
 axis is sim seconds since the sequence started. Heights are drawn up (-z of NED) like the paper.
+
+Not in the paper, to tell the controllers apart by eye: per case |actual - shaped reference| of every
+channel against time on a log axis (``plot_tracking_error``), and the per-run indices of every
+controller as grouped bars, values and ratios to ISMC on log axes (``plot_indices``).
 """
 
 from __future__ import annotations
@@ -14,11 +18,21 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
 import numpy as np  # noqa: E402
 
 COLORS = {"ismc": "tab:blue", "smc": "tab:green", "pid": "tab:red"}
 STYLE = {"ismc": {"lw": 1.6, "zorder": 4}, "smc": {"lw": 1.2, "ls": "-.", "zorder": 3}, "pid": {"lw": 1.2, "zorder": 2}}
 FIGURE_NUMBERS = {1: {"traj": 5, "pose": 6, "joints": 7}, 2: {"traj": 9, "pose": 10, "joints": 11}}
+# the tracking-error curves overlap where the laws agree: line style and markers (placed at different
+# samples for each controller) keep every curve visible
+ERROR_STYLE = {"ismc": {"ls": "-", "marker": "o", "lw": 1.4, "zorder": 4},
+               "smc": {"ls": "-.", "marker": "s", "lw": 1.2, "zorder": 3},
+               "pid": {"ls": "--", "marker": "^", "lw": 1.2, "zorder": 2}}
+ERROR_FLOOR = 1e-6  # m / rad: |error| below this is drawn at it (log axis)
+ERROR_ENVELOPE_S = 0.2  # the curves are the running max of |error| over this window: levels, not zero crossings
+ERROR_PANELS = (("x", "x north (m)"), ("y", "y east (m)"), ("z", "z down (m)"),
+                ("yaw", "yaw (rad)"), ("q1", "joint q1 (rad)"), ("q2", "joint q2 (rad)"))
 
 
 def _label(controller: str) -> str:
@@ -100,6 +114,90 @@ def plot_disturbance(path, duration_s: float = 50.0) -> Path:
     return _save(fig, path)
 
 
+def plot_tracking_error(path, case: int, flights: dict) -> Path:
+    """|actual - shaped reference| of x, y, z, yaw, q1, q2 against sim time (its running max over
+    ``ERROR_ENVELOPE_S``, so the log axis shows levels rather than every zero crossing), each controller
+    with its own line style and markers; phase boundaries (the scenario's steps) dotted."""
+    fig, axes = plt.subplots(3, 2, figsize=(13, 9), sharex=True)
+    for ax, (col, title) in zip(axes.T.flat, ERROR_PANELS):
+        for k, (ctrl, s) in enumerate(flights.items()):
+            err = np.maximum(_running_max(s["t_us"], np.abs(s[col] - s[f"{col}_ref"]), ERROR_ENVELOPE_S),
+                             ERROR_FLOOR)
+            every = max(1, len(err) // 25)
+            ax.semilogy(s["t_s"], err, color=COLORS.get(ctrl), label=_label(ctrl), ms=4,
+                        markevery=(k * every // max(1, len(flights)), every), **ERROR_STYLE.get(ctrl, {}))
+        for t in range(10, 50, 10):
+            ax.axvline(t, color="0.6", ls=":", lw=0.8)
+        ax.set_ylabel(f"|error| {title}")
+        ax.grid(True, which="major", alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("sim time since sequence start (s)")
+    axes[0, 0].legend()
+    fig.suptitle(f"Case {case}: tracking error against the shaped reference, per controller "
+                 f"(running max over {ERROR_ENVELOPE_S:g} s, log scale)")
+    return _save(fig, path)
+
+
+def _running_max(t_us: np.ndarray, values: np.ndarray, window_s: float) -> np.ndarray:
+    """max of ``values`` over the trailing ``window_s`` at each sample (uniform sampling assumed from
+    the median step)."""
+    if len(values) < 2:
+        return np.asarray(values, dtype=float)
+    n = max(1, int(round(window_s * 1e6 / float(np.median(np.diff(t_us))))))
+    padded = np.concatenate((np.full(n - 1, values[0]), values))
+    return np.lib.stride_tricks.sliding_window_view(padded, n).max(axis=1)
+
+
+def plot_indices(path, case: int, results: dict) -> Path:
+    """Grouped bars of the per-run indices (``results``: {controller: {index: value}}): values on a log
+    axis (hatched: below the index's resolution, drawn at it) and each controller's ratio to ISMC
+    (log axis; faded: a match under ``uam_sitl.scenario.tables.judge``; the grey band is +-10 %)."""
+    from uam_sitl.scenario.indices import ALL_INDEX_NAMES, RESOLUTION, UNITS
+    from uam_sitl.scenario.tables import judge
+
+    ctrls = list(results)
+    names = [n for n in ALL_INDEX_NAMES if all(n in results[c] for c in ctrls)]
+    x = np.arange(len(names))
+    width = 0.8 / max(1, len(ctrls))
+    value_handles, ratio_handles = [], []  # the legends' own swatches: a series' first bar may be faded
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(max(10, 0.7 * len(names) + 3), 9), sharex=True)
+    for k, ctrl in enumerate(ctrls):
+        vals = np.array([results[ctrl][n] for n in names], dtype=float)
+        res = np.array([RESOLUTION[n] for n in names])
+        low = np.abs(vals) < res
+        pos = x + (k - (len(ctrls) - 1) / 2) * width
+        bars = top.bar(pos, np.where(low, res, np.abs(vals)), width, color=COLORS.get(ctrl))
+        value_handles.append(Patch(color=COLORS.get(ctrl), label=_label(ctrl)))
+        for bar, hatched in zip(bars, low):
+            if hatched:
+                bar.set_hatch("//")
+                bar.set_alpha(0.45)
+        if "ismc" in results and ctrl != "ismc":
+            base = np.array([results["ismc"][n] for n in names], dtype=float)
+            ok = (np.abs(base) >= res) | (np.abs(vals) >= res)
+            ratio = np.where(ok, np.maximum(np.abs(vals), res) / np.maximum(np.abs(base), res), np.nan)
+            bars = bottom.bar(pos, ratio, width, color=COLORS.get(ctrl))
+            ratio_handles.append(Patch(color=COLORS.get(ctrl), label=f"{_label(ctrl)} / ISMC"))
+            for bar, name, a, b in zip(bars, names, base, vals):
+                if judge(name, float(a), float(b)) == "matches":
+                    bar.set_alpha(0.35)
+    top.set_yscale("log")
+    top.set_ylabel("value (unit in the label)")
+    top.legend(handles=value_handles, title="hatched: below resolution")
+    top.grid(True, axis="y", which="major", alpha=0.3)
+    bottom.set_yscale("log")
+    bottom.axhspan(0.9, 1.0 / 0.9, color="0.85", zorder=0)
+    bottom.axhline(1.0, color="k", lw=0.8)
+    bottom.set_ylabel("ratio to ISMC (< 1: better)")
+    if len(ctrls) > 1 and "ismc" in results:
+        bottom.legend(handles=ratio_handles, title="faded: a match (10 % / resolution)")
+    bottom.grid(True, axis="y", which="major", alpha=0.3)
+    bottom.set_xticks(x)
+    bottom.set_xticklabels([f"{n} ({UNITS[n]})" for n in names], rotation=60, ha="right", fontsize=8)
+    fig.suptitle(f"Case {case}: indices per controller (definitions: uam_sitl/scenario/indices.py)")
+    return _save(fig, path)
+
+
 def _save(fig, path) -> Path:
     path = Path(path)
     fig.tight_layout()
@@ -108,12 +206,18 @@ def _save(fig, path) -> Path:
     return path
 
 
-def plot_case(out_dir, case: int, flights: dict) -> list[Path]:
-    """All figures of one case into ``out_dir``; returns the files written."""
+def plot_case(out_dir, case: int, flights: dict, results: dict | None = None) -> list[Path]:
+    """All figures of one case into ``out_dir``; returns the files written. ``results``: {controller:
+    indices} for ``plot_indices`` (default: ``report.flight_indices`` of each flight)."""
+    from .report import flight_indices
+
     out_dir = Path(out_dir)
+    results = results if results is not None else {c: flight_indices(s) for c, s in flights.items()}
     files = [plot_trajectory(out_dir / f"fig_case{case}_trajectory3d.png", case, flights),
              plot_pose(out_dir / f"fig_case{case}_pose.png", case, flights),
-             plot_joints(out_dir / f"fig_case{case}_joints.png", case, flights)]
+             plot_joints(out_dir / f"fig_case{case}_joints.png", case, flights),
+             plot_tracking_error(out_dir / f"fig_case{case}_tracking_error.png", case, flights),
+             plot_indices(out_dir / f"fig_case{case}_indices.png", case, results)]
     if case == 2:
         files.append(plot_disturbance(out_dir / "fig_case2_disturbance.png"))
     return files

@@ -107,12 +107,20 @@ def test_table_shows_ours_beside_the_papers():
     assert "PID/ISMC" in lines[1]
 
 
+def test_running_max_envelope_of_the_tracking_error_plot():
+    t = np.arange(0, 1_000_000, 10_000, dtype=np.int64)
+    v = np.zeros(len(t))
+    v[10] = 1.0
+    env = plots._running_max(t, v, 0.05)  # 5 samples
+    assert env[10:15].tolist() == [1.0] * 5 and env[15] == 0.0 and env[9] == 0.0
+
+
 def test_plots_are_written(tmp_path):
     flights = {"ismc": synthetic_series(0.2), "smc": synthetic_series(0.4), "pid": synthetic_series(0.8)}
     files = plots.plot_case(tmp_path, 1, flights)
-    assert len(files) == 3
-    files2 = plots.plot_case(tmp_path, 2, flights)
-    assert len(files2) == 4 and files2[-1].name == "fig_case2_disturbance.png"
+    assert [f.name for f in files[3:]] == ["fig_case1_tracking_error.png", "fig_case1_indices.png"]
+    files2 = plots.plot_case(tmp_path, 2, flights, {c: report.flight_indices(s) for c, s in flights.items()})
+    assert len(files2) == 6 and files2[-1].name == "fig_case2_disturbance.png"
     assert {f.name for f in files}.isdisjoint(f.name for f in files2)
     for f in files + files2:
         data = f.read_bytes()
