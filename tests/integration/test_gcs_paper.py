@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pytest
 
-from uam_sitl.scenario.indices import INDEX_NAMES
+from uam_sitl.scenario.indices import EXTRA_INDEX_NAMES, INDEX_NAMES
 from uam_sitl.scenario.sequence import paper_tables
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(900)]
@@ -72,13 +72,16 @@ def two_runs(tmp_path_factory):
 def test_outputs_exist_and_indices_have_the_paper_schema(two_runs):
     out, res = two_runs[0]
     for name in ("case1_ismc.tlog", "case1_ismc.csv", "indices.json", "run.json", "fig_case1_trajectory3d.png",
-                 "fig_case1_pose.png", "fig_case1_joints.png"):
+                 "fig_case1_pose.png", "fig_case1_joints.png", "fig_case1_tracking_error.png",
+                 "fig_case1_indices.png"):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     doc = json.loads((out / "indices.json").read_text())
     paper = paper_tables()
     assert list(doc) == ["table2_case1_no_disturbance"]
     assert list(doc["table2_case1_no_disturbance"]) == ["ismc"]
-    assert set(doc["table2_case1_no_disturbance"]["ismc"]) == set(paper["table2_case1_no_disturbance"]["ismc"])
+    ours = doc["table2_case1_no_disturbance"]["ismc"]
+    assert list(ours)[:6] == list(INDEX_NAMES) == list(paper["table2_case1_no_disturbance"]["ismc"])
+    assert list(ours)[6:] == list(EXTRA_INDEX_NAMES)  # no command series recorded: no effort indices
     assert all(math.isfinite(v) for v in doc["table2_case1_no_disturbance"]["ismc"].values())
     assert "paper Table 2" in res.stdout and "ISMC ours" in res.stdout  # the terminal table
     info = json.loads((out / "run.json").read_text())["flights"]["case1_ismc"]
