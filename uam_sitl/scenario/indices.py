@@ -258,11 +258,12 @@ def tracking_errors(series: Mapping[str, tuple], transient_s: float = 1.0, tol: 
 def steady_state_errors(series: Mapping[str, tuple], steady_window_s: float = 2.0, tol: float = 1e-9) -> dict:
     """Per channel, the largest over phases of mean |actual - raw| in the phase's last window."""
     w = round(steady_window_s * 1e6)
+    bounds = phase_bounds(series, tol)
     out = {}
     for name, entry in series.items():
         t, actual, _shaped, raw = _arrays(entry)
         worst = 0.0
-        for a, b in phase_bounds(series, tol):
+        for a, b in bounds:
             sel = (t >= max(a, b - w)) & (t < b)
             if sel.any():
                 worst = max(worst, float(np.mean(np.abs(actual[sel] - raw[sel]))))
