@@ -19,7 +19,8 @@ Writes to ``--out`` (default ``runs/reproduce-<plant>-<UTC time>/``):
   wall time and the configuration;
 - ``series_case<K>_<controller>.npz`` (all recorded arrays) and ``.csv`` (the six channels).
 Prints our numbers beside the paper's, the indices the paper does not have, each controller's ratio
-to ISMC and where SMC and PID beat, lose to or match ISMC (``uam_sitl.scenario.tables``). Exit status 1 if a run diverged.
+to ISMC and where SMC and PID beat, lose to or match ISMC (``uam_sitl.scenario.tables``). Exit status
+1 if a run diverged.
 """
 
 from __future__ import annotations
