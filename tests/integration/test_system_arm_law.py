@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from autopilot.param_protocol import encode_value
+from uam_sitl.contracts.mav import encode_param_value as encode_value
 from uam_sitl.contracts.codec import ArmControl, ArmControlAck
 from uam_sitl.contracts.mav import mavlink
 
