@@ -1,25 +1,30 @@
 """The reference loop: plant + flight controller + joint controller in one process, no sockets.
 
-This is the loop the SITL processes reproduce step for step (docs/ARCHITECTURE.md, "Time step and
-ordering"). For step k at sim time t_k (integer microseconds):
+This is ``uam_sitl.plant.loop`` (the step loop the SITL plant process runs too) with a backend that
+calls the controllers directly instead of going through TCP and Zenoh (docs/ARCHITECTURE.md, "Time
+step and ordering"). For step k at sim time t_k (integer microseconds), :class:`QuadBackend`:
 
-1. the plant's state at t_k goes through ``uam_sitl.plant.sensors.odometry_from_state`` (float32 ODOMETRY)
-   and ``uam_sitl.control.estimator.estimate_from_odometry``, exactly as the autopilot sees it;
-2. the scenario's raw targets (``uam_sitl.scenario.sequence.paper_targets``, times from the start of the
-   sequence = the arming tick) switch at their exact times; vehicle targets enter the setpoint path
-   in NED like a mission item, joint targets pass through the DO_SET_ACTUATOR normalisation (float32
-   over the joint range) and the arm controller's target handling;
-3. the flight controller runs on the estimate of t_k and the arm state of t_{k-1} (on the first step,
-   at rest, the one of t_k), giving the motor commands, the vehicle state (with the expected
+1. passes the plant's state at t_k through ``uam_sitl.plant.sensors.odometry_from_state`` (float32
+   ODOMETRY) and ``uam_sitl.control.estimator.estimate_from_odometry``, exactly as the autopilot sees
+   it, and ``sensors.arm_state_from_state`` (the plant's ``uam/S/arm/state``);
+2. :class:`ScenarioAutopilot`: the scenario's raw targets (``uam_sitl.scenario.sequence.paper_targets``,
+   times from the start of the sequence = the arming tick) switch at their exact times; vehicle
+   targets enter the setpoint path in NED like a mission item, joint targets pass through the
+   DO_SET_ACTUATOR normalisation (float32 over the joint range); then the flight controller runs on
+   the estimate of t_k and the arm state of t_{k-1} (``loop.flight_control_arm_state``; on the first
+   step, at rest, the one of t_k), giving the motor commands, the vehicle state (with the expected
    acceleration) and the arm setpoint of t_k;
-4. the joint controller answers the arm state of t_k with the vehicle state and arm setpoint of
-   t_{k-1} (on the first step: none, the joints are held);
-5. the plant integrates to t_{k+1} with those commands held (zero-order hold).
+3. :class:`ArmSide`: the joint controller answers the arm state of t_k with the vehicle state and
+   arm setpoints of t_{k-1} (``loop.joint_control_vehicle_state``, ``loop.setpoints_due`` and the
+   arm controller's target handling; on the first step there is no vehicle state: the joints are
+   held); the step's vehicle state and setpoint are handed to it afterwards, for the next step;
+4. the loop steps the plant to t_{k+1} with those commands held (zero-order hold).
 
 The sequence starts on the arming tick with the vehicle on the ground at rest (the plant's initial
 state). ``run_quad`` is that loop on the underactuated quad; ``run_ideal`` is the paper's fully
-actuated numerical experiment (the law on all eight coordinates, generalised forces applied
-directly, raw steps, a 1 kHz control rate standing for the paper's variable-step ode45).
+actuated numerical experiment (``uam_sitl.plant.plant.FullyActuatedPlant``, :class:`IdealBackend`:
+the law on all eight coordinates, generalised forces applied directly, raw steps, a 1 kHz control
+rate standing for the paper's variable-step ode45).
 
 Recorded series are in the frame the ground station sees (NED metres, NED yaw, joint radians), so
 ``uam_sitl.scenario.indices`` gives the same numbers from either source.
@@ -27,6 +32,7 @@ Recorded series are in the frame the ground station sees (NED metres, NED yaw, j
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 from dataclasses import dataclass, field
@@ -43,9 +49,9 @@ from uam_sitl.control.estimator import estimate_from_odometry
 
 from uam_sitl.contracts import codec, frames
 from uam_sitl.scenario import sequence as scenario
-from uam_sitl.plant.disturbance import generalised_disturbance
 from uam_sitl.model.dynamics import RobotModel
-from uam_sitl.plant.sensors import odometry_from_state
+from uam_sitl.plant import loop as plant_loop
+from uam_sitl.plant.sensors import arm_state_from_state, odometry_from_state
 
 CHANNEL_NAMES = tuple(name for name, _attr, _kind in scenario.CHANNELS)  # x, y, z, yaw, q1, q2
 
@@ -86,9 +92,9 @@ class RunResult:
 
     t_us (n,); actual, shaped, raw: (n, 6) over CHANNEL_NAMES (NED m, NED yaw rad, joint rad);
     q: (n, 8) model-frame generalised coordinates; motor: (n, 4) motor commands (zeros for ideal);
-    torque: (n, 2) joint torques (N m); att_target: (n, 3) the cascade's [phi_d, theta_d, psi_d]
+    torque: (n, 2) commanded joint torques (N m; for ideal the law's u[6:8], the disturbance apart); att_target: (n, 3) the cascade's [phi_d, theta_d, psi_d]
     (model frame, rad; the reference for ideal); diverged: True if the run stopped on a non-finite or runaway
-    state; counters: the plant's counters (quad).
+    state; counters: the plant's counters.
     """
 
     spec: RunSpec
@@ -162,13 +168,21 @@ def _runaway(q: np.ndarray) -> bool:
     return abs(x) > 50.0 or abs(y) > 50.0 or abs(z) > 50.0 or abs(phi) > 1.5 or abs(theta) > 1.5
 
 
-def make_plant(spec: RunSpec):
-    """The ``uam_sitl.plant.plant.Plant`` of a quad run (the SITL's plant code)."""
-    from uam_sitl.plant.plant import Plant, PlantConfig
+def _diverged(state) -> bool:
+    """The loop's divergence test of a run (``_runaway`` of the state's q)."""
+    return _runaway(state.q)
 
-    cfg = PlantConfig(model=spec.model, params=spec.params, step_us=spec.step_us,
-                      disturbance="paper" if spec.case == 2 else "none")
-    return Plant(cfg)
+
+def make_plant(spec: RunSpec):
+    """The plant of a run: ``uam_sitl.plant.plant.Plant`` for a quad run (the SITL's plant code),
+    ``FullyActuatedPlant`` for an ideal one (the same integrator), each at rest at its initial state."""
+    from uam_sitl.plant.plant import FullyActuatedConfig, FullyActuatedPlant, Plant, PlantConfig
+
+    disturbance = "paper" if spec.case == 2 else "none"
+    if spec.plant == "ideal":
+        return FullyActuatedPlant(FullyActuatedConfig(model=spec.model, params=spec.params, step_us=spec.step_us,
+                                                      disturbance=disturbance))
+    return Plant(PlantConfig(model=spec.model, params=spec.params, step_us=spec.step_us, disturbance=disturbance))
 
 
 def make_controllers(spec: RunSpec):
@@ -178,110 +192,170 @@ def make_controllers(spec: RunSpec):
             JointController(spec.control, model, spec.step_us))
 
 
+# ----------------------------------------------------------------------------- the quad: the backend's pieces
+
+@dataclass(frozen=True)
+class AutopilotStep:
+    """The autopilot's output of one step (what it sends and publishes, and what is recorded).
+
+    motor_commands (4,) 0..1; vehicle_state, arm_setpoint: published on the bus (stamped t_k);
+    reference: the flight controller's (model frame); attitude_target: [phi_d, theta_d, psi_d] (rad);
+    raw: the raw targets in force as the ground station sees them (NED + joints).
+    """
+
+    motor_commands: np.ndarray
+    vehicle_state: codec.VehicleState
+    arm_setpoint: codec.ArmSetpoint
+    reference: object
+    attitude_target: np.ndarray
+    raw: np.ndarray
+
+
+def flight_control_step(fc, t_us: int, estimate, arm_state: codec.ArmState, ref):
+    """The flight controller's tick and the vehicle state it publishes: (FlightOutput, VehicleState).
+
+    ``arm_state``: the joints the coupling terms use (the one of t_{k-1}); ``ref``: FlightReference."""
+    out = fc.update(t_us, estimate, (arm_state.q1, arm_state.q2, arm_state.dq1, arm_state.dq2), ref)
+    return out, codec.VehicleState(t_us, tuple(estimate.pose), tuple(estimate.rates), tuple(out.expected_accel))
+
+
+class ScenarioAutopilot:
+    """The autopilot's part of a step with the scenario in place of the mission: ``step(t_us,
+    estimate, arm_state) -> AutopilotStep``. ``initial``: the plant's state at the arming tick."""
+
+    def __init__(self, spec: RunSpec, fc, initial):
+        self.fc = fc
+        self.arm = spec.arm
+        q = initial.q
+        self.t0 = initial.time_us  # the arming tick: the sequence starts here
+        self.path = SetpointPath(spec.control.shaping_s, (q[0], q[1], q[2], q[5]), (q[6], q[7]))
+        self.targets = scenario.paper_targets()
+        self._next = 0
+        self.raw = _raw_row(self.targets[0], self.arm)
+
+    def _switch_targets(self, t_us: int) -> None:
+        targets = self.targets
+        while self._next < len(targets) and targets[self._next].time_us <= t_us - self.t0:
+            tg = targets[self._next]
+            self.raw = raw = _raw_row(tg, self.arm)
+            self.path.set_vehicle_target_ned(t_us, tg.x, tg.y, tg.z, tg.yaw)
+            self.path.set_joint_targets(t_us, raw[4], raw[5])
+            self._next += 1
+
+    def step(self, t_us: int, estimate, arm_state: codec.ArmState) -> AutopilotStep:
+        self._switch_targets(t_us)
+        ref = self.path.flight_reference(t_us)
+        out, vs = flight_control_step(self.fc, t_us, estimate, arm_state, ref)
+        return AutopilotStep(out.motor_commands, vs, self.path.arm_setpoint(t_us), ref, out.attitude_target,
+                             self.raw)
+
+
+class ArmSide:
+    """The arm controller's part of a step: ``answer(arm_state) -> (tau1, tau2)`` with the vehicle
+    state and the setpoints handed over before (``push``), chosen by the rules of
+    ``uam_sitl.plant.loop``, and the arm controller's target handling (``arm_controller.targets``)."""
+
+    def __init__(self, jc, arm: ArmConfig, joints=(0.0, 0.0)):
+        self.jc = jc
+        self.arm = arm
+        self.targets = JointTargets(float(joints[0]), float(joints[1]))
+        self._vehicle_states = collections.deque(maxlen=2)
+        self._setpoints: list = []
+
+    def push(self, vehicle_state: codec.VehicleState, setpoint: codec.ArmSetpoint) -> None:
+        """The autopilot published ``setpoint`` and then ``vehicle_state`` (one step's, in time order)."""
+        self._setpoints.append(setpoint)
+        self._vehicle_states.append(vehicle_state)
+
+    def answer(self, arm_state: codec.ArmState):
+        t = arm_state.time_us
+        due = plant_loop.setpoints_due(self._setpoints, t)
+        for sp in due:
+            self.targets, _clamped = apply_setpoint(self.targets, sp, self.arm)
+        del self._setpoints[:len(due)]
+        vs = plant_loop.joint_control_vehicle_state(self._vehicle_states, t, self.arm.max_vehicle_state_age_us)
+        return self.jc.update(t, arm_state, vs, self.targets.as_setpoint(t))
+
+
+class QuadBackend(plant_loop.Backend):
+    """The in-process backend of the quad (module docstring, steps 1-3), recording every step.
+
+    ``autopilot`` (``step(t_us, estimate, arm_state) -> AutopilotStep``) and ``arm`` (``push``,
+    ``answer``) default to :class:`ScenarioAutopilot` and :class:`ArmSide` on ``make_controllers``."""
+
+    def __init__(self, spec: RunSpec, initial, *, autopilot=None, arm=None):
+        if autopilot is None or arm is None:
+            fc, jc = make_controllers(spec)
+            autopilot = autopilot if autopilot is not None else ScenarioAutopilot(spec, fc, initial)
+            arm = arm if arm is not None else ArmSide(jc, spec.arm, (initial.q[6], initial.q[7]))
+        self.autopilot = autopilot
+        self.arm = arm
+        self.t0 = initial.time_us
+        self.rec = _Recorder(spec.duration_us // spec.step_us)
+        self._arm_states: tuple = ()  # the plant's arm states the autopilot has (the last one)
+
+    def exchange(self, state):
+        t = state.time_us
+        est = estimate_from_odometry(odometry_from_state(state))
+        arm_state = arm_state_from_state(state)
+        used = plant_loop.flight_control_arm_state(self._arm_states, t)
+        if used is None:  # the run's first step: the one of t_k (at rest, the same state)
+            used = arm_state
+        ap = self.autopilot.step(t, est, used)
+        self._arm_states = (arm_state,)
+        tau = self.arm.answer(arm_state)
+        self.arm.push(ap.vehicle_state, ap.arm_setpoint)
+        # record (model frame here; NED for the series at the end, as the ground station sees it)
+        rec = self.rec
+        i = rec.n
+        ref, sp = ap.reference, ap.arm_setpoint
+        rec.t[i] = t - self.t0
+        rec.shaped[i] = (ref.pos[0], ref.pos[1], ref.pos[2], ref.yaw, sp.q1, sp.q2)
+        rec.raw[i] = ap.raw
+        rec.q[i] = state.q
+        rec.motor[i] = ap.motor_commands
+        rec.torque[i] = tau
+        rec.att_target[i] = ap.attitude_target
+        rec.n += 1
+        return ap.motor_commands, tau
+
+
 def run_quad(spec: RunSpec, plant=None) -> RunResult:
     """The reference loop on the underactuated quad (module docstring); ``plant`` defaults to
     ``make_plant(spec)``, initially on the ground at rest."""
     plant = make_plant(spec) if plant is None else plant
-    fc, jc = make_controllers(spec)
-    arm = spec.arm
-    n = spec.duration_us // spec.step_us
-    rec = _Recorder(n)
-    state = plant.state
-    t0 = state.time_us  # the arming tick: the sequence starts here
-    path = SetpointPath(spec.control.shaping_s,
-                        (state.q[0], state.q[1], state.q[2], state.q[5]), (state.q[6], state.q[7]))
-    targets = scenario.paper_targets()
-    next_target = 0
-    raw = _raw_row(targets[0], arm)
-    joint_targets = JointTargets(float(state.q[6]), float(state.q[7]))
-    prev_vs = None
-    prev_sp = None
-    prev_arm = None
-    diverged = False
-    for k in range(n):
-        t = state.time_us
-        while next_target < len(targets) and targets[next_target].time_us <= t - t0:
-            tg = targets[next_target]
-            raw = _raw_row(tg, arm)
-            path.set_vehicle_target_ned(t, tg.x, tg.y, tg.z, tg.yaw)
-            path.set_joint_targets(t, raw[4], raw[5])
-            next_target += 1
-        # autopilot: estimate -> flight controller
-        est = estimate_from_odometry(odometry_from_state(state))
-        arm_state = codec.ArmState(t, float(state.q[6]), float(state.q[7]), float(state.dq[6]),
-                                   float(state.dq[7]), float(state.joint_torque[0]), float(state.joint_torque[1]))
-        ref = path.flight_reference(t)
-        used = arm_state if prev_arm is None else prev_arm  # the autopilot's joints are one step old
-        out = fc.update(t, est, (used.q1, used.q2, used.dq1, used.dq2), ref)
-        prev_arm = arm_state
-        vs = codec.VehicleState(t, tuple(est.pose), tuple(est.rates), tuple(out.expected_accel))
-        sp = path.arm_setpoint(t)
-        # arm controller: answers the arm state of t_k with the inputs of t_{k-1}
-        if prev_sp is not None:
-            joint_targets, _clamped = apply_setpoint(joint_targets, prev_sp, arm)
-        tau = jc.update(t, arm_state, prev_vs, joint_targets.as_setpoint(t))
-        prev_vs, prev_sp = vs, sp
-        # record (model frame here; NED for the series at the end, as the ground station sees it)
-        i = rec.n
-        rec.t[i] = t - t0
-        rec.shaped[i] = (ref.pos[0], ref.pos[1], ref.pos[2], ref.yaw, sp.q1, sp.q2)
-        rec.raw[i] = raw
-        rec.q[i] = state.q
-        rec.motor[i] = out.motor_commands
-        rec.torque[i] = tau
-        rec.att_target[i] = out.attitude_target
-        rec.n += 1
-        state = plant.step(out.motor_commands, tau)
-        if _runaway(state.q):
-            diverged = True
-            break
+    backend = QuadBackend(spec, plant.state)
+    end = plant_loop.run(plant, backend, steps=spec.duration_us // spec.step_us, diverged=_diverged)
+    rec = backend.rec
     k = rec.n
     rec.actual[:k] = _ned_rows(rec.q[:k])
     rec.shaped[:k, 0:3] = frames.vec_ned_from_model(rec.shaped[:k, 0:3])
     rec.shaped[:k, 3] = -rec.shaped[:k, 3]  # psi_ned = -psi (frames.euler_ned_from_model)
-    return rec.result(spec, diverged, getattr(plant, "counters", {}))
+    return rec.result(spec, end.diverged, getattr(plant, "counters", {}))
 
 
-def _rk4_generalised(model: RobotModel, q, dq, u, dt: float, substeps: int = 1):
-    """Fully actuated plant: RK4 of D q'' + C + G = u over dt (s), u held (zero-order hold)."""
-    h = dt / substeps
-    for _ in range(substeps):
-        a1 = model.forward_dynamics(q, dq, u)
-        q2, v2 = q + 0.5 * h * dq, dq + 0.5 * h * a1
-        a2 = model.forward_dynamics(q2, v2, u)
-        q3, v3 = q + 0.5 * h * v2, dq + 0.5 * h * a2
-        a3 = model.forward_dynamics(q3, v3, u)
-        q4, v4 = q + h * v3, dq + h * a3
-        a4 = model.forward_dynamics(q4, v4, u)
-        q = q + h / 6.0 * (dq + 2 * v2 + 2 * v3 + v4)
-        dq = dq + h / 6.0 * (a1 + 2 * a2 + 2 * a3 + a4)
-    return q, dq
+# ----------------------------------------------------------------------------- the fully actuated experiment
 
+class IdealBackend(plant_loop.Backend):
+    """The paper's experiment's controller, called directly: at t_k the law on all 8 coordinates
+    towards the raw targets in force (model frame), the generalised force u = D v + C + G to hold."""
 
-def run_ideal(spec: RunSpec) -> RunResult:
-    """The paper's fully actuated experiment: the law on all 8 coordinates, u = D v + C + G (+ the
-    disturbance in case 2) applied directly, raw steps, starting at rest at the origin."""
-    plant_model = RobotModel(spec.model, spec.params)
-    ctrl = FullyActuatedController(spec.control, RobotModel(spec.control.model, spec.control.params),
-                                   spec.step_us)
-    arm = spec.arm
-    n = spec.duration_us // spec.step_us
-    dt = spec.step_us * 1e-6
-    rec = _Recorder(n)
-    q = np.zeros(8)
-    dq = np.zeros(8)
-    zeros8 = np.zeros(8)
-    diverged = False
-    targets = scenario.paper_targets()
-    for k in range(n):
-        t = k * spec.step_us
-        tg = scenario.target_at(t, targets)
-        raw = _raw_row(tg, arm)
+    def __init__(self, spec: RunSpec):
+        self.ctrl = FullyActuatedController(spec.control, RobotModel(spec.control.model, spec.control.params),
+                                            spec.step_us)
+        self.arm = spec.arm
+        self.targets = scenario.paper_targets()
+        self.rec = _Recorder(spec.duration_us // spec.step_us)
+        self._zeros8 = np.zeros(8)
+
+    def exchange(self, state):
+        t = state.time_us
+        q = state.q
+        raw = _raw_row(scenario.target_at(t, self.targets), self.arm)
         pos = frames.vec_model_from_ned(raw[0:3])
         q_ref = np.array([pos[0], pos[1], pos[2], 0.0, 0.0, -raw[3], raw[4], raw[5]])
-        u = ctrl.update(t, q, dq, q_ref, zeros8, zeros8)
-        if spec.case == 2:
-            u = u + generalised_disturbance("paper", t * 1e-6, q)
+        u = self.ctrl.update(t, q, state.dq, q_ref, self._zeros8, self._zeros8)
+        rec = self.rec
         i = rec.n
         rec.t[i] = t
         rec.actual[i] = _ned_row(q)
@@ -291,11 +365,17 @@ def run_ideal(spec: RunSpec) -> RunResult:
         rec.torque[i] = u[6:8]
         rec.att_target[i] = q_ref[3:6]
         rec.n += 1
-        q, dq = _rk4_generalised(plant_model, q, dq, u, dt)
-        if _runaway(q):
-            diverged = True
-            break
-    return rec.result(spec, diverged)
+        return (u,)
+
+
+def run_ideal(spec: RunSpec) -> RunResult:
+    """The paper's fully actuated experiment: the law on all 8 coordinates, u = D v + C + G applied
+    directly (the plant adds the disturbance in case 2, from t = 0), raw steps, starting at rest at
+    the origin."""
+    plant = make_plant(spec)
+    backend = IdealBackend(spec)
+    end = plant_loop.run(plant, backend, steps=spec.duration_us // spec.step_us, diverged=_diverged)
+    return backend.rec.result(spec, end.diverged, plant.counters)
 
 
 def run(spec: RunSpec) -> RunResult:

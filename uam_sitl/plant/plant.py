@@ -191,9 +191,22 @@ def plant_rhs(mid, x, on_ground, w_cmd, tau_j, dist, p, rp):
 
 
 @njit(cache=True)
-def plant_step_kernel(mid, x0, on_ground, w_cmd, tau_j, dist, p, rp, dt, substeps):
+def _rk4(mid, x, on_ground, w_cmd, tau_j, dist, p, rp, h):
+    """One classical RK4 step of length h (s) of ``_rhs`` with the inputs held."""
+    k1 = _rhs(mid, x, on_ground, w_cmd, tau_j, dist, p, rp)
+    k2 = _rhs(mid, x + (0.5 * h) * k1, on_ground, w_cmd, tau_j, dist, p, rp)
+    k3 = _rhs(mid, x + (0.5 * h) * k2, on_ground, w_cmd, tau_j, dist, p, rp)
+    k4 = _rhs(mid, x + h * k3, on_ground, w_cmd, tau_j, dist, p, rp)
+    return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+@njit(cache=True)
+def plant_step_kernel(mid, x0, on_ground, contact, w_cmd, tau_j, dist, p, rp, dt, substeps):
     """Advance x (20,) by dt seconds in ``substeps`` RK4 sub-steps with inputs held.
 
+    ``contact``: the ground is there (the quad); without it the body is free everywhere and
+    ``on_ground`` stays as given (False for the fully actuated plant). ``dist`` is the generalised
+    force added to the rotors' and the joints' (8,).
     Returns (x (20,), on_ground, ddq at the end (8,), index of the first sub-step at whose start the
     vehicle lifted off or -1, number of lift-offs, number of touchdowns).
     """
@@ -210,15 +223,11 @@ def plant_step_kernel(mid, x0, on_ground, w_cmd, tau_j, dist, p, rp, dt, substep
                 n_lift += 1
                 if liftoff < 0:
                     liftoff = k
-        k1 = _rhs(mid, x, on_ground, w_cmd, tau_j, dist, p, rp)
-        k2 = _rhs(mid, x + (0.5 * h) * k1, on_ground, w_cmd, tau_j, dist, p, rp)
-        k3 = _rhs(mid, x + (0.5 * h) * k2, on_ground, w_cmd, tau_j, dist, p, rp)
-        k4 = _rhs(mid, x + h * k3, on_ground, w_cmd, tau_j, dist, p, rp)
-        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        x = _rk4(mid, x, on_ground, w_cmd, tau_j, dist, p, rp, h)
         if on_ground:
             for i in range(8, 14):
                 x[i] = 0.0
-        elif x[2] < 0.0:
+        elif contact and x[2] < 0.0:
             # inelastic touchdown: on the ground, base still, levelled
             x[2] = 0.0
             x[3] = 0.0
@@ -238,13 +247,13 @@ N_PACKED = 42  # [x (20), ddq (8), rotor thrust (4), joint torque (2), disturban
 
 
 @njit(cache=True)
-def _step_packed(mid, x0, on_ground, w_cmd, tau_j, dist, p, rp, dt, substeps):
+def _step_packed(mid, x0, on_ground, contact, w_cmd, tau_j, dist, p, rp, dt, substeps):
     """``plant_step_kernel`` with its results packed in one fresh array (one allocation per step).
 
     Returns (packed (42,), on_ground, first lift-off sub-step or -1, n lift-offs, n touchdowns, finite).
     """
     x, on_ground, ddq, liftoff, n_lift, n_touch = plant_step_kernel(
-        mid, x0, on_ground, w_cmd, tau_j, dist, p, rp, dt, substeps)
+        mid, x0, on_ground, contact, w_cmd, tau_j, dist, p, rp, dt, substeps)
     out = np.empty(N_PACKED)
     finite = True
     for i in range(20):
@@ -397,7 +406,7 @@ class Plant:
             t_s = (self._time_us - self._airborne_since_us) * 1e-6
             self._dist = dist_mod.generalised_disturbance(self._dist_kind, t_s, self._x[0:8])
         out, on_ground, liftoff, n_lift, n_touch, finite = _step_packed(
-            self._mid, self._x, self._on_ground, self._motor * self._omega_max, self._tau, self._dist,
+            self._mid, self._x, self._on_ground, True, self._motor * self._omega_max, self._tau, self._dist,
             self._p, self._rp, self._dt, self._substeps)
         if not finite:
             # only reachable through the Euler angles' gimbal lock (|theta| -> 90 deg): keep the
@@ -435,3 +444,119 @@ class Plant:
             on_ground=self._on_ground,
             airborne_since_us=self._airborne_since_us,
         )
+
+
+# ----------------------------------------------------------------------------- the fully actuated plant
+
+# Rotor constants of a body without rotors: zero thrust coefficient and wrench matrix, so the
+# generalised force reaches the body only through the kernel's direct input (``dist``). The motor
+# time constant only has to be positive (the rotor speeds stay 0).
+_NO_ROTORS = np.concatenate(([0.0, 1.0, 0.0], np.zeros(16)))
+
+
+@dataclass(frozen=True)
+class FullyActuatedConfig:
+    """The paper's numerical experiment's plant: every coordinate actuated, no ground.
+
+    model, params: as ``PlantConfig`` (defaults: the ``paper`` model, the PAPER preset).
+    step_us: one step (us), the generalised force held over it. substeps: RK4 sub-steps per step.
+    disturbance: "none" | "paper", acting from t = 0 (the experiment starts in the air).
+    initial_q, initial_dq: initial state (model frame); no ground, so any z.
+    """
+
+    model: str = "paper"
+    params: str = "paper"
+    step_us: int = 1_000
+    substeps: int = 1
+    disturbance: str = "none"
+    initial_q: tuple[float, ...] = (0.0,) * 8
+    initial_dq: tuple[float, ...] = (0.0,) * 8
+
+    def __post_init__(self):
+        model_id(self.model)
+        preset(self.params)
+        dist_mod.check_kind(self.disturbance)
+        if not (isinstance(self.step_us, int) and self.step_us > 0):
+            raise ValueError(f"step_us must be a positive integer (us), got {self.step_us!r}")
+        if not (isinstance(self.substeps, int) and self.substeps >= 1):
+            raise ValueError(f"substeps must be an integer >= 1, got {self.substeps!r}")
+        for name in ("initial_q", "initial_dq"):
+            v = getattr(self, name)
+            if len(v) != 8 or not all(math.isfinite(float(a)) for a in v):
+                raise ValueError(f"{name} must be 8 finite numbers, got {v!r}")
+
+    @property
+    def uam_params(self) -> UAMParams:
+        return preset(self.params)
+
+
+class FullyActuatedPlant:
+    """D(q) q'' + C + G = u + disturbance with the generalised force u (8,) applied directly.
+
+    Integrated by the quad's kernel (``plant_step_kernel``: the same RK4, the same model code) with
+    no rotors and no ground contact. ``step(u)`` advances one ``config.step_us`` with u held;
+    ``state`` is the current PlantState (its ``joint_torque`` is u[6:8], the rotor fields are 0).
+    A non-finite state (the experiment diverged) raises FloatingPointError: a numerical
+    experiment stops there (the plant loop reports it as diverged). Construction does no I/O.
+    """
+
+    COUNTER_NAMES = ("steps",)
+
+    def __init__(self, config: FullyActuatedConfig | None = None):
+        self.config = config if config is not None else FullyActuatedConfig()
+        cfg = self.config
+        self._mid = model_id(cfg.model)
+        self._p = cfg.uam_params.model_vector()
+        self._dt = cfg.step_us * 1e-6
+        self._zeros2 = np.zeros(2)
+        self._zeros4 = np.zeros(4)
+        self.counters: dict[str, int] = {k: 0 for k in self.COUNTER_NAMES}
+        self.reset()
+
+    def reset(self) -> PlantState:
+        """Back to the configured initial state at time 0 (counters kept)."""
+        cfg = self.config
+        x = np.zeros(N_STATE)
+        x[0:8] = cfg.initial_q
+        x[8:16] = cfg.initial_dq
+        self._x = x
+        self._time_us = 0
+        zeros8 = np.zeros(8)
+        ddq = plant_rhs(self._mid, x, False, self._zeros4, self._zeros2, zeros8, self._p, _NO_ROTORS)[8:16].copy()
+        self._state = self._make_state(x.copy(), ddq, zeros8, zeros8)
+        return self._state
+
+    @property
+    def state(self) -> PlantState:
+        return self._state
+
+    @property
+    def time_us(self) -> int:
+        return self._time_us
+
+    def step(self, generalised_force) -> PlantState:
+        """Advance one step_us with ``generalised_force`` (8,: N on x, y, z; N m on the Euler angles
+        as W^T tau_body and on the joints) held, plus the disturbance of the step's start."""
+        u = np.asarray(generalised_force, dtype=np.float64)
+        if u.shape != (8,):
+            raise ValueError(f"generalised force must be 8 numbers, got shape {u.shape}")
+        if self.config.disturbance != "none":
+            dist = dist_mod.generalised_disturbance(self.config.disturbance, self._time_us * 1e-6, self._x[0:8])
+            applied = u + dist
+        else:
+            dist = np.zeros(8)
+            applied = u
+        out, _on_ground, _lift, _n_lift, _n_touch, finite = _step_packed(
+            self._mid, self._x, False, False, self._zeros4, self._zeros2, applied, self._p, _NO_ROTORS,
+            self._dt, self.config.substeps)
+        if not finite:
+            raise FloatingPointError(f"fully actuated plant: the state became non-finite at t = {self._time_us} us")
+        self._x = out[0:20].copy()
+        self._time_us += self.config.step_us
+        self.counters["steps"] += 1
+        self._state = self._make_state(out, out[20:28], u, dist)
+        return self._state
+
+    def _make_state(self, x, ddq, u, dist) -> PlantState:
+        return PlantState(self._time_us, x[0:8], x[8:16], ddq, self._zeros4.copy(), self._zeros4.copy(),
+                          np.array(u[6:8]), dist, False, 0)

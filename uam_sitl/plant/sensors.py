@@ -3,6 +3,7 @@
 ``odometry_from_state`` is the full-precision pose feed (MAVLink ODOMETRY, float32 fields, NED/FRD,
 like a motion-capture system). The in-process reproduction passes its state through exactly this
 function and the autopilot's ``estimate_from_odometry``, so SITL and in-process see the same numbers.
+``arm_state_from_state`` is the joint state the plant publishes on ``uam/S/arm/state``, in both too.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from uam_sitl.contracts import frames, geo
+from uam_sitl.contracts import codec, frames, geo
 from uam_sitl.plant.state import PlantState
 from uam_sitl.contracts.linalg import matvec
 
@@ -31,6 +32,14 @@ class Odometry:
     q_ned_frd: np.ndarray
     velocity_ned: np.ndarray
     rates_frd: np.ndarray
+
+
+def arm_state_from_state(state: PlantState) -> codec.ArmState:
+    """The joints at ``state.time_us``: angles (rad), rates (rad/s) and the torques applied over the
+    step that ended there (N m)."""
+    q, dq, tau = state.q, state.dq, state.joint_torque
+    return codec.ArmState(state.time_us, float(q[6]), float(q[7]), float(dq[6]), float(dq[7]),
+                          float(tau[0]), float(tau[1]))
 
 
 def odometry_from_state(state: PlantState) -> Odometry:

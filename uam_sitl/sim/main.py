@@ -1,9 +1,11 @@
 """``uam-sim --instance I``: the plant process (physics + PX4 simulator API + the plant's arm bus).
 
-Orchestration only: the physics is ``uam_sitl.plant.plant.Plant``, the MAVLink transport
-``uam_sitl.sim.sim_link``, the Zenoh side ``uam_sitl.sim.arm_bus``. :class:`SimServer` runs the lockstep loop
-of docs/ARCHITECTURE.md ("Time step and ordering"); tests can run it in a thread with a stand-in plant
-(any object with ``.state`` and ``.step(motors, torques)``).
+Orchestration only: the physics is ``uam_sitl.plant.plant.Plant``, the step loop
+``uam_sitl.plant.loop`` (the one the in-process reference runs too), the MAVLink transport
+``uam_sitl.sim.sim_link``, the Zenoh side ``uam_sitl.sim.arm_bus``. :class:`SimServer` is the loop's
+backend over that transport, the lockstep of docs/ARCHITECTURE.md ("Time step and ordering"); tests
+can run it in a thread with a stand-in plant (any object with ``.state``, ``.step(motors, torques)``
+and ``.reset()``).
 
 Per step k at sim time t_k: send ODOMETRY, HIL_STATE_QUATERNION, [HIL_GPS], HIL_SENSOR (t_k) and
 publish ``uam/S/arm/state`` (t_k); in lockstep wait (wall clock, ``lockstep_timeout_s``) for the
@@ -26,8 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from uam_sitl.contracts import codec, config as cfgmod, geo
-from uam_sitl.plant import sensors
+from uam_sitl.contracts import config as cfgmod, geo
+from uam_sitl.plant import loop as plant_loop, sensors
 from uam_sitl.contracts.instance import Endpoints, add_endpoint_arguments, endpoints_from_args
 from uam_sitl.contracts.logutil import StopFlag, flush_logs, setup_logging
 from uam_sitl.sim.sim_link import (
@@ -154,11 +156,13 @@ class Pacer:
         return max(0.0, delay)
 
 
-class SimServer:
-    """The plant process's loop: ``open()`` (bind, connect the bus), ``run(stop_flag)``, ``close()``.
+class SimServer(plant_loop.Backend):
+    """The plant process: ``open()`` (bind, connect the bus), ``run(stop_flag)``, ``close()``.
 
-    ``plant``: object with ``.state -> PlantState`` and ``.step(motors(4) 0..1, torques(2) N m) ->
-    PlantState``. ``link``: a :class:`SimLink` (default: on ``endpoints``). ``arm_bus``: an
+    ``run`` is ``uam_sitl.plant.loop.run`` with this server as the backend (``exchange``, ``stepped``,
+    ``plant_failed``): the MAVLink link and the arm bus are its transport. ``plant``: object with
+    ``.state -> PlantState``, ``.step(motors(4) 0..1, torques(2) N m) -> PlantState`` and
+    ``.reset()``. ``link``: a :class:`SimLink` (default: on ``endpoints``). ``arm_bus``: an
     ``ArmBus`` or None (no Zenoh). ``gravity``: the plant's g for the accelerometer (m/s^2).
     The constructor does no I/O.
     """
@@ -179,6 +183,12 @@ class SimServer:
         self.torques = np.zeros(2)
         self._opened = False
         self._next_gps_us = 0  # sim time of the next HIL_GPS
+        # one run's loop state (set by run()): stop flag, speeds, pacer, next status log, steps
+        self._stop = None
+        self._speed = self._free_speed = 1.0
+        self._pacer = Pacer()
+        self._next_status = 0.0
+        self._step_i = 0
         self._counters = {k: 0 for k in ("steps", "lockstep_starts", "late_replies", "stale_replies",
                                          "late_torque", "torque_in_lockstep", "plant_failures")}
 
@@ -220,7 +230,7 @@ class SimServer:
     def time_us(self) -> int:
         return self.plant.state.time_us
 
-    # --- the loop -------------------------------------------------------------------------------------------
+    # --- the loop: uam_sitl.plant.loop with this server as its backend ----------------------------------
     def run(self, stop) -> None:
         """Step until ``stop.is_set()`` (a ``StopFlag`` or ``threading.Event``). Opens first if needed
         (and then closes at the end)."""
@@ -228,7 +238,8 @@ class SimServer:
         if own:
             self.open()
         try:
-            self._loop(stop)
+            self._begin(stop)
+            plant_loop.run(self.plant, self, stop=stop)
         finally:
             log.info("plant stopped at sim time %.3f s; counters %s", self.time_us / 1e6, self.counters)
             if own:
@@ -243,44 +254,58 @@ class SimServer:
             log.info("lockstep ended (%s): free-running at sim time %.3f s", why, self.time_us / 1e6)
         self.lockstep = False
 
-    def _loop(self, stop) -> None:
-        cfg, link = self.config, self.link
-        speed = cfg.speed_factor
-        free_speed = speed if math.isfinite(speed) else cfg.free_run_speed
-        pacer = Pacer()
-        state = self.plant.state
-        self._next_gps_us = state.time_us
-        next_status = self._clock() + cfg.status_period_s
-        step_i = 0
-        while not stop.is_set():
-            t_k = state.time_us
-            # connections: every step while nobody is connected, now and then while one is
-            if (not link.connected or step_i % 128 == 0) and link.poll_accept():
-                self._enter_free_run("new connection")
-                self.motors = np.zeros(4)
-            # 1. publish the state at t_k;  2. take the answers to t_k
-            self._publish(state)
-            if self.lockstep:
-                if not self._answers_in_lockstep(t_k, stop):
-                    break  # stopped while waiting
-            else:
-                self._answers_in_free_run(t_k)
-            # 3. integrate to t_{k+1}
-            try:
-                state = self.plant.step(self.motors, self.torques)
-            except FloatingPointError as exc:
-                state = self._recover(exc)
-            step_i += 1
-            self._counters["steps"] = step_i
-            # 4. pace: lockstep at the requested speed, free-run too (at max: at free_run_speed)
-            now = self._clock()
-            delay = pacer.delay(speed if self.lockstep else free_speed, state.time_us, now)
-            if delay > 0:
-                stop.wait(delay)
-            if now >= next_status:
-                next_status = now + cfg.status_period_s
-                log.info("sim time %.1f s, %s, counters %s", state.time_us / 1e6,
-                         "lockstep" if self.lockstep else "free-run", self.counters)
+    def _begin(self, stop) -> None:
+        cfg = self.config
+        self._stop = stop
+        self._speed = cfg.speed_factor
+        self._free_speed = self._speed if math.isfinite(self._speed) else cfg.free_run_speed
+        self._pacer = Pacer()
+        self._next_gps_us = self.plant.state.time_us
+        self._next_status = self._clock() + cfg.status_period_s
+        self._step_i = 0
+
+    def exchange(self, state):
+        """Backend, step k: publish the state at t_k, take the answers to t_k (in lockstep: wait for
+        them); the commands to hold, or None when stopped while waiting."""
+        link, t_k = self.link, state.time_us
+        # connections: every step while nobody is connected, now and then while one is
+        if (not link.connected or self._step_i % 128 == 0) and link.poll_accept():
+            self._enter_free_run("new connection")
+            self.motors = np.zeros(4)
+        self._publish(state)
+        if self.lockstep:
+            if not self._answers_in_lockstep(t_k, self._stop):
+                return None  # stopped while waiting
+        else:
+            self._answers_in_free_run(t_k)
+        return self.motors, self.torques
+
+    def stepped(self, state) -> None:
+        """Backend, after the step: count it, pace (lockstep at the requested speed, free-run too; at
+        max: at free_run_speed), log the counters now and then."""
+        self._step_i += 1
+        self._counters["steps"] = self._step_i
+        now = self._clock()
+        delay = self._pacer.delay(self._speed if self.lockstep else self._free_speed, state.time_us, now)
+        if delay > 0:
+            self._stop.wait(delay)
+        if now >= self._next_status:
+            self._next_status = now + self.config.status_period_s
+            log.info("sim time %.1f s, %s, counters %s", state.time_us / 1e6,
+                     "lockstep" if self.lockstep else "free-run", self.counters)
+
+    def plant_failed(self, exc: FloatingPointError) -> bool:
+        """Backend: the physics failed (a non-finite state, e.g. a vehicle tumbled through 90 deg
+        pitch): log it, count it, drop the autopilot, whose clock would otherwise jump back (it
+        reconnects and starts over), and have the loop put the vehicle back to its initial state."""
+        n = self._count("plant_failures")
+        log.error("plant failure (%d so far): %s; resetting the vehicle to its initial state", n, exc)
+        self._enter_free_run("plant reset")
+        self.link.drop_client("plant reset")
+        self.motors = np.zeros(4)
+        self.torques = np.zeros(2)
+        self._next_gps_us = 0
+        return True
 
     def _publish(self, state) -> None:
         """Step k's MAVLink messages to the autopilot (HIL_GPS every gps_period_us), then its arm state.
@@ -295,9 +320,7 @@ class SimServer:
                 self._next_gps_us = t_k + self.config.gps_period_us
             self.link.send(encode_step(self.link.mav, state, self.setup, with_gps=with_gps))
         if self.arm_bus is not None:
-            q, dq, tau = state.q, state.dq, state.joint_torque
-            self.arm_bus.publish_state(codec.ArmState(t_k, float(q[6]), float(q[7]), float(dq[6]), float(dq[7]),
-                                                      float(tau[0]), float(tau[1])))
+            self.arm_bus.publish_state(sensors.arm_state_from_state(state))
 
     def _answers_in_lockstep(self, t_k: int, stop) -> bool:
         """Wait (bounded) for the actuator reply and the arm torque stamped ``t_k`` and take them; late
@@ -351,19 +374,6 @@ class SimServer:
                 self.motors = np.zeros(4)
         if self.arm_bus is not None:
             self._take_latest_torque()
-
-    def _recover(self, exc: Exception):
-        """The physics failed (a non-finite state, e.g. a vehicle tumbled through 90 deg pitch): log it,
-        count it, put the vehicle back to its initial state at t = 0 and drop the autopilot, whose
-        clock would otherwise jump back (it reconnects and starts over)."""
-        n = self._count("plant_failures")
-        log.error("plant failure (%d so far): %s; resetting the vehicle to its initial state", n, exc)
-        self._enter_free_run("plant reset")
-        self.link.drop_client("plant reset")
-        self.motors = np.zeros(4)
-        self.torques = np.zeros(2)
-        self._next_gps_us = 0
-        return self.plant.reset()
 
     def _wait_reply(self, t_k: int, deadline: float, stop):
         """The actuator reply stamped ``t_k`` (ActuatorCommand or RejectedCommand), or None when none
