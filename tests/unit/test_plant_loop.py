@@ -1,0 +1,244 @@
+"""The plant's step loop (uam_sitl.plant.loop), its input rules, the fully actuated plant and the
+in-process backend's seams (uam_sitl.paper.inprocess)."""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+
+import numpy as np
+import pytest
+
+from uam_sitl.contracts import codec
+from uam_sitl.model.dynamics import RobotModel
+from uam_sitl.paper import inprocess
+from uam_sitl.plant import loop
+from uam_sitl.plant.disturbance import generalised_disturbance
+from uam_sitl.plant.plant import FullyActuatedConfig, FullyActuatedPlant
+from uam_sitl.plant.state import PlantState
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def _state(t_us, z=0.0):
+    q = np.zeros(8)
+    q[2] = z
+    return PlantState(t_us, q, np.zeros(8), np.zeros(8), np.zeros(4), np.zeros(4), np.zeros(2), np.zeros(8), False)
+
+
+class CountingPlant:
+    """Steps 10 ms per call and logs every call; raises FloatingPointError on the steps in ``fail``,
+    sinks 1 m per step when ``sink``."""
+
+    def __init__(self, fail=(), sink=False):
+        self.state = _state(0)
+        self.log = []
+        self.fail = set(fail)
+        self.sink = sink
+
+    def step(self, *commands):
+        self.log.append(("step", self.state.time_us, commands))
+        if self.state.time_us in self.fail:
+            self.fail.discard(self.state.time_us)
+            raise FloatingPointError("test")
+        self.state = _state(self.state.time_us + 10_000, self.state.q[2] - (1.0 if self.sink else 0.0))
+        return self.state
+
+    def reset(self):
+        self.log.append(("reset",))
+        self.state = _state(0)
+        return self.state
+
+
+class ScriptedBackend(loop.Backend):
+    def __init__(self, plant, stop_at=None, take_failures=False, stop_flag=None, set_at=None):
+        self.plant = plant
+        self.stop_at = stop_at
+        self.take_failures = take_failures
+        self.stop_flag, self.set_at = stop_flag, set_at
+        self.failures = 0
+
+    def exchange(self, state):
+        self.plant.log.append(("exchange", state.time_us))
+        if state.time_us == self.stop_at:
+            return None
+        return (state.time_us, "cmd")
+
+    def stepped(self, state):
+        self.plant.log.append(("stepped", state.time_us))
+        if self.set_at is not None and state.time_us == self.set_at:
+            self.stop_flag.set()
+
+    def plant_failed(self, exc):
+        self.failures += 1
+        return self.take_failures
+
+
+def test_loop_hands_over_the_state_steps_with_its_commands_then_reports():
+    plant = CountingPlant()
+    end = loop.run(plant, ScriptedBackend(plant), steps=3)
+    assert (end.reason, end.steps, end.state.time_us, end.diverged) == (loop.END_STEPS, 3, 30_000, False)
+    assert plant.log == [("exchange", 0), ("step", 0, (0, "cmd")), ("stepped", 10_000),
+                         ("exchange", 10_000), ("step", 10_000, (10_000, "cmd")), ("stepped", 20_000),
+                         ("exchange", 20_000), ("step", 20_000, (20_000, "cmd")), ("stepped", 30_000)]
+
+
+def test_loop_stops_on_the_flag_or_when_the_backend_returns_none():
+    plant = CountingPlant()
+    end = loop.run(plant, ScriptedBackend(plant, stop_at=20_000))
+    assert (end.reason, end.steps, end.state.time_us) == (loop.END_STOPPED, 2, 20_000)
+    assert plant.log[-1] == ("exchange", 20_000)  # not stepped
+    plant = CountingPlant()
+    flag = threading.Event()
+    end = loop.run(plant, ScriptedBackend(plant, stop_flag=flag, set_at=30_000), stop=flag)
+    assert (end.reason, end.steps) == (loop.END_STOPPED, 3)
+    assert plant.log[-1] == ("stepped", 30_000)
+    flag = threading.Event()
+    flag.set()
+    assert loop.run(CountingPlant(), ScriptedBackend(CountingPlant()), stop=flag).steps == 0
+
+
+def test_a_failed_plant_is_reset_when_the_backend_takes_it_else_the_run_diverged():
+    plant = CountingPlant(fail={20_000})
+    backend = ScriptedBackend(plant, take_failures=True)
+    end = loop.run(plant, backend, steps=4)
+    assert backend.failures == 1 and end.reason == loop.END_STEPS
+    assert ("reset",) in plant.log and end.state.time_us == 10_000  # reset to t = 0 in step 3, then one more
+    plant = CountingPlant(fail={20_000})
+    end = loop.run(plant, ScriptedBackend(plant), steps=10)
+    assert (end.reason, end.steps, end.state.time_us, end.diverged) == (loop.END_DIVERGED, 2, 20_000, True)
+    assert ("reset",) not in plant.log
+
+
+def test_the_divergence_predicate_ends_the_run_after_the_step():
+    plant = CountingPlant(sink=True)
+    end = loop.run(plant, ScriptedBackend(plant), steps=100, diverged=lambda s: s.q[2] < -2.5)
+    assert (end.reason, end.steps, end.state.q[2]) == (loop.END_DIVERGED, 3, -3.0)
+
+
+# --- the input rules ---------------------------------------------------------------------------------------
+
+def _vs(t):
+    return codec.VehicleState(t, (0.0,) * 6, (0.0,) * 6)
+
+
+def test_input_rules_take_the_newest_stamped_before_t_k():
+    hist = [_vs(0), _vs(10_000), _vs(20_000)]
+    assert loop.newest_before(hist, 20_000).time_us == 10_000
+    assert loop.newest_before(hist, 20_001).time_us == 20_000
+    assert loop.newest_before(hist, 0) is None and loop.newest_before([], 5) is None
+    assert loop.flight_control_arm_state(hist, 30_000).time_us == 20_000
+    assert loop.joint_control_vehicle_state(hist, 30_000, max_age_us=10_000).time_us == 20_000
+    assert loop.joint_control_vehicle_state(hist, 30_001, max_age_us=10_000) is None  # too old: hold
+    sps = [codec.ArmSetpoint(t, 0.1, 0.2) for t in (0, 10_000, 20_000)]
+    assert [sp.time_us for sp in loop.setpoints_due(sps, 20_000)] == [0, 10_000]
+
+
+class RecordingLaw:
+    def __init__(self):
+        self.calls = []
+
+    def update(self, t_us, arm_state, vehicle_state, setpoint):
+        self.calls.append((t_us, arm_state.time_us, None if vehicle_state is None else vehicle_state.time_us,
+                           setpoint.q1))
+        return 0.0, 0.0
+
+
+def test_arm_side_answers_t_k_with_the_inputs_of_t_k_minus_1():
+    law = RecordingLaw()
+    arm = inprocess.ArmSide(law, inprocess.ArmConfig())
+    for k in range(3):
+        t = k * 10_000
+        arm.answer(codec.ArmState(t, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        arm.push(_vs(t), codec.ArmSetpoint(t, 0.1 * (k + 1), 0.0))
+    # first step: no vehicle state, the initial target; then the vehicle state and setpoint of t_{k-1}
+    assert law.calls == [(0, 0, None, 0.0), (10_000, 10_000, 0, 0.1), (20_000, 20_000, 10_000, 0.2)]
+    arm.push(_vs(30_000), codec.ArmSetpoint(30_000, 9.0, 0.0))  # beyond the joint range: clamped
+    arm.answer(codec.ArmState(40_000, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    assert law.calls[-1][3] == pytest.approx(inprocess.ArmConfig().q1_max)
+
+
+class RecordingAutopilot:
+    def __init__(self, inner):
+        self.inner = inner
+        self.arm_times = []
+
+    def step(self, t_us, estimate, arm_state):
+        self.arm_times.append((t_us, arm_state.time_us))
+        return self.inner.step(t_us, estimate, arm_state)
+
+
+def test_quad_backend_gives_the_flight_controller_the_joints_of_t_k_minus_1():
+    spec = dataclasses.replace(inprocess.quad_spec("ismc", 1), duration_us=50_000)
+    plant = inprocess.make_plant(spec)
+    fc, jc = inprocess.make_controllers(spec)
+    ap = RecordingAutopilot(inprocess.ScenarioAutopilot(spec, fc, plant.state))
+    backend = inprocess.QuadBackend(spec, plant.state, autopilot=ap, arm=inprocess.ArmSide(jc, spec.arm))
+    end = loop.run(plant, backend, steps=5)
+    assert end.steps == 5 and backend.rec.n == 5
+    assert ap.arm_times == [(0, 0), (10_000, 0), (20_000, 10_000), (30_000, 20_000), (40_000, 30_000)]
+    # the pieces passed in are what run_quad uses by default: the same flight
+    ref = inprocess.run_quad(spec)
+    np.testing.assert_array_equal(backend.rec.q[:5], ref.q)
+    np.testing.assert_array_equal(backend.rec.motor[:5], ref.motor)
+
+
+# --- the fully actuated plant ------------------------------------------------------------------------------
+
+def _rk4_generalised(model, q, dq, u, h):
+    """Textbook RK4 of D q'' + C + G = u over h with u held: the reference of the plant's kernel."""
+    a1 = model.forward_dynamics(q, dq, u)
+    q2, v2 = q + 0.5 * h * dq, dq + 0.5 * h * a1
+    a2 = model.forward_dynamics(q2, v2, u)
+    q3, v3 = q + 0.5 * h * v2, dq + 0.5 * h * a2
+    a3 = model.forward_dynamics(q3, v3, u)
+    q4, v4 = q + h * v3, dq + h * a3
+    a4 = model.forward_dynamics(q4, v4, u)
+    return q + h / 6.0 * (dq + 2 * v2 + 2 * v3 + v4), dq + h / 6.0 * (a1 + 2 * a2 + 2 * a3 + a4)
+
+
+@pytest.mark.parametrize("model", ["paper", "full"])
+def test_fully_actuated_plant_is_rk4_of_the_generalised_force(model):
+    """The quad's kernel with no rotors and no ground: exactly RK4 of the model under u (+ the
+    disturbance from t = 0), through z < 0 (no contact)."""
+    cfg = FullyActuatedConfig(model=model, params="paper", disturbance="paper")
+    plant = FullyActuatedPlant(cfg)
+    rm = RobotModel(model, "paper")
+    q, dq = np.zeros(8), np.zeros(8)
+    rng = np.random.default_rng(3)
+    for k in range(300):
+        u = rm.gravity(q) * 0.9 + rng.normal(0.0, 0.05, 8)  # gravity not quite held: it sinks below z = 0
+        d = generalised_disturbance("paper", k * 1e-3, q)
+        q, dq = _rk4_generalised(rm, q, dq, u + d, 1e-3)
+        s = plant.step(u)
+        np.testing.assert_allclose(s.q, q, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(s.dq, dq, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(s.joint_torque, u[6:8])
+        np.testing.assert_allclose(s.disturbance, d, rtol=1e-12, atol=0)
+    assert s.time_us == 300_000 and s.q[2] < -0.01 and not s.on_ground
+    assert plant.counters["steps"] == 300
+    np.testing.assert_allclose(s.ddq, rm.forward_dynamics(s.q, s.dq, u + d), atol=1e-9)  # at the new state
+
+
+def test_fully_actuated_plant_raises_on_a_non_finite_state_and_checks_its_input():
+    plant = FullyActuatedPlant()
+    with pytest.raises(ValueError, match="8 numbers"):
+        plant.step(np.zeros(6))
+    with pytest.raises(FloatingPointError, match="non-finite"):
+        plant.step(np.full(8, np.nan))
+    assert plant.state.time_us == 0 and np.all(np.isfinite(plant.state.q))
+    with pytest.raises(ValueError, match="step_us"):
+        FullyActuatedConfig(step_us=0)
+
+
+def test_ideal_run_stops_as_diverged_when_its_plant_fails():
+    class NanController:
+        def update(self, *_args):
+            return np.full(8, np.nan)
+
+    spec = dataclasses.replace(inprocess.ideal_spec("ismc", 1), duration_us=10_000)
+    plant = inprocess.make_plant(spec)
+    backend = inprocess.IdealBackend(spec)
+    backend.ctrl = NanController()
+    end = loop.run(plant, backend, steps=10, diverged=inprocess._diverged)
+    assert end.diverged and end.steps == 0 and backend.rec.n == 1
