@@ -25,6 +25,10 @@ Bad commands (non-finite, out of range, wrong shape) are clamped or rejected, co
 ``counters`` and logged; the plant keeps going (also through a diverged integration, which can only
 come from the Euler angles' gimbal lock at |theta| = 90 deg: counted, last state held).
 Deterministic: same inputs, same outputs, bit for bit.
+
+``FullyActuatedPlant`` (the paper's numerical experiment: every coordinate actuated, the generalised
+force applied directly, no ground) is integrated by the same kernel, the one RK4 of both plants,
+with no rotors and the contact off.
 """
 
 from __future__ import annotations
