@@ -36,6 +36,7 @@ import collections
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -194,9 +195,9 @@ def make_controllers(spec: RunSpec):
 
 # ----------------------------------------------------------------------------- the quad: the backend's pieces
 
-@dataclass(frozen=True)
-class AutopilotStep:
-    """The autopilot's output of one step (what it sends and publishes, and what is recorded).
+class AutopilotStep(NamedTuple):
+    """The autopilot's output of one step (what it sends and publishes, and what is recorded; a
+    NamedTuple: one is made every step, and a frozen dataclass costs 2.5 us more to build).
 
     motor_commands (4,) 0..1; vehicle_state, arm_setpoint: published on the bus (stamped t_k);
     reference: the flight controller's (model frame); attitude_target: [phi_d, theta_d, psi_d] (rad);

@@ -195,16 +195,6 @@ def plant_rhs(mid, x, on_ground, w_cmd, tau_j, dist, p, rp):
 
 
 @njit(cache=True)
-def _rk4(mid, x, on_ground, w_cmd, tau_j, dist, p, rp, h):
-    """One classical RK4 step of length h (s) of ``_rhs`` with the inputs held."""
-    k1 = _rhs(mid, x, on_ground, w_cmd, tau_j, dist, p, rp)
-    k2 = _rhs(mid, x + (0.5 * h) * k1, on_ground, w_cmd, tau_j, dist, p, rp)
-    k3 = _rhs(mid, x + (0.5 * h) * k2, on_ground, w_cmd, tau_j, dist, p, rp)
-    k4 = _rhs(mid, x + h * k3, on_ground, w_cmd, tau_j, dist, p, rp)
-    return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-
-
-@njit(cache=True)
 def plant_step_kernel(mid, x0, on_ground, contact, w_cmd, tau_j, dist, p, rp, dt, substeps):
     """Advance x (20,) by dt seconds in ``substeps`` RK4 sub-steps with inputs held.
 
@@ -227,7 +217,12 @@ def plant_step_kernel(mid, x0, on_ground, contact, w_cmd, tau_j, dist, p, rp, dt
                 n_lift += 1
                 if liftoff < 0:
                     liftoff = k
-        x = _rk4(mid, x, on_ground, w_cmd, tau_j, dist, p, rp, h)
+        # classical RK4 of _rhs, inputs held
+        k1 = _rhs(mid, x, on_ground, w_cmd, tau_j, dist, p, rp)
+        k2 = _rhs(mid, x + (0.5 * h) * k1, on_ground, w_cmd, tau_j, dist, p, rp)
+        k3 = _rhs(mid, x + (0.5 * h) * k2, on_ground, w_cmd, tau_j, dist, p, rp)
+        k4 = _rhs(mid, x + h * k3, on_ground, w_cmd, tau_j, dist, p, rp)
+        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         if on_ground:
             for i in range(8, 14):
                 x[i] = 0.0
