@@ -72,6 +72,7 @@ def run(plant, backend: Backend, *, stop=None, steps: int | None = None,
     """Step ``plant`` (``.state``, ``.step(*commands)``, ``.reset()``) with ``backend`` until ``stop``
     (anything with ``is_set()``; None: never) is set, ``steps`` steps are done (None: no limit) or the
     run diverged (module docstring)."""
+    exchange, step, stepped = backend.exchange, plant.step, backend.stepped  # bound once: the hot loop
     state = plant.state
     k = 0
     while True:
@@ -79,17 +80,17 @@ def run(plant, backend: Backend, *, stop=None, steps: int | None = None,
             return LoopEnd(END_STOPPED, k, state)
         if steps is not None and k >= steps:
             return LoopEnd(END_STEPS, k, state)
-        commands = backend.exchange(state)
+        commands = exchange(state)
         if commands is None:
             return LoopEnd(END_STOPPED, k, state)
         try:
-            state = plant.step(*commands)
+            state = step(*commands)
         except FloatingPointError as exc:
             if not backend.plant_failed(exc):
                 return LoopEnd(END_DIVERGED, k, state)
             state = plant.reset()
         k += 1
-        backend.stepped(state)
+        stepped(state)
         if diverged is not None and diverged(state):
             return LoopEnd(END_DIVERGED, k, state)
 
@@ -116,10 +117,10 @@ def joint_control_vehicle_state(vehicle_states: Sequence, t_k: int, max_age_us: 
     """The vehicle state the joint controller answering the arm state of t_k uses: the newest stamped
     before t_k (t_{k-1}'s in lockstep), None when there is none or it is older than ``max_age_us``
     (the joints are then held without the coupling feed-forward)."""
-    vs = newest_before(vehicle_states, t_k)
-    if vs is not None and t_k - vs.time_us > max_age_us:
-        return None
-    return vs
+    for vs in reversed(vehicle_states):  # newest_before, written out: this runs every step
+        if vs.time_us < t_k:
+            return vs if t_k - vs.time_us <= max_age_us else None
+    return None
 
 
 def setpoints_due(setpoints: Sequence, t_k: int) -> list:
