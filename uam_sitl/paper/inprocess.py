@@ -197,7 +197,7 @@ def make_controllers(spec: RunSpec):
 
 class AutopilotStep(NamedTuple):
     """The autopilot's output of one step (what it sends and publishes, and what is recorded; a
-    NamedTuple: one is made every step, and a frozen dataclass costs 2.5 us more to build).
+    NamedTuple, as one is built every step: a frozen dataclass takes 2.5 us more).
 
     motor_commands (4,) 0..1; vehicle_state, arm_setpoint: published on the bus (stamped t_k);
     reference: the flight controller's (model frame); attitude_target: [phi_d, theta_d, psi_d] (rad);
@@ -269,6 +269,7 @@ class ArmSide:
         self._vehicle_states.append(vehicle_state)
 
     def answer(self, arm_state: codec.ArmState):
+        """The joint torques (N m) answering the plant's arm state of t_k."""
         t = arm_state.time_us
         due = plant_loop.setpoints_due(self._setpoints, t)
         for sp in due:
