@@ -160,7 +160,7 @@ def test_gcs_paper_flies_the_plugin_through_the_processes(plugin_dir, reproduced
     from uam_sitl.scenario.indices import INDEX_NAMES
 
     out = tmp_path / "gcs"
-    proc = _run(["-m", "ground_station.main", "paper", "--spawn", "--case", "1", "--controller", NAME,
+    proc = _run(["-m", "uam_sitl.orchestration.gcs", "paper", "--spawn", "--case", "1", "--controller", NAME,
                  "--out", str(out), "--no-progress"], _env(plugin_dir))
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     ix = json.loads((out / "indices.json").read_text())["table2_case1_no_disturbance"][NAME]
