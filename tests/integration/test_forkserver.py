@@ -15,7 +15,7 @@ from uam_sitl.orchestration import forkserver
 from uam_sitl.orchestration.launcher import Stack, StackOptions
 from uam_sitl.testing import free_port_offset
 
-pytestmark = [pytest.mark.timeout(120),
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(120),
               pytest.mark.skipif(not forkserver.available(), reason="the forkserver start method is POSIX-only")]
 
 
