@@ -214,12 +214,9 @@ class GcsLinks:
     """The ``gcs`` and ``api`` links of one instance (see the module docstring)."""
 
     def __init__(self, ep: Endpoints, *, bind_host: str | None = None) -> None:
-        host = ep.host
-        # bind where we send from: loopback stays loopback; for another host (``--host sim`` in
-        # docker/compose.yaml) that address is not ours to bind, so listen on every interface
-        local_host = bind_host or (host if host.startswith("127.") or host == "localhost" else "0.0.0.0")
-        self.gcs = UdpLink("gcs", (local_host, ep.gcs_local_port), (host, ep.gcs_port), ep.sysid)
-        self.api = UdpLink("api", (local_host, ep.api_local_port), (host, ep.api_port), ep.sysid)
+        local_host = bind_host or ep.udp_bind_host
+        self.gcs = UdpLink("gcs", (local_host, ep.gcs_local_port), ep.gcs_target, ep.sysid)
+        self.api = UdpLink("api", (local_host, ep.api_local_port), ep.api_target, ep.sysid)
         self.links = (self.gcs, self.api)
 
     def open(self) -> "GcsLinks":

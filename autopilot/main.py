@@ -142,9 +142,10 @@ class Autopilot:
             except Exception:
                 self.links.close()
                 raise
-        log.info("autopilot sysid %d: plant tcp %s:%d, gcs udp %d->%d, api udp %d->%d, zenoh %s",
-                 self.ep.sysid, self.ep.host, self.ep.sim_port, self.ep.gcs_local_port, self.ep.gcs_port,
-                 self.ep.api_local_port, self.ep.api_port, self.ep.zenoh_router if self.arm_link else "off")
+        ep = self.ep
+        log.info("autopilot sysid %d: plant tcp %s:%d, gcs udp %s:%d->%s:%d, api udp %s:%d->%s:%d, zenoh %s",
+                 ep.sysid, ep.host, ep.sim_port, ep.udp_bind_host, ep.gcs_local_port, *ep.gcs_target,
+                 ep.udp_bind_host, ep.api_local_port, *ep.api_target, ep.zenoh_router if self.arm_link else "off")
         return self
 
     def close(self) -> None:

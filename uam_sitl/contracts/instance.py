@@ -1,7 +1,13 @@
 """Ports, system ids and Zenoh keys of one vehicle instance: the single place they are computed.
 
 Instance ``i`` counts from 0 and has MAVLink system id ``S = i + 1`` (INTERFACES.md). Every address
-can be overridden (tests run several stacks side by side on free ports).
+can be overridden (tests run several stacks side by side on free ports; the parts of one stack may
+run on different hosts, INTERFACES.md "Across hosts").
+
+Addresses: ``host`` is the plant's (the plant listens there, the autopilot connects there, and by
+default the autopilot sends its GCS and API streams there too); ``gcs_host`` / ``api_host`` are
+where the autopilot sends those streams when they go elsewhere; ``udp_bind`` is the local address
+of the autopilot's two UDP sockets; ``zenoh_router`` the router every process connects to.
 """
 
 from __future__ import annotations
@@ -30,10 +36,32 @@ class Endpoints:
     api_local_port: int = API_LOCAL_BASE
     zenoh_router: str = ZENOH_ROUTER
     key_prefix: str = "uam"
+    gcs_host: str | None = None  # None: ``host``
+    api_host: str | None = None  # None: ``host``
+    udp_bind: str | None = None  # None: ``host`` if it is loopback, else every interface
 
     @property
     def sysid(self) -> int:
         return self.instance + 1
+
+    # --- MAVLink addresses -------------------------------------------------------------------------
+    @property
+    def gcs_target(self) -> tuple[str, int]:
+        """(host, UDP port) the autopilot sends its ground-station stream to."""
+        return (self.gcs_host or self.host, self.gcs_port)
+
+    @property
+    def api_target(self) -> tuple[str, int]:
+        """(host, UDP port) the autopilot sends its offboard-API stream to."""
+        return (self.api_host or self.host, self.api_port)
+
+    @property
+    def udp_bind_host(self) -> str:
+        """Local address of the autopilot's GCS and API sockets: loopback stays loopback; with the
+        plant on another host (``--host sim`` in docker/compose.yaml) every interface."""
+        if self.udp_bind:
+            return self.udp_bind
+        return self.host if is_loopback(self.host) else "0.0.0.0"
 
     # --- Zenoh keys (INTERFACES.md "Onboard bus") ---------------------------------------------
     @property
@@ -69,6 +97,19 @@ class Endpoints:
         return f"{self.ns}/alive/{process}"
 
 
+def is_loopback(host: str) -> bool:
+    return host.startswith("127.") or host == "localhost"
+
+
+def split_endpoint(endpoint: str) -> tuple[str, str, int]:
+    """``"tcp/127.0.0.1:7447"`` -> ``("tcp", "127.0.0.1", 7447)``; ValueError naming it otherwise."""
+    proto, sep, rest = endpoint.partition("/")
+    host, colon, port = rest.rpartition(":")
+    if not (sep and colon and host and port.isdigit() and 0 < int(port) < 65536):
+        raise ValueError(f"a Zenoh endpoint is PROTO/ADDR:PORT (e.g. {ZENOH_ROUTER}), got {endpoint!r}")
+    return proto, host.strip("[]"), int(port)
+
+
 def endpoints(instance: int, *, port_offset: int = 0, **overrides) -> Endpoints:
     """Default endpoints of ``instance``; ``port_offset`` shifts every port (parallel test stacks),
     ``overrides`` replace single fields (e.g. ``sim_port=...``, ``zenoh_router=...``)."""
@@ -90,10 +131,17 @@ def add_endpoint_arguments(parser) -> None:
     """The command-line options every process shares for its addresses."""
     parser.add_argument("--instance", "-i", type=int, default=0, help="vehicle instance (sysid = I + 1)")
     parser.add_argument("--port-offset", type=int, default=0, help="shift every port by this much")
-    parser.add_argument("--host", default=None, help="address of the plant / where to send (default 127.0.0.1)")
+    parser.add_argument("--host", default=None,
+                        help="address of the plant: it listens there, the autopilot connects there and sends its "
+                             "GCS/API streams there unless --gcs-host/--api-host say otherwise (default 127.0.0.1)")
     parser.add_argument("--sim-port", type=int, default=None, help="PX4 simulator TCP port (default 4560+I)")
     parser.add_argument("--gcs-port", type=int, default=None, help="ground station UDP port (default 14550)")
     parser.add_argument("--api-port", type=int, default=None, help="offboard API UDP port (default 14540+I)")
+    parser.add_argument("--gcs-host", default=None, help="host the autopilot sends its GCS stream to (default --host)")
+    parser.add_argument("--api-host", default=None,
+                        help="host the autopilot sends its offboard API stream to (default --host)")
+    parser.add_argument("--udp-bind", default=None,
+                        help="local address of the autopilot's UDP sockets (default --host if loopback, else 0.0.0.0)")
     parser.add_argument("--zenoh", dest="zenoh_router", default=None,
                         help=f"Zenoh router endpoint (default {ZENOH_ROUTER})")
 
@@ -107,4 +155,7 @@ def endpoints_from_args(args) -> Endpoints:
         gcs_port=args.gcs_port,
         api_port=args.api_port,
         zenoh_router=args.zenoh_router,
+        gcs_host=args.gcs_host,
+        api_host=args.api_host,
+        udp_bind=args.udp_bind,
     )

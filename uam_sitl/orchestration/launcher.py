@@ -22,8 +22,10 @@ the same thread: that signal follows the thread that started the child.
 
 from __future__ import annotations
 
+import argparse
 import atexit
 import dataclasses
+import errno
 import logging
 import os
 import signal
@@ -40,11 +42,13 @@ from uam_sitl.control import registry
 from uam_sitl.orchestration import forkserver
 from uam_sitl.contracts.config import ConfigError, default_run_dir, load_config
 from uam_sitl.contracts.speed import parse_speed
-from uam_sitl.contracts.instance import LOOPBACK, Endpoints, endpoints
+from uam_sitl.contracts.instance import LOOPBACK, Endpoints, endpoints, split_endpoint
+from uam_sitl.orchestration.ports import bind_error
 
 log = logging.getLogger("uam_sitl.orchestration.launcher")
 
 PROCESS_KINDS = ("sim", "autopilot", "arm")  # per instance, started in this order
+ROLES = ("router",) + PROCESS_KINDS  # what ``uam-sitl up --role`` may start (one part of a stack per host)
 MODULES = {  # process kind -> module run with ``python -m``
     "router": "uam_sitl.orchestration.router",
     "sim": "uam_sitl.sim.main",
@@ -60,6 +64,11 @@ class StackError(RuntimeError):
     """A stack that cannot start or become ready; the message names the process and shows its log tail."""
 
 
+class AddressInUse(StackError):
+    """An address the stack would bind is taken (or not this host's): one line naming it and the
+    option that moves it. Raised before any process starts."""
+
+
 @dataclass(frozen=True)
 class StackOptions:
     """What ``uam-sitl up`` starts (TOML ``[launcher]`` for the same fields, command line over it).
@@ -73,6 +82,14 @@ class StackOptions:
     SIGTERM if the launcher dies (Linux); fork_server: start the processes as forks of a warmed-up
     template (``uam_sitl.orchestration.forkserver``; Linux; ~0.9 s of start-up CPU less per process, and ~15 %
     shorter lockstep steps) instead of fresh interpreters (``[launcher] fork_server = false``).
+
+    Across hosts (``uam-sitl up --role ...``): start_router: whether this launcher starts the router
+    (False: the processes join the one at ``router``); router: the router's endpoint
+    (``tcp/ADDR:PORT``; default ``tcp/127.0.0.1:<zenoh_port>``), listened on by the router and
+    connected to by every process; host: the plant's address (it listens there, the autopilot
+    connects there); gcs_host, api_host: where the autopilot sends its GCS / offboard-API streams
+    (default ``host``); udp_bind: local address of the autopilot's UDP sockets
+    (``uam_sitl.contracts.instance.Endpoints``).
     """
 
     instances: int = 1
@@ -89,6 +106,12 @@ class StackOptions:
     stop_timeout_s: float = 5.0
     orphan_guard: bool = True
     fork_server: bool = True
+    start_router: bool = True
+    router: str | None = None
+    host: str = LOOPBACK
+    gcs_host: str | None = None
+    api_host: str | None = None
+    udp_bind: str | None = None
 
     def __post_init__(self) -> None:
         if not 1 <= self.instances <= 254:
@@ -106,10 +129,41 @@ class StackOptions:
             raise ValueError(f"processes: unknown kind(s) {sorted(unknown)}; known {PROCESS_KINDS}")
         if self.stop_timeout_s <= 0:
             raise ValueError(f"stop_timeout_s must be > 0, got {self.stop_timeout_s}")
+        if self.router is not None:
+            split_endpoint(self.router)
+
+    @property
+    def router_listen(self) -> str:
+        """The endpoint the router listens on."""
+        return self.router or f"tcp/{LOOPBACK}:{self.zenoh_port}"
 
     @property
     def zenoh_endpoint(self) -> str:
-        return f"tcp/{LOOPBACK}:{self.zenoh_port}"
+        """The endpoint every process connects to: the router's (a router on every interface,
+        ``0.0.0.0``, is reached on loopback by the processes beside it)."""
+        proto, host, port = split_endpoint(self.router_listen)
+        return f"{proto}/{LOOPBACK}:{port}" if host == "0.0.0.0" else self.router_listen
+
+
+@dataclass(frozen=True)
+class Bind:
+    """One address a process of the stack binds: protocol (``tcp`` | ``udp``), host, port, whose it is
+    (``plant of instance 0``), the option that moves its port and the one that sets its address."""
+
+    proto: str
+    host: str
+    port: int
+    owner: str
+    hint: str
+    address_option: str
+
+    def problem(self, exc: OSError) -> str:
+        """The one line that says this address cannot be had, and what to pass instead."""
+        where = f"{self.proto.upper()} {self.host}:{self.port} ({self.owner})"
+        if getattr(exc, "errno", None) == errno.EADDRINUSE:
+            return f"{where} is in use: pass {self.hint}"
+        what = exc.strerror or str(exc)
+        return f"{where} cannot be bound ({what}): pass {self.address_option} with an address of this host"
 
 
 @dataclass
@@ -123,6 +177,7 @@ class Child:
     log_path: Path
     popen: "subprocess.Popen | forkserver.ForkedProcess | None" = None
     reported: bool = False  # its death was already reported by poll_dead()
+    log_start: int = 0  # size of its log before it started (a run folder may be reused)
 
     @property
     def pid(self) -> int | None:
@@ -134,6 +189,16 @@ class Child:
 
     def running(self) -> bool:
         return self.popen is not None and self.popen.poll() is None
+
+
+def _read_from(path, offset: int) -> str:
+    """Text of file ``path`` from byte ``offset`` on ('' if it does not exist)."""
+    try:
+        with open(path, "rb") as fh:
+            fh.seek(offset)
+            return fh.read().decode("utf-8", "replace")
+    except OSError:
+        return ""
 
 
 def log_tail(path, lines: int = TAIL_LINES) -> str:
@@ -196,7 +261,9 @@ class Stack:
     def endpoints(self, instance: int) -> Endpoints:
         if not 0 <= instance < self.options.instances:
             raise IndexError(f"instance {instance} not in this stack (0..{self.options.instances - 1})")
-        return endpoints(instance, port_offset=self.options.port_offset, zenoh_router=self.options.zenoh_endpoint)
+        o = self.options
+        return endpoints(instance, port_offset=o.port_offset, zenoh_router=o.zenoh_endpoint, host=o.host,
+                         gcs_host=o.gcs_host, api_host=o.api_host, udp_bind=o.udp_bind)
 
     @property
     def zenoh_endpoint(self) -> str:
@@ -207,13 +274,16 @@ class Stack:
         rows = [("inst", "sysid", "sim tcp", "GCS udp (local)", "API udp (local)", "zenoh keys")]
         for i in range(self.options.instances):
             ep = self.endpoints(i)
-            rows.append((str(i), str(ep.sysid), f"{ep.host}:{ep.sim_port}", f"{ep.gcs_port} ({ep.gcs_local_port})",
-                         f"{ep.api_port} ({ep.api_local_port})", f"{ep.ns}/{{arm/state,arm/torque,arm/setpoint,"
-                         f"vehicle/state,alive/*}}"))
+            gcs_host, api_host = ep.gcs_target[0], ep.api_target[0]
+            rows.append((str(i), str(ep.sysid), f"{ep.host}:{ep.sim_port}",
+                         f"{gcs_host}:{ep.gcs_port} ({ep.gcs_local_port})",
+                         f"{api_host}:{ep.api_port} ({ep.api_local_port})", f"{ep.ns}/{{arm/state,arm/torque,"
+                         f"arm/setpoint,vehicle/state,alive/*}}"))
         widths = [max(len(r[c]) for r in rows) for c in range(len(rows[0]))]
         lines = ["  ".join(cell.ljust(w) for cell, w in zip(r, widths)).rstrip() for r in rows]
         lines.insert(1, "  ".join("-" * w for w in widths))
-        lines.append(f"zenoh router: {self.zenoh_endpoint}   logs: {self.run_dir}")
+        started = [k for k in ROLES if (k == "router" and self.options.start_router) or k in self.options.processes]
+        lines.append(f"zenoh router: {self.zenoh_endpoint}   here: {', '.join(started)}   logs: {self.run_dir}")
         lines.append("MAVLink: a GCS listens on udp GCS port (QGC/MAVProxy: udpin:0.0.0.0:PORT), "
                      "MAVSDK on the API port (udpin://0.0.0.0:PORT)")
         return "\n".join(lines)
@@ -230,9 +300,14 @@ class Stack:
         """The arguments (after the module) of process ``kind`` of ``instance``."""
         o = self.options
         if kind == "router":
-            return ["--listen", o.zenoh_endpoint, "--log-level", o.log_level]
+            return ["--listen", o.router_listen, "--log-level", o.log_level]
         common = ["--instance", str(instance), "--port-offset", str(o.port_offset), "--zenoh", o.zenoh_endpoint,
                   "--log-level", o.log_level]
+        if o.host != LOOPBACK:
+            common += ["--host", o.host]
+        for option, value in (("--gcs-host", o.gcs_host), ("--api-host", o.api_host), ("--udp-bind", o.udp_bind)):
+            if value is not None and kind == "autopilot":
+                common += [option, value]
         if o.config:
             common += ["--config", str(o.config)]
         if kind == "sim":
@@ -248,12 +323,43 @@ class Stack:
     def _state_dir(self, instance: int) -> Path:
         return self.run_dir / f"state-{instance + 1}"
 
+    # --- addresses it binds ----------------------------------------------------------------------------
+    def binds(self) -> list[Bind]:
+        """Every address a process of this stack binds, the router's first."""
+        o = self.options
+        vehicle_hint = "--port-offset N" + (" (or --zenoh-port P for the router)" if o.start_router else "")
+        out = []
+        if o.start_router:
+            _, host, port = split_endpoint(o.router_listen)
+            out.append(Bind("tcp", host, port, "Zenoh router",
+                            "--router tcp/ADDR:PORT" if o.router else "--zenoh-port P (or --port-offset N for the "
+                                                                      "vehicles' ports)", "--router tcp/ADDR:PORT"))
+        for i in range(o.instances):
+            ep = self.endpoints(i)
+            if "sim" in o.processes:
+                out.append(Bind("tcp", ep.host, ep.sim_port, f"plant of instance {i}", vehicle_hint, "--host"))
+            if "autopilot" in o.processes:
+                for port, link in ((ep.gcs_local_port, "GCS"), (ep.api_local_port, "API")):
+                    out.append(Bind("udp", ep.udp_bind_host, port, f"{link} link of autopilot {i}", vehicle_hint,
+                                    "--udp-bind"))
+        return out
+
+    def check_addresses(self) -> None:
+        """Raise :class:`AddressInUse` for the first address of :meth:`binds` that cannot be bound now."""
+        for b in self.binds():
+            exc = bind_error(b.proto, b.host, b.port)
+            if exc is not None:
+                raise AddressInUse(b.problem(exc))
+
     # --- life cycle ------------------------------------------------------------------------------------
     def start(self, router_timeout_s: float = 10.0) -> "Stack":
-        """Create the run folder, start the router (and wait until it accepts TCP), then every vehicle
-        process. Raises StackError (after stopping what it started) if the router does not come up."""
+        """Check every address the stack binds (:class:`AddressInUse`, nothing started), create the run
+        folder, start the router (and wait until it says it listens), then every vehicle process.
+        Raises StackError (after stopping what it started) if the router does not come up: no vehicle
+        process starts before its own router listens, so none joins another stack's bus."""
         if self._started:
             raise StackError("stack already started")
+        self.check_addresses()
         # a fresh install compiles its kernels once here, not in three processes racing their deadlines
         from uam_sitl.orchestration.warmup import ensure_compiled
 
@@ -264,8 +370,9 @@ class Stack:
         self._started = True
         _LIVE_STACKS.add(self)
         try:
-            self._spawn("router", "router", None)
-            self._wait_router(router_timeout_s)
+            if self.options.start_router:
+                self._spawn("router", "router", None)
+                self._wait_router(router_timeout_s)
             for i in range(self.options.instances):
                 self._state_dir(i).mkdir(parents=True, exist_ok=True)
                 for kind in PROCESS_KINDS:
@@ -281,6 +388,7 @@ class Stack:
         module = MODULES[kind]
         args = self.command(kind, instance)
         log_path = self.run_dir / f"{name}.log"
+        log_start = log_path.stat().st_size if log_path.exists() else 0
         env = dict(os.environ, PYTHONUNBUFFERED="1", MAVLINK20="1")
         if self.options.fork_server and forkserver.available():
             popen = forkserver.ForkedProcess(module, args, log_path, env, title=f"uam-{name}")
@@ -293,26 +401,36 @@ class Stack:
             with open(log_path, "ab") as fh:
                 popen = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT,
                                          env=env, close_fds=True)
-        child = Child(name, kind, instance, argv, log_path, popen)
+        child = Child(name, kind, instance, argv, log_path, popen, log_start=log_start)
         with self._lock:
             self.children[name] = child
         log.debug("started %s pid %d: %s %s", name, popen.pid, module, " ".join(args))
         return child
 
     def _wait_router(self, timeout_s: float) -> None:
+        """Until our router has said it listens (its log's ready line) and accepts TCP. A port that
+        accepts is not enough: another stack's router may hold it, and our processes would join it."""
+        from uam_sitl.orchestration.router import READY_LINE
+
         router = self.children["router"]
+        _, host, port = split_endpoint(self.zenoh_endpoint)
         deadline = time.monotonic() + timeout_s
         while True:
             if not router.running():
+                bind = self.binds()[0]
+                exc = bind_error(bind.proto, bind.host, bind.port)
+                if exc is not None:  # taken between the check and the router's start
+                    raise AddressInUse(bind.problem(exc))
                 raise StackError(self.describe_death(router, "the Zenoh router exited at start"))
-            try:
-                with socket.create_connection((LOOPBACK, self.options.zenoh_port), timeout=0.2):
-                    return
-            except OSError:
-                pass
+            if READY_LINE in _read_from(router.log_path, router.log_start):
+                try:
+                    with socket.create_connection((host, port), timeout=0.2):
+                        return
+                except OSError:
+                    pass
             if time.monotonic() > deadline:
-                raise StackError(f"the Zenoh router did not listen on {self.zenoh_endpoint} within {timeout_s} s\n"
-                                 + log_tail(router.log_path))
+                raise StackError(f"the Zenoh router did not listen on {self.options.router_listen} within "
+                                 f"{timeout_s} s\n" + log_tail(router.log_path))
             time.sleep(0.02)
 
     def restart(self, name: str) -> Child:
@@ -358,7 +476,9 @@ class Stack:
                 if cancel is not None and cancel():
                     raise StackError("start cancelled")
                 if not missing:
-                    log.info("stack ready: %d processes alive", len(expected))
+                    alive = [c.name for c in self.children.values() if c.running()]
+                    log.info("stack ready: %d processes alive (%s); %d liveliness tokens seen", len(alive),
+                             ", ".join(alive), len(expected))
                     return
                 if time.monotonic() > deadline:
                     raise StackError(f"stack not ready after {timeout} s: no liveliness token from "
@@ -475,6 +595,32 @@ def add_arguments(parser) -> None:
     parser.add_argument("--port-offset", type=int, default=None, help="shift every MAVLink/TCP port by N")
     parser.add_argument("--zenoh-port", type=int, default=None, help=f"Zenoh router TCP port (default {ZENOH_PORT})")
     parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    hosts = parser.add_argument_group("across hosts", "one part of a stack per host (INTERFACES.md, 'Across hosts')")
+    hosts.add_argument("--role", type=parse_roles, default=None, metavar="ROLE[,ROLE...]",
+                       help=f"what to start here: {', '.join(ROLES)} or all (default all)")
+    hosts.add_argument("--router", default=None, metavar="tcp/ADDR:PORT",
+                       help="the Zenoh router's endpoint: the router (role router) listens there, every process "
+                            "connects there (default tcp/127.0.0.1:<zenoh port>)")
+    hosts.add_argument("--host", default=None, metavar="ADDR",
+                       help="the plant's address: it listens there (role sim), the autopilot connects there "
+                            "(role autopilot) (default 127.0.0.1)")
+    hosts.add_argument("--gcs-host", default=None, metavar="ADDR",
+                       help="where the autopilot sends its GCS stream, UDP 14550 (default --host)")
+    hosts.add_argument("--api-host", default=None, metavar="ADDR",
+                       help="where the autopilot sends its offboard API stream, UDP 14540+I (default --host)")
+    hosts.add_argument("--udp-bind", default=None, metavar="ADDR",
+                       help="local address of the autopilot's UDP sockets (default --host if loopback, else 0.0.0.0)")
+
+
+def parse_roles(text: str) -> tuple[str, ...]:
+    """``"router,sim,arm"`` -> those roles in start order; ``"all"`` -> every role."""
+    names = [n.strip() for n in str(text).split(",") if n.strip()]
+    if names == ["all"]:
+        return ROLES
+    unknown = [n for n in names if n not in ROLES]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(f"roles are {', '.join(ROLES)} or all, got {text!r}")
+    return tuple(r for r in ROLES if r in names)
 
 
 def options_from_args(args) -> tuple[StackOptions, LauncherConfig]:
@@ -483,11 +629,17 @@ def options_from_args(args) -> tuple[StackOptions, LauncherConfig]:
     cfg = dataclasses.replace(cfg, **{k: getattr(args, k) for k in
                                       ("instances", "controller", "disturbance", "speed", "port_offset", "zenoh_port")
                                       if getattr(args, k, None) is not None})
+    roles = getattr(args, "role", None) or ROLES
+    addresses = {k: getattr(args, k) for k in ("gcs_host", "api_host", "udp_bind") if getattr(args, k, None)}
+    if getattr(args, "host", None):
+        addresses["host"] = args.host
     try:
         opts = StackOptions(instances=cfg.instances, controller=cfg.controller, disturbance=cfg.disturbance,
                             speed=str(cfg.speed), config=args.config, run_dir=args.run_dir,
                             port_offset=cfg.port_offset, zenoh_port=cfg.zenoh_port, log_level=args.log_level,
-                            stop_timeout_s=cfg.stop_timeout_s, fork_server=cfg.fork_server)
+                            stop_timeout_s=cfg.stop_timeout_s, fork_server=cfg.fork_server,
+                            start_router="router" in roles, processes=tuple(k for k in PROCESS_KINDS if k in roles),
+                            router=getattr(args, "router", None), **addresses)
     except ValueError as exc:
         raise ConfigError(f"{args.config}:[launcher] or options: {exc}" if args.config else str(exc)) from exc
     return opts, cfg
@@ -506,6 +658,15 @@ def run(args) -> int:
     stack = Stack(opts)
     try:
         stack.start()
+    except AddressInUse as exc:  # no vehicle process was started (start() stopped a router it began)
+        print(f"uam-sitl up: {exc}", file=sys.stderr, flush=True)
+        return 2
+    except StackError as exc:
+        log.error("%s", exc)
+        stack.stop()
+        flush_logs()
+        return 1
+    try:
         launcher_log = logging.FileHandler(stack.run_dir / "launcher.log")
         launcher_log.setFormatter(logging.getLogger().handlers[0].formatter)
         logging.getLogger().addHandler(launcher_log)
@@ -530,8 +691,6 @@ def run(args) -> int:
 
 def main(argv=None) -> int:
     """``python -m uam_sitl.orchestration.launcher``: the same as ``uam-sitl up``."""
-    import argparse
-
     parser = argparse.ArgumentParser(prog="uam-sitl up", description=__doc__.splitlines()[0])
     add_arguments(parser)
     return run(parser.parse_args(argv))

@@ -46,6 +46,22 @@ def _port_free(port: int, kind: int) -> bool:
     return True
 
 
+def bind_error(proto: str, host: str, port: int) -> OSError | None:
+    """Why a process of the stack could not bind ``proto`` (``tcp`` | ``udp``) ``host:port`` now, or
+    None if it could. Binds the way the stack does: TCP with SO_REUSEADDR (the plant's server and the
+    Zenoh router: a port in TIME_WAIT is usable, one that is listened on is not), UDP without (the
+    autopilot's sockets: a second vehicle on a port must fail, not share its traffic)."""
+    kind = socket.SOCK_STREAM if proto == "tcp" else socket.SOCK_DGRAM
+    try:
+        with socket.socket(socket.AF_INET, kind) as s:
+            if proto == "tcp":
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.bind((host, port))
+    except OSError as exc:  # includes socket.gaierror: a host name that does not resolve
+        return exc
+    return None
+
+
 def free_port(kind: str = "tcp") -> int:
     """A port on 127.0.0.1 that is free now (``kind`` tcp or udp), chosen by the OS."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM if kind == "tcp" else socket.SOCK_DGRAM) as s:
