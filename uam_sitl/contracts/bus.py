@@ -2,7 +2,7 @@
 
 Multicast scouting is off everywhere; processes are peers that connect to the router's explicit
 loopback endpoint (a peer opens even before the router is up and connects when it appears), and listen
-on loopback only. Always use the session as a context manager or close it: a session never closed
+on loopback only; with the router on another host they are clients of it (:func:`session_config`). Always use the session as a context manager or close it: a session never closed
 hangs the interpreter at exit. Never fork a process that holds a session.
 """
 
@@ -22,8 +22,14 @@ def session_config(router: str, *, mode: str = "peer", listen: list[str] | None 
     """Config for a session in ``mode`` (``peer``, ``client`` or ``router``) around ``router``.
 
     ``router`` is the router's endpoint (``tcp/127.0.0.1:7447``): connected to by peers and clients,
-    listened on by the router itself.
+    listened on by the router itself. A ``peer`` whose router is not on loopback (the stack spread
+    over hosts, INTERFACES.md "Across hosts") is opened as a ``client``: all its traffic goes through
+    the router.
     """
+    if mode == "peer" and not _on_loopback(router):
+        # a router on another host: peers would gossip their loopback locators, which the peers on
+        # other hosts cannot reach, and their samples would not arrive; a client sends all through it
+        mode = "client"
     cfg = zenoh.Config()
     cfg.insert_json5("mode", json.dumps(mode))
     cfg.insert_json5("scouting/multicast/enabled", "false")
@@ -41,6 +47,12 @@ def session_config(router: str, *, mode: str = "peer", listen: list[str] | None 
     # leases expired spuriously on a loaded 2-core machine (keep-alives starved), tripping failsafes.
     cfg.insert_json5("transport/link/tx/lease", "1000")
     return cfg
+
+
+def _on_loopback(endpoint: str) -> bool:
+    """Whether Zenoh endpoint ``tcp/ADDR:PORT`` names this host's loopback."""
+    host = endpoint.partition("/")[2].rpartition(":")[0].strip("[]")
+    return host.startswith("127.") or host in ("localhost", "::1")
 
 
 def direct(callback) -> "zenoh.handlers.Callback":
