@@ -1,4 +1,5 @@
-# uam-sitl in containers: one service per process of vehicle instance 0 (sysid 1), one image for all.
+# uam-sitl in containers: one service per role of `uam-sitl up --role` for vehicle instance 0 (sysid 1),
+# one image for all; each container is one "host" of INTERFACES.md "Across hosts".
 #   docker compose -f docker/compose.yaml up --build            # router, plant, autopilot, arm controller
 #   docker compose -f docker/compose.yaml --profile gcs up      # ... and the ground station flying the paper
 # Services reach each other by service name; a ground station on the host (QGroundControl, MAVProxy,
@@ -19,15 +20,16 @@ x-uam: &uam
 services:
   router:
     <<: *uam
-    command: ["uam-sitl", "router", "--listen", "tcp/0.0.0.0:7447"]
+    command: ["uam-sitl", "up", "--role", "router", "--router", "tcp/0.0.0.0:7447",
+              "--run-dir", "/home/uam/runs/router"]
     expose: ["7447"]
 
   sim:
     <<: *uam
     # the PX4 simulator API server listens on 4560 on every interface of its container
-    command: ["uam-sim", "--instance", "0", "--host", "0.0.0.0", "--zenoh", "tcp/router:7447",
+    command: ["uam-sitl", "up", "--role", "sim", "--router", "tcp/router:7447", "--host", "0.0.0.0",
               "--speed", "${UAM_SPEED:-1}", "--disturbance", "${UAM_DISTURBANCE:-none}",
-              "--log-file", "/home/uam/runs/sim-0.log"]
+              "--run-dir", "/home/uam/runs/sim"]
     expose: ["4560"]
     depends_on: [router]
 
@@ -35,9 +37,8 @@ services:
     <<: *uam
     # plant at sim:4560; the GCS link is bound to 18570 and the offboard API link to 14580, published
     # below: a ground station on the host that sends to them first is answered on the same socket.
-    command: ["uam-autopilot", "--instance", "0", "--host", "sim", "--zenoh", "tcp/router:7447",
-              "--controller", "${UAM_CONTROLLER:-ismc}", "--state-dir", "/home/uam/runs/autopilot-0",
-              "--log-file", "/home/uam/runs/autopilot-0.log"]
+    command: ["uam-sitl", "up", "--role", "autopilot", "--router", "tcp/router:7447", "--host", "sim",
+              "--controller", "${UAM_CONTROLLER:-ismc}", "--run-dir", "/home/uam/runs/autopilot"]
     ports:
       - "18570:18570/udp"   # MAVLink GCS link (QGroundControl: UDP link to 127.0.0.1:18570)
       - "14580:14580/udp"   # MAVLink offboard API link (MAVSDK: udpout://127.0.0.1:14580)
@@ -45,8 +46,8 @@ services:
 
   arm:
     <<: *uam
-    command: ["uam-arm", "--instance", "0", "--zenoh", "tcp/router:7447",
-              "--controller", "${UAM_CONTROLLER:-ismc}", "--log-file", "/home/uam/runs/arm-0.log"]
+    command: ["uam-sitl", "up", "--role", "arm", "--router", "tcp/router:7447",
+              "--controller", "${UAM_CONTROLLER:-ismc}", "--run-dir", "/home/uam/runs/arm"]
     depends_on: [router]
 
   gcs:

@@ -103,18 +103,27 @@ def test_every_command_is_a_console_script_with_options_it_accepts(service):
     assert ns is not None
 
 
+def test_each_process_service_is_one_role_of_uam_sitl_up():
+    services = _compose()["services"]
+    for name in PROCESS_SERVICES:
+        argv = _command(services[name])
+        assert argv[:2] == ["uam-sitl", "up"], f"{name}: runs {argv[:2]}, not `uam-sitl up --role {name}`"
+        assert _option(argv, "--role") == name, f"{name}: --role {_option(argv, '--role')}"
+        ns = _parse("uam-sitl", argv[1:])
+        assert ns.role == (name,)
+
+
 def test_services_reach_each_other_by_service_name():
     services = _compose()["services"]
     router_argv = _command(services["router"])
-    assert router_argv[:2] == ["uam-sitl", "router"]
-    listen = _option(router_argv, "--listen")
+    listen = _option(router_argv, "--router")
     assert listen and listen.startswith("tcp/0.0.0.0:"), "the router must listen on every interface"
     port = listen.rsplit(":", 1)[1]
     for name in ZENOH_SERVICES:
         argv = _command(services[name])
-        assert _option(argv, "--zenoh") == f"tcp/router:{port}", f"{name} must connect to the router service"
+        assert _option(argv, "--router") == f"tcp/router:{port}", f"{name} must connect to the router service"
         assert "router" in (services[name].get("depends_on") or []), name
-        assert _option(argv, "--instance") == "0"
+        assert _option(argv, "--instances") in (None, "1")  # vehicle instance 0 (sysid 1)
     # the autopilot finds the plant by its service name; the plant listens on every interface
     assert _option(_command(services["autopilot"]), "--host") == "sim"
     assert _option(_command(services["sim"]), "--host") == "0.0.0.0"
@@ -123,6 +132,26 @@ def test_services_reach_each_other_by_service_name():
     assert services["gcs"].get("network_mode") == "service:sim"
     assert _option(_command(services["gcs"]), "--listen") == "0.0.0.0"
     assert {"sim", "autopilot"} <= set(services["gcs"].get("depends_on") or [])
+
+
+def test_the_launcher_of_each_role_starts_only_that_role_with_the_service_addresses():
+    from uam_sitl.orchestration import launcher
+
+    services = _compose()["services"]
+    started = {}
+    for name in PROCESS_SERVICES:
+        args = _parse("uam-sitl", _command(services[name])[1:])
+        opts, _ = launcher.options_from_args(args)
+        stack = launcher.Stack(opts)
+        started[name] = (opts.start_router, opts.processes)
+        if name != "router":
+            assert stack.zenoh_endpoint == f"tcp/router:{launcher.split_endpoint(stack.zenoh_endpoint)[2]}"
+            assert stack.command(name, 0)[stack.command(name, 0).index("--zenoh") + 1] == stack.zenoh_endpoint
+    assert started == {"router": (True, ()), "sim": (False, ("sim",)), "autopilot": (False, ("autopilot",)),
+                       "arm": (False, ("arm",))}
+    autopilot = launcher.Stack(launcher.options_from_args(_parse("uam-sitl", _command(services["autopilot"])[1:]))[0])
+    ep = autopilot.endpoints(0)
+    assert (ep.host, ep.sim_port, ep.udp_bind_host) == ("sim", 4560, "0.0.0.0")
 
 
 def test_gcs_ports_are_published_for_a_ground_station_on_the_host():
