@@ -24,6 +24,7 @@ import socket
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import pytest
 
@@ -31,6 +32,18 @@ from uam_sitl.contracts.codec import ArmSetpoint, ArmState, ArmTorque, CodecErro
 from uam_sitl.contracts.mav import PX4_MODES, new_mavlink
 from uam_sitl.plant.plant import PlantConfig
 from uam_sitl.testing import mavlink_link, sitl_stack, zenoh_session
+
+HERE = Path(__file__).resolve().parent
+
+
+@pytest.hookimpl(tryfirst=True)  # before ``-m`` deselects
+def pytest_collection_modifyitems(items) -> None:
+    """Every test of this folder is an integration test (``-m "not integration"`` leaves it out), also
+    one in a module that forgot its ``pytestmark``."""
+    for item in items:
+        if HERE in Path(str(item.fspath)).resolve().parents:
+            item.add_marker(pytest.mark.integration)
+
 
 STEP_US = PlantConfig().step_us  # the plant's default step, us ([sim] step_us; the stacks here use defaults)
 SIGTERM_BOUND_S = 5.0  # every process ends within this of SIGTERM (INTERFACES.md)
