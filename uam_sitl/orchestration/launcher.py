@@ -14,6 +14,12 @@ has system id ``i + 1``, ports ``uam_sitl.contracts.instance.endpoints(i, port_o
 (``router``, ``sim-1``, ``autopilot-1``, ``arm-1``, ...); each autopilot gets a fresh parameter
 directory ``<run_dir>/state-<S>`` so no persisted parameters leak into a spawned stack.
 
+Starting: every address the stack's processes bind is tried first (:meth:`Stack.binds`); one that is
+taken ends ``start()`` with :class:`AddressInUse` (one line: the address, whose it is, the option that
+moves it; ``uam-sitl up`` exits 2) before anything starts. The vehicle processes start once their own
+router has said it listens, so no process joins another stack's bus. ``StackOptions`` may name only
+a part of a stack (``uam-sitl up --role``) and the addresses of the rest (INTERFACES.md, "Across hosts").
+
 Stopping: SIGTERM to the vehicle processes, then to the router, SIGKILL to whatever is left after
 ``stop_timeout_s`` (5 s). On Linux each child also gets SIGTERM if the launcher dies
 (``PR_SET_PDEATHSIG``), so a killed test run leaves nothing behind. Call ``start()``/``stop()`` from
