@@ -29,8 +29,9 @@ import struct
 from uam_sitl.contracts.mav import COMP_AUTOPILOT, mavlink, px4_mode_parts
 
 from .commander import mode_from_parts
-from .requests import (ArmRequest, JointRequest, LandRequest, MissionStartRequest, ModeRequest, RefusedRequest,
-                       Request, RtlRequest, TakeoffRequest, UnsupportedRequest, as_float)
+from .requests import (ArmRequest, JointRequest, LandRequest, MissionStartRequest, ModeRequest, OrbitRequest,
+                       RefusedRequest, RepositionRequest, Request, RtlRequest, SetHomeRequest, SpeedRequest,
+                       TakeoffRequest, UnsupportedRequest, as_float)
 
 log = logging.getLogger("autopilot.command_handler")
 
@@ -78,8 +79,13 @@ def decode_command(command: int, params, frame: int | None = None) -> Request:
     Decoded: 400 arm/disarm (p1 1/0, p2 21196 = force), 22 takeoff (p4 yaw deg, p7 altitude AMSL, or
     relative to home in a COMMAND_INT with a relative-altitude frame; NaN -> MIS_TAKEOFF_ALT), 21 land,
     20 RTL, 176 DO_SET_MODE (p1 flags, p2 PX4 main mode, p3 sub mode), 300 MISSION_START (p1 first
-    item), 187 DO_SET_ACTUATOR (p1/p2 joints normalised -1..1, NaN = leave; p7 actuator set 0).
-    Anything else: :class:`UnsupportedRequest` (511/512/520 are answered by the telemetry, not here).
+    item), 187 DO_SET_ACTUATOR (p1/p2 joints normalised -1..1, NaN = leave; p7 actuator set 0),
+    192 DO_REPOSITION (p1 speed, p2 flags: bit 0 CHANGE_MODE is required as PX4 requires it, p4 yaw,
+    p5/p6/p7 position), 34 DO_ORBIT (p1 radius, p2 velocity, p3 yaw behaviour, p5/p6/p7 centre),
+    178 DO_CHANGE_SPEED (p2 speed), 179 DO_SET_HOME (p1 1 = here, else p5/p6/p7). Positions: a
+    COMMAND_LONG carries degrees (NaN = keep), a COMMAND_INT degE7 integers (INT32_MAX = keep) and its
+    frame says whether the altitude is AMSL or above home. CONDITION_YAW as a command is unsupported,
+    as in PX4 (it is a mission item there). Anything else: :class:`UnsupportedRequest` (511/512/520 are answered by the telemetry, not here).
     Params that cannot be flown whatever the vehicle's state: :class:`RefusedRequest`.
     """
     try:
@@ -132,6 +138,51 @@ def _actuator(p, _frame) -> Request:
     return JointRequest(p[0], p[1])
 
 
+INT32_MAX = 2**31 - 1  # COMMAND_INT x/y: "use the current position"
+
+
+def _latlon(p, frame) -> tuple[float, float]:
+    """The position of params 5/6 in degrees; NaN where the command says "keep"."""
+    if frame is None:
+        lat, lon = p[4], p[5]
+    else:
+        lat = math.nan if p[4] == INT32_MAX else p[4] / 1e7
+        lon = math.nan if p[5] == INT32_MAX else p[5] / 1e7
+    if math.isnan(lat) or math.isnan(lon):
+        return math.nan, math.nan
+    return lat, lon
+
+
+def _position_ok(lat: float, lon: float, alt: float) -> bool:
+    return (math.isnan(lat) or (abs(lat) <= 90.0 and abs(lon) <= 180.0)) and not math.isinf(alt)
+
+
+def _reposition(p, frame) -> Request:
+    flags = p[1]
+    if not (math.isfinite(flags) and flags == int(flags) and int(flags) == M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE):
+        # PX4 serves a reposition only with the CHANGE_MODE flag (and no other bit)
+        return RefusedRequest(M.MAV_RESULT_UNSUPPORTED, f"reposition: flags {flags:g} unsupported")
+    lat, lon = _latlon(p, frame)
+    if not _position_ok(lat, lon, p[6]) or math.isinf(p[3]):
+        return RefusedRequest(M.MAV_RESULT_DENIED, "reposition denied: position out of range")
+    return RepositionRequest(lat, lon, p[6], frame not in RELATIVE_ALT_FRAMES, p[3], p[0])
+
+
+def _orbit(p, frame) -> Request:
+    lat, lon = _latlon(p, frame)
+    if not _position_ok(lat, lon, p[6]) or any(math.isinf(v) for v in p[0:3]):
+        return RefusedRequest(M.MAV_RESULT_DENIED, "orbit denied: parameters out of range")
+    return OrbitRequest(p[0], p[1], p[2], lat, lon, p[6], frame not in RELATIVE_ALT_FRAMES)
+
+
+def _set_home(p, _frame) -> Request:
+    if p[0] > 0.5:
+        return SetHomeRequest(True)
+    if not all(math.isfinite(v) for v in (p[4], p[5], p[6])) or abs(p[4]) > 90.0 or abs(p[5]) > 180.0:
+        return RefusedRequest(M.MAV_RESULT_DENIED, "set home denied: position not valid")
+    return SetHomeRequest(False, p[4], p[5], p[6])
+
+
 _DECODERS = {
     M.MAV_CMD_COMPONENT_ARM_DISARM: _arm,
     M.MAV_CMD_NAV_TAKEOFF: _takeoff,
@@ -140,6 +191,10 @@ _DECODERS = {
     M.MAV_CMD_DO_SET_MODE: _set_mode,
     M.MAV_CMD_MISSION_START: lambda p, _f: MissionStartRequest(p[0]),
     M.MAV_CMD_DO_SET_ACTUATOR: _actuator,
+    M.MAV_CMD_DO_REPOSITION: _reposition,
+    M.MAV_CMD_DO_ORBIT: _orbit,
+    M.MAV_CMD_DO_CHANGE_SPEED: lambda p, _f: SpeedRequest(p[1]),
+    M.MAV_CMD_DO_SET_HOME: _set_home,
 }
 
 

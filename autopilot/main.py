@@ -40,6 +40,7 @@ from uam_sitl.control import registry
 from uam_sitl.control.config import ControlConfig
 from uam_sitl.control.estimator import estimate_from_odometry
 from .gcs_link import GcsLinks
+from .geofence import PLAN_FILE, load_plan, save_plan
 from .mission_protocol import MissionProtocol
 from .params import ParamStore
 from .param_protocol import ParamProtocol
@@ -108,7 +109,9 @@ class Autopilot:
         self._bad_reported: dict[str, int] = {}
         self.param_proto = ParamProtocol(params, self._reply, self.statustext, self._announce)
         self.mission_proto = MissionProtocol(self.vehicle.mission, self._reply, self.broadcast, self.statustext,
-                                             self._mission_current_msg, lambda: self.time_us)
+                                             self._mission_current_msg, lambda: self.time_us,
+                                             fence_store=self.vehicle.fence, rally_store=self.vehicle.rally,
+                                             on_stored=lambda _mtype: self._save_plan())
         self.commands = CommandHandler(
             self.vehicle, self.telemetry, self.snapshot, lambda: self.time_us, self._reply, self.statustext,
             ep.sysid, extra={M.MAV_CMD_DO_SET_MISSION_CURRENT: self.mission_proto.set_current_command})
@@ -117,7 +120,35 @@ class Autopilot:
                          "statustexts": 0}
 
     # --- lifecycle ------------------------------------------------------------------------------------
+    @property
+    def plan_path(self):
+        """``<state dir>/geofence.json`` beside params.json (None when parameters are not stored)."""
+        return None if self.params.path is None else self.params.path.with_name(PLAN_FILE)
+
+    def _load_plan(self) -> None:
+        """The stored geofence and rally points; an unusable file is moved aside (error, STATUSTEXT)."""
+        if self.plan_path is None:
+            return
+        fence, rally, error = load_plan(self.plan_path)
+        for store, items in ((self.vehicle.fence, fence), (self.vehicle.rally, rally)):
+            if items and store.replace(items) != M.MAV_MISSION_ACCEPTED:
+                error = f"{self.plan_path.name}: stored {store.kind} item {store.rejected_index} refused"
+        if error is not None:
+            log.error("%s", error)
+            self.statustext(M.MAV_SEVERITY_ERROR, error[:150])
+        elif fence or rally:
+            log.info("loaded %d fence item(s), %d rally point(s) from %s", len(fence), len(rally), self.plan_path)
+
+    def _save_plan(self) -> None:
+        if self.plan_path is None:
+            return
+        error = save_plan(self.plan_path, self.vehicle.fence.items, self.vehicle.rally.items)
+        if error is not None:
+            log.error("%s", error)
+            self.statustext(M.MAV_SEVERITY_ERROR, error[:150])
+
     def open(self) -> "Autopilot":
+        self._load_plan()
         if self.vehicle_controller_warmup:
             from .vehicle import warm_up_controllers
 

@@ -64,13 +64,34 @@ class MissionCurrent:
 
 
 CMD_WAYPOINT = mavlink.MAV_CMD_NAV_WAYPOINT  # 16
+CMD_LOITER_UNLIM = mavlink.MAV_CMD_NAV_LOITER_UNLIM  # 17: fly there and hold until the mode changes
+CMD_LOITER_TIME = mavlink.MAV_CMD_NAV_LOITER_TIME  # 19: fly there and hold p1 seconds
+CMD_RTL = mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH  # 20: the mission hands over to AUTO.RTL
 CMD_LAND = mavlink.MAV_CMD_NAV_LAND  # 21
 CMD_TAKEOFF = mavlink.MAV_CMD_NAV_TAKEOFF  # 22
 CMD_DELAY = mavlink.MAV_CMD_NAV_DELAY  # 93
-CMD_SET_ACTUATOR = mavlink.MAV_CMD_DO_SET_ACTUATOR  # 187
+CMD_CONDITION_YAW = mavlink.MAV_CMD_CONDITION_YAW  # 115
 CMD_CHANGE_SPEED = mavlink.MAV_CMD_DO_CHANGE_SPEED  # 178: MAVSDK emits it for items with a speed
-SUPPORTED_COMMANDS = (CMD_WAYPOINT, CMD_LAND, CMD_TAKEOFF, CMD_DELAY, CMD_SET_ACTUATOR, CMD_CHANGE_SPEED)
-POSITION_COMMANDS = (CMD_WAYPOINT, CMD_LAND, CMD_TAKEOFF)
+CMD_DO_JUMP = mavlink.MAV_CMD_DO_JUMP  # 177
+CMD_SET_ACTUATOR = mavlink.MAV_CMD_DO_SET_ACTUATOR  # 187
+# Camera, gimbal, ROI and VTOL items PX4's mission manager stores and, on a vehicle without a camera,
+# gimbal or transition, passes over (MAVSDK emits them for MissionItem's camera/gimbal/vehicle fields):
+# accepted here, stored, downloaded as sent, and completed at once when reached.
+IGNORED_COMMANDS = (
+    mavlink.MAV_CMD_DO_SET_ROI_LOCATION, mavlink.MAV_CMD_DO_SET_ROI_WPNEXT_OFFSET, mavlink.MAV_CMD_DO_SET_ROI_NONE,
+    mavlink.MAV_CMD_DO_CONTROL_VIDEO, mavlink.MAV_CMD_DO_SET_ROI, mavlink.MAV_CMD_DO_DIGICAM_CONTROL,
+    mavlink.MAV_CMD_DO_MOUNT_CONFIGURE, mavlink.MAV_CMD_DO_MOUNT_CONTROL, mavlink.MAV_CMD_DO_SET_CAM_TRIGG_DIST,
+    mavlink.MAV_CMD_DO_SET_CAM_TRIGG_INTERVAL, mavlink.MAV_CMD_SET_CAMERA_MODE, mavlink.MAV_CMD_SET_CAMERA_ZOOM,
+    mavlink.MAV_CMD_SET_CAMERA_FOCUS, mavlink.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW,
+    mavlink.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, mavlink.MAV_CMD_IMAGE_START_CAPTURE,
+    mavlink.MAV_CMD_IMAGE_STOP_CAPTURE, mavlink.MAV_CMD_DO_TRIGGER_CONTROL, mavlink.MAV_CMD_VIDEO_START_CAPTURE,
+    mavlink.MAV_CMD_VIDEO_STOP_CAPTURE, mavlink.MAV_CMD_DO_VTOL_TRANSITION,
+)
+POSITION_COMMANDS = (CMD_WAYPOINT, CMD_LOITER_UNLIM, CMD_LOITER_TIME, CMD_LAND, CMD_TAKEOFF)
+SUPPORTED_COMMANDS = POSITION_COMMANDS + (CMD_RTL, CMD_DELAY, CMD_CONDITION_YAW, CMD_CHANGE_SPEED, CMD_DO_JUMP,
+                                          CMD_SET_ACTUATOR) + IGNORED_COMMANDS
+YAW_ACCEPTANCE_RAD = math.radians(12.0)  # CONDITION_YAW is reached within PX4's MIS_YAW_ERR default
+MAX_JUMP_REPEATS = 1000
 
 FRAME_GLOBAL = mavlink.MAV_FRAME_GLOBAL  # 0, altitude AMSL
 FRAME_LOCAL_NED = mavlink.MAV_FRAME_LOCAL_NED  # 1
@@ -120,6 +141,24 @@ def validate_item(item: MissionItem, home, *, max_distance_m: float, max_altitud
     if item.command not in SUPPORTED_COMMANDS:
         return mavlink.MAV_MISSION_UNSUPPORTED
     p1, p2, p4 = item.param1, item.param2, item.param4
+    if item.command in IGNORED_COMMANDS or item.command == CMD_RTL:
+        return mavlink.MAV_MISSION_ACCEPTED
+    if item.command == CMD_CONDITION_YAW:  # p1 angle (deg), p2 rate, p3 direction -1/0/1, p4 1 relative
+        if not (_finite(p1) and -360.0 <= p1 <= 360.0):
+            return mavlink.MAV_MISSION_INVALID_PARAM1
+        if not (_finite(item.param3) and item.param3 in (-1.0, 0.0, 1.0)):
+            return mavlink.MAV_MISSION_INVALID_PARAM3
+        if not (_finite(p4) and p4 in (0.0, 1.0)):
+            return mavlink.MAV_MISSION_INVALID_PARAM4
+        return mavlink.MAV_MISSION_ACCEPTED
+    if item.command == CMD_DO_JUMP:  # p1 target item (checked against the mission), p2 repeat count
+        if not (_finite(p1) and p1 == int(p1) and p1 >= 0):
+            return mavlink.MAV_MISSION_INVALID_PARAM1
+        if not (_finite(p2) and p2 == int(p2) and 0 <= p2 <= MAX_JUMP_REPEATS):
+            return mavlink.MAV_MISSION_INVALID_PARAM2
+        return mavlink.MAV_MISSION_ACCEPTED
+    if item.command == CMD_LOITER_TIME and not (_finite(p1) and 0.0 <= p1 <= 86400.0):
+        return mavlink.MAV_MISSION_INVALID_PARAM1
     if item.command == CMD_DELAY:
         return mavlink.MAV_MISSION_ACCEPTED if _finite(p1) and 0.0 <= p1 <= 86400.0 else \
             mavlink.MAV_MISSION_INVALID_PARAM1
@@ -141,7 +180,8 @@ def validate_item(item: MissionItem, home, *, max_distance_m: float, max_altitud
             return mavlink.MAV_MISSION_INVALID_PARAM1
         if not (isinstance(p2, float) and math.isnan(p2)) and not (_finite(p2) and 0.0 <= p2 <= 100_000.0):
             return mavlink.MAV_MISSION_INVALID_PARAM2
-    if not (isinstance(p4, float) and math.isnan(p4)) and not (_finite(p4) and -360.0 <= p4 <= 360.0):
+    if item.command != CMD_LOITER_TIME and not (isinstance(p4, float) and math.isnan(p4)) and \
+            not (_finite(p4) and -360.0 <= p4 <= 360.0):  # yaw (LOITER_TIME's p4 is an exit option)
         return mavlink.MAV_MISSION_INVALID_PARAM4
     if not _finite(item.x):
         return mavlink.MAV_MISSION_INVALID_PARAM5_X
@@ -188,6 +228,18 @@ class Land:
 
 
 @dataclass(frozen=True)
+class TurnTo:
+    """Turn on the spot to yaw ``yaw_ned`` (rad, NED), keeping the position target (CONDITION_YAW)."""
+
+    yaw_ned: float
+
+
+@dataclass(frozen=True)
+class ReturnToLaunch:
+    """Hand over to AUTO.RTL (a NAV_RETURN_TO_LAUNCH item; MAVSDK's return-to-launch after the mission)."""
+
+
+@dataclass(frozen=True)
 class SetJoints:
     """Joint targets normalised -1..1 (NaN = leave as is), as DO_SET_ACTUATOR param1/param2."""
 
@@ -199,8 +251,9 @@ class MissionStore:
     """The uploaded mission and its execution on sim time.
 
     ``replace(items)`` validates and stores a whole mission (MAV_MISSION_RESULT); ``start(t_us)``,
-    ``tick(t_us, pos_ned, landed)`` run it: each tick returns the actions (:class:`Goto`,
-    :class:`Takeoff`, :class:`Land`, :class:`SetJoints`) for the vehicle, in order. Items whose
+    ``tick(t_us, pos_ned, landed, yaw_ned)`` run it: each tick returns the actions (:class:`Goto`,
+    :class:`Takeoff`, :class:`Land`, :class:`SetJoints`, :class:`TurnTo`, :class:`ReturnToLaunch`) for
+    the vehicle, in order. Items whose
     condition already holds complete in the same tick, so a waypoint inside its acceptance radius and
     the delay after it start at the same microsecond. Events (MissionItemReached, MissionCurrent) are
     collected in ``events``; the vehicle drains them.
@@ -209,7 +262,13 @@ class MissionStore:
     NaN = ``default_acceptance_m``), p4 yaw (deg NED, NaN = keep); NAV_TAKEOFF z altitude, reached
     within ``takeoff_tolerance_m``; NAV_LAND done when the vehicle is landed; NAV_DELAY p1 seconds;
     DO_SET_ACTUATOR p1/p2 joints (normalised); DO_CHANGE_SPEED is accepted and completes at once
-    (waypoint moves are shaped in time, not by speed). autocontinue is not used (every item continues, as PX4).
+    (waypoint moves are shaped in time, not by speed); NAV_LOITER_TIME flies there and holds p1 s;
+    NAV_LOITER_UNLIM flies there (p4 yaw) and holds until the mode changes; NAV_RETURN_TO_LAUNCH
+    completes at once and hands over to AUTO.RTL; CONDITION_YAW p1 angle (deg; p4 = 1: relative to
+    the yaw at its start, turning p3 = -1 counter-clockwise, else clockwise) done within
+    ``YAW_ACCEPTANCE_RAD``; DO_JUMP jumps to item p1, p2 times, then goes on (its counters restart with
+    a new upload or a run from the start); the camera, gimbal and VTOL items of ``IGNORED_COMMANDS``
+    complete at once. autocontinue is not used (every item continues, as PX4).
     After the last item the state is COMPLETE and the vehicle holds the last target.
     """
 
@@ -228,6 +287,9 @@ class MissionStore:
         self._item_start_us = 0
         self._reached_us: int | None = None
         self._activated = False
+        self._jumps: dict[int, int] = {}  # DO_JUMP item seq -> jumps made
+        self._yaw_target = math.nan  # CONDITION_YAW in progress (rad, NED)
+        self.rejected_index: int | None = None  # the first bad item of the last refused upload
 
     @property
     def count(self) -> int:
@@ -249,6 +311,9 @@ class MissionStore:
                 return mavlink.MAV_MISSION_INVALID_SEQUENCE, i
             res = validate_item(it, self.home, max_distance_m=self.max_distance_m,
                                 max_altitude_m=self.max_altitude_m)
+            if res == mavlink.MAV_MISSION_ACCEPTED and it.command == CMD_DO_JUMP and \
+                    not (int(it.param1) < len(items) and int(it.param1) != i):
+                res = mavlink.MAV_MISSION_INVALID_PARAM1  # a jump outside the mission or onto itself
             if res != mavlink.MAV_MISSION_ACCEPTED:
                 return res, i
         return mavlink.MAV_MISSION_ACCEPTED, None
@@ -257,6 +322,7 @@ class MissionStore:
         """Validate and store ``items`` (the old mission stays when any item is bad)."""
         items = list(items)
         res, bad = self.validate(items)
+        self.rejected_index = bad
         if res != mavlink.MAV_MISSION_ACCEPTED:
             self.counters["uploads_rejected"] += 1
             log.warning("mission upload refused: item %s: result %d", bad, res)
@@ -267,6 +333,7 @@ class MissionStore:
         self.current_seq = start if items else 0
         self.state = MISSION_STATE_NOT_STARTED if items else MISSION_STATE_NO_MISSION
         self._activated = False
+        self._jumps = {}
         self._current_event(t_us)
         return res
 
@@ -298,6 +365,8 @@ class MissionStore:
             self.current_seq = int(seq)
         elif self.state == MISSION_STATE_COMPLETE:
             self.current_seq = 0
+        if self.current_seq == 0:
+            self._jumps = {}
         self.state = MISSION_STATE_ACTIVE
         self._activated = False
         self._current_event(t_us)
@@ -309,21 +378,28 @@ class MissionStore:
             self._activated = False  # the current item starts again on resume
             self._current_event(t_us)
 
-    def tick(self, t_us: int, pos_ned, landed: bool) -> list:
-        """Advance the running mission at sim time ``t_us``; returns the actions for the vehicle."""
+    def tick(self, t_us: int, pos_ned, landed: bool, yaw_ned: float = math.nan) -> list:
+        """Advance the running mission at sim time ``t_us`` (vehicle at ``pos_ned``, NED m, heading
+        ``yaw_ned``, rad); returns the actions for the vehicle."""
         actions: list = []
         guard = 0
         while self.state == MISSION_STATE_ACTIVE and guard <= len(self.items):
             guard += 1
             item = self.items[self.current_seq]
+            if item.command == CMD_DO_JUMP and self._jumps.get(item.seq, 0) < int(item.param2):
+                self._jumps[item.seq] = self._jumps.get(item.seq, 0) + 1
+                self.current_seq = int(item.param1)
+                self._activated = False
+                self._current_event(t_us)
+                continue
             if not self._activated:
                 self._activated = True
                 self._item_start_us = t_us
                 self._reached_us = None
-                act = self._activate(item)
+                act = self._activate(item, yaw_ned)
                 if act is not None:
                     actions.append(act)
-            if not self._done(item, t_us, pos_ned, landed):
+            if not self._done(item, t_us, pos_ned, landed, yaw_ned):
                 break
             self.events.append(MissionItemReached(t_us, item.seq))
             if self.current_seq + 1 >= len(self.items):
@@ -335,10 +411,21 @@ class MissionStore:
             self._current_event(t_us)
         return actions
 
-    def _activate(self, item: MissionItem):
-        if item.command == CMD_WAYPOINT:
+    def _activate(self, item: MissionItem, yaw_ned: float):
+        if item.command in (CMD_WAYPOINT, CMD_LOITER_UNLIM):
             yaw = math.radians(item.param4) if math.isfinite(item.param4) else math.nan
             return Goto(item_position_ned(item, self.home), yaw)
+        if item.command == CMD_LOITER_TIME:
+            return Goto(item_position_ned(item, self.home), math.nan)
+        if item.command == CMD_RTL:
+            return ReturnToLaunch()
+        if item.command == CMD_CONDITION_YAW:
+            angle = math.radians(item.param1)
+            if item.param4 == 1.0:
+                start = yaw_ned if math.isfinite(yaw_ned) else 0.0
+                angle = start + (-angle if item.param3 == -1.0 else angle)
+            self._yaw_target = math.atan2(math.sin(angle), math.cos(angle))
+            return TurnTo(self._yaw_target)
         if item.command == CMD_TAKEOFF:
             return Takeoff(item_position_ned(item, self.home))
         if item.command == CMD_LAND:
@@ -347,11 +434,15 @@ class MissionStore:
             return SetJoints(float(item.param1), float(item.param2))
         return None  # NAV_DELAY
 
-    def _done(self, item: MissionItem, t_us: int, pos_ned, landed: bool) -> bool:
+    def _done(self, item: MissionItem, t_us: int, pos_ned, landed: bool, yaw_ned: float) -> bool:
         if item.command == CMD_DELAY:
             return t_us - self._item_start_us >= round(item.param1 * 1e6)
-        if item.command in (CMD_SET_ACTUATOR, CMD_CHANGE_SPEED):
+        if item.command in (CMD_SET_ACTUATOR, CMD_CHANGE_SPEED, CMD_RTL, CMD_DO_JUMP) or \
+                item.command in IGNORED_COMMANDS:
             return True
+        if item.command == CMD_CONDITION_YAW:
+            err = yaw_ned - self._yaw_target
+            return math.isfinite(err) and abs(math.atan2(math.sin(err), math.cos(err))) <= YAW_ACCEPTANCE_RAD
         if item.command == CMD_LAND:
             return landed
         target = item_position_ned(item, self.home)
@@ -359,9 +450,12 @@ class MissionStore:
         if item.command == CMD_TAKEOFF:
             return abs(here[2] - target[2]) <= self.takeoff_tolerance_m
         if self._reached_us is None:
-            radius = item.param2 if math.isfinite(item.param2) and item.param2 > 0 else self.default_acceptance_m
+            radius = item.param2 if item.command == CMD_WAYPOINT and math.isfinite(item.param2) and \
+                item.param2 > 0 else self.default_acceptance_m
             if float(np.linalg.norm(here - np.asarray(target))) > radius:
                 return False
             self._reached_us = t_us
+        if item.command == CMD_LOITER_UNLIM:
+            return False
         hold = item.param1 if math.isfinite(item.param1) else 0.0
         return t_us - self._reached_us >= round(hold * 1e6)

@@ -12,8 +12,12 @@ OPERATION_CANCELLED (timeouts on *wall* time: the client lives on wall time). A 
 * a second MISSION_COUNT while an upload runs: from the same partner it restarts the upload (the
   partner evidently started over, e.g. after losing our request); from another one it is refused with
   MISSION_ACK DENIED and the running upload goes on;
-* mission types other than MISSION: an upload gets MISSION_ACK UNSUPPORTED, a download an empty list
-  (MISSION_COUNT 0), a clear ACCEPTED (there is nothing to clear).
+* mission types: MISSION, FENCE and RALLY are served alike, each by its store (``stores``: the
+  mission store, ``autopilot.geofence.GeofenceStore``, ``RallyStore``); any other type gets MISSION_ACK
+  MAV_MISSION_UNSUPPORTED at once, for an upload, a download and a clear. MISSION_CLEAR_ALL with
+  MAV_MISSION_TYPE_ALL clears all three. A refused upload is answered with the store's result and a
+  STATUSTEXT naming the first bad item; ``on_stored(mission_type)`` is called after a FENCE or RALLY
+  upload or clear was accepted (the autopilot writes its file then).
 
 Download (vehicle -> GCS): MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT *and* the old
 MISSION_REQUEST (answered with MISSION_ITEM_INT, as PX4 does) -> MISSION_ITEM_INT; a request beyond
@@ -42,7 +46,10 @@ ITEM_TIMEOUT_WALL_S = 0.25
 MAX_RETRIES = 5
 MAX_ITEMS = 1000
 MISSION = mavlink.MAV_MISSION_TYPE_MISSION
+FENCE = mavlink.MAV_MISSION_TYPE_FENCE
+RALLY = mavlink.MAV_MISSION_TYPE_RALLY
 ALL_TYPES = mavlink.MAV_MISSION_TYPE_ALL
+TYPE_NAMES = {MISSION: "Mission", FENCE: "Geofence", RALLY: "Rally"}
 
 _LOCAL_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_ENU, mavlink.MAV_FRAME_LOCAL_OFFSET_NED,
                  mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED, mavlink.MAV_FRAME_MISSION,
@@ -83,16 +90,25 @@ class _Upload:
     items: list = field(default_factory=list)
     last_request_wall: float = 0.0
     retries: int = 0
+    mission_type: int = MISSION
 
 
 class MissionProtocol:
     """Serves the vehicle's mission store (``vehicle.mission``). ``send(reply, msg)`` answers a
     requester, ``broadcast(msg)`` and ``statustext(severity, text)`` reach every link,
     ``mission_current()`` returns the MISSION_CURRENT message to broadcast after a change, ``time_us()``
-    the current sim time (stamps the store's events)."""
+    the current sim time (stamps the store's events); ``fence_store``/``rally_store``: the stores of
+    mission_type FENCE and RALLY (None: that type is refused as unsupported)."""
 
-    def __init__(self, mission_store, send, broadcast, statustext, mission_current, time_us=lambda: 0) -> None:
+    def __init__(self, mission_store, send, broadcast, statustext, mission_current, time_us=lambda: 0, *,
+                 fence_store=None, rally_store=None, on_stored=None) -> None:
         self.store = mission_store
+        self.stores = {MISSION: mission_store}
+        if fence_store is not None:
+            self.stores[FENCE] = fence_store
+        if rally_store is not None:
+            self.stores[RALLY] = rally_store
+        self._on_stored = on_stored or (lambda _mtype: None)
         self._time_us = time_us
         self._send = send
         self._broadcast = broadcast
@@ -118,7 +134,8 @@ class MissionProtocol:
 
     def _request(self, up: _Upload, wall_s: float) -> None:
         sysid, compid = up.partner
-        self._send(up.reply, mavlink.MAVLink_mission_request_int_message(sysid, compid, up.expected, MISSION))
+        self._send(up.reply, mavlink.MAVLink_mission_request_int_message(sysid, compid, up.expected,
+                                                                         up.mission_type))
         up.last_request_wall = wall_s
 
     # --- messages --------------------------------------------------------------------------------------
@@ -145,14 +162,14 @@ class MissionProtocol:
     def _on_count(self, reply, wall_s: float) -> None:
         msg = reply.msg
         mtype = int(getattr(msg, "mission_type", MISSION))
-        if mtype != MISSION:
-            self.counters["unsupported_type"] += 1
-            self._ack(reply, mavlink.MAV_MISSION_UNSUPPORTED, mtype)
+        store = self.stores.get(mtype)
+        if store is None:
+            self._unsupported(reply, mtype)
             return
         partner = self._sender(reply)
         if self._upload is not None and self._upload.partner != partner:
             self.counters["uploads_rejected"] += 1
-            self._ack(reply, mavlink.MAV_MISSION_DENIED)
+            self._ack(reply, mavlink.MAV_MISSION_DENIED, mtype)
             self._statustext(mavlink.MAV_SEVERITY_WARNING, "Mission upload refused: another one in progress")
             return
         self.counters["uploads"] += 1
@@ -160,17 +177,18 @@ class MissionProtocol:
         if count > MAX_ITEMS:
             self._upload = None
             self.counters["uploads_rejected"] += 1
-            self._ack(reply, mavlink.MAV_MISSION_NO_SPACE)
-            self._statustext(mavlink.MAV_SEVERITY_WARNING, f"Mission refused: {count} items > {MAX_ITEMS}")
+            self._ack(reply, mavlink.MAV_MISSION_NO_SPACE, mtype)
+            self._statustext(mavlink.MAV_SEVERITY_WARNING,
+                             f"{TYPE_NAMES[mtype]} refused: {count} items > {MAX_ITEMS}")
             return
         if count == 0:
             self._upload = None
-            self.store.clear(self._time_us())
+            store.clear(self._time_us())
             self.counters["uploads_accepted"] += 1
-            self._ack(reply, mavlink.MAV_MISSION_ACCEPTED)
-            self._broadcast_current()
+            self._ack(reply, mavlink.MAV_MISSION_ACCEPTED, mtype)
+            self._stored(mtype)
             return
-        self._upload = _Upload(reply=reply, partner=partner, count=count)
+        self._upload = _Upload(reply=reply, partner=partner, count=count, mission_type=mtype)
         self._request(self._upload, wall_s)
 
     def _on_item(self, reply, wall_s: float) -> None:
@@ -186,7 +204,7 @@ class MissionProtocol:
         if seq != up.expected:
             self.counters["out_of_sequence"] += 1
             if seq != up.expected - 1:  # not a harmless duplicate of the previous item
-                self._ack(reply, mavlink.MAV_MISSION_INVALID_SEQUENCE)
+                self._ack(reply, mavlink.MAV_MISSION_INVALID_SEQUENCE, up.mission_type)
                 log.info("mission upload: item %d while expecting %d", seq, up.expected)
             self._request(up, wall_s)
             return
@@ -195,8 +213,9 @@ class MissionProtocol:
         except ValueError as exc:
             self._upload = None
             self.counters["uploads_rejected"] += 1
-            self._ack(reply, mavlink.MAV_MISSION_INVALID)
-            self._statustext(mavlink.MAV_SEVERITY_WARNING, f"Mission item {seq} invalid: {exc}"[:50])
+            self._ack(reply, mavlink.MAV_MISSION_INVALID, up.mission_type)
+            self._statustext(mavlink.MAV_SEVERITY_WARNING,
+                             f"{TYPE_NAMES[up.mission_type]} item {seq} invalid: {exc}"[:50])
             return
         up.items.append(item)
         up.expected += 1
@@ -205,32 +224,43 @@ class MissionProtocol:
             self._request(up, wall_s)
             return
         self._upload = None
-        result = self.store.replace(up.items, self._time_us())
-        self._ack(reply, int(result))
+        store = self.stores[up.mission_type]
+        kind = TYPE_NAMES[up.mission_type]
+        result = store.replace(up.items, self._time_us())
+        self._ack(reply, int(result), up.mission_type)
         if result == mavlink.MAV_MISSION_ACCEPTED:
             self.counters["uploads_accepted"] += 1
-            log.info("mission of %d item(s) accepted", len(up.items))
+            log.info("%s of %d item(s) accepted", kind.lower(), len(up.items))
+            self._stored(up.mission_type)
         else:
             self.counters["uploads_rejected"] += 1
             name = mavlink.enums["MAV_MISSION_RESULT"].get(int(result))
+            name = name.name.removeprefix("MAV_MISSION_") if name else str(result)
             self._statustext(mavlink.MAV_SEVERITY_WARNING,
-                             f"Mission rejected: {name.name if name else result}"[:50])
-        self._broadcast_current()
+                             f"{kind} rejected: item {store.rejected_index}: {name}"[:50])
+            if up.mission_type == MISSION:
+                self._broadcast_current()
 
     def _on_request_list(self, reply, wall_s: float) -> None:
         msg = reply.msg
         mtype = int(getattr(msg, "mission_type", MISSION))
         sysid, compid = self._sender(reply)
-        count = len(self.store.items) if mtype == MISSION else 0
-        if mtype != MISSION:
-            self.counters["unsupported_type"] += 1
+        store = self.stores.get(mtype)
+        if store is None:
+            self._unsupported(reply, mtype)
+            return
+        count = len(store.items)
         self.counters["downloads"] += 1
         self._send(reply, mavlink.MAVLink_mission_count_message(sysid, compid, count, mtype))
 
     def _on_request(self, reply, wall_s: float) -> None:
         msg = reply.msg
         mtype = int(getattr(msg, "mission_type", MISSION))
-        items = self.store.items if mtype == MISSION else []
+        store = self.stores.get(mtype)
+        if store is None:
+            self._unsupported(reply, mtype)
+            return
+        items = store.items
         seq = int(msg.seq)
         if not 0 <= seq < len(items):
             self.counters["bad_requests"] += 1
@@ -242,10 +272,14 @@ class MissionProtocol:
 
     def _on_clear(self, reply, wall_s: float) -> None:
         mtype = int(getattr(reply.msg, "mission_type", MISSION))
-        if mtype in (MISSION, ALL_TYPES):
-            self.store.clear(self._time_us())
-            self.counters["clears"] += 1
-            self._broadcast_current()
+        types = tuple(self.stores) if mtype == ALL_TYPES else (mtype,)
+        if any(t not in self.stores for t in types):
+            self._unsupported(reply, mtype)
+            return
+        for t in types:
+            self.stores[t].clear(self._time_us())
+            self._stored(t)
+        self.counters["clears"] += 1
         self._ack(reply, mavlink.MAV_MISSION_ACCEPTED, mtype)
 
     def _on_set_current(self, reply, wall_s: float) -> None:
@@ -275,6 +309,18 @@ class MissionProtocol:
     def _on_ack(self, reply, wall_s: float) -> None:
         pass  # the end of a download; nothing to do
 
+    def _unsupported(self, reply, mtype: int) -> None:
+        """A mission type nobody serves: MISSION_ACK UNSUPPORTED at once (never silence)."""
+        self.counters["unsupported_type"] += 1
+        self._ack(reply, mavlink.MAV_MISSION_UNSUPPORTED, mtype)
+
+    def _stored(self, mtype: int) -> None:
+        """A store's contents changed: MISSION_CURRENT for the mission, the file for fence and rally."""
+        if mtype == MISSION:
+            self._broadcast_current()
+        else:
+            self._on_stored(mtype)
+
     def _broadcast_current(self) -> None:
         msg = self._mission_current()
         if msg is not None:
@@ -289,8 +335,9 @@ class MissionProtocol:
         if up.retries >= MAX_RETRIES:
             self._upload = None
             self.counters["uploads_timed_out"] += 1
-            self._ack(up.reply, mavlink.MAV_MISSION_OPERATION_CANCELLED)
-            self._statustext(mavlink.MAV_SEVERITY_WARNING, f"Mission upload timed out at item {up.expected}")
+            self._ack(up.reply, mavlink.MAV_MISSION_OPERATION_CANCELLED, up.mission_type)
+            self._statustext(mavlink.MAV_SEVERITY_WARNING,
+                             f"{TYPE_NAMES[up.mission_type]} upload timed out at item {up.expected}")
             return
         up.retries += 1
         self.counters["item_rerequests"] += 1

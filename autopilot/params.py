@@ -78,6 +78,8 @@ AUTOPILOT_PARAMETERS: tuple[ParamDef, ...] = (
     _real("COM_DISARM_LAND", 2.0, -1.0, 20.0, "Auto-disarm this long (s, sim time) after landing; < 0 never"),
     _real("RTL_RETURN_ALT", 3.0, 0.5, 100.0, "RTL return altitude above home (m)"),
     _real("NAV_ACC_RAD", 2.0, 0.05, 200.0, "Default waypoint acceptance radius (m) when an item gives 0"),
+    _int("GF_ACTION", 2, 0, 5, "Geofence breach action: 0 none, 1 warning, 2 hold, 3 return, 4 terminate "
+         "(flown as land), 5 land (PX4 numbering)"),
     _real("ARM_Q1_MIN", -math.pi / 2, -math.pi, math.pi, "Joint 1 angle at DO_SET_ACTUATOR -1 (rad)"),
     _real("ARM_Q1_MAX", math.pi / 2, -math.pi, math.pi, "Joint 1 angle at DO_SET_ACTUATOR +1 (rad)"),
     _real("ARM_Q2_MIN", -math.pi / 2, -math.pi, math.pi, "Joint 2 angle at DO_SET_ACTUATOR -1 (rad)"),

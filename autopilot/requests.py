@@ -73,6 +73,57 @@ class JointRequest:
 
 
 @dataclass(frozen=True)
+class RepositionRequest:
+    """Go to a point and hold there in AUTO.LOITER (MAV_CMD_DO_REPOSITION). NaN means "keep": NaN
+    latitude or longitude keeps the horizontal target, NaN altitude the altitude, NaN yaw the heading.
+    ``lat_deg``/``lon_deg`` (deg), ``alt_m`` (m, AMSL when ``amsl`` else above home), ``yaw_deg`` (deg,
+    NED), ``speed_mps`` (ground speed, m/s; <= 0 or NaN: the cruise speed in force)."""
+
+    lat_deg: float = math.nan
+    lon_deg: float = math.nan
+    alt_m: float = math.nan
+    amsl: bool = True
+    yaw_deg: float = math.nan
+    speed_mps: float = math.nan
+
+
+@dataclass(frozen=True)
+class OrbitRequest:
+    """Circle a centre (MAV_CMD_DO_ORBIT) in PX4's orbit mode. ``radius_m`` (m; negative: counter-
+    clockwise; NaN: the current radius, or the default), ``velocity_mps`` (tangential, m/s; negative:
+    counter-clockwise; NaN: current or default), ``yaw_behaviour`` (ORBIT_YAW_BEHAVIOUR; NaN: current or
+    default), centre ``lat_deg``/``lon_deg`` (NaN: the vehicle's position, or the current centre),
+    ``alt_m`` (AMSL when ``amsl`` else above home; NaN: the current altitude)."""
+
+    radius_m: float = math.nan
+    velocity_mps: float = math.nan
+    yaw_behaviour: float = math.nan
+    lat_deg: float = math.nan
+    lon_deg: float = math.nan
+    alt_m: float = math.nan
+    amsl: bool = True
+
+
+@dataclass(frozen=True)
+class SpeedRequest:
+    """Cruise speed for repositions, RTL and orbits (MAV_CMD_DO_CHANGE_SPEED param2, m/s; <= 0: back to
+    the default)."""
+
+    speed_mps: float
+
+
+@dataclass(frozen=True)
+class SetHomeRequest:
+    """Move home (MAV_CMD_DO_SET_HOME): here when ``use_current``, else to ``lat_deg``/``lon_deg``/
+    ``alt_m`` (deg, deg, m AMSL; not finite: refused)."""
+
+    use_current: bool
+    lat_deg: float = math.nan
+    lon_deg: float = math.nan
+    alt_m: float = math.nan
+
+
+@dataclass(frozen=True)
 class RefusedRequest:
     """A request the edge could not decode (bad params): refused with ``result`` (MAV_RESULT) and ``text``."""
 
@@ -88,7 +139,8 @@ class UnsupportedRequest:
 
 
 Request = (ArmRequest | TakeoffRequest | LandRequest | RtlRequest | ModeRequest | MissionStartRequest
-           | JointRequest | RefusedRequest | UnsupportedRequest)
+           | JointRequest | RepositionRequest | OrbitRequest | SpeedRequest | SetHomeRequest | RefusedRequest
+           | UnsupportedRequest)
 
 
 def as_float(v) -> float:

@@ -77,6 +77,18 @@ def sensors_healthy(*, sensors_ok: bool, armable: bool) -> int:
     return bits
 
 
+GEOFENCE = mavlink.MAV_SYS_STATUS_GEOFENCE
+
+
+def geofence_bits(*, present: bool, enabled: bool, breached: bool) -> tuple[int, int, int]:
+    """SYS_STATUS (present, enabled, healthy) geofence bits: present only with an uploaded fence,
+    enabled when GF_ACTION acts on it too, healthy while the vehicle is inside. No fence: no bit, so a
+    ground station sees no fence (and no breach)."""
+    if not present:
+        return 0, 0, 0
+    return GEOFENCE, GEOFENCE if enabled else 0, 0 if breached else GEOFENCE
+
+
 def base_mode(armed: bool) -> int:
     """HEARTBEAT base_mode: PX4 custom modes, and SAFETY_ARMED when armed."""
     return mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)

@@ -38,12 +38,14 @@ from .config import AutopilotConfig
 from .control_step import (ControlStep, StateIntake, StepOutput, control_config_from_params,
                            default_controller_factory, position_target, warm_up_controllers)
 from .events import SEV_INFO, ArmedChanged, EventQueue, ModeChanged, StatusText
+from .geofence import GeofenceStore, RallyStore
 from .mission import MissionCurrent, MissionItem, MissionItemReached, MissionStore
 from .navigator import Navigator
 from .params import ParamStore
 from .requests import CommandResult
 from .setpoints import PositionTarget, TargetPath
-from .status import PREARM, SENSORS, VehicleStatus, base_mode, landed_state, sensors_healthy, system_status
+from .status import (PREARM, SENSORS, VehicleStatus, base_mode, geofence_bits, landed_state, sensors_healthy,
+                     system_status)
 
 __all__ = ["Vehicle", "StepOutput", "CommandResult", "VehicleStatus", "StatusText", "ModeChanged",
            "ArmedChanged", "MissionItemReached", "MissionCurrent", "MissionItem", "PositionTarget",
@@ -57,7 +59,8 @@ class Vehicle:
     :class:`~autopilot.params.ParamStore` (its control parameters override ``control_config``'s
     values where they differ from their defaults, and later sets take effect in flight);
     ``controller_factory``: see :class:`~autopilot.control_step.ControlStep`.
-    Parts: ``control``, ``intake``, ``commander``, ``navigator``, ``mission``, ``path``, ``events``.
+    Parts: ``control``, ``intake``, ``commander``, ``navigator``, ``mission``, ``fence``, ``rally``,
+    ``path``, ``events``.
     """
 
     def __init__(self, config: AutopilotConfig, params: ParamStore, *, controller_factory=None,
@@ -69,15 +72,20 @@ class Vehicle:
         self.mission = MissionStore(config.home, max_distance_m=config.max_distance_m,
                                     max_altitude_m=config.max_altitude_m,
                                     takeoff_tolerance_m=config.takeoff_tolerance_m)
+        self.fence = GeofenceStore(config.home, max_distance_m=config.max_distance_m,
+                                   max_altitude_m=config.max_altitude_m)
+        self.rally = RallyStore(config.home, max_distance_m=config.max_distance_m,
+                                max_altitude_m=config.max_altitude_m)
         self.path = TargetPath(self.control.config.shaping_s)
         self.events = EventQueue(self.mission)
         self.intake = StateIntake()
         self.links = LinkState(arm_alive=bool(config.arm_alive_at_start))
         land = LandDetector(config.landed_tolerance_m, config.landed_speed_mps, config.landed_time_us)
-        self.navigator = Navigator(config, params, self.path, self.intake, land, self.mission, self.events)
+        self.navigator = Navigator(config, params, self.path, self.intake, land, self.mission, self.events,
+                                   self.rally)
         self.commander = Commander(config, params, self.intake, self.links, land, self.navigator, self.mission,
-                                   self.events)
-        self._requests = RequestHandler(config, params, self.commander, self.navigator, self.mission)
+                                   self.events, self.fence)
+        self._requests = RequestHandler(config, params, self.commander, self.navigator, self.mission, self.fence)
         self._failsafes = LinkFailsafes(params, self.links, self.commander, self.navigator, self.control,
                                         self.intake, self.events)
         self._last_output: StepOutput | None = None
@@ -142,6 +150,7 @@ class Vehicle:
             cmd.arming_tick(t_us)
         elif cmd.armed:
             cmd.tick(t_us)
+        cmd.check_fence(t_us)
         ref = self.path.flight_reference(t_us)  # advances a velocity target: once per step
         arm_sp = self.path.arm_setpoint(t_us)
         motors, vehicle_state = self.control.step(t_us, self.intake.estimate, self.intake.joints, ref,
@@ -218,14 +227,16 @@ class Vehicle:
         home = self.home_ned
         lat, lon, alt = geo.geodetic_from_ned(self.config.home, *home)
         armed, mode, links = self.armed, self.mode, self.links
+        fence = geofence_bits(present=self.fence.present, enabled=int(self.params.get("GF_ACTION")) != 0,
+                              breached=self.commander.fence_breached)
         return VehicleStatus(
             time_us=self.intake.time_us, armed=armed, mode=mode, base_mode=base_mode(armed),
             custom_mode=MODE_CUSTOM[mode],
             system_status=system_status(plant_connected=links.plant_connected, armed=armed),
             landed_state=self.landed_state, home_ned=tuple(float(v) for v in home), home_lat_deg=float(lat),
             home_lon_deg=float(lon), home_alt_m=float(alt),
-            sensors_present=SENSORS | PREARM, sensors_enabled=SENSORS | PREARM,
-            sensors_healthy=self.sensors_healthy(),
+            sensors_present=SENSORS | PREARM | fence[0], sensors_enabled=SENSORS | PREARM | fence[1],
+            sensors_healthy=self.sensors_healthy() | fence[2],
             mission_seq=self.mission.current_seq, mission_total=self.mission.count, mission_state=self.mission.state,
             position_target=self.position_target,
             joint_targets=tuple(float(v) for v in self.path.joint_targets()),

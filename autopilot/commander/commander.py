@@ -10,6 +10,7 @@ from __future__ import annotations
 from uam_sitl.contracts.mav import mavlink
 
 from ..events import SEV_CRITICAL, SEV_INFO, SEV_WARNING, ArmedChanged, ModeChanged
+from ..geofence import GF_NONE, GF_WARNING, geofence_mode
 from ..mission import MISSION_STATE_NOT_STARTED, MISSION_STATE_PAUSED
 from ..requests import CommandResult
 from .rules import prearm_failures
@@ -19,7 +20,9 @@ DENIED = mavlink.MAV_RESULT_DENIED
 UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
 
 # modes that need a valid position estimate to be entered while armed
-POSITION_MODES = ("AUTO.LAND", "AUTO.RTL", "AUTO.TAKEOFF", "AUTO.MISSION", "POSCTL", "AUTO.LOITER", "OFFBOARD")
+POSITION_MODES = ("AUTO.LAND", "AUTO.RTL", "AUTO.TAKEOFF", "AUTO.MISSION", "POSCTL", "AUTO.LOITER", "OFFBOARD",
+                  "POSCTL.ORBIT")
+GF_ACTION_NAMES = {0: "none", 1: "warning", 2: "hold", 3: "return", 4: "terminate (landing)", 5: "land"}
 
 
 class Commander:
@@ -29,10 +32,11 @@ class Commander:
     the last step), ``links`` (:class:`~autopilot.commander.links.LinkState`), ``land``
     (:class:`~autopilot.commander.rules.LandDetector`, updated here each step), the mission store (has
     items, its state), ``config`` and ``params``. Drives ``navigator`` (enter / tick a mode's
-    behaviour, home). Posts StatusText, ModeChanged and ArmedChanged to ``events``.
+    behaviour, home). Posts StatusText, ModeChanged and ArmedChanged to ``events``. ``fence``: the
+    geofence (``autopilot.geofence.GeofenceStore``; None: none) judged each step (:meth:`check_fence`).
     """
 
-    def __init__(self, config, params, intake, links, land, navigator, mission, events) -> None:
+    def __init__(self, config, params, intake, links, land, navigator, mission, events, fence=None) -> None:
         self.config = config
         self.params = params
         self.land = land
@@ -41,6 +45,8 @@ class Commander:
         self._nav = navigator
         self._mission = mission
         self._events = events
+        self._fence = fence
+        self.fence_breached = False
         self._mode = "AUTO.LOITER"
         self._armed = False
         self._arm_tick_pending = False  # armed, the targets are set on the next step (the arming tick)
@@ -201,7 +207,33 @@ class Commander:
             self.switch("AUTO.LOITER", t_us, "takeoff done", keep_target=True)
         else:
             self._nav.tick(self._mode, t_us)
+        if self._nav.mission.rtl_requested:
+            self._nav.mission.rtl_requested = False
+            if self._mode == "AUTO.MISSION":
+                self.switch("AUTO.RTL", t_us, "mission return")
         self._auto_disarm(t_us)
+
+    def check_fence(self, t_us: int) -> None:
+        """Judge the geofence at the last step's position (every step, so SYS_STATUS shows it). A new
+        breach while armed and in the air triggers GF_ACTION once (PX4's numbering: 0 none, 1 warning,
+        2 hold, 3 return, 4 terminate, flown as a landing, 5 land) with a critical text; the action is
+        armed again once the vehicle is back inside."""
+        fence = self._fence
+        if fence is None or not fence.present or not self._intake.ok:
+            self.fence_breached = False
+            return
+        breached = not fence.inside(self._intake.pos_ned)
+        new_breach = breached and not self.fence_breached
+        self.fence_breached = breached
+        if not new_breach or not self.targets_active or self.landed:
+            return
+        action = int(self._param("GF_ACTION"))
+        if action == GF_NONE:
+            return
+        self.failsafe(f"Geofence breached: {GF_ACTION_NAMES.get(action, action)}")
+        mode = geofence_mode(action)
+        if action != GF_WARNING and mode is not None and mode != self._mode:
+            self.switch(mode, t_us, "geofence breach")
 
     def _auto_disarm(self, t_us: int) -> None:
         delay = self._param("COM_DISARM_LAND")

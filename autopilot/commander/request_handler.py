@@ -9,34 +9,45 @@ from __future__ import annotations
 import logging
 import math
 
+import numpy as np
+
+from uam_sitl.contracts import geo
 from uam_sitl.contracts.mav import mavlink
 
 from ..mission import MISSION_STATE_ACTIVE, MISSION_STATE_COMPLETE
+from ..navigator.orbit import YAW_BEHAVIOURS
+from ..navigator.reposition import MAX_CRUISE_MPS, cruise_speed
 from ..requests import (ArmRequest, CommandResult, JointRequest, LandRequest, MissionStartRequest, ModeRequest,
-                        RefusedRequest, RtlRequest, TakeoffRequest, UnsupportedRequest)
+                        OrbitRequest, RefusedRequest, RepositionRequest, RtlRequest, SetHomeRequest, SpeedRequest,
+                        TakeoffRequest, UnsupportedRequest)
 
 log = logging.getLogger(__name__)
 
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 DENIED = mavlink.MAV_RESULT_DENIED
 UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
+TEMPORARILY_REJECTED = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
 
 
 class RequestHandler:
     """Answers requests through ``commander`` (modes, arming) and ``navigator`` (takeoff altitude,
-    joints, mission start); ``config.home.alt_m`` turns AMSL takeoff altitudes into heights above home."""
+    joints, mission start, reposition, orbit, home); ``config.home`` is the geodetic origin of the
+    local NED frame (AMSL altitudes and latitudes/longitudes are converted about it); ``fence``: the
+    geofence a reposition must stay in (None: no fence)."""
 
-    def __init__(self, config, params, commander, navigator, mission) -> None:
+    def __init__(self, config, params, commander, navigator, mission, fence=None) -> None:
         self.config = config
         self.params = params
         self._cmd = commander
         self._nav = navigator
         self._mission = mission
+        self._fence = fence
         self.counters = {"commands": 0, "commands_unsupported": 0}
         self._handlers = {
             ArmRequest: self._arm, TakeoffRequest: self._takeoff, LandRequest: self._land, RtlRequest: self._rtl,
             ModeRequest: self._mode, MissionStartRequest: self._mission_start, JointRequest: self._joints,
-            RefusedRequest: self._refused, UnsupportedRequest: self._unsupported,
+            RepositionRequest: self._reposition, OrbitRequest: self._orbit, SpeedRequest: self._speed,
+            SetHomeRequest: self._set_home, RefusedRequest: self._refused, UnsupportedRequest: self._unsupported,
         }
 
     def handle(self, request, t_us: int) -> CommandResult:
@@ -123,4 +134,94 @@ class RequestHandler:
             return CommandResult(ACCEPTED)
         if not self._nav.joints.set_normalised(t_us, req.p1, req.p2, "command"):
             return self._cmd.refuse(DENIED, "actuator denied: arm controller lost")
+        return CommandResult(ACCEPTED)
+
+    # --- positions: reposition, orbit, home -------------------------------------------------------------
+    def _ned_of(self, lat_deg: float, lon_deg: float, alt_m: float, amsl: bool, keep_ned) -> np.ndarray:
+        """NED (m) of a command's position; NaN parts take ``keep_ned``'s (PX4's "keep")."""
+        out = np.array(keep_ned, dtype=float)
+        origin = self.config.home
+        if math.isfinite(lat_deg) and math.isfinite(lon_deg):
+            n, e, _d = geo.ned_from_geodetic(origin, lat_deg, lon_deg, origin.alt_m)
+            out[0], out[1] = n, e
+        if math.isfinite(alt_m):
+            out[2] = origin.alt_m - alt_m if amsl else self._nav.home_ned[2] - alt_m
+        return out
+
+    def _position_problem(self, ned) -> str | None:
+        home = self._nav.home_ned
+        if math.hypot(ned[0] - home[0], ned[1] - home[1]) > self.config.max_distance_m:
+            return f"{math.hypot(ned[0] - home[0], ned[1] - home[1]):.0f} m from home"
+        up = home[2] - ned[2]
+        if up > self.config.max_altitude_m:
+            return f"altitude {up:.1f} m above home"
+        if ned[2] > self._nav.ctx.ground_down:
+            return "below the ground"
+        return None
+
+    def _reposition(self, req: RepositionRequest, t_us: int) -> CommandResult:
+        """PX4: the commander switches to AUTO.LOITER (ACCEPTED), the navigator flies there when armed;
+        a point outside the geofence is not flown (critical text, still ACCEPTED)."""
+        cmd, nav = self._cmd, self._nav
+        keep, keep_yaw = nav.ctx.path.target_ned()
+        if not cmd.targets_active:
+            keep = nav.ctx.pos_ned
+        target = self._ned_of(req.lat_deg, req.lon_deg, req.alt_m, req.amsl, keep)
+        why = self._position_problem(target)
+        if why is not None:
+            return cmd.refuse(DENIED, f"reposition denied: {why}")
+        if not math.isnan(req.yaw_deg) and abs(req.yaw_deg) > 360.0:
+            return cmd.refuse(DENIED, f"reposition denied: yaw {req.yaw_deg:g} deg")
+        result = cmd.request_mode("AUTO.LOITER", t_us, "reposition")
+        if result.result != ACCEPTED or not cmd.targets_active:
+            return result
+        if self._fence is not None and not self._fence.inside(target):
+            cmd.failsafe("Reposition is outside geofence")
+            return result
+        yaw = math.radians(req.yaw_deg) if math.isfinite(req.yaw_deg) else math.nan
+        nav.reposition.start(t_us, target, yaw, cruise_speed(nav.ctx, req.speed_mps))
+        return result
+
+    def _orbit(self, req: OrbitRequest, t_us: int) -> CommandResult:
+        """PX4 (multicopter): the orbit mode; refused while on the ground or disarmed."""
+        cmd, nav = self._cmd, self._nav
+        if not cmd.armed or cmd.landed:
+            return cmd.refuse(TEMPORARILY_REJECTED, "Orbit command rejected: not flying")
+        if math.isfinite(req.yaw_behaviour) and req.yaw_behaviour not in YAW_BEHAVIOURS:
+            return cmd.refuse(DENIED, f"orbit denied: yaw behaviour {req.yaw_behaviour:g}")
+        nan3 = (math.nan, math.nan, math.nan)
+        centre = self._ned_of(req.lat_deg, req.lon_deg, req.alt_m, req.amsl, nan3)
+        orbiting = cmd.mode == "POSCTL.ORBIT"
+        check = np.where(np.isfinite(centre), centre, nav.ctx.pos_ned)
+        why = self._position_problem(check)
+        if why is not None:
+            return cmd.refuse(DENIED, f"orbit denied: {why}")
+        if not orbiting:
+            why = cmd.mode_check("POSCTL.ORBIT", t_us)
+            if why is not None:
+                return cmd.refuse(TEMPORARILY_REJECTED, why)
+        nav.orbit.configure(tuple(centre), req.radius_m, req.velocity_mps, req.yaw_behaviour, orbiting)
+        if not orbiting:
+            cmd.switch("POSCTL.ORBIT", t_us, "orbit")
+        return CommandResult(ACCEPTED)
+
+    def _speed(self, req: SpeedRequest, _t_us: int) -> CommandResult:
+        """PX4's navigator: a speed > 0 becomes the cruise speed, anything else restores the default;
+        always ACCEPTED."""
+        v = req.speed_mps
+        self._nav.ctx.cruise_speed_mps = min(float(v), MAX_CRUISE_MPS) if math.isfinite(v) and v > 0 else math.nan
+        return CommandResult(ACCEPTED)
+
+    def _set_home(self, req: SetHomeRequest, _t_us: int) -> CommandResult:
+        ctx = self._nav.ctx
+        if req.use_current:
+            if not ctx.intake.ok:
+                return self._cmd.refuse(TEMPORARILY_REJECTED, "set home rejected: no position")
+            ctx.home_ned = np.array(ctx.on_ground_here())
+            return CommandResult(ACCEPTED)
+        origin = self.config.home
+        home = np.array(geo.ned_from_geodetic(origin, req.lat_deg, req.lon_deg, req.alt_m), dtype=float)
+        if math.hypot(home[0], home[1]) > self.config.max_distance_m:
+            return self._cmd.refuse(DENIED, "set home denied: too far away")
+        ctx.home_ned = home
         return CommandResult(ACCEPTED)

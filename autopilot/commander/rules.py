@@ -7,7 +7,7 @@ does I/O. Modes use PX4's encoding (``uam_sitl.contracts.mav.PX4_MODES``;
 
 from __future__ import annotations
 
-from uam_sitl.contracts.mav import PX4_MODES, mavlink, px4_custom_mode, px4_mode_parts
+from uam_sitl.contracts.mav import PX4_COMMAND_MODES, PX4_MODES, mavlink, px4_custom_mode, px4_mode_parts
 
 # MAV_LANDED_STATE
 LANDED_UNDEFINED = mavlink.MAV_LANDED_STATE_UNDEFINED
@@ -23,7 +23,7 @@ DLL_RTL = 2
 DLL_LAND = 3
 
 HOLD_MODES = ("POSCTL", "AUTO.LOITER")  # modes that hold the position where they start
-MODE_CUSTOM = {name: px4_custom_mode(*parts) for name, parts in PX4_MODES.items()}
+MODE_CUSTOM = {name: px4_custom_mode(*parts) for name, parts in (PX4_MODES | PX4_COMMAND_MODES).items()}
 
 
 def mode_from_custom(custom_mode: int) -> str | None:

@@ -16,7 +16,8 @@ class NavContext:
     last step and its time), ``land`` (the commander's ``LandDetector``), ``config``
     (``AutopilotConfig``), ``params`` (``ParamStore``). Writes: ``path`` (the
     :class:`~autopilot.setpoints.TargetPath`, i.e. the targets) and ``events`` (operator texts).
-    ``home_ned``: home (NED m), set by the commander on the arming tick."""
+    ``home_ned``: home (NED m), set by the commander on the arming tick (and by DO_SET_HOME);
+    ``cruise_speed_mps``: the speed DO_CHANGE_SPEED asked for (NaN: none)."""
 
     def __init__(self, config, params, path, intake, land, events) -> None:
         self.config = config
@@ -26,6 +27,7 @@ class NavContext:
         self.land = land
         self.events = events
         self.home_ned = np.zeros(3)
+        self.cruise_speed_mps = math.nan  # DO_CHANGE_SPEED's (m/s; NaN: the configured one)
 
     def param(self, name: str) -> float:
         return float(self.params.get(name))

@@ -2,14 +2,16 @@
 
 The store's executor decides which item is current and when it is done; this behaviour turns its
 actions into targets: waypoints and takeoff items into position targets, land items into the land
-behaviour, actuator items into joint targets.
+behaviour, actuator items into joint targets, CONDITION_YAW into a yaw target; a return-to-launch item
+raises :attr:`MissionMode.rtl_requested`, which the commander answers by switching to AUTO.RTL (as
+PX4's navigator asks its commander).
 """
 
 from __future__ import annotations
 
 import math
 
-from ..mission import MISSION_STATE_ACTIVE, Goto, Land, SetJoints, Takeoff
+from ..mission import MISSION_STATE_ACTIVE, Goto, Land, ReturnToLaunch, SetJoints, Takeoff, TurnTo
 
 
 class MissionMode:
@@ -21,6 +23,7 @@ class MissionMode:
         self._store = store
         self._land = land
         self._joints = joints
+        self.rtl_requested = False
 
     def enter(self, t_us: int) -> None:
         """Resume the current item (start the mission unless it is running)."""
@@ -40,7 +43,7 @@ class MissionMode:
         """One tick of the executor and the targets of what it started."""
         ctx, store = self._ctx, self._store
         store.default_acceptance_m = ctx.param("NAV_ACC_RAD")
-        for act in store.tick(t_us, ctx.pos_ned, ctx.landed):
+        for act in store.tick(t_us, ctx.pos_ned, ctx.landed, ctx.yaw_ned):
             if isinstance(act, (Goto, Takeoff)):
                 self._land.reset()  # a landing item before this one is over
             if isinstance(act, Goto):
@@ -54,6 +57,10 @@ class MissionMode:
                 self._land.start(t_us, act.pos_ned)
             elif isinstance(act, SetJoints):
                 self._joints.set_normalised(t_us, act.p1, act.p2, "mission")
+            elif isinstance(act, TurnTo):
+                ctx.path.set_position(t_us, None, act.yaw_ned)
+            elif isinstance(act, ReturnToLaunch):
+                self.rtl_requested = True
         if self._land.active:
             self._land.tick(t_us)
         ctx.events.collect_mission()

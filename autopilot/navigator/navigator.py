@@ -16,23 +16,28 @@ from .joints import ArmJoints
 from .land import DESCEND, DOWN, LandMode
 from .mission import MissionMode
 from .offboard import OffboardMode
+from .orbit import OrbitMode
+from .reposition import RepositionMode
 from .rtl import RtlMode
 from .takeoff import TakeoffMode
 
 
 class Navigator:
-    """The behaviours (``takeoff``, ``land``, ``rtl``, ``mission``, ``offboard``; hold is a function)
-    and the joint targets (``joints``), over one context (``config``, ``params``, ``path``, ``intake``,
-    ``land`` detector, ``events``; ``mission``: the mission store)."""
+    """The behaviours (``takeoff``, ``land``, ``rtl``, ``mission``, ``offboard``, ``reposition`` (in
+    AUTO.LOITER), ``orbit``; hold is a function) and the joint targets (``joints``), over one context
+    (``config``, ``params``, ``path``, ``intake``, ``land`` detector, ``events``; ``mission``: the
+    mission store; ``rally``: the rally points RTL may return to)."""
 
-    def __init__(self, config, params, path, intake, land, mission, events) -> None:
+    def __init__(self, config, params, path, intake, land, mission, events, rally=None) -> None:
         self.ctx = ctx = NavContext(config, params, path, intake, land, events)
         self.takeoff = TakeoffMode(ctx)
         self.land = LandMode(ctx)
-        self.rtl = RtlMode(ctx, self.land)
+        self.rtl = RtlMode(ctx, self.land, rally)
         self.joints = ArmJoints(ctx)
         self.mission = MissionMode(ctx, mission, self.land, self.joints)
         self.offboard = OffboardMode(ctx)
+        self.reposition = RepositionMode(ctx)
+        self.orbit = OrbitMode(ctx)
 
     @property
     def home_ned(self) -> np.ndarray:
@@ -66,10 +71,16 @@ class Navigator:
             self.mission.enter(t_us)
         elif mode == "OFFBOARD":
             self.offboard.enter(t_us)
+        elif mode == "POSCTL.ORBIT":
+            self.orbit.enter(t_us)
 
     def tick(self, mode: str, t_us: int) -> None:
         """One step of ``mode``'s behaviour (hold, takeoff and offboard need none)."""
-        if mode == "AUTO.MISSION":
+        if mode == "AUTO.LOITER" and self.reposition.active:
+            self.reposition.tick(t_us)
+        elif mode == "POSCTL.ORBIT":
+            self.orbit.tick(t_us)
+        elif mode == "AUTO.MISSION":
             self.mission.run(t_us)
         elif mode == "AUTO.LAND":
             self.land.tick(t_us)
@@ -80,6 +91,7 @@ class Navigator:
         """A new mode: no landing or return under way."""
         self.land.reset()
         self.rtl.reset()
+        self.reposition.reset()
 
     def landing(self, mode: str) -> bool:
         """Whether ``mode``'s behaviour is bringing the vehicle down (MAV_LANDED_STATE_LANDING)."""

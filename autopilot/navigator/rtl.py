@@ -1,4 +1,6 @@
-"""Return to launch (AUTO.RTL): climb to RTL_RETURN_ALT (or stay higher), cruise to above home, land.
+"""Return to launch (AUTO.RTL): climb to RTL_RETURN_ALT (or stay higher), cruise to above the
+destination, land. The destination is PX4's closest safe point: home, or a rally point
+(``autopilot.geofence.RallyStore``) when one is closer to the vehicle (horizontally) than home.
 
 Phases: ``climb``, ``return`` (cruise at ``cruise_speed_mps``, then a shaped step onto home),
 ``landing`` (the land behaviour, from home itself), ``on_ground`` (started landed: nothing to do).
@@ -8,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
+from .reposition import cruise_to
 
 CLIMB = "climb"
 RETURN = "return"
@@ -19,11 +21,13 @@ ON_GROUND = "on_ground"
 class RtlMode:
     """``land``: the navigator's :class:`~autopilot.navigator.land.LandMode`, which lands at the end."""
 
-    def __init__(self, ctx, land) -> None:
+    def __init__(self, ctx, land, rally=None) -> None:
         self._ctx = ctx
         self._land = land
+        self._rally = rally
         self.phase = ""
         self._alt_m = 0.0  # return height above home (m)
+        self.destination_ne = (0.0, 0.0)  # where it lands (NED m)
 
     def reset(self) -> None:
         self.phase = ""
@@ -36,6 +40,7 @@ class RtlMode:
             self.phase = ON_GROUND
             return
         self._alt_m = max(ctx.param("RTL_RETURN_ALT"), ctx.alt)
+        self.destination_ne = self._closest_safe_point()
         self.phase = CLIMB
         ctx.path.set_position(t_us, (ctx.pos_ned[0], ctx.pos_ned[1], ctx.home_ned[2] - self._alt_m), math.nan)
 
@@ -44,7 +49,7 @@ class RtlMode:
         if self.phase == CLIMB and abs(ctx.alt - self._alt_m) <= ctx.config.takeoff_tolerance_m * 2:
             self.phase = RETURN
         if self.phase == RETURN:
-            home = (ctx.home_ned[0], ctx.home_ned[1], ctx.home_ned[2] - self._alt_m)
+            home = (self.destination_ne[0], self.destination_ne[1], ctx.home_ned[2] - self._alt_m)
             # descend from the home position itself: the shaped reference has arrived there and the
             # vehicle has settled (a vehicle swinging ahead of its reference would land off home)
             if self._cruise_to(t_us, home) and ctx.reference_at(home[:2]) and ctx.settled_at(home[:2]):
@@ -53,18 +58,19 @@ class RtlMode:
         if self.phase == LANDING:
             self._land.tick(t_us)
 
-    def _cruise_to(self, t_us: int, target_ned) -> bool:
-        """Move the reference towards ``target_ned`` at the cruise speed, then a shaped step onto it;
-        True once the reference is on the target."""
+    def _closest_safe_point(self) -> tuple:
+        """Home or the closest rally point, whichever is nearer the vehicle horizontally (NED m)."""
         ctx = self._ctx
-        tgt, _ = ctx.path.target_ned()
-        target = np.asarray(target_ned, dtype=float)
-        delta = target - tgt
-        dist = float(np.linalg.norm(delta))
-        if dist <= 1e-9:
-            return True
-        if dist > ctx.config.cruise_capture_m:
-            ctx.path.set_velocity(t_us, delta / dist * ctx.config.cruise_speed_mps)
-            return False
-        ctx.path.set_position(t_us, target, math.nan)
-        return True
+        pos = ctx.pos_ned
+        best = (ctx.home_ned[0], ctx.home_ned[1])
+        best_d = math.hypot(best[0] - pos[0], best[1] - pos[1])
+        for point in (self._rally.points_ned if self._rally is not None else ()):
+            d = math.hypot(point[0] - pos[0], point[1] - pos[1])
+            if d < best_d:
+                best, best_d = (float(point[0]), float(point[1])), d
+        return best
+
+    def _cruise_to(self, t_us: int, target_ned) -> bool:
+        """Move the reference towards ``target_ned`` at the configured cruise speed, then a shaped step
+        onto it; True once the reference is on the target."""
+        return cruise_to(self._ctx, t_us, target_ned, self._ctx.config.cruise_speed_mps)

@@ -36,6 +36,7 @@ PX4_SUB_AUTO_LOITER = 3
 PX4_SUB_AUTO_MISSION = 4
 PX4_SUB_AUTO_RTL = 5
 PX4_SUB_AUTO_LAND = 6
+PX4_SUB_POSCTL_ORBIT = 1  # PX4's orbit (MAV_CMD_DO_ORBIT on a multicopter) reports POSCTL / ORBIT
 
 
 def px4_custom_mode(main_mode: int, sub_mode: int = 0) -> int:
@@ -57,11 +58,15 @@ PX4_MODES = {
     "AUTO.RTL": (PX4_MAIN_AUTO, PX4_SUB_AUTO_RTL),
     "AUTO.LAND": (PX4_MAIN_AUTO, PX4_SUB_AUTO_LAND),
 }
+# Modes entered only by a command, never by SET_MODE (PX4 maps POSCTL with any sub mode to POSCTL).
+PX4_COMMAND_MODES = {
+    "POSCTL.ORBIT": (PX4_MAIN_POSCTL, PX4_SUB_POSCTL_ORBIT),  # MAV_CMD_DO_ORBIT
+}
 
 
 def mode_name(custom_mode: int) -> str:
     parts = px4_mode_parts(custom_mode)
-    for name, mp in PX4_MODES.items():
+    for name, mp in (PX4_MODES | PX4_COMMAND_MODES).items():
         if mp == parts:
             return name
     return f"UNKNOWN({parts[0]},{parts[1]})"
@@ -74,7 +79,8 @@ def new_mavlink(sysid: int, compid: int, file=None) -> "mavlink.MAVLink":
     return mav
 
 
-__all__ = ["mavlink", "mavutil", "px4_custom_mode", "px4_mode_parts", "PX4_MODES", "mode_name", "new_mavlink"]
+__all__ = ["mavlink", "mavutil", "px4_custom_mode", "px4_mode_parts", "PX4_MODES", "PX4_COMMAND_MODES", "mode_name",
+           "new_mavlink"]
 
 
 # Integer parameter types travel in PARAM_VALUE/PARAM_SET's float ``param_value`` byte-wise, as PX4

@@ -1,0 +1,65 @@
+"""Reposition (MAV_CMD_DO_REPOSITION, in AUTO.LOITER): cruise to a point, then hold there.
+
+The reference moves towards the point at the cruise speed (the request's ground speed, else the one
+DO_CHANGE_SPEED set, else ``cruise_speed_mps``), then takes a shaped step onto it, as the return of
+RTL does; the yaw target (NaN: keep) is set at the start. Points are world NED (m).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+MAX_CRUISE_MPS = 5.0  # fastest cruise a request may ask for (m/s)
+
+
+def cruise_speed(ctx, requested_mps: float = math.nan) -> float:
+    """The cruise speed (m/s) in force: ``requested_mps`` when > 0, else DO_CHANGE_SPEED's
+    (``ctx.cruise_speed_mps``, when set), else the configured one; at most :data:`MAX_CRUISE_MPS`."""
+    for v in (requested_mps, ctx.cruise_speed_mps):
+        if math.isfinite(v) and v > 0.0:
+            return min(float(v), MAX_CRUISE_MPS)
+    return ctx.config.cruise_speed_mps
+
+
+def cruise_to(ctx, t_us: int, target_ned, speed_mps: float, yaw_ned: float = math.nan) -> bool:
+    """Move the reference towards ``target_ned`` at ``speed_mps``, then a shaped step onto it (with
+    ``yaw_ned``, NaN: keep); True once the reference is on the target."""
+    tgt, _ = ctx.path.target_ned()
+    target = np.asarray(target_ned, dtype=float)
+    delta = target - tgt
+    dist = float(np.linalg.norm(delta))
+    if dist <= 1e-9:
+        return True
+    if dist > ctx.config.cruise_capture_m:
+        ctx.path.set_velocity(t_us, delta / dist * speed_mps, yaw_ned)
+        return False
+    ctx.path.set_position(t_us, target, yaw_ned)
+    return True
+
+
+class RepositionMode:
+    """A reposition under way in AUTO.LOITER (``active``), its target ``target_ned`` and yaw."""
+
+    def __init__(self, ctx) -> None:
+        self._ctx = ctx
+        self.active = False
+        self.target_ned = (0.0, 0.0, 0.0)
+        self._yaw_ned = math.nan
+        self._speed_mps = 0.0
+
+    def reset(self) -> None:
+        self.active = False
+
+    def start(self, t_us: int, target_ned, yaw_ned: float, speed_mps: float) -> None:
+        """Fly to ``target_ned`` (NED m) with yaw ``yaw_ned`` (rad, NaN: keep) at ``speed_mps``."""
+        self.target_ned = tuple(float(v) for v in target_ned)
+        self._yaw_ned = yaw_ned
+        self._speed_mps = speed_mps
+        self.active = True
+        self.tick(t_us)
+
+    def tick(self, t_us: int) -> None:
+        if self.active and cruise_to(self._ctx, t_us, self.target_ned, self._speed_mps, self._yaw_ned):
+            self.active = False  # on the point: the shaped step holds it
