@@ -2,7 +2,8 @@
 
 The reference moves towards the point at the cruise speed (the request's ground speed, else the one
 DO_CHANGE_SPEED set, else ``cruise_speed_mps``), then takes a shaped step onto it, as the return of
-RTL does; the yaw target (NaN: keep) is set at the start. Points are world NED (m).
+RTL does; the yaw target (NaN: keep) is taken on the point, as a shaped turn in hover (turning while
+the unshaped reference moves upsets the vehicle and its arm). Points are world NED (m).
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ class RepositionMode:
         self.target_ned = (0.0, 0.0, 0.0)
         self._yaw_ned = math.nan
         self._speed_mps = 0.0
+        self._last_us = 0
 
     def reset(self) -> None:
         self.active = False
@@ -57,9 +59,14 @@ class RepositionMode:
         self.target_ned = tuple(float(v) for v in target_ned)
         self._yaw_ned = yaw_ned
         self._speed_mps = speed_mps
+        self._last_us = t_us
         self.active = True
         self.tick(t_us)
 
     def tick(self, t_us: int) -> None:
-        if self.active and cruise_to(self._ctx, t_us, self.target_ned, self._speed_mps, self._yaw_ned):
+        if not self.active:
+            return
+        if cruise_to(self._ctx, t_us, self.target_ned, self._speed_mps):
+            if math.isfinite(self._yaw_ned):  # turn on the point, a shaped yaw step in hover
+                self._ctx.path.set_position(t_us, self.target_ned, self._yaw_ned)
             self.active = False  # on the point: the shaped step holds it
