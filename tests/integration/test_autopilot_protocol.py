@@ -361,9 +361,9 @@ def test_mission_upload_times_out_with_rerequests(api):
 
 
 def test_mission_other_types(api):
-    api.mav.mission_count_send(1, 1, 1, M.MAV_MISSION_TYPE_FENCE)
+    api.mav.mission_count_send(1, 1, 1, 3)  # a mission type nobody serves: refused at once
     ack = api.wait("MISSION_ACK", 2)
-    assert ack.type == M.MAV_MISSION_UNSUPPORTED and ack.mission_type == M.MAV_MISSION_TYPE_FENCE
+    assert ack.type == M.MAV_MISSION_UNSUPPORTED and ack.mission_type == 3
     api.mav.mission_request_list_send(1, 1, M.MAV_MISSION_TYPE_RALLY)
     count = api.wait("MISSION_COUNT", 2)
     assert count.count == 0 and count.mission_type == M.MAV_MISSION_TYPE_RALLY
