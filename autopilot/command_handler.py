@@ -83,8 +83,8 @@ def decode_command(command: int, params, frame: int | None = None) -> Request:
     192 DO_REPOSITION (p1 speed, p2 flags: bit 0 CHANGE_MODE is required as PX4 requires it, p4 yaw,
     p5/p6/p7 position), 34 DO_ORBIT (p1 radius, p2 velocity, p3 yaw behaviour, p5/p6/p7 centre),
     178 DO_CHANGE_SPEED (p2 speed), 179 DO_SET_HOME (p1 1 = here, else p5/p6/p7). Positions: a
-    COMMAND_LONG carries degrees (NaN = keep), a COMMAND_INT degE7 integers (INT32_MAX = keep) and its
-    frame says whether the altitude is AMSL or above home. CONDITION_YAW as a command is unsupported,
+    COMMAND_LONG carries degrees (NaN = keep), a COMMAND_INT degE7 integers (INT32_MAX = keep); their
+    altitude is AMSL whatever the frame, as PX4's navigator reads it. CONDITION_YAW as a command is unsupported,
     as in PX4 (it is a mission item there). Anything else: :class:`UnsupportedRequest` (511/512/520 are answered by the telemetry, not here).
     Params that cannot be flown whatever the vehicle's state: :class:`RefusedRequest`.
     """
@@ -165,14 +165,14 @@ def _reposition(p, frame) -> Request:
     lat, lon = _latlon(p, frame)
     if not _position_ok(lat, lon, p[6]) or math.isinf(p[3]):
         return RefusedRequest(M.MAV_RESULT_DENIED, "reposition denied: position out of range")
-    return RepositionRequest(lat, lon, p[6], frame not in RELATIVE_ALT_FRAMES, p[3], p[0])
+    return RepositionRequest(lat, lon, p[6], p[3], p[0])
 
 
 def _orbit(p, frame) -> Request:
     lat, lon = _latlon(p, frame)
     if not _position_ok(lat, lon, p[6]) or any(math.isinf(v) for v in p[0:3]):
         return RefusedRequest(M.MAV_RESULT_DENIED, "orbit denied: parameters out of range")
-    return OrbitRequest(p[0], p[1], p[2], lat, lon, p[6], frame not in RELATIVE_ALT_FRAMES)
+    return OrbitRequest(p[0], p[1], p[2], lat, lon, p[6])
 
 
 def _set_home(p, _frame) -> Request:

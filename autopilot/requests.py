@@ -76,13 +76,13 @@ class JointRequest:
 class RepositionRequest:
     """Go to a point and hold there in AUTO.LOITER (MAV_CMD_DO_REPOSITION). NaN means "keep": NaN
     latitude or longitude keeps the horizontal target, NaN altitude the altitude, NaN yaw the heading.
-    ``lat_deg``/``lon_deg`` (deg), ``alt_m`` (m, AMSL when ``amsl`` else above home), ``yaw_deg`` (deg,
-    NED), ``speed_mps`` (ground speed, m/s; <= 0 or NaN: the cruise speed in force)."""
+    ``lat_deg``/``lon_deg`` (deg), ``alt_m`` (m AMSL, whatever the COMMAND_INT frame says, as PX4's
+    navigator reads it), ``yaw_deg`` (deg, NED), ``speed_mps`` (ground speed, m/s; <= 0 or NaN: the
+    cruise speed in force)."""
 
     lat_deg: float = math.nan
     lon_deg: float = math.nan
     alt_m: float = math.nan
-    amsl: bool = True
     yaw_deg: float = math.nan
     speed_mps: float = math.nan
 
@@ -93,7 +93,8 @@ class OrbitRequest:
     clockwise; NaN: the current radius, or the default), ``velocity_mps`` (tangential, m/s; negative:
     counter-clockwise; NaN: current or default), ``yaw_behaviour`` (ORBIT_YAW_BEHAVIOUR; NaN: current or
     default), centre ``lat_deg``/``lon_deg`` (NaN: the vehicle's position, or the current centre),
-    ``alt_m`` (AMSL when ``amsl`` else above home; NaN: the current altitude)."""
+    ``alt_m`` (m AMSL whatever the frame, as PX4 reads it: MAVSDK's do_orbit sends an absolute altitude
+    in a relative-altitude frame; NaN: the current altitude)."""
 
     radius_m: float = math.nan
     velocity_mps: float = math.nan
@@ -101,7 +102,6 @@ class OrbitRequest:
     lat_deg: float = math.nan
     lon_deg: float = math.nan
     alt_m: float = math.nan
-    amsl: bool = True
 
 
 @dataclass(frozen=True)

@@ -137,15 +137,15 @@ class RequestHandler:
         return CommandResult(ACCEPTED)
 
     # --- positions: reposition, orbit, home -------------------------------------------------------------
-    def _ned_of(self, lat_deg: float, lon_deg: float, alt_m: float, amsl: bool, keep_ned) -> np.ndarray:
-        """NED (m) of a command's position; NaN parts take ``keep_ned``'s (PX4's "keep")."""
+    def _ned_of(self, lat_deg: float, lon_deg: float, alt_m: float, keep_ned) -> np.ndarray:
+        """NED (m) of a command's position (altitude AMSL); NaN parts take ``keep_ned``'s (PX4's "keep")."""
         out = np.array(keep_ned, dtype=float)
         origin = self.config.home
         if math.isfinite(lat_deg) and math.isfinite(lon_deg):
             n, e, _d = geo.ned_from_geodetic(origin, lat_deg, lon_deg, origin.alt_m)
             out[0], out[1] = n, e
         if math.isfinite(alt_m):
-            out[2] = origin.alt_m - alt_m if amsl else self._nav.home_ned[2] - alt_m
+            out[2] = origin.alt_m - alt_m
         return out
 
     def _position_problem(self, ned) -> str | None:
@@ -166,7 +166,7 @@ class RequestHandler:
         keep, keep_yaw = nav.ctx.path.target_ned()
         if not cmd.targets_active:
             keep = nav.ctx.pos_ned
-        target = self._ned_of(req.lat_deg, req.lon_deg, req.alt_m, req.amsl, keep)
+        target = self._ned_of(req.lat_deg, req.lon_deg, req.alt_m, keep)
         why = self._position_problem(target)
         if why is not None:
             return cmd.refuse(DENIED, f"reposition denied: {why}")
@@ -190,7 +190,7 @@ class RequestHandler:
         if math.isfinite(req.yaw_behaviour) and req.yaw_behaviour not in YAW_BEHAVIOURS:
             return cmd.refuse(DENIED, f"orbit denied: yaw behaviour {req.yaw_behaviour:g}")
         nan3 = (math.nan, math.nan, math.nan)
-        centre = self._ned_of(req.lat_deg, req.lon_deg, req.alt_m, req.amsl, nan3)
+        centre = self._ned_of(req.lat_deg, req.lon_deg, req.alt_m, nan3)
         orbiting = cmd.mode == "POSCTL.ORBIT"
         check = np.where(np.isfinite(centre), centre, nav.ctx.pos_ned)
         why = self._position_problem(check)

@@ -201,10 +201,10 @@ def test_loiter_items_hold_for_their_time_or_for_ever():
 def test_reposition_decoding_follows_px4():
     lat, lon = latlon(2.0, 1.0)
     req = decode_command(192, (-1.0, 1.0, 0.0, NAN, geo.to_e7(lat), geo.to_e7(lon), 500.0), M.MAV_FRAME_GLOBAL_INT)
-    assert isinstance(req, RepositionRequest) and req.amsl and req.alt_m == 500.0
+    assert isinstance(req, RepositionRequest) and req.alt_m == 500.0
     assert req.lat_deg == pytest.approx(lat, abs=1e-7) and math.isnan(req.yaw_deg)
-    keep = decode_command(192, (-1.0, 1.0, 0.0, 30.0, INT32_MAX, INT32_MAX, 3.0), REL)
-    assert math.isnan(keep.lat_deg) and not keep.amsl and keep.yaw_deg == 30.0
+    keep = decode_command(192, (-1.0, 1.0, 0.0, 30.0, INT32_MAX, INT32_MAX, 490.0), REL)
+    assert math.isnan(keep.lat_deg) and keep.alt_m == 490.0 and keep.yaw_deg == 30.0  # AMSL in any frame
     assert decode_command(192, (-1.0, 1.0, 0, NAN, NAN, NAN, NAN)) == RepositionRequest(speed_mps=-1.0)
     no_flag = decode_command(192, (-1.0, 0.0, 0, NAN, NAN, NAN, NAN))
     assert isinstance(no_flag, RefusedRequest) and no_flag.result == M.MAV_RESULT_UNSUPPORTED
@@ -235,9 +235,10 @@ def airborne(alt=2.0):
     return sim
 
 
-def reposition(sim, n, e, alt, frame=REL, yaw=NAN):
+def reposition(sim, n, e, alt, frame=M.MAV_FRAME_GLOBAL_INT, yaw=NAN):
+    """DO_REPOSITION as COMMAND_INT to ``alt`` m above the origin (sent AMSL, as PX4 reads it)."""
     lat, lon = latlon(n, e)
-    return sim.command(192, -1.0, 1.0, 0.0, yaw, geo.to_e7(lat), geo.to_e7(lon), alt, frame=frame)
+    return sim.command(192, -1.0, 1.0, 0.0, yaw, geo.to_e7(lat), geo.to_e7(lon), HOME.alt_m + alt, frame=frame)
 
 
 def test_reposition_flies_there_and_holds_in_loiter_keeping_what_is_nan():
@@ -265,15 +266,15 @@ def test_orbit_circles_the_centre_at_its_radius_and_faces_it():
         sim.run(0.1)
         p = sim.ned()
         radii.append(math.hypot(p[0] - here[0], p[1] - here[1]))
-        assert radii[-1] == pytest.approx(2.0, abs=0.4)  # the vehicle and its arm swing about the circle
+        assert radii[-1] == pytest.approx(2.0, abs=0.1)
         assert p[2] == pytest.approx(here[2], abs=0.15)
         angles.append(math.atan2(p[1] - here[1], p[0] - here[0]))
-    assert np.mean(radii) == pytest.approx(2.0, abs=0.15)
+    assert np.mean(radii) == pytest.approx(2.0, abs=0.05)
     assert np.unwrap(angles)[-1] > np.unwrap(angles)[0] + 1.5  # clockwise, ~0.5 rad/s
     p = sim.ned()
     to_centre = math.atan2(here[1] - p[1], here[0] - p[0])
     err = math.atan2(math.sin(sim.vehicle.intake.yaw_ned - to_centre), math.cos(sim.vehicle.intake.yaw_ned - to_centre))
-    assert abs(err) < 0.4
+    assert abs(err) < 0.15
     on_ground = Sim()
     on_ground.run(0.2)
     assert on_ground.command(34, 2.0, 1.0, 0.0, NAN, NAN, NAN, NAN).result == M.MAV_RESULT_TEMPORARILY_REJECTED
