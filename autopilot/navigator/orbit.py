@@ -5,8 +5,8 @@ The position reference moves (velocity target) along the circle: a tangential ve
 speed plus a radial and a vertical correction towards the circle and its altitude, so a start off the
 circle converges onto it; the velocity ramps up over :data:`RAMP_US` (a velocity step would jerk the
 vehicle and its arm). The yaw turns (once the reference is half way out, where the direction to the
-centre is defined) by a yaw-rate target (at most :data:`YAW_RATE_RAD_S`, so the
-reference carries the yaw rate's feed-forward). Positive radius and
+centre is defined) by a yaw-rate target (at most :data:`YAW_RATE_RAD_S`, changing at most
+:data:`YAW_ACCEL_RAD_S2`), so the reference carries the yaw rate's feed-forward. Positive radius and
 velocity: clockwise seen from above (north -> east); a negative one of them: counter-clockwise.
 World NED (m), yaw NED (rad).
 """
@@ -26,8 +26,9 @@ DEFAULT_SPEED_MPS = 1.0
 RADIAL_GAIN = 1.0  # 1/s: radial and vertical speed per metre off the circle
 MAX_CORRECTION_MPS = 0.5
 RAMP_US = 3_000_000  # the orbit's velocity (and yaw rate) ramp up over this long from the mode's start
-YAW_RATE_RAD_S = math.radians(60.0)
-YAW_GAIN = 2.0  # 1/s: yaw rate per radian of yaw error
+YAW_RATE_RAD_S = math.radians(45.0)
+YAW_ACCEL_RAD_S2 = math.radians(45.0)  # the yaw rate changes at most this fast (a step upsets the arm)
+YAW_GAIN = 1.0  # 1/s: yaw rate per radian of yaw error
 YAW_TO_CENTRE = mavlink.ORBIT_YAW_BEHAVIOUR_HOLD_FRONT_TO_CIRCLE_CENTER  # 0 (PX4's default)
 YAW_INITIAL = mavlink.ORBIT_YAW_BEHAVIOUR_HOLD_INITIAL_HEADING  # 1
 YAW_UNCONTROLLED = mavlink.ORBIT_YAW_BEHAVIOUR_UNCONTROLLED  # 2
@@ -69,6 +70,8 @@ class OrbitMode:
         self.yaw_behaviour = YAW_TO_CENTRE
         self._initial_yaw = 0.0
         self._start_us = 0
+        self._last_us = 0
+        self._yaw_rate = 0.0  # rad/s, NED
 
     def configure(self, centre_ned, radius_m: float, speed_mps: float, yaw_behaviour: float,
                   orbiting: bool) -> None:
@@ -95,6 +98,8 @@ class OrbitMode:
     def enter(self, t_us: int) -> None:
         self._initial_yaw = self._ctx.yaw_ned
         self._start_us = t_us
+        self._last_us = t_us
+        self._yaw_rate = 0.0
         self.tick(t_us)
 
     def tick(self, t_us: int) -> None:
@@ -108,7 +113,10 @@ class OrbitMode:
             turning = self.yaw_behaviour in (YAW_TO_CENTRE, YAW_TANGENT)
             follow = self.speed_mps / self.radius_m if turning else 0.0  # the bearing's rate on the circle
             rate = float(np.clip(follow + YAW_GAIN * _wrap(want - cur_yaw), -YAW_RATE_RAD_S, YAW_RATE_RAD_S))
-        ctx.path.set_velocity(t_us, vel * ramp, math.nan, rate * ramp)
+        dv = YAW_ACCEL_RAD_S2 * max(0, t_us - self._last_us) * 1e-6
+        self._yaw_rate = float(np.clip(rate * ramp, self._yaw_rate - dv, self._yaw_rate + dv))
+        self._last_us = t_us
+        ctx.path.set_velocity(t_us, vel * ramp, math.nan, self._yaw_rate)
 
     def _yaw_wanted(self, ref, vel) -> float:
         b = self.yaw_behaviour
