@@ -77,6 +77,16 @@ class TargetPath:
     def velocity_mode(self) -> bool:
         return self._vel_mode
 
+    @property
+    def velocity_ned(self) -> np.ndarray:
+        """The velocity target (NED m/s) of velocity mode; zeros otherwise."""
+        return self._vel_ned.copy() if self._vel_mode else np.zeros(3)
+
+    @property
+    def yaw_rate_ned(self) -> float:
+        """The yaw rate target (rad/s, NED) of velocity mode; 0 otherwise."""
+        return float(self._yaw_rate_ned) if self._vel_mode else 0.0
+
     def target_ned(self) -> tuple[np.ndarray, float]:
         """Current raw target: NED position (m) and yaw (rad, NED)."""
         from uam_sitl.contracts import frames

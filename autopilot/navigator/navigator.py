@@ -17,7 +17,7 @@ from .land import DESCEND, DOWN, LandMode
 from .mission import MissionMode
 from .offboard import OffboardMode
 from .orbit import OrbitMode
-from .reposition import RepositionMode
+from .reposition import Brake, RepositionMode
 from .rtl import RtlMode
 from .takeoff import TakeoffMode
 
@@ -38,6 +38,8 @@ class Navigator:
         self.offboard = OffboardMode(ctx)
         self.reposition = RepositionMode(ctx)
         self.orbit = OrbitMode(ctx)
+        self.brake = Brake(ctx)
+        self._brake_first = False  # the last mode left an orbit or a cruise moving: brake, then enter
 
     @property
     def home_ned(self) -> np.ndarray:
@@ -58,7 +60,15 @@ class Navigator:
         ctx.path.reset(ctx.pos_ned if not ctx.landed else ctx.on_ground_here(), ctx.yaw_ned)
 
     def enter(self, mode: str, t_us: int) -> None:
-        """Start ``mode``'s behaviour (armed)."""
+        """Start ``mode``'s behaviour (armed); after a moving orbit or reposition cruise, once braked."""
+        if self._brake_first:
+            self._brake_first = False
+            self.brake.start(t_us)
+            self.brake.tick(t_us)
+            return
+        self._enter(mode, t_us)
+
+    def _enter(self, mode: str, t_us: int) -> None:
         if mode in HOLD_MODES:
             hold_here(self.ctx, t_us)
         elif mode == "AUTO.TAKEOFF":
@@ -76,6 +86,10 @@ class Navigator:
 
     def tick(self, mode: str, t_us: int) -> None:
         """One step of ``mode``'s behaviour (hold, takeoff and offboard need none)."""
+        if self.brake.active:
+            if self.brake.tick(t_us):
+                self._enter(mode, t_us)
+            return
         if mode == "AUTO.LOITER" and self.reposition.active:
             self.reposition.tick(t_us)
         elif mode == "POSCTL.ORBIT":
@@ -88,10 +102,15 @@ class Navigator:
             self.rtl.tick(t_us)
 
     def reset_phases(self) -> None:
-        """A new mode: no landing or return under way."""
+        """A new mode: no landing, return, reposition or orbit under way (a moving orbit or cruise
+        is braked before the new mode's behaviour starts)."""
+        self._brake_first = self.ctx.path.velocity_mode and (self.orbit.active or self.reposition.active or
+                                                             self.brake.active)
+        self.brake.active = False
         self.land.reset()
         self.rtl.reset()
         self.reposition.reset()
+        self.orbit.active = False
 
     def landing(self, mode: str) -> bool:
         """Whether ``mode``'s behaviour is bringing the vehicle down (MAV_LANDED_STATE_LANDING)."""

@@ -69,6 +69,7 @@ class OrbitMode:
         self.speed_mps = DEFAULT_SPEED_MPS
         self.yaw_behaviour = YAW_TO_CENTRE
         self._initial_yaw = 0.0
+        self.active = False  # flying (reset by the navigator on a mode change)
         self._start_us = 0
         self._last_us = 0
         self._yaw_rate = 0.0  # rad/s, NED
@@ -97,6 +98,7 @@ class OrbitMode:
 
     def enter(self, t_us: int) -> None:
         self._initial_yaw = self._ctx.yaw_ned
+        self.active = True
         self._start_us = t_us
         self._last_us = t_us
         self._yaw_rate = 0.0

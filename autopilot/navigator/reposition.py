@@ -13,6 +13,8 @@ import math
 import numpy as np
 
 MAX_CRUISE_MPS = 5.0  # fastest cruise a request may ask for (m/s)
+BRAKE_DECEL_MPS2 = 1.0  # how fast a moving reference is brought to rest on a mode change (m/s^2)
+BRAKE_YAW_DECEL_RAD_S2 = math.radians(45.0)
 
 
 def cruise_speed(ctx, requested_mps: float = math.nan) -> float:
@@ -70,3 +72,33 @@ class RepositionMode:
             if math.isfinite(self._yaw_ned):  # turn on the point, a shaped yaw step in hover
                 self._ctx.path.set_position(t_us, self.target_ned, self._yaw_ned)
             self.active = False  # on the point: the shaped step holds it
+
+
+class Brake:
+    """Bring a moving velocity reference (an orbit's, a reposition's cruise) to rest at
+    :data:`BRAKE_DECEL_MPS2` (yaw rate at :data:`BRAKE_YAW_DECEL_RAD_S2`) before the next mode's
+    behaviour starts: a mode change would otherwise step the reference's velocity from cruise to 0."""
+
+    def __init__(self, ctx) -> None:
+        self._ctx = ctx
+        self.active = False
+        self._last_us = 0
+
+    def start(self, t_us: int) -> None:
+        self.active = True
+        self._last_us = t_us
+
+    def tick(self, t_us: int) -> bool:
+        """One step of braking; True once at rest (``active`` is then False)."""
+        path = self._ctx.path
+        dt = max(0, t_us - self._last_us) * 1e-6
+        self._last_us = t_us
+        vel, rate = path.velocity_ned, path.yaw_rate_ned
+        speed = float(np.linalg.norm(vel))
+        slower = max(0.0, speed - BRAKE_DECEL_MPS2 * dt)
+        vel = vel * (slower / speed) if speed > 1e-9 else vel
+        rate = math.copysign(max(0.0, abs(rate) - BRAKE_YAW_DECEL_RAD_S2 * dt), rate)
+        path.set_velocity(t_us, vel, math.nan, rate)
+        if slower == 0.0 and rate == 0.0:
+            self.active = False
+        return not self.active

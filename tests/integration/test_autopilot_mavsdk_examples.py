@@ -123,8 +123,14 @@ async def _examples_v4(api_port: int) -> dict:
         seen["breach_mode"] = await _until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 30,
                                            "hold on the fence breach")
         await fence.clear_geofence()
+        await _until(tel.subscribe_position_velocity_ned(),
+                     lambda p: math.hypot(p.velocity.north_m_s, p.velocity.east_m_s) < 0.1, 60, "holding still")
 
-        # rally points: RTL lands at the closer one (3 m north), not at home
+        # rally points: from 2.5 m north, RTL lands at the closer one (3 m north), not at home
+        glat, glon = latlon(2.5, 0.0)
+        await action.goto_location(glat, glon, home.absolute_altitude_m + 2.5, 0.0)
+        await _until(tel.subscribe_position_velocity_ned(),
+                     lambda p: abs(p.position.north_m - 2.5) < 0.2 and abs(p.position.east_m) < 0.2, 60, "2.5 m north")
         rlat, rlon = latlon(3.0, 0.0)
         await raw.upload_rally_points([RawItem(0, 6, 5100, 0, 1, 0.0, 0.0, 0.0, 0.0, geo.to_e7(rlat),
                                                geo.to_e7(rlon), 0.0, 2)])
