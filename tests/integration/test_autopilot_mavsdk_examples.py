@@ -178,7 +178,8 @@ def test_mavsdk3_examples_in_their_own_venv(tmp_path):
         lat, lon, _ = geo.geodetic_from_ned(HOME, 0.0, 0.0, 0.0)
         res = subprocess.run([str(py), str(MAVSDK3_SCRIPT), str(st.ep.api_port), repr(lat), repr(lon)],
                              capture_output=True, text=True, timeout=300, cwd=tmp_path)
-        assert res.returncode == 0, f"MAVSDK 3 client failed:\n{res.stdout[-3000:]}\n{res.stderr[-3000:]}"
+        assert res.returncode == 0, (f"MAVSDK 3 client failed:\n{res.stdout[-2000:]}\n{res.stderr[-2000:]}\n"
+                                     f"autopilot:\n{st.log_text('autopilot')[-3000:]}\nsim:\n{st.log_text('sim')[-2000:]}")
     seen = json.loads(res.stdout.strip().splitlines()[-1])
     assert seen["version"].startswith("3.")
     assert seen["rtl_seen"] and math.hypot(*seen["after_mission"]) < 0.3
