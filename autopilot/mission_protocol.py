@@ -14,7 +14,8 @@ OPERATION_CANCELLED (timeouts on *wall* time: the client lives on wall time). A 
   MISSION_ACK DENIED and the running upload goes on;
 * mission types: MISSION, FENCE and RALLY are served alike, each by its store (``stores``: the
   mission store, ``autopilot.geofence.GeofenceStore``, ``RallyStore``); any other type gets MISSION_ACK
-  MAV_MISSION_UNSUPPORTED at once, for an upload, a download and a clear. MISSION_CLEAR_ALL with
+  MAV_MISSION_UNSUPPORTED at once, for an upload, a download and a clear, as do the partial-list
+  messages (MISSION_REQUEST_PARTIAL_LIST, MISSION_WRITE_PARTIAL_LIST). MISSION_CLEAR_ALL with
   MAV_MISSION_TYPE_ALL clears all three. A refused upload is answered with the store's result and a
   STATUSTEXT naming the first bad item; ``on_stored(mission_type)`` is called after a FENCE or RALLY
   upload or clear was accepted (the autopilot writes its file then).
@@ -153,6 +154,8 @@ class MissionProtocol:
             "MISSION_CLEAR_ALL": self._on_clear,
             "MISSION_SET_CURRENT": self._on_set_current,
             "MISSION_ACK": self._on_ack,
+            "MISSION_REQUEST_PARTIAL_LIST": self._on_partial,
+            "MISSION_WRITE_PARTIAL_LIST": self._on_partial,
         }.get(t)
         if handler is None:
             return False
@@ -305,6 +308,10 @@ class MissionProtocol:
             return mavlink.MAV_RESULT_DENIED
         self._broadcast_current()
         return mavlink.MAV_RESULT_ACCEPTED
+
+    def _on_partial(self, reply, wall_s: float) -> None:
+        """Partial lists are not served (nor by PX4): refused at once rather than left unanswered."""
+        self._unsupported(reply, int(getattr(reply.msg, "mission_type", MISSION)))
 
     def _on_ack(self, reply, wall_s: float) -> None:
         pass  # the end of a download; nothing to do

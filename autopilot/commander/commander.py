@@ -139,12 +139,17 @@ class Commander:
         intake = self._intake
         est = intake.estimate
         ok = est is not None and intake.ok
-        return prearm_failures(
+        fails = prearm_failures(
             plant_connected=self._links.plant_connected, estimate_ok=ok,
             estimate_age_us=(intake.time_us - est.time_us) if est is not None else None,
             state_timeout_us=self.config.state_timeout_us, landed=self.landed,
             arm_required=self.config.require_arm_controller, arm_alive=self._links.arm_settled(intake.time_us),
             roll=float(est.pose[3]) if ok else 0.0, pitch=float(est.pose[4]) if ok else 0.0)
+        fence = self._fence
+        if ok and fence is not None and fence.present and int(self._param("GF_ACTION")) != GF_NONE and \
+                not fence.inside(intake.pos_ned):
+            fails.append("outside the geofence")  # PX4 refuses to arm outside an enforced fence
+        return fails
 
     def arm(self, t_us: int, force: bool, reason: str) -> CommandResult:
         if self._armed:

@@ -348,3 +348,90 @@ def test_set_home_and_change_speed():
     assert np.allclose(v.home_ned[:2], sim.ned()[:2], atol=0.01)
     assert sim.command(178, 1.0, 2.0, -1.0).result == ACC and v.navigator.ctx.cruise_speed_mps == 2.0
     assert sim.command(178, 1.0, -1.0, -1.0).result == ACC and math.isnan(v.navigator.ctx.cruise_speed_mps)
+
+
+# --- the mission protocol for FENCE / RALLY, and the plan file at start ---------------------------------
+
+def _proto():
+    from types import SimpleNamespace
+
+    from autopilot.mission_protocol import MissionProtocol
+    from uam_sitl.contracts.mav import new_mavlink
+
+    sent, texts, stored = [], [], []
+    fence = GeofenceStore(HOME, max_distance_m=1000.0, max_altitude_m=120.0)
+    rally = RallyStore(HOME, max_distance_m=1000.0, max_altitude_m=120.0)
+    proto = MissionProtocol(MissionStore(HOME), lambda reply, msg: sent.append(msg), lambda msg: None,
+                            lambda sev, t: texts.append(t), lambda: None, fence_store=fence, rally_store=rally,
+                            on_stored=stored.append)
+    mav = new_mavlink(255, 190)
+
+    def send(msg):
+        proto.handle(SimpleNamespace(msg=mav.parse_buffer(msg.pack(mav))[0], addr=("127.0.0.1", 1),
+                                     link=SimpleNamespace(name="gcs")), 0.0)
+    return proto, send, sent, texts, stored, fence
+
+
+def _wire(it):
+    return M.MAVLink_mission_item_int_message(1, 1, it.seq, it.frame, it.command, 0, 1, it.param1, it.param2,
+                                              it.param3, it.param4, it.x, it.y, it.z, it.mission_type)
+
+
+def test_fence_upload_download_and_refusals_carry_the_mission_type():
+    proto, send, sent, texts, stored, fence = _proto()
+    send(M.MAVLink_mission_count_message(1, 1, 4, FENCE))
+    for it in square_fence():
+        send(_wire(it))
+    reqs = [m for m in sent if m.get_type() == "MISSION_REQUEST_INT"]
+    assert [(r.seq, r.mission_type) for r in reqs] == [(i, FENCE) for i in range(4)]
+    assert (sent[-1].get_type(), sent[-1].type, sent[-1].mission_type) == ("MISSION_ACK", 0, FENCE)
+    assert fence.present and stored == [FENCE]
+    send(M.MAVLink_mission_request_list_message(1, 1, FENCE))
+    assert (sent[-1].get_type(), sent[-1].count, sent[-1].mission_type) == ("MISSION_COUNT", 4, FENCE)
+    send(M.MAVLink_mission_request_int_message(1, 1, 2, FENCE))
+    assert sent[-1].get_type() == "MISSION_ITEM_INT" and sent[-1].mission_type == FENCE and sent[-1].seq == 2
+    # a bad fence is refused with the item's index; the stored one stays
+    send(M.MAVLink_mission_count_message(1, 1, 1, FENCE))
+    send(_wire(fence_item(0, CIRCLE_INCLUSION, -1.0, 0, 0)))
+    assert sent[-1].type == M.MAV_MISSION_INVALID_PARAM1 and texts[-1] == "Geofence rejected: item 0: INVALID_PARAM1"
+    assert len(fence.items) == 4
+    for msg in (M.MAVLink_mission_count_message(1, 1, 1, 3), M.MAVLink_mission_request_list_message(1, 1, 3),
+                M.MAVLink_mission_clear_all_message(1, 1, 3), M.MAVLink_mission_request_partial_list_message(1, 1, 0, 2, 0),
+                M.MAVLink_mission_write_partial_list_message(1, 1, 0, 2, 0)):
+        n = len(sent)
+        send(msg)
+        assert len(sent) == n + 1 and sent[-1].get_type() == "MISSION_ACK"
+        assert sent[-1].type == M.MAV_MISSION_UNSUPPORTED
+    send(M.MAVLink_mission_count_message(1, 1, 0, FENCE))  # count 0 clears
+    assert not fence.present and sent[-1].type == M.MAV_MISSION_ACCEPTED and stored[-1] == FENCE
+
+
+def test_autopilot_loads_the_plan_file_and_moves_a_corrupt_one_aside(tmp_path):
+    from autopilot.config import AutopilotConfig
+    from autopilot.main import Autopilot
+    from autopilot.params import ParamStore
+    from uam_sitl.contracts.instance import endpoints
+
+    params = ParamStore.for_instance(0, tmp_path)
+    assert save_plan(tmp_path / "geofence.json", square_fence(), [item(0, RALLY_POINT, n=2.0, mtype=RALLY)]) is None
+    ap = Autopilot(endpoints(0), AutopilotConfig(), params, zenoh=False)
+    ap._load_plan()
+    assert ap.vehicle.fence.present and ap.vehicle.rally.points_ned == ((2.0, 0.0, 0.0),)
+    (tmp_path / "geofence.json").write_text("[1, 2")
+    ap2 = Autopilot(endpoints(0), AutopilotConfig(), params, zenoh=False)
+    texts = []
+    ap2.statustext = lambda sev, text: texts.append((sev, text))
+    ap2._load_plan()
+    assert not ap2.vehicle.fence.present and (tmp_path / "geofence.json.bad").exists()
+    assert texts and texts[0][0] == M.MAV_SEVERITY_ERROR and "geofence.json" in texts[0][1]
+
+
+def test_arming_is_refused_outside_an_enforced_fence():
+    sim = Sim()
+    v = sim.vehicle
+    sim.run(0.2)
+    assert v.fence.replace([fence_item(0, CIRCLE_INCLUSION, 2.0, 10.0, 0.0)]) == M.MAV_MISSION_ACCEPTED
+    res = sim.command(400, 1.0)
+    assert res.result == M.MAV_RESULT_DENIED and "outside the geofence" in res.text
+    assert v.params.set("GF_ACTION", 0)[0]
+    assert sim.command(400, 1.0).result == ACC
