@@ -67,7 +67,8 @@ def _fence_square(half_m: float) -> list:
     return out
 
 
-def test_qgroundcontrol_connect_sequence_finishes_within_two_seconds(stack):
+def test_qgroundcontrol_connect_sequence_finishes_within_two_seconds(stack, api):
+    """QGC connecting to a running vehicle (``api`` waited for it to be up and healthy)."""
     with stack.client("gcs") as c:
         t0 = time.monotonic()
         c.heartbeat()
