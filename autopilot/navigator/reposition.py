@@ -4,6 +4,9 @@ The reference moves towards the point at the cruise speed (the request's ground 
 DO_CHANGE_SPEED set, else ``cruise_speed_mps``), then takes a shaped step onto it, as the return of
 RTL does; the yaw target (NaN: keep) is taken on the point, as a shaped turn in hover (turning while
 the unshaped reference moves upsets the vehicle and its arm). Points are world NED (m).
+
+:class:`Brake` brings such a moving reference (a cruise, an orbit) to rest before the next mode's
+behaviour starts.
 """
 
 from __future__ import annotations
