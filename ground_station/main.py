@@ -1,15 +1,18 @@
 """``uam-gcs paper``: fly the paper's Section 4 through MAVLink and write the results.
 
-    uam-gcs paper [--case 1|2|both] [--controller ismc|smc|pid|PLUGIN|all] [--spawn] [--speed 1|F|max]
+    uam-gcs paper [--case 1|2|3|both|all] [--controller ismc|smc|pid|PLUGIN|all] [--spawn] [--speed 1|F|max]
                   [--out DIR] [--instance I] [address options] [--config FILE]
 
+Cases (``uam_sitl.scenario.cases``): 1 no disturbance, 2 the paper's disturbance, 3 persistent (a
+100 g payload and a constant bias; not in the paper); ``both`` = 1 and 2, ``all`` (default) = 1, 2, 3.
 Without ``--spawn`` it flies the vehicle of a stack that is already running; the disturbance is the
 plant's option, and the arm controller's law its own, so start that stack to match the flight:
-``uam-sitl up --controller ismc`` for case 1 (``--disturbance paper`` for case 2), then
-``uam-gcs paper --case 1 --controller ismc``. With ``--spawn`` it starts a fresh stack per
-(case, controller) on free ports (``--speed max`` by default) and stops it afterwards, also on
-failure; the stacks come from the :class:`ground_station.stacks.StackStarter` the ``uam-gcs`` command
-hands in (``uam_sitl.orchestration.gcs``: the launcher).
+``uam-sitl up --controller ismc --case K`` (or the equivalent plant flags), then
+``uam-gcs paper --case K --controller ismc``. With ``--spawn`` it starts a fresh stack per
+(case, controller) on free ports (``--speed max`` by default), its plant with the case's options,
+and stops it afterwards, also on failure; the stacks come from the
+:class:`ground_station.stacks.StackStarter` the ``uam-gcs`` command hands in
+(``uam_sitl.orchestration.gcs``: the launcher).
 
 Outputs under ``--out`` (default ``runs/<timestamp>/``): ``case<C>_<ctrl>.tlog`` (MAVLink log, both
 directions), ``case<C>_<ctrl>.csv`` (the recorded series, see ``ground_station.recorder.COLUMNS``),
@@ -34,6 +37,8 @@ from uam_sitl.contracts.config import ConfigError, default_run_dir, load_config
 from uam_sitl.contracts.instance import add_endpoint_arguments, endpoints_from_args
 from uam_sitl.contracts.logutil import flush_logs, setup_logging
 from uam_sitl.contracts.speed import parse_speed
+from uam_sitl.plant.uncertainty import plant_flags
+from uam_sitl.scenario import cases
 
 from .config import GcsConfig
 from .priority import Spawner, lower_thread_priority
@@ -41,7 +46,7 @@ from .stacks import StackRequest, StackStarter
 
 log = logging.getLogger("gcs")
 
-CASES = {"1": (1,), "2": (2,), "both": (1, 2)}
+CASES = {"1": (1,), "2": (2,), "3": (3,), "both": (1, 2), "all": tuple(cases.CASES)}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -50,7 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("paper", help="fly the paper's Section 4 scenario and write indices, tlogs, plots",
                        description="\n\n".join(__doc__.split("\n\n")[2:4]),
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--case", choices=tuple(CASES), default="both", help="1 no disturbance, 2 disturbance, both")
+    p.add_argument("--case", choices=tuple(CASES), default="all",
+                   help="1 no disturbance, 2 disturbance, 3 persistent, both (1, 2), all (1, 2, 3; default)")
     p.add_argument("--controller", choices=registry.controller_names() + ("all",), default="all",
                    help="a law of the registry (plug-ins: uam-sitl controllers) or all of them (default)")
     p.add_argument("--spawn", action="store_true", help="start a fresh stack per flight")
@@ -113,7 +119,8 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
     started = time.monotonic()
     try:
         if args.spawn:
-            stack = stacks.start(StackRequest(controller=controller, disturbance="paper" if case == 2 else "none",
+            plant_args = tuple(plant_flags(cases.plant_options(case)))
+            stack = stacks.start(StackRequest(controller=controller, plant_args=plant_args,
                                               speed=str(args.speed or "max"), config=args.config,
                                               run_dir=str(out / f"stack-case{case}-{controller}"),
                                               ready_timeout_s=args.ready_timeout), spawner.run)

@@ -1,8 +1,9 @@
 """PNG plots of a ``uam-gcs paper`` run, after the paper's Figures 5-11 (matplotlib, Agg backend).
 
 Per case: the 3-D trajectory (Figures 5 / 9), position and attitude against time (Figures 6 / 10),
-joint angles against time (Figures 7 / 11); for case 2 the disturbance (Figure 8) from
-``uam_sitl.plant.disturbance``. Every controller flown is overlaid; the raw setpoints are dashed. The time
+joint angles against time (Figures 7 / 11); for cases 2 and 3 the disturbance (Figure 8 for case 2)
+from ``uam_sitl.plant.disturbance``. Case 3 (persistent, ``uam_sitl.scenario.cases``) is not in the
+paper: the same figures, titled with the case. Every controller flown is overlaid; the raw setpoints are dashed. The time
 axis is sim seconds since the sequence started. Heights are drawn up (-z of NED) like the paper.
 
 Not in the paper, to tell the controllers apart by eye: per case |actual - shaped reference| of every
@@ -21,6 +22,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 import numpy as np  # noqa: E402
 
+from uam_sitl.scenario import cases  # noqa: E402
+
 COLORS = {"ismc": "tab:blue", "smc": "tab:green", "pid": "tab:red"}
 STYLE = {"ismc": {"lw": 1.6, "zorder": 4}, "smc": {"lw": 1.2, "ls": "-.", "zorder": 3}, "pid": {"lw": 1.2, "zorder": 2}}
 FIGURE_NUMBERS = {1: {"traj": 5, "pose": 6, "joints": 7}, 2: {"traj": 9, "pose": 10, "joints": 11}}
@@ -33,6 +36,13 @@ ERROR_FLOOR = 1e-6  # m / rad: |error| below this is drawn at it (log axis)
 ERROR_ENVELOPE_S = 0.2  # the curves are the running max of |error| over this window: levels, not zero crossings
 ERROR_PANELS = (("x", "x north (m)"), ("y", "y east (m)"), ("z", "z down (m)"),
                 ("yaw", "yaw (rad)"), ("q1", "joint q1 (rad)"), ("q2", "joint q2 (rad)"))
+
+
+def _case_title(case: int, figure: str) -> str:
+    """"Case K" and where the figure is in the paper (``FIGURE_NUMBERS``), or the case's title."""
+    if case in FIGURE_NUMBERS:
+        return f"Case {case}: {{}} (paper Fig. {FIGURE_NUMBERS[case][figure]})"
+    return f"Case {case} ({cases.case(case).title}): {{}}"
 
 
 def _label(controller: str) -> str:
@@ -56,7 +66,7 @@ def plot_trajectory(path, case: int, flights: dict) -> Path:
     ax.set_xlabel("north x (m)")
     ax.set_ylabel("east y (m)")
     ax.set_zlabel("up -z (m)")
-    ax.set_title(f"Case {case}: 3-D trajectory (paper Fig. {FIGURE_NUMBERS[case]['traj']})")
+    ax.set_title(_case_title(case, "traj").format("3-D trajectory"))
     ax.legend()
     return _save(fig, path)
 
@@ -80,7 +90,7 @@ def plot_pose(path, case: int, flights: dict) -> Path:
     for ax in axes[-1]:
         ax.set_xlabel("sim time since sequence start (s)")
     axes.flat[0].legend()
-    fig.suptitle(f"Case {case}: position and attitude (paper Fig. {FIGURE_NUMBERS[case]['pose']})")
+    fig.suptitle(_case_title(case, "pose").format("position and attitude"))
     return _save(fig, path)
 
 
@@ -99,18 +109,20 @@ def plot_joints(path, case: int, flights: dict) -> Path:
         ax.set_title(f"({letter}) joint {col[1]}")
         ax.grid(True, alpha=0.3)
     axes[0].legend()
-    fig.suptitle(f"Case {case}: joint angles (paper Fig. {FIGURE_NUMBERS[case]['joints']})")
+    fig.suptitle(_case_title(case, "joints").format("joint angles"))
     return _save(fig, path)
 
 
-def plot_disturbance(path, duration_s: float = 50.0) -> Path:
-    """Figure 8: the plant's ``paper`` disturbance, drawn by ``uam_sitl.plant.disturbance.plot_disturbance``
-    (its one definition; time since lift-off)."""
+def plot_disturbance(path, duration_s: float = 50.0, case: int = 2) -> Path:
+    """The plant's disturbance of ``case`` (2: the ``paper`` one, Figure 8; 3: the constant bias), drawn
+    by ``uam_sitl.plant.disturbance.plot_disturbance`` (its one definition; time since lift-off)."""
     from uam_sitl.plant.disturbance import plot_disturbance as draw
 
+    definition = cases.case(case)
     fig = plt.figure(figsize=(9, 7))
-    draw(fig, "paper", t_end_s=duration_s)
-    fig.suptitle("Case 2: external disturbance (paper Fig. 8)")
+    draw(fig, definition.disturbance, t_end_s=duration_s, bias=definition.bias)
+    fig.suptitle("Case 2: external disturbance (paper Fig. 8)" if case == 2
+                 else f"Case {case} ({definition.title}): external disturbance")
     return _save(fig, path)
 
 
@@ -218,6 +230,6 @@ def plot_case(out_dir, case: int, flights: dict, results: dict | None = None) ->
              plot_joints(out_dir / f"fig_case{case}_joints.png", case, flights),
              plot_tracking_error(out_dir / f"fig_case{case}_tracking_error.png", case, flights),
              plot_indices(out_dir / f"fig_case{case}_indices.png", case, results)]
-    if case == 2:
-        files.append(plot_disturbance(out_dir / "fig_case2_disturbance.png"))
+    if cases.case(case).disturbance != "none":
+        files.append(plot_disturbance(out_dir / f"fig_case{case}_disturbance.png", case=case))
     return files

@@ -10,7 +10,8 @@ uses. Its input per channel (``uam_sitl.scenario.sequence.CHANNELS``: x, y, z, y
   as the autopilot reports them, the vehicle's through the autopilot's own shaper).
 
 ``indices.json`` has the layout of the paper's tables in ``paper_tables.json``:
-``{"table2_case1_no_disturbance" | "table3_case2_disturbance": {"ismc"|"smc"|"pid": {index: value}}}``,
+``{"table2_case1_no_disturbance" | "table3_case2_disturbance" | "case3_persistent": {"ismc"|"smc"|"pid":
+{index: value}}}`` (keys: ``uam_sitl.scenario.cases.CASE_KEYS``; case 3 is not in the paper),
 each controller's dict holding the paper's six (``INDEX_NAMES``) and after them the indices the paper
 does not have (``EXTRA_INDEX_NAMES``; definitions in ``uam_sitl.scenario.indices``), only the cases and
 controllers that were flown, nothing run-dependent (two runs compare equal). The ground station records
@@ -27,12 +28,11 @@ from pathlib import Path
 import numpy as np
 
 from uam_sitl.control import registry
+from uam_sitl.scenario.cases import CASE_KEYS
 from uam_sitl.scenario.indices import ALL_INDEX_NAMES, INDEX_NAMES, compute_indices
 from uam_sitl.scenario.sequence import CHANNELS, paper_tables
 
 from .recorder import COLUMNS
-
-CASE_KEYS = {1: "table2_case1_no_disturbance", 2: "table3_case2_disturbance"}
 
 
 def indices_input(series: dict) -> dict:
@@ -98,7 +98,7 @@ def format_table(results: dict, paper: dict | None = None) -> str:
     blocks = []
     for case, key in CASE_KEYS.items():
         if key in doc:
-            lines = [case_table(case, doc[key], paper[key])]
+            lines = [case_table(case, doc[key], paper.get(key))]
             lines += [f"  {v}" for v in verdicts(doc[key])]
             blocks.append("\n".join(lines))
     return "\n\n".join(blocks) + "\n"

@@ -17,13 +17,15 @@ from uam_sitl.contracts.instance import Endpoints
 class StackRequest:
     """One fresh single-vehicle stack for one flight.
 
-    controller: law name (the registry's); disturbance: the plant's disturbance kind; speed: the
-    plant's ``--speed`` text; config: TOML file given to every process (or None); run_dir: where its
-    process logs go; ready_timeout_s: wall seconds for it to come up.
+    controller: law name (the registry's); plant_args: the plant's ``uam-sim`` flags of the case
+    (``uam_sitl.plant.uncertainty.plant_flags`` of ``uam_sitl.scenario.cases.plant_options``:
+    disturbance, bias, payload, mismatch); speed: the plant's ``--speed`` text; config: TOML file given
+    to every process (or None); run_dir: where its process logs go; ready_timeout_s: wall seconds for
+    it to come up.
     """
 
     controller: str
-    disturbance: str
+    plant_args: tuple
     speed: str
     config: str | None
     run_dir: str

@@ -76,7 +76,17 @@ def test_indices_json_only_holds_what_was_flown():
     with pytest.raises(ValueError, match="missing indices"):
         report.indices_document({(1, "ismc"): {"overshoot": 1.0}})
     with pytest.raises(ValueError, match="unknown case"):
-        report.indices_document({(3, "ismc"): one})
+        report.indices_document({(4, "ismc"): one})
+    doc3 = report.indices_document({(3, "pid"): one, (1, "ismc"): one})
+    assert list(doc3) == ["table2_case1_no_disturbance", "case3_persistent"]
+
+
+def test_case3_table_has_no_paper_column():
+    one = report.flight_indices(synthetic_series())
+    text = report.format_table({(3, "ismc"): one, (3, "smc"): one})
+    head = text.splitlines()[1]
+    assert text.startswith("Case 3 (persistent") and "not in the paper" in text.splitlines()[0]
+    assert "ISMC ours" in head and "paper" not in head and "SMC/ISMC" in head
 
 
 def test_csv_round_trip(tmp_path):

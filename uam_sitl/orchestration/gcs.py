@@ -61,7 +61,7 @@ class LauncherStarter:
 
     def start(self, request: StackRequest, run_in: Callable) -> LaunchedStack:
         offset, zenoh_port = free_port_offset(1)  # port blocks reserved across processes
-        stack = Stack(StackOptions(instances=1, controller=request.controller, disturbance=request.disturbance,
+        stack = Stack(StackOptions(instances=1, controller=request.controller, plant_args=tuple(request.plant_args),
                                    speed=request.speed, config=request.config, run_dir=request.run_dir,
                                    port_offset=offset, zenoh_port=zenoh_port))
         try:

@@ -41,6 +41,9 @@ from uam_sitl.orchestration import forkserver
 from uam_sitl.contracts.config import ConfigError, default_run_dir, load_config
 from uam_sitl.contracts.speed import parse_speed
 from uam_sitl.contracts.instance import LOOPBACK, Endpoints, endpoints
+from uam_sitl.plant.uncertainty import (DISTURBANCE_KINDS, add_plant_arguments, parse_plant_flags, plant_flags,
+                                        plant_options_from_args)
+from uam_sitl.scenario import cases
 
 log = logging.getLogger("uam_sitl.orchestration.launcher")
 
@@ -51,7 +54,7 @@ MODULES = {  # process kind -> module run with ``python -m``
     "autopilot": "autopilot.main",
     "arm": "arm_controller.main",
 }
-DISTURBANCES = ("none", "paper")
+DISTURBANCES = DISTURBANCE_KINDS
 ZENOH_PORT = 7447
 TAIL_LINES = 20
 
@@ -69,6 +72,8 @@ class StackOptions:
     the log folder (default ``runs/<timestamp>/``); port_offset: shifts every MAVLink/TCP port;
     zenoh_port: the router's TCP port on 127.0.0.1; processes: which kinds to start per instance;
     extra_args: ``((kind, (arg, ...)), ...)`` appended to that kind's command line;
+    plant_args: ``uam-sim`` plant flags (``uam_sitl.plant.uncertainty.plant_flags``: bias, payload,
+    mismatch; a ``--disturbance`` among them overrides ``disturbance``), checked here;
     stop_timeout_s: wall-clock bound of ``stop()`` before SIGKILL; orphan_guard: children get
     SIGTERM if the launcher dies (Linux); fork_server: start the processes as forks of a warmed-up
     template (``uam_sitl.orchestration.forkserver``; Linux; ~0.9 s of start-up CPU less per process, and ~15 %
@@ -86,6 +91,7 @@ class StackOptions:
     log_level: str = "INFO"
     processes: tuple = PROCESS_KINDS
     extra_args: tuple = ()
+    plant_args: tuple = ()
     stop_timeout_s: float = 5.0
     orphan_guard: bool = True
     fork_server: bool = True
@@ -99,6 +105,7 @@ class StackOptions:
         if self.disturbance not in DISTURBANCES:
             raise ValueError(f"disturbance must be one of {', '.join(DISTURBANCES)}, got {self.disturbance!r}")
         parse_speed(str(self.speed))
+        parse_plant_flags(self.plant_args)
         if not 0 < self.zenoh_port < 65536:
             raise ValueError(f"zenoh_port must be 1..65535, got {self.zenoh_port}")
         unknown = set(self.processes) - set(PROCESS_KINDS)
@@ -236,7 +243,7 @@ class Stack:
         if o.config:
             common += ["--config", str(o.config)]
         if kind == "sim":
-            args = common + ["--speed", str(o.speed), "--disturbance", o.disturbance]
+            args = common + ["--speed", str(o.speed), "--disturbance", o.disturbance] + [str(a) for a in o.plant_args]
         elif kind == "autopilot":
             args = common + ["--controller", o.controller, "--state-dir", str(self._state_dir(instance))]
         elif kind == "arm":
@@ -468,7 +475,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--instances", "-n", type=int, default=None, help="number of vehicles (default 1)")
     parser.add_argument("--controller", choices=registry.controller_names(), default=None,
                         help="flight and joint law (default ismc; plug-ins: uam-sitl controllers)")
-    parser.add_argument("--disturbance", choices=DISTURBANCES, default=None, help="plant disturbance (default none)")
+    parser.add_argument("--case", choices=tuple(str(c) for c in cases.CASES), default=None,
+                        help="start the plant of this case of uam-gcs paper (3: payload + bias; the flags below "
+                             "override its options)")
+    add_plant_arguments(parser)  # --disturbance, bias, payload and mismatch: passed on to uam-sim
     parser.add_argument("--speed", default=None, help="sim speed: 1 (real time), a factor F, or max (default 1)")
     parser.add_argument("--config", default=None, help="TOML file given to every process (also [launcher])")
     parser.add_argument("--run-dir", default=None, help="folder of every process's log (default runs/<timestamp>/)")
@@ -487,10 +497,22 @@ def options_from_args(args) -> tuple[StackOptions, LauncherConfig]:
         opts = StackOptions(instances=cfg.instances, controller=cfg.controller, disturbance=cfg.disturbance,
                             speed=str(cfg.speed), config=args.config, run_dir=args.run_dir,
                             port_offset=cfg.port_offset, zenoh_port=cfg.zenoh_port, log_level=args.log_level,
-                            stop_timeout_s=cfg.stop_timeout_s, fork_server=cfg.fork_server)
+                            stop_timeout_s=cfg.stop_timeout_s, fork_server=cfg.fork_server,
+                            plant_args=plant_args_from_args(args))
     except ValueError as exc:
         raise ConfigError(f"{args.config}:[launcher] or options: {exc}" if args.config else str(exc)) from exc
     return opts, cfg
+
+
+def plant_args_from_args(args) -> tuple:
+    """The ``uam-sim`` plant flags of ``--case`` and the plant options (``--disturbance`` is the
+    StackOptions field, not among them unless ``--case`` sets it); ValueError naming the flag."""
+    case = getattr(args, "case", None)
+    base = cases.plant_options(int(case)) if case is not None else {}
+    options = plant_options_from_args(args, base)
+    if case is None:
+        options.pop("disturbance", None)
+    return tuple(plant_flags(options))
 
 
 def run(args) -> int:

@@ -49,10 +49,11 @@ from uam_sitl.control.reference import SetpointPath, denormalise_joint, normalis
 from uam_sitl.control.estimator import estimate_from_odometry
 
 from uam_sitl.contracts import codec, frames
-from uam_sitl.scenario import sequence as scenario
+from uam_sitl.scenario import cases, sequence as scenario
 from uam_sitl.model.dynamics import RobotModel
 from uam_sitl.plant import loop as plant_loop
-from uam_sitl.plant.sensors import arm_state_from_state, odometry_from_state
+from uam_sitl.plant.plant import PlantConfig
+from uam_sitl.plant.sensors import SensorNoise, arm_state_from_state, noisy_odometry, odometry_from_state
 
 CHANNEL_NAMES = tuple(name for name, _attr, _kind in scenario.CHANNELS)  # x, y, z, yaw, q1, q2
 
@@ -64,9 +65,14 @@ class RunSpec:
     plant: "quad" (underactuated, ``uam_sitl.plant.plant.Plant``) | "ideal" (fully actuated).
     model, params: the *plant's* model ("paper" | "full") and preset ("paper" | "physical").
     control: the controllers' configuration (their own internal model, gains, shaping).
-    case: 1 (no disturbance) | 2 (the ``paper`` disturbance, from lift-off / from t = 0 for ideal).
+    case: 1 (no disturbance) | 2 (the ``paper`` disturbance, from lift-off / from t = 0 for ideal) |
+        3 (persistent: ``uam_sitl.scenario.cases``; quad only).
     step_us: plant / control step (us). duration_us: length of the sequence (us).
     arm: the joint range of the DO_SET_ACTUATOR normalisation and the arm controller's clamping.
+    plant_config: quad only: the plant is exactly this ``PlantConfig`` (its ``step_us`` must be the
+        spec's; ``model``, ``params`` and ``case`` then do not build it); None: built from them.
+    noise_seed: quad only: seeded white noise (``sensors.noisy_odometry``) on the odometry the
+        autopilot receives; None: exact.
     """
 
     plant: str = "quad"
@@ -77,14 +83,27 @@ class RunSpec:
     step_us: int = 10_000
     duration_us: int = scenario.DURATION_US
     arm: ArmConfig = field(default_factory=ArmConfig)
+    plant_config: PlantConfig | None = None
+    noise_seed: int | None = None
 
     def __post_init__(self):
         if self.plant not in ("quad", "ideal"):
             raise ValueError(f"plant must be 'quad' or 'ideal', got {self.plant!r}")
-        if self.case not in (1, 2):
-            raise ValueError(f"case must be 1 or 2, got {self.case!r}")
+        if self.case not in cases.CASES:
+            raise ValueError(f"case must be one of {', '.join(map(str, cases.CASES))}, got {self.case!r}")
         if self.step_us <= 0 or self.duration_us <= 0:
             raise ValueError("step_us and duration_us must be positive")
+        if self.plant == "ideal" and (self.case == 3 or self.plant_config is not None or self.noise_seed is not None):
+            raise ValueError("the ideal experiment takes cases 1 and 2 only, no plant_config and no noise_seed")
+        if self.plant_config is not None and self.plant_config.step_us != self.step_us:
+            raise ValueError(f"plant_config.step_us {self.plant_config.step_us} differs from step_us {self.step_us}")
+
+    def quad_plant_config(self) -> PlantConfig:
+        """The quad's plant: ``plant_config``, or the model, preset and case's plant options."""
+        if self.plant_config is not None:
+            return self.plant_config
+        return PlantConfig(model=self.model, params=self.params, step_us=self.step_us,
+                           **cases.plant_options(self.case))
 
 
 @dataclass
@@ -95,7 +114,8 @@ class RunResult:
     q: (n, 8) model-frame generalised coordinates; motor: (n, 4) motor commands (zeros for ideal);
     torque: (n, 2) commanded joint torques (N m; for ideal the law's u[6:8], the disturbance apart); att_target: (n, 3) the cascade's [phi_d, theta_d, psi_d]
     (model frame, rad; the reference for ideal); diverged: True if the run stopped on a non-finite or runaway
-    state; counters: the plant's counters.
+    state; counters: the plant's counters; disturbance_onset_us: sequence time (us) at which a 'step'
+    disturbance switched on (None for every other kind, or if it never did).
     """
 
     spec: RunSpec
@@ -109,6 +129,7 @@ class RunResult:
     att_target: np.ndarray
     diverged: bool = False
     counters: dict = field(default_factory=dict)
+    disturbance_onset_us: int | None = None
 
     def series(self) -> dict:
         """{channel: (t_us, actual, shaped, raw)}: the input of ``uam_sitl.scenario.indices.compute_indices``."""
@@ -177,13 +198,22 @@ def _diverged(state) -> bool:
 def make_plant(spec: RunSpec):
     """The plant of a run: ``uam_sitl.plant.plant.Plant`` for a quad run (the SITL's plant code),
     ``FullyActuatedPlant`` for an ideal one (the same integrator), each at rest at its initial state."""
-    from uam_sitl.plant.plant import FullyActuatedConfig, FullyActuatedPlant, Plant, PlantConfig
+    from uam_sitl.plant.plant import FullyActuatedConfig, FullyActuatedPlant, Plant
 
-    disturbance = "paper" if spec.case == 2 else "none"
     if spec.plant == "ideal":
         return FullyActuatedPlant(FullyActuatedConfig(model=spec.model, params=spec.params, step_us=spec.step_us,
-                                                      disturbance=disturbance))
-    return Plant(PlantConfig(model=spec.model, params=spec.params, step_us=spec.step_us, disturbance=disturbance))
+                                                      disturbance=cases.case(spec.case).disturbance))
+    return Plant(spec.quad_plant_config())
+
+
+def odometry_source(noise_seed: int | None):
+    """state -> the odometry the autopilot receives: exact (``sensors.odometry_from_state``), or with
+    ``noise_seed`` that with seeded white noise (``sensors.noisy_odometry``, ``SensorNoise`` defaults)."""
+    if noise_seed is None:
+        return odometry_from_state
+    rng = np.random.default_rng(noise_seed)
+    noise = SensorNoise()
+    return lambda state: noisy_odometry(odometry_from_state(state), noise, rng)
 
 
 def make_controllers(spec: RunSpec):
@@ -295,10 +325,11 @@ class QuadBackend(plant_loop.Backend):
         self.t0 = initial.time_us
         self.rec = _Recorder(spec.duration_us // spec.step_us)
         self._arm_states: tuple = ()  # the plant's arm states the autopilot has (the last one)
+        self._odometry = odometry_source(spec.noise_seed)
 
     def exchange(self, state):
         t = state.time_us
-        est = estimate_from_odometry(odometry_from_state(state))
+        est = estimate_from_odometry(self._odometry(state))
         arm_state = arm_state_from_state(state)
         used = plant_loop.flight_control_arm_state(self._arm_states, t)
         if used is None:  # the run's first step: the one of t_k (at rest, the same state)
@@ -333,7 +364,21 @@ def run_quad(spec: RunSpec, plant=None) -> RunResult:
     rec.actual[:k] = _ned_rows(rec.q[:k])
     rec.shaped[:k, 0:3] = frames.vec_ned_from_model(rec.shaped[:k, 0:3])
     rec.shaped[:k, 3] = -rec.shaped[:k, 3]  # psi_ned = -psi (frames.euler_ned_from_model)
-    return rec.result(spec, end.diverged, getattr(plant, "counters", {}))
+    result = rec.result(spec, end.diverged, getattr(plant, "counters", {}))
+    result.disturbance_onset_us = step_onset_us(plant, backend.t0, int(rec.t[k - 1]) if k else 0)
+    return result
+
+
+def step_onset_us(plant, t0_us: int, last_us: int) -> int | None:
+    """Sequence time (us, from the arming tick ``t0_us``) at which the plant's 'step' disturbance
+    switched on: its lift-off time plus ``bias.onset_s``; None for other kinds, without a lift-off or
+    after ``last_us`` (the last recorded sample)."""
+    cfg = getattr(plant, "config", None)
+    since = getattr(plant.state, "airborne_since_us", None)
+    if getattr(cfg, "disturbance", None) != "step" or since is None:
+        return None
+    onset = since - t0_us + round(cfg.bias.onset_s * 1e6)
+    return onset if onset <= last_us else None
 
 
 # ----------------------------------------------------------------------------- the fully actuated experiment

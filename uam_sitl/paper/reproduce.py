@@ -1,8 +1,16 @@
 """``uam-sitl reproduce``: the paper's Section 4 in-process (no sockets), beside its Tables 2 and 3.
 
     uam-sitl reproduce [--plant ideal|quad] [--model paper|full] [--params paper|physical]
-                       [--case 1|2|both] [--controller ismc|smc|pid|PLUGIN|all] [--shaping S]
-                       [--config FILE] [--out DIR]
+                       [--case 1|2|3|both|all] [--controller ismc|smc|pid|PLUGIN|all] [--shaping S]
+                       [--config FILE] [--out DIR] [PLANT OPTIONS] [--noise-seed N]
+
+``--case``: 1 no disturbance, 2 the paper's disturbance, 3 persistent (a payload and a constant bias,
+``uam_sitl.scenario.cases``; quad only, no paper table), ``both`` = 1 and 2, ``all`` (default) = 1, 2, 3
+(1 and 2 for ``--plant ideal``). PLANT OPTIONS (quad only; ``uam_sitl.plant.uncertainty``, the same
+as ``uam-sim``'s): ``--disturbance``, ``--bias-force``, ``--bias-torque``, ``--bias-joint``,
+``--bias-onset``, ``--bias-period``, ``--payload``, ``--param-scale``, ``--kf-scale``,
+``--motor-tau-scale`` change the plant of every case run (over the case's own options), never the
+controllers; ``--noise-seed N``: seeded noise on the odometry the autopilot receives.
 
 ``--plant ideal`` is the paper's numerical experiment: fully actuated (the law's generalised forces
 applied directly), ``paper`` model and PAPER preset (Table 1 as printed) for plant and controller, raw
@@ -28,17 +36,19 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import sys
 import time
 from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 
-from uam_sitl.scenario import indices, sequence as scenario
+from uam_sitl.scenario import cases as case_defs, indices, sequence as scenario
 from uam_sitl.paper import inprocess
 from uam_sitl.contracts.config import ConfigError, load_config
 from uam_sitl.model.rotors import thrust_from_command
 from uam_sitl.plant.plant import PlantConfig
+from uam_sitl.plant.uncertainty import add_plant_arguments, plant_options_from_args
 
 # the printed tables and their verdicts live in .tables (the ground station prints them too, without
 # importing the simulator); re-exported here
@@ -53,7 +63,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="plant (and controller) model (default: paper for ideal, full for quad)")
     p.add_argument("--params", choices=("paper", "physical"), default=None,
                    help="parameter preset (default: paper for ideal, physical for quad)")
-    p.add_argument("--case", choices=("1", "2", "both"), default="both", help="1: no disturbance, 2: disturbance")
+    p.add_argument("--case", choices=CASE_CHOICES, default="all",
+                   help="1: no disturbance, 2: disturbance, 3: persistent (quad), both: 1 and 2, all: 1, 2, 3 (default)")
     p.add_argument("--controller", choices=registry.controller_names() + ("all",), default="all",
                    help="a law of the registry (plug-ins: uam-sitl controllers) or all of them (default)")
     p.add_argument("--shaping", type=float, default=None, metavar="S",
@@ -61,11 +72,33 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", default=None,
                    help="TOML file; its [control] section configures the controllers (ideal: only the gains)")
     p.add_argument("--out", default=None, help="output directory (default runs/reproduce-<plant>-<time>/)")
+    add_plant_arguments(p)
+    p.add_argument("--noise-seed", type=int, default=None, metavar="N",
+                   help="seeded noise on the odometry the autopilot receives (quad only; default exact)")
+
+
+CASE_CHOICES = ("1", "2", "3", "both", "all")
+
+
+def cases_of(choice: str, plant: str) -> tuple:
+    """The cases ``--case`` names (``all``: 1, 2 and, on the quad, 3)."""
+    if choice == "both" or (choice == "all" and plant == "ideal"):
+        return (1, 2)
+    if choice == "all":
+        return tuple(case_defs.CASES)
+    return (int(choice),)
+
+
+PLANT_OPTION_DESTS = ("disturbance", "bias_force", "bias_torque", "bias_joint", "bias_onset", "bias_period",
+                      "payload", "param_scale", "kf_scale", "motor_tau_scale")
 
 
 def build_spec(plant: str, controller: str, case: int, model: str | None = None, params: str | None = None,
-               shaping_s: float | None = None, control=None) -> inprocess.RunSpec:
-    """The RunSpec of one run (module docstring for the defaults)."""
+               shaping_s: float | None = None, control=None, plant_args=None,
+               noise_seed: int | None = None) -> inprocess.RunSpec:
+    """The RunSpec of one run (module docstring for the defaults). ``plant_args``: parsed plant
+    options (``uncertainty.add_plant_arguments``) over the case's, quad only; ``noise_seed``: the
+    odometry noise, quad only."""
     if plant == "ideal":
         spec = inprocess.ideal_spec(controller, case, model or "paper")
         ctrl = spec.control
@@ -79,6 +112,11 @@ def build_spec(plant: str, controller: str, case: int, model: str | None = None,
     spec = inprocess.quad_spec(controller, case, model or "full", params or "physical", control=control)
     if shaping_s is not None:
         spec = dataclasses.replace(spec, control=dataclasses.replace(spec.control, shaping_s=shaping_s))
+    if plant_args is not None:
+        options = plant_options_from_args(plant_args, case_defs.plant_options(case))
+        spec = dataclasses.replace(spec, plant_config=dataclasses.replace(spec.quad_plant_config(), **options))
+    if noise_seed is not None:
+        spec = dataclasses.replace(spec, noise_seed=noise_seed)
     return spec
 
 
@@ -98,14 +136,14 @@ def command_series(spec: inprocess.RunSpec, res: inprocess.RunResult) -> dict:
     steady-state thrust of the motor commands, quad only: the ideal plant has no rotors) and the
     joint torques (N m)."""
     commands = {"tau1": res.torque[:, 0], "tau2": res.torque[:, 1]}
-    if spec.plant == "quad":
-        rotors = PlantConfig(model=spec.model, params=spec.params, step_us=spec.step_us).rotors
+    if spec.plant == "quad":  # the thrust the plant's own rotors give (kf with its mismatch)
+        rotors = spec.quad_plant_config().plant_rotors
         commands["thrust"] = thrust_from_command(rotors, res.motor).sum(axis=1)
     return commands
 
 
 def reproduce(plant: str, cases, controllers, model=None, params=None, shaping_s=None, control=None,
-              out: Path | None = None, echo=print) -> dict:
+              out: Path | None = None, echo=print, plant_args=None, noise_seed=None) -> dict:
     """Run every (case, controller); returns {"indices": schema dict, "details": ..., "diverged": bool}."""
     table: dict = {}
     details: dict = {}
@@ -114,13 +152,13 @@ def reproduce(plant: str, cases, controllers, model=None, params=None, shaping_s
         key = CASE_KEYS[case]
         table[key] = {}
         for ctrl in controllers:
-            spec = build_spec(plant, ctrl, case, model, params, shaping_s, control)
+            spec = build_spec(plant, ctrl, case, model, params, shaping_s, control, plant_args, noise_seed)
             t0 = time.perf_counter()
             res = inprocess.run(spec)
             wall = time.perf_counter() - t0
             series = res.series()
             commands = command_series(spec, res)
-            ix = indices.compute_indices(series, commands=commands)
+            ix = indices.compute_indices(series, commands=commands, disturbance_onset_us=res.disturbance_onset_us)
             table[key][ctrl] = ix
             diverged |= res.diverged
             details[f"{key}/{ctrl}"] = {
@@ -131,10 +169,14 @@ def reproduce(plant: str, cases, controllers, model=None, params=None, shaping_s
                                                                                    ["x", "y", "z"]),
                 "steps": indices.step_metrics(series),
                 "phase_bounds_us": indices.phase_bounds(series),
-                "phases": indices.phase_indices(series, commands),
+                "phases": indices.phase_indices(series, commands, disturbance_onset_us=res.disturbance_onset_us),
+                "disturbance_onset_us": res.disturbance_onset_us,
                 "plant_counters": res.counters,
                 "spec": {"plant": spec.plant, "model": spec.model, "params": spec.params,
-                         "step_us": spec.step_us, "control": dataclasses.asdict(spec.control)},
+                         "step_us": spec.step_us, "control": dataclasses.asdict(spec.control),
+                         "noise_seed": spec.noise_seed,
+                         "plant_config": (dataclasses.asdict(spec.quad_plant_config()) if spec.plant == "quad"
+                                          else None)},
             }
             echo(f"  case {case} {ctrl:4s}: {wall:5.1f} s wall{'  DIVERGED' if res.diverged else ''}")
             if out is not None:
@@ -143,8 +185,20 @@ def reproduce(plant: str, cases, controllers, model=None, params=None, shaping_s
 
 
 def run(args) -> int:
-    cases = (1, 2) if args.case == "both" else (int(args.case),)
+    cases = cases_of(args.case, args.plant)
     controllers = registry.controller_names() if args.controller == "all" else (args.controller,)
+    given = [d for d in PLANT_OPTION_DESTS if getattr(args, d, None) is not None]
+    if args.plant == "ideal" and (3 in cases or given or args.noise_seed is not None):
+        print("uam-sitl reproduce: --plant ideal takes --case 1, 2 or both, no plant options and no --noise-seed "
+              "(they are the quad's)", file=sys.stderr)
+        return 2
+    plant_args = args if given else None
+    if plant_args is not None:
+        try:
+            plant_options_from_args(args, case_defs.plant_options(cases[0]))
+        except ValueError as exc:
+            print(f"uam-sitl reproduce: {exc}", file=sys.stderr)
+            return 2
     control = None
     if args.config is not None:
         from uam_sitl.control.config import ControlConfig
@@ -159,7 +213,8 @@ def run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     print(f"uam-sitl reproduce --plant {args.plant}: writing to {out}/")
     try:
-        result = reproduce(args.plant, cases, controllers, args.model, args.params, args.shaping, control, out)
+        result = reproduce(args.plant, cases, controllers, args.model, args.params, args.shaping, control, out,
+                           plant_args=plant_args, noise_seed=args.noise_seed)
     except ValueError as exc:  # e.g. a negative --shaping: name it, no traceback
         print(f"uam-sitl reproduce: {exc}")
         return 2
@@ -169,7 +224,7 @@ def run(args) -> int:
     for case in cases:
         key = CASE_KEYS[case]
         print()
-        print(format_table(case, result["indices"][key], paper[key]))
+        print(format_table(case, result["indices"][key], paper.get(key)))
         for line in verdicts(result["indices"][key]):
             print("  " + line)
         exc = {c: result["details"][f"{key}/{c}"]["arm_excursion_while_vehicle_moves_rad"] for c in controllers}

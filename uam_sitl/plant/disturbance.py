@@ -1,6 +1,9 @@
 """The external disturbance of the paper's case 2, defined once (the paper's Figure 8 is not in its text).
 
-Kinds: ``none`` (zero) and ``paper``. ``paper`` is a bounded, smooth, deterministic function of the
+Kinds: ``none`` (zero), ``paper``, and the persistent ``bias``, ``step`` and ``slow`` (a
+``uam_sitl.plant.uncertainty.Bias`` of fixed channel values times ``uncertainty.bias_factor``: 1 from
+lift-off for ``bias``, 0 then 1 from ``onset_s`` after lift-off for ``step``, the smooth
+(1 - cos(2 pi t / period_s + phase_rad)) / 2 in 0..1 for ``slow``). ``paper`` is a bounded, smooth, deterministic function of the
 time since lift-off t (s), so a flight does not depend on how long the stack idled on the ground:
 
     d_c(t) = r(t) * sum_k A_k sin(2 pi f_k t + phi_k)  +  sum_j gust_j(t)
@@ -33,8 +36,9 @@ import numpy as np
 
 from uam_sitl.contracts import frames
 from uam_sitl.contracts.linalg import matvec
+from uam_sitl.plant.uncertainty import BIAS_KINDS, DISTURBANCE_KINDS, Bias, bias_factor
 
-KINDS = ("none", "paper")
+KINDS = DISTURBANCE_KINDS
 T_RAMP_S = 2.0
 
 # channel index: 0-2 world force, 3-5 body torque, 6-7 joint torque
@@ -77,11 +81,16 @@ def check_kind(kind: str) -> str:
     return kind
 
 
-def _channels(kind: str, t_s: float) -> list[float]:
-    """The 8 channel values at time since lift-off ``t_s`` (0 before lift-off, t_s < 0)."""
+def _channels(kind: str, t_s: float, bias: Bias | None = None) -> list[float]:
+    """The 8 channel values at time since lift-off ``t_s`` (0 before lift-off, t_s < 0); ``bias``:
+    the size of the bias kinds (default: zero)."""
     out = [0.0] * 8
     if check_kind(kind) == "none" or not t_s > 0.0:
         return out
+    if kind in BIAS_KINDS:
+        b = bias if bias is not None else Bias()
+        f = bias_factor(kind, b, t_s)
+        return [f * v for v in b.channels()]
     r = 0.5 * (1.0 - math.cos(math.pi * t_s / T_RAMP_S)) if t_s < T_RAMP_S else 1.0
     two_pi = 2.0 * math.pi
     for ch, a, f, ph in SINES:
@@ -92,15 +101,15 @@ def _channels(kind: str, t_s: float) -> list[float]:
     return out
 
 
-def disturbance_parts(kind: str, t_s: float) -> DisturbanceParts:
+def disturbance_parts(kind: str, t_s: float, bias: Bias | None = None) -> DisturbanceParts:
     """The disturbance of ``kind`` at ``t_s`` seconds since lift-off (zero before it)."""
-    c = _channels(kind, float(t_s))
+    c = _channels(kind, float(t_s), bias)
     return DisturbanceParts(np.array(c[0:3]), np.array(c[3:6]), np.array(c[6:8]))
 
 
-def generalised_disturbance(kind: str, t_s: float, q) -> np.ndarray:
+def generalised_disturbance(kind: str, t_s: float, q, bias: Bias | None = None) -> np.ndarray:
     """The disturbance as a generalised force (8,) at configuration q: [F_world, W^T tau_body, tau_joint]."""
-    c = _channels(kind, float(t_s))
+    c = _channels(kind, float(t_s), bias)
     out = np.zeros(8)
     if kind == "none":
         return out
@@ -111,16 +120,18 @@ def generalised_disturbance(kind: str, t_s: float, q) -> np.ndarray:
     return out
 
 
-def disturbance(kind: str, t_since_liftoff_s: float, q=None) -> np.ndarray:
+def disturbance(kind: str, t_since_liftoff_s: float, q=None, bias: Bias | None = None) -> np.ndarray:
     """ARCHITECTURE.md's name: the generalised 8-vector (q defaults to level attitude)."""
-    return generalised_disturbance(kind, t_since_liftoff_s, np.zeros(8) if q is None else q)
+    return generalised_disturbance(kind, t_since_liftoff_s, np.zeros(8) if q is None else q, bias)
 
 
-def bounds(kind: str) -> np.ndarray:
+def bounds(kind: str, bias: Bias | None = None) -> np.ndarray:
     """Per-channel bound of |d_c(t)| over all t (8,), same units as CHANNELS."""
     out = np.zeros(8)
     if check_kind(kind) == "none":
         return out
+    if kind in BIAS_KINDS:
+        return np.abs(np.array((bias if bias is not None else Bias()).channels()))
     for ch, a, _f, _ph in SINES:
         out[ch] += abs(a)
     for ch, _t0, _dur, g in GUSTS:
@@ -128,20 +139,22 @@ def bounds(kind: str) -> np.ndarray:
     return out
 
 
-def sample(kind: str, t_end_s: float = 60.0, dt_s: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+def sample(kind: str, t_end_s: float = 60.0, dt_s: float = 0.01,
+           bias: Bias | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(t (n,), channels (n, 8)) sampled from 0 to t_end_s."""
     t = np.arange(0.0, t_end_s + 0.5 * dt_s, dt_s)
-    return t, np.array([_channels(kind, float(ti)) for ti in t])
+    return t, np.array([_channels(kind, float(ti), bias) for ti in t])
 
 
-def plot_disturbance(ax_or_fig, kind: str = "paper", t_end_s: float = 60.0, part: str | None = None):
+def plot_disturbance(ax_or_fig, kind: str = "paper", t_end_s: float = 60.0, part: str | None = None,
+                     bias: Bias | None = None):
     """Plot the disturbance over time since lift-off (the paper's Figure 8).
 
     ``ax_or_fig``: a matplotlib Figure (three stacked panels are added: world force in N, body torque
     and joint torque in mN m), a sequence of three Axes (used in that order), or one Axes with
     ``part`` = "force" | "torque" | "joint". Returns the list of Axes drawn on.
     """
-    t, d = sample(kind, t_end_s)
+    t, d = sample(kind, t_end_s, bias=bias)
     groups = {
         "force": ((0, 1, 2), 1.0, "world force [N]"),
         "torque": ((3, 4, 5), 1e3, "body torque [mN m]"),

@@ -45,6 +45,7 @@ from uam_sitl.model.dynamics import mass_and_bias, model_id, solve_spd
 from uam_sitl.model.params import preset, UAMParams
 from uam_sitl.model.rotors import RotorConfig, rotor_config_vector
 from uam_sitl.plant.state import PlantState
+from uam_sitl.plant.uncertainty import Bias, Uncertainty, plant_params, plant_rotors
 
 log = logging.getLogger(__name__)
 
@@ -60,9 +61,13 @@ class PlantConfig:
     step_us: one step of sim time (us); commands are held over it.
     substeps: RK4 sub-steps per step (2 at 10 ms: 5 ms steps, 5e-6 m from the exact solution over the
         test's 10 s flight; 4: 3e-7 m).
-    disturbance: "none" | "paper" (uam_sitl/disturbance.py), applied from the first lift-off on.
+    disturbance: "none" | "paper" | "bias" | "step" | "slow" (uam_sitl/plant/disturbance.py), applied
+        from the first lift-off on; ``bias`` sizes the last three (TOML ``[sim.bias]``).
+    uncertainty: what the real plant has that the controllers' model does not (parameter factors, rotor
+        kf and motor time constant factors, a payload; uam_sitl/plant/uncertainty.py, TOML
+        ``[sim.uncertainty]``): ``uam_params`` and ``plant_rotors`` are the plant's own, with it.
     joint_torque_limit: |tau_joint| limit of the arm's motors (N m); larger commands are clamped.
-    rotors: rotor constants (uam_sitl/model/rotors.py).
+    rotors: nominal rotor constants (uam_sitl/model/rotors.py; the plant flies ``plant_rotors``).
     initial_q, initial_dq: initial state (model frame); z = 0 means resting on the ground, z > 0
         airborne (then the base velocities are kept).
     initial_rotor_speed: rad/s (4).
@@ -80,11 +85,17 @@ class PlantConfig:
     initial_dq: tuple[float, ...] = (0.0,) * 8
     initial_rotor_speed: tuple[float, ...] = (0.0,) * 4
     noise_seed: int = 0
+    uncertainty: Uncertainty = field(default_factory=Uncertainty)
+    bias: Bias = field(default_factory=Bias)
 
     def __post_init__(self):
         model_id(self.model)
         preset(self.params)
         dist_mod.check_kind(self.disturbance)
+        if not isinstance(self.uncertainty, Uncertainty):
+            raise ValueError(f"uncertainty must be an Uncertainty, got {self.uncertainty!r}")
+        if not isinstance(self.bias, Bias):
+            raise ValueError(f"bias must be a Bias, got {self.bias!r}")
         if not (isinstance(self.step_us, int) and self.step_us > 0):
             raise ValueError(f"step_us must be a positive integer (us), got {self.step_us!r}")
         if not (isinstance(self.substeps, int) and self.substeps >= 1):
@@ -101,8 +112,19 @@ class PlantConfig:
             raise ValueError("initial_q: |theta| must be below 90 deg (gimbal lock)")
 
     @property
-    def uam_params(self) -> UAMParams:
+    def nominal_params(self) -> UAMParams:
+        """The preset ``params`` names (what the controllers' model is built from)."""
         return preset(self.params)
+
+    @property
+    def uam_params(self) -> UAMParams:
+        """The plant's own parameters: the preset with ``uncertainty`` (factors, payload) applied."""
+        return plant_params(preset(self.params), self.uncertainty)
+
+    @property
+    def plant_rotors(self) -> RotorConfig:
+        """The plant's own rotors: ``rotors`` with ``uncertainty``'s kf and motor time constant factors."""
+        return plant_rotors(self.rotors, self.uncertainty)
 
 
 # ----------------------------------------------------------------------------- compiled kernel
@@ -310,14 +332,16 @@ class Plant:
         cfg = self.config
         self._mid = model_id(cfg.model)
         self._p = cfg.uam_params.model_vector()
-        self._rp = rotor_config_vector(cfg.rotors)
-        self._omega_max = cfg.rotors.omega_max
-        self._kf = cfg.rotors.kf
+        rotors = cfg.plant_rotors
+        self._rp = rotor_config_vector(rotors)
+        self._omega_max = rotors.omega_max
+        self._kf = rotors.kf
         self._dt = cfg.step_us * 1e-6
         self._step_us = cfg.step_us
         self._substeps = cfg.substeps
         self._tau_lim = cfg.joint_torque_limit
         self._dist_kind = cfg.disturbance
+        self._bias = cfg.bias
         self.counters: dict[str, int] = {k: 0 for k in self.COUNTER_NAMES}
         self.reset()
 
@@ -403,7 +427,7 @@ class Plant:
         self._tau = self._clean_joint(joint_torques)
         if self._dist_kind != "none" and self._airborne_since_us is not None:
             t_s = (self._time_us - self._airborne_since_us) * 1e-6
-            self._dist = dist_mod.generalised_disturbance(self._dist_kind, t_s, self._x[0:8])
+            self._dist = dist_mod.generalised_disturbance(self._dist_kind, t_s, self._x[0:8], self._bias)
         out, on_ground, liftoff, n_lift, n_touch, finite = _step_packed(
             self._mid, self._x, self._on_ground, True, self._motor * self._omega_max, self._tau, self._dist,
             self._p, self._rp, self._dt, self._substeps)
@@ -474,7 +498,9 @@ class FullyActuatedConfig:
     def __post_init__(self):
         model_id(self.model)
         preset(self.params)
-        dist_mod.check_kind(self.disturbance)
+        if dist_mod.check_kind(self.disturbance) not in ("none", "paper"):
+            raise ValueError(f"the fully actuated experiment takes disturbance 'none' or 'paper', "
+                             f"got {self.disturbance!r}")
         if not (isinstance(self.step_us, int) and self.step_us > 0):
             raise ValueError(f"step_us must be a positive integer (us), got {self.step_us!r}")
         if not (isinstance(self.substeps, int) and self.substeps >= 1):

@@ -91,6 +91,10 @@ class SensorNoise:
     baro_hpa: float = 0.012  # hPa (~0.1 m)
     gps_pos_m: float = 0.3  # m, horizontal and vertical
     gps_vel_mps: float = 0.05  # m/s per axis
+    # the pose feed (``noisy_odometry``, in-process only): a motion-capture system's order
+    odom_pos_m: float = 0.002  # m per axis
+    odom_vel_mps: float = 0.01  # m/s per axis
+    odom_att_rad: float = 0.002  # rad per body axis (a small rotation), the rates take gyro_radps
 
 
 @dataclass(frozen=True)
@@ -162,6 +166,23 @@ def _noisy(value: np.ndarray, std: float, rng) -> np.ndarray:
 
 def _use_noise(noise, rng) -> bool:
     return noise is not None and rng is not None
+
+
+def noisy_odometry(odo: Odometry, noise: SensorNoise, rng: np.random.Generator) -> Odometry:
+    """``odo`` with white Gaussian noise of ``noise``'s odom_* stds (rates: gyro_radps), drawn from
+    ``rng`` (10 draws per call, in a fixed order), still float32: position and velocity (NED) per
+    axis, attitude as a small body rotation q (x) [1, dtheta / 2] (normalised)."""
+    f32 = np.float32
+    pos = _noisy(odo.position_ned.astype(float), noise.odom_pos_m, rng)
+    vel = _noisy(odo.velocity_ned.astype(float), noise.odom_vel_mps, rng)
+    half = 0.5 * rng.normal(0.0, noise.odom_att_rad, size=3)
+    rates = _noisy(odo.rates_frd.astype(float), noise.gyro_radps, rng)
+    w, x, y, z = (float(v) for v in odo.q_ned_frd)
+    a, b, c = (float(v) for v in half)
+    q = np.array([w - x * a - y * b - z * c, x + w * a + y * c - z * b,
+                  y + w * b + z * a - x * c, z + w * c + x * b - y * a])
+    q /= math.sqrt(float(q @ q))
+    return Odometry(odo.time_us, pos.astype(f32), q.astype(f32), vel.astype(f32), rates.astype(f32))
 
 
 def specific_force_frd(state: PlantState, g: float = G0) -> np.ndarray:

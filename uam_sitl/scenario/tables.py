@@ -16,8 +16,7 @@ from __future__ import annotations
 
 from uam_sitl.control import registry
 from uam_sitl.scenario import indices
-
-CASE_KEYS = {1: "table2_case1_no_disturbance", 2: "table3_case2_disturbance"}
+from uam_sitl.scenario.cases import CASE_KEYS, case as case_definition
 UNITS = indices.UNITS
 REL_MARGIN = 0.10
 BASELINE = "ismc"  # the ratios and verdicts are against this controller
@@ -65,22 +64,27 @@ def _in_order(ours: dict) -> list[str]:
     return [c for c in order if c in ours] + sorted(c for c in ours if c not in order)
 
 
-def format_table(case: int, ours: dict, paper: dict) -> str:
+def format_table(case: int, ours: dict, paper: dict | None) -> str:
     """One case: rows = indices; columns = ours / paper per controller (the paper's six), then every
-    other index we have (no paper value), then each controller's ratio to ISMC."""
+    other index we have (no paper value), then each controller's ratio to ISMC. A case the paper does
+    not have (``cases.Case.paper_table`` None, or ``paper`` None) has no paper columns."""
+    definition = case_definition(case)
+    with_paper = definition.paper_table is not None and paper is not None
     ctrls = _in_order(ours)
     others = [c for c in ctrls if c != BASELINE] if BASELINE in ours else []
-    head = f"{'index':30s} {'unit':>5s}" + "".join(f" {c.upper() + ' ours':>11s} {c.upper() + ' paper':>11s}"
-                                                     for c in ctrls)
+    head = f"{'index':30s} {'unit':>5s}" + "".join(
+        f" {c.upper() + ' ours':>11s}" + (f" {c.upper() + ' paper':>11s}" if with_paper else "") for c in ctrls)
     head += "".join(f" {c.upper() + '/' + BASELINE.upper():>10s}" for c in others)
-    lines = [f"Case {case} ({'no disturbance' if case == 1 else 'disturbance'}) -- paper Table {case + 1}",
-             head, "-" * len(head)]
+    source = f"paper Table {definition.paper_table}" if definition.paper_table is not None else "not in the paper"
+    lines = [f"Case {case} ({definition.title}) -- {source}", head, "-" * len(head)]
     names = [n for n in indices.ALL_INDEX_NAMES if all(n in ours[c] for c in ctrls)]
     for name in names:
         row = f"{name:30s} {UNITS[name]:>5s}"
         for c in ctrls:
-            ref = paper.get(c, {}).get(name)
-            row += _num(ours[c][name]) + (f" {ref:11.3f}" if ref is not None else f" {'-':>11s}")
+            row += _num(ours[c][name])
+            if with_paper:
+                ref = paper.get(c, {}).get(name)
+                row += f" {ref:11.3f}" if ref is not None else f" {'-':>11s}"
         row += "".join(f" {ratio_cell(name, ours[BASELINE][name], ours[c][name]):>10s}" for c in others)
         lines.append(row)
         if name == indices.INDEX_NAMES[-1] and len(names) > len(indices.INDEX_NAMES):

@@ -30,6 +30,7 @@ import numpy as np
 
 from uam_sitl.contracts import config as cfgmod, geo
 from uam_sitl.plant import loop as plant_loop, sensors
+from uam_sitl.plant.uncertainty import add_plant_arguments, plant_options_from_args
 from uam_sitl.contracts.instance import Endpoints, add_endpoint_arguments, endpoints_from_args
 from uam_sitl.contracts.logutil import StopFlag, flush_logs, setup_logging
 from uam_sitl.sim.sim_link import (
@@ -424,12 +425,12 @@ def build_parser() -> argparse.ArgumentParser:
     add_endpoint_arguments(p)
     p.add_argument("--config", default=None, help="TOML file; section [sim]")
     p.add_argument("--speed", default=None, help="1 (real time, default), F (F x real time) or max")
-    p.add_argument("--disturbance", default=None, choices=("none", "paper"), help="disturbance (default none)")
     p.add_argument("--model", default=None, choices=("paper", "full"), help="dynamics model (default full)")
     p.add_argument("--params", default=None, choices=("paper", "physical"), help="parameter preset")
     p.add_argument("--lockstep-timeout", type=float, default=None, metavar="S",
                    help="wall-clock bound on a lockstep reply (s, default 0.5)")
     p.add_argument("--noise-seed", type=int, default=None, metavar="N", help="turn sensor noise on, seeded N")
+    add_plant_arguments(p)  # --disturbance, the bias, payload and mismatch options (docs/SIM.md)
     p.add_argument("--no-zenoh", action="store_true", help="no arm bus (plant and MAVLink only)")
     p.add_argument("--log-file", default=None, help="also log to this file")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
@@ -449,8 +450,12 @@ def configure(args):
         raise cfgmod.ConfigError(f"--lockstep-timeout: must be > 0 s, got {args.lockstep_timeout}")
     sim_cfg = cfgmod.with_overrides(sim_cfg, "option", speed=args.speed, lockstep_timeout_s=args.lockstep_timeout,
                                     noise_seed=args.noise_seed)
-    plant_cfg = cfgmod.with_overrides(plant_cfg, "option --model/--params/--disturbance", model=args.model,
-                                      params=args.params, disturbance=args.disturbance)
+    plant_cfg = cfgmod.with_overrides(plant_cfg, "option --model/--params", model=args.model, params=args.params)
+    try:
+        options = plant_options_from_args(args, {"bias": plant_cfg.bias, "uncertainty": plant_cfg.uncertainty})
+    except ValueError as exc:  # the message names the flag
+        raise cfgmod.ConfigError(str(exc)) from None
+    plant_cfg = cfgmod.with_overrides(plant_cfg, "option --disturbance", **options)
     return sim_cfg, plant_cfg
 
 
