@@ -92,9 +92,9 @@ class SensorNoise:
     gps_pos_m: float = 0.3  # m, horizontal and vertical
     gps_vel_mps: float = 0.05  # m/s per axis
     # the pose feed (``noisy_odometry``, in-process only): a motion-capture system's order
-    odom_pos_m: float = 0.002  # m per axis
-    odom_vel_mps: float = 0.01  # m/s per axis
-    odom_att_rad: float = 0.002  # rad per body axis (a small rotation), the rates take gyro_radps
+    odom_pos_m: float = 0.0005  # m per axis
+    odom_vel_mps: float = 0.005  # m/s per axis
+    odom_att_rad: float = 0.001  # rad per body axis (a small rotation), the rates take gyro_radps
 
 
 @dataclass(frozen=True)
