@@ -135,3 +135,39 @@ def test_plots_are_written(tmp_path):
     for f in files + files2:
         data = f.read_bytes()
         assert data.startswith(PNG_MAGIC) and len(data) > 10_000
+
+
+def test_case3_plots_are_titled_with_the_case(tmp_path, monkeypatch):
+    titles = []
+    real = plots._save
+    monkeypatch.setattr(plots, "_save", lambda fig, path: titles.append(
+        (fig._suptitle.get_text() if fig._suptitle else fig.axes[0].get_title())) or real(fig, path))
+    flights = {"ismc": synthetic_series(0.2), "pid": synthetic_series(0.8)}
+    files = plots.plot_case(tmp_path, 3, flights)
+    assert [f.name for f in files] == ["fig_case3_trajectory3d.png", "fig_case3_pose.png", "fig_case3_joints.png",
+                                       "fig_case3_tracking_error.png", "fig_case3_indices.png",
+                                       "fig_case3_disturbance.png"]
+    assert titles[0] == "Case 3 (persistent: 100 g payload + constant bias): 3-D trajectory"
+    assert not any("paper Fig" in t for t in titles)
+    assert all(f.read_bytes().startswith(PNG_MAGIC) for f in files)
+
+
+def test_spawned_case3_stack_gets_the_case_s_plant_flags(tmp_path):
+    from ground_station import main as gcs_main
+    from uam_sitl.plant.uncertainty import parse_plant_flags
+    from uam_sitl.scenario import cases
+
+    requests = []
+
+    class Refusing:
+        def prestart(self):
+            pass
+
+        def start(self, request, run_in):
+            requests.append(request)
+            raise RuntimeError("no stack in a unit test")
+
+    code = gcs_main.main(["paper", "--spawn", "--case", "3", "--controller", "pid", "--out", str(tmp_path),
+                          "--no-progress"], stacks=Refusing())
+    assert code == 1 and len(requests) == 1
+    assert parse_plant_flags(requests[0].plant_args) == cases.plant_options(3)

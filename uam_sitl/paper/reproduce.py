@@ -21,7 +21,8 @@ or with ``--config`` is its ``[control]`` section's ``model``/``params`` (defaul
 
 Writes to ``--out`` (default ``runs/reproduce-<plant>-<UTC time>/``):
 - ``indices.json``: the indices in the schema of ``paper_tables.json`` (``table2_case1_no_disturbance``
-  / ``table3_case2_disturbance`` -> controller -> index name -> value), only the cases run;
+  / ``table3_case2_disturbance`` / ``case3_persistent`` -> controller -> index name -> value), only the
+  cases run;
 - ``details.json``: per run the step responses, the per-phase indices (``indices.phase_indices``, with
   the commanded thrust and joint torques), the arm's excursion while the vehicle moves, divergence,
   wall time and the configuration;
