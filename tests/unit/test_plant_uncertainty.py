@@ -197,6 +197,9 @@ def test_plant_flags_round_trip_case_3():
     flags = plant_flags(options)
     assert parse_plant_flags(flags) == options
     assert plant_flags(cases.plant_options(1)) == ["--disturbance", "none"]
+    slow = {"disturbance": "slow", "bias": Bias(joint_nm=(1e-3, 0.0), period_s=7.0, phase_rad=-0.5),
+            "uncertainty": Uncertainty(param_scale=(("Ix", 1.2), ("b", 0.9)), motor_time_constant_scale=2.0)}
+    assert parse_plant_flags(plant_flags(slow)) == slow
     with pytest.raises(ValueError, match="not a plant option"):
         parse_plant_flags(["--speed", "max"])
 

@@ -8,7 +8,7 @@
 ``uam_sitl.scenario.cases``; quad only, no paper table), ``both`` = 1 and 2, ``all`` (default) = 1, 2, 3
 (1 and 2 for ``--plant ideal``). PLANT OPTIONS (quad only; ``uam_sitl.plant.uncertainty``, the same
 as ``uam-sim``'s): ``--disturbance``, ``--bias-force``, ``--bias-torque``, ``--bias-joint``,
-``--bias-onset``, ``--bias-period``, ``--payload``, ``--param-scale``, ``--kf-scale``,
+``--bias-onset``, ``--bias-period``, ``--bias-phase``, ``--payload``, ``--param-scale``, ``--kf-scale``,
 ``--motor-tau-scale`` change the plant of every case run (over the case's own options), never the
 controllers; ``--noise-seed N``: seeded noise on the odometry the autopilot receives.
 
@@ -91,7 +91,7 @@ def cases_of(choice: str, plant: str) -> tuple:
 
 
 PLANT_OPTION_DESTS = ("disturbance", "bias_force", "bias_torque", "bias_joint", "bias_onset", "bias_period",
-                      "payload", "param_scale", "kf_scale", "motor_tau_scale")
+                      "bias_phase", "payload", "param_scale", "kf_scale", "motor_tau_scale")
 
 
 def build_spec(plant: str, controller: str, case: int, model: str | None = None, params: str | None = None,

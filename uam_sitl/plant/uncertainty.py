@@ -83,10 +83,6 @@ class Uncertainty:
                                                      and math.isfinite(self.payload_kg) and self.payload_kg >= 0):
             raise ValueError(f"payload_kg must be a finite mass >= 0 (kg), got {self.payload_kg!r}")
 
-    @property
-    def is_nominal(self) -> bool:
-        return self == Uncertainty()
-
 
 @dataclass(frozen=True)
 class Bias:
@@ -182,7 +178,8 @@ def _float(text, flag: str, low: float, strict: bool) -> float:
     except (TypeError, ValueError):
         v = math.nan
     if not math.isfinite(v) or v < low or (strict and v == low):
-        raise ValueError(f"{flag}: expected a finite number {'>' if strict else '>='} {low:g}, got {text!r}")
+        bound = f" {'>' if strict else '>='} {low:g}" if math.isfinite(low) else ""
+        raise ValueError(f"{flag}: expected a finite number{bound}, got {text!r}")
     return v
 
 
@@ -210,6 +207,7 @@ def add_plant_arguments(p, *, with_disturbance: bool = True) -> None:
     p.add_argument("--bias-joint", default=None, metavar="T1,T2", help="bias joint torques (N m)")
     p.add_argument("--bias-onset", default=None, metavar="S", help="'step': onset after lift-off (s)")
     p.add_argument("--bias-period", default=None, metavar="S", help="'slow': period of the variation (s)")
+    p.add_argument("--bias-phase", default=None, metavar="RAD", help="'slow': phase of the variation (rad)")
     p.add_argument("--payload", default=None, metavar="KG", help="point mass at the end effector (kg)")
     p.add_argument("--param-scale", default=None, metavar="NAME=F[,NAME=F...]",
                    help=f"scale the plant's parameters ({', '.join(SCALABLE_PARAMS)})")
@@ -236,6 +234,8 @@ def plant_options_from_args(args, base: dict | None = None) -> dict:
         changes["onset_s"] = _float(args.bias_onset, "--bias-onset", 0.0, False)
     if args.bias_period is not None:
         changes["period_s"] = _float(args.bias_period, "--bias-period", 0.0, True)
+    if args.bias_phase is not None:
+        changes["phase_rad"] = _float(args.bias_phase, "--bias-phase", -math.inf, False)
     if changes:
         out["bias"] = dataclasses.replace(bias, **changes)
     unc = out.get("uncertainty", Uncertainty())
@@ -273,7 +273,7 @@ def plant_flags(options: dict) -> list[str]:
     if b.period_s != nb.period_s:
         flags += ["--bias-period", repr(b.period_s)]
     if b.phase_rad != nb.phase_rad:
-        raise ValueError("plant_flags: a 'slow' phase has no uam-sim flag (give it in the TOML [sim.bias])")
+        flags += ["--bias-phase", repr(b.phase_rad)]
     u, nu = options.get("uncertainty", Uncertainty()), Uncertainty()
     if u.payload_kg != nu.payload_kg:
         flags += ["--payload", repr(u.payload_kg)]
