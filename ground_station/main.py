@@ -120,6 +120,7 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
     try:
         if args.spawn:
             plant_args = tuple(plant_flags(cases.plant_options(case)))
+            info["plant_args"] = list(plant_args)
             stack = stacks.start(StackRequest(controller=controller, plant_args=plant_args,
                                               speed=str(args.speed or "max"), config=args.config,
                                               run_dir=str(out / f"stack-case{case}-{controller}"),
