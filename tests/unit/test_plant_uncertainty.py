@@ -275,3 +275,14 @@ def test_odometry_noise_in_process_is_seeded_and_stays_finite():
     assert not a.diverged and np.isfinite(a.q).all() and np.isfinite(a.motor).all()
     assert np.array_equal(a.motor, b.motor) and not np.array_equal(a.motor, c.motor)
     assert not np.array_equal(a.motor, exact.motor)
+
+
+def test_reproduce_hands_a_step_onset_to_the_recovery_index():
+    args = _flags(["--disturbance", "step", "--bias-joint", "0.01,0", "--bias-onset", "25"])
+    result = reproduce.reproduce("quad", (1,), ("pid",), plant_args=args, echo=lambda *a: None)
+    details = result["details"]["table2_case1_no_disturbance/pid"]
+    onset = details["disturbance_onset_us"]
+    assert 25_000_000 < onset < 27_000_000  # lift-off a moment after the arming tick, plus 25 s
+    assert tuple(details["spec"]["plant_config"]["bias"]["joint_nm"]) == (0.01, 0.0)
+    ix = result["indices"]["table2_case1_no_disturbance"]["pid"]
+    assert 0.0 < ix["recovery_time_s"] < 24.0  # the joint comes back within the phase
