@@ -36,6 +36,7 @@ CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILIT
                 | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
 HEARTBEAT_PERIOD_WALL_S = 1.0
 STATUSTEXT_LEN = 50
+PWM_MIN_US, PWM_MAX_US = 1000, 2000  # SERVO_OUTPUT_RAW of motor command 0 and 1 (PX4's PWM_MAIN_MIN/MAX)
 
 # Default stream rates (Hz, sim time) per link. 0 = not streamed unless requested.
 DEFAULT_RATES_HZ: dict[int, float] = {
@@ -52,6 +53,7 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
     M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: 10.0,  # q1, q2, q1_sp, q2_sp (rad), arm_ctrl: a message each per sample
     M.MAVLINK_MSG_ID_VFR_HUD: 4.0,
+    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 5.0,  # the four motor commands as PWM (us), PX4 order
     M.MAVLINK_MSG_ID_ODOMETRY: 0.0,  # full-precision pose, on request (e.g. 100 Hz for recording)
 }
 
@@ -63,6 +65,7 @@ DATA_STREAMS: dict[int, tuple[int, ...]] = {
     M.MAV_DATA_STREAM_RAW_CONTROLLER: (M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,),
     M.MAV_DATA_STREAM_POSITION: (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT),
     M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION),
+    M.MAV_DATA_STREAM_RC_CHANNELS: (M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,),
     M.MAV_DATA_STREAM_EXTRA2: (M.MAVLINK_MSG_ID_VFR_HUD,),
     M.MAV_DATA_STREAM_EXTRA3: (M.MAVLINK_MSG_ID_SYSTEM_TIME, M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,
                                M.MAVLINK_MSG_ID_HOME_POSITION),
@@ -273,6 +276,14 @@ def vfr_hud(s: Snapshot) -> list:
                                       s.home.alt_m - float(p[2]), -float(v[2]))]
 
 
+def servo_output_raw(s: Snapshot) -> list:
+    """The motor commands (0..1, PX4 motor order) as SERVO_OUTPUT_RAW on port 0: PWM_MIN_US + u *
+    (PWM_MAX_US - PWM_MIN_US) microseconds, as PX4 maps its outputs; time_usec is sim time (mod 2^32)."""
+    pwm = [int(round(PWM_MIN_US + min(1.0, max(0.0, _f(u))) * (PWM_MAX_US - PWM_MIN_US))) for u in s.motors]
+    pwm = (pwm + [0] * 8)[:8]
+    return [M.MAVLink_servo_output_raw_message(int(s.time_us) & 0xFFFFFFFF, 0, *pwm)]
+
+
 def odometry(s: Snapshot) -> list:
     o = s.odometry
     if o is None:
@@ -299,6 +310,7 @@ BUILDERS = {
     M.MAVLINK_MSG_ID_MISSION_CURRENT: mission_current,
     M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: named_value_floats,
     M.MAVLINK_MSG_ID_VFR_HUD: vfr_hud,
+    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: servo_output_raw,
     M.MAVLINK_MSG_ID_ODOMETRY: odometry,
 }
 assert set(BUILDERS) == set(DEFAULT_RATES_HZ)

@@ -1,0 +1,429 @@
+"""Live 3-D view and recording of flights with Rerun (the optional extra ``view``: ``pip install -e '.[view]'``).
+
+A pure *listener*: it turns the MAVLink telemetry a ground station receives into Rerun entities on the
+sim-time timeline ``sim_time`` (from the messages' ``time_boot_ms``/``time_usec``). It sends nothing to
+the lockstep path: ``uam-gcs paper --view/--record`` hands it the messages the ground station's link
+already receives (:class:`FlightLogger` is one more listener of ``ground_station.link.VehicleLink``);
+``uam-sitl up --view/--record`` runs a :class:`TelemetryWatcher` that joins each autopilot's GCS link
+as a second ground station would (docs/INTERFACES.md, "Ports": its own UDP port, HEARTBEATs to the
+autopilot's GCS-link port 18570 + i; it changes no stream rate).
+
+Entities, for a vehicle (or flight) named ``N`` (``uam_<S>`` for system id S, ``case<C>_<ctrl>`` in
+``uam-gcs paper``). Frames: ``world`` is world NED (x north, y east, z down, metres), declared as
+Rerun's FRD view coordinates; ``world/N`` carries the vehicle's pose (translation NED, rotation
+body FRD -> NED), so its children are in body FRD:
+
+- ``world/N``: Transform3D (LOCAL_POSITION_NED + ATTITUDE_QUATERNION)
+- ``world/N/body``: the airframe (static): a box and the rotor arms (model ``d``)
+- ``world/N/arm``: the arm's links in body FRD, :func:`arm_points_body` (joint 1, joint 2, link-2
+  centre of mass; model ``l1`` and ``b``; NAMED_VALUE_FLOAT q1, q2)
+- ``world/N_target``, ``world/N_reference``: the raw position target (POSITION_TARGET_LOCAL_NED) and
+  the shaped reference (:class:`LiveShaper`) as points in world NED
+- ``N/position/{x,y,z}``, ``N/attitude/{roll,pitch,yaw}``, ``N/target/{x,y,z,yaw}``,
+  ``N/reference/{x,y,z,yaw}``, ``N/joints/{q1,q2,q1_ref,q2_ref}``, ``N/error/{x,y,z,yaw,q1,q2}``
+  (measured minus reference), ``N/motors/{m1..m4}`` (0..1, SERVO_OUTPUT_RAW) as Scalars; ``N/status``
+  the STATUSTEXTs as a TextLog. Units: metres, radians, motor command 0..1.
+
+rerun is imported only here and only when a view or recording is asked for (:func:`require_rerun`);
+the rest of the project runs without it.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import select
+import socket
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from uam_sitl.contracts import frames
+from uam_sitl.contracts.mav import GCS_SYSID, mavlink, new_mavlink
+from uam_sitl.control.shaping import min_jerk
+from uam_sitl.model.params import preset
+
+log = logging.getLogger("gcs.view")
+
+VIEW_EXTRA_HINT = "--view needs the view extra: pip install -e '.[view]'"
+APPLICATION_ID = "uam-sitl"
+TIMELINE = "sim_time"  # Rerun duration timeline: the vehicle's sim time since its boot
+PWM_MIN_US, PWM_MAX_US = 1000, 2000  # SERVO_OUTPUT_RAW of motor command 0 and 1 (autopilot/telemetry.py)
+VIEW_COMPID = mavlink.MAV_COMP_ID_USER1  # the watcher's MAVLink component (system GCS_SYSID)
+HEARTBEAT_PERIOD_WALL_S = 1.0  # the watcher's HEARTBEAT: keeps it a live peer of the autopilot's link
+SHAPE_PARAM = "UAM_SHAPE_T"  # the autopilot's minimum-jerk time (s) of the shaped reference
+
+
+class ViewUnavailable(RuntimeError):
+    """rerun-sdk is not installed; the message is :data:`VIEW_EXTRA_HINT`."""
+
+
+def require_rerun():
+    """The ``rerun`` module, or :class:`ViewUnavailable` when the view extra is not installed."""
+    try:
+        import rerun
+    except ImportError as exc:
+        raise ViewUnavailable(VIEW_EXTRA_HINT) from exc
+    return rerun
+
+
+# --- geometry (pure) -----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Geometry:
+    """What the view draws, in metres: l1 link-1 length (joint 1 to joint 2), b joint 2 to the link-2
+    centre of mass, d body centre to each rotor axis (``uam_sitl.model.params``)."""
+
+    l1: float
+    b: float
+    d: float
+
+    @classmethod
+    def from_preset(cls, name: str = "physical") -> "Geometry":
+        p = preset(name)
+        return cls(l1=p.l1, b=p.b, d=p.d)
+
+
+def arm_points_body(q1: float, q2: float, l1: float, b: float) -> np.ndarray:
+    """(3, 3) joint 1, joint 2 and the link-2 centre of mass in body FRD (m).
+
+    The arm hangs below the body origin in the body x-z plane, joints about body y (docs/MODEL.md,
+    "Frames"): in the model's FLU r2 = [l1 sin q1 + b sin(q1+q2), 0, -l1 cos q1 - b cos(q1+q2)];
+    FRD flips y and z, so q1 = q2 = 0 hangs straight down (+z) and q1 > 0 swings it forward (+x)."""
+    a1, a12 = q1, q1 + q2
+    joint2 = np.array([l1 * math.sin(a1), 0.0, l1 * math.cos(a1)])
+    end = joint2 + np.array([b * math.sin(a12), 0.0, b * math.cos(a12)])
+    return np.vstack([np.zeros(3), joint2, end])
+
+
+def arm_points_ned(position_ned, euler_ned, q1: float, q2: float, l1: float, b: float) -> np.ndarray:
+    """(3, 3) the arm's points of :func:`arm_points_body` in world NED (m), for the vehicle at
+    ``position_ned`` (m) with attitude ``euler_ned`` = [roll, pitch, yaw] (rad, NED/FRD, ZYX)."""
+    r = frames.rotation_zyx(*(float(a) for a in euler_ned))  # body FRD -> world NED
+    return np.asarray(position_ned, dtype=float) + arm_points_body(q1, q2, l1, b) @ r.T
+
+
+def rotor_points_body(d: float) -> np.ndarray:
+    """(4, 3) rotor hubs in body FRD (m), PX4 order (``uam_sitl.model.rotors.rotor_positions`` in FLU)."""
+    a = d / math.sqrt(2.0)
+    flu = np.array([[a, -a], [-a, a], [a, a], [-a, -a]])
+    return np.column_stack([flu[:, 0], -flu[:, 1], np.zeros(4)])
+
+
+def motor_commands(msg) -> list[float]:
+    """The four motor commands (0..1) of a SERVO_OUTPUT_RAW (PWM us, PX4 order)."""
+    raw = (msg.servo1_raw, msg.servo2_raw, msg.servo3_raw, msg.servo4_raw)
+    return [(float(v) - PWM_MIN_US) / (PWM_MAX_US - PWM_MIN_US) for v in raw]
+
+
+class LiveShaper:
+    """The vehicle's shaped reference of one channel, recomputed from the raw targets as they arrive.
+
+    A minimum-jerk move over ``shaping_s`` from where the reference is when the target changes (the
+    rest-to-rest move of ``uam_sitl.control.shaping.min_jerk``, as ``ground_station.recorder`` recomputes
+    it; the paper's steps are further apart than UAM_SHAPE_T, so each move starts at rest). The switch
+    time is the stamp of the first target message showing the new value (at most one stream period
+    late). Constructor does no I/O."""
+
+    def __init__(self) -> None:
+        self.level: float | None = None  # where the running move started
+        self.target: float | None = None
+        self.start_us = 0
+
+    def set_target(self, time_us: int, target: float, shaping_s: float, initial: float) -> None:
+        """The raw target at sim time ``time_us``; ``initial``: the measured value, used for the first one."""
+        if self.target is None:
+            self.level, self.target, self.start_us = initial, target, time_us
+        elif target != self.target:
+            self.level = self.sample(time_us, shaping_s)
+            self.target, self.start_us = target, time_us
+
+    def sample(self, time_us: int, shaping_s: float) -> float | None:
+        """The reference at sim time ``time_us`` (None before the first target)."""
+        if self.target is None:
+            return None
+        return min_jerk(self.level, self.target, shaping_s, (time_us - self.start_us) * 1e-6)[0]
+
+
+def _name(raw) -> str:
+    if isinstance(raw, (bytes, bytearray)):
+        raw = raw.decode("ascii", errors="replace")
+    return raw.split("\x00", 1)[0]
+
+
+# --- logging ---------------------------------------------------------------------------------------------
+class FlightLogger:
+    """One vehicle's telemetry -> Rerun entities (module docstring). A listener: call it with every
+    MAVLink message of the vehicle, in arrival order. ``rec``: a ``rerun.RecordingStream``; ``name``:
+    the entity name ``N``. The constructor does no I/O; the static entities go out with the first message."""
+
+    def __init__(self, rec, name: str, geometry: Geometry | None = None) -> None:
+        self.rec = rec
+        self.name = name
+        self.geometry = geometry or Geometry.from_preset()
+        self.shaping_s: float | None = None  # UAM_SHAPE_T, from the PARAM_VALUE the link sees
+        self.time_us: int | None = None  # newest sim time seen
+        self.quaternion_xyzw = (0.0, 0.0, 0.0, 1.0)  # newest attitude, body FRD -> NED
+        self.euler: tuple | None = None
+        self.position: tuple | None = None
+        self.joints: dict[str, tuple[int, float]] = {}  # q1, q2, q1_sp, q2_sp -> (time_us, rad)
+        self.shapers = {k: LiveShaper() for k in ("x", "y", "z", "yaw")}
+        self.counters = {"messages": 0, "logged": 0}
+        self._static_done = False
+        self._rr = require_rerun()
+
+    def _at(self, time_us: int) -> None:
+        self.time_us = time_us if self.time_us is None else max(self.time_us, time_us)
+        self.rec.set_time(TIMELINE, duration=np.timedelta64(int(time_us), "us"))
+
+    def _log(self, path: str, archetype, static: bool = False) -> None:
+        self.rec.log(path, archetype, static=static)
+        self.counters["logged"] += 1
+
+    def _scalar(self, path: str, value: float) -> None:
+        self._log(f"{self.name}/{path}", self._rr.Scalars(float(value)))
+
+    def _log_static(self) -> None:
+        rr, g = self._rr, self.geometry
+        self._log("world", rr.ViewCoordinates.FRD, static=True)  # world NED: x forward = north, z down
+        rotors = rotor_points_body(g.d)
+        self._log(f"world/{self.name}/body", rr.Boxes3D(half_sizes=[[0.08, 0.08, 0.03]], colors=[[90, 90, 90]]),
+                  static=True)
+        self._log(f"world/{self.name}/rotors",
+                  rr.LineStrips3D([[[0.0, 0.0, 0.0], list(p)] for p in rotors], colors=[[60, 60, 60]]),
+                  static=True)
+        self._static_done = True
+
+    def __call__(self, msg) -> None:
+        self.counters["messages"] += 1
+        if not self._static_done:
+            self._log_static()
+        kind = msg.get_type()
+        handler = getattr(self, f"_on_{kind.lower()}", None)
+        if handler is not None:
+            handler(msg)
+
+    # --- one handler per message type --------------------------------------------------------------
+    def _on_attitude_quaternion(self, msg) -> None:
+        self.quaternion_xyzw = (msg.q2, msg.q3, msg.q4, msg.q1)  # MAVLink [w, x, y, z]
+
+    def _on_attitude(self, msg) -> None:
+        self._at(msg.time_boot_ms * 1000)
+        self.euler = (msg.roll, msg.pitch, msg.yaw)
+        for axis, v in zip(("roll", "pitch", "yaw"), self.euler):
+            self._scalar(f"attitude/{axis}", v)
+
+    def _on_local_position_ned(self, msg) -> None:
+        t = msg.time_boot_ms * 1000
+        self._at(t)
+        rr = self._rr
+        self.position = (msg.x, msg.y, msg.z)
+        self._log(f"world/{self.name}", rr.Transform3D(translation=self.position,
+                                                        quaternion=rr.Quaternion(xyzw=self.quaternion_xyzw)))
+        for axis, v in zip("xyz", self.position):
+            self._scalar(f"position/{axis}", v)
+        if self.shaping_s is None:
+            return
+        ref = {k: s.sample(t, self.shaping_s) for k, s in self.shapers.items()}
+        if any(v is None for v in ref.values()):
+            return
+        self._log(f"world/{self.name}_reference", rr.Points3D([[ref["x"], ref["y"], ref["z"]]],
+                                                              colors=[[40, 160, 40]], radii=[0.03]))
+        measured = dict(zip("xyz", self.position))
+        if self.euler is not None:
+            measured["yaw"] = self.euler[2]
+        for k, v in ref.items():
+            self._scalar(f"reference/{k}", v)
+            if k in measured:
+                err = measured[k] - v
+                self._scalar(f"error/{k}", frames.wrap_pi(err) if k == "yaw" else err)
+
+    def _on_position_target_local_ned(self, msg) -> None:
+        t = msg.time_boot_ms * 1000
+        self._at(t)
+        target = {"x": msg.x, "y": msg.y, "z": msg.z, "yaw": msg.yaw}
+        self._log(f"world/{self.name}_target", self._rr.Points3D([[msg.x, msg.y, msg.z]], colors=[[220, 60, 60]],
+                                                                 radii=[0.03]))
+        for k, v in target.items():
+            self._scalar(f"target/{k}", v)
+        if self.shaping_s is not None:
+            measured = dict(zip("xyz", self.position or (msg.x, msg.y, msg.z)))
+            measured["yaw"] = self.euler[2] if self.euler is not None else msg.yaw
+            for k, v in target.items():
+                self.shapers[k].set_target(t, float(v), self.shaping_s, float(measured[k]))
+
+    def _on_named_value_float(self, msg) -> None:
+        name = _name(msg.name)
+        if name not in ("q1", "q2", "q1_sp", "q2_sp"):
+            return
+        t = msg.time_boot_ms * 1000
+        self._at(t)
+        self.joints[name] = (t, float(msg.value))
+        self._scalar(f"joints/{name.replace('_sp', '_ref')}", msg.value)
+        if name == "q2" and self.joints.get("q1", (None,))[0] == t:
+            g = self.geometry
+            pts = arm_points_body(self.joints["q1"][1], msg.value, g.l1, g.b)
+            self._log(f"world/{self.name}/arm", self._rr.LineStrips3D([pts], colors=[[30, 110, 220]],
+                                                                      radii=[0.012]))
+        if name.endswith("_sp"):
+            joint = name[:2]
+            measured = self.joints.get(joint)
+            if measured is not None and measured[0] == t:
+                self._scalar(f"error/{joint}", measured[1] - msg.value)
+
+    def _on_servo_output_raw(self, msg) -> None:
+        if msg.port != 0:
+            return
+        t = int(msg.time_usec)  # sim time mod 2^32 us: unwrapped next to the newest time seen
+        if self.time_us is not None:
+            t += ((self.time_us - t + (1 << 31)) >> 32) << 32
+        self._at(t)
+        for i, u in enumerate(motor_commands(msg), start=1):
+            self._scalar(f"motors/m{i}", u)
+
+    def _on_param_value(self, msg) -> None:
+        if _name(msg.param_id) == SHAPE_PARAM and self.shaping_s is None:
+            self.shaping_s = float(msg.param_value)
+
+    def _on_statustext(self, msg) -> None:
+        if self.time_us is not None:
+            self._at(self.time_us)
+        self._log(f"{self.name}/status", self._rr.TextLog(_name(msg.text)))
+
+
+def open_recording(view: bool, record: str | Path | None, recording_id: str | None = None):
+    """A ``rerun.RecordingStream`` that streams to a spawned Rerun viewer (``view``) and/or writes the
+    file ``record`` (.rrd, opened by ``rerun FILE.rrd``). Raises :class:`ViewUnavailable` without the extra."""
+    rr = require_rerun()
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
+    sinks = []
+    if view:
+        rec.spawn(connect=False)  # the viewer binary shipped in the rerun-sdk wheel, on its default port
+        sinks.append(rr.GrpcSink())
+    if record is not None:
+        Path(record).parent.mkdir(parents=True, exist_ok=True)
+        sinks.append(rr.FileSink(str(record)))
+    rec.set_sinks(*sinks)
+    return rec
+
+
+def close_recording(rec) -> None:
+    """Flush and close ``rec`` (the file is complete afterwards)."""
+    rec.flush()
+    rec.disconnect()
+
+
+# --- uam-sitl up: a second ground station that only listens -------------------------------------------------
+class TelemetryWatcher:
+    """Joins the GCS link of each vehicle as a second ground station and logs its telemetry.
+
+    ``vehicles``: ``{sysid: (host, port)}`` of each autopilot's GCS-link socket (18570 + i). The watcher
+    binds its own UDP port (``bind``, default an OS-chosen port on 127.0.0.1), sends a HEARTBEAT (type
+    GENERIC: it is not a GCS, so it does not keep the autopilot's GCS-loss failsafe quiet) every second,
+    which makes it a peer that gets the link's telemetry, and reads UAM_SHAPE_T once. It never changes a
+    stream rate (those are per link and would change a user's GCS streams too). No I/O in the constructor."""
+
+    def __init__(self, rec, vehicles: dict[int, tuple[str, int]], geometry: Geometry | None = None,
+                 bind: tuple[str, int] = ("127.0.0.1", 0)) -> None:
+        self.vehicles = dict(vehicles)
+        self.bind = bind
+        self.loggers = {s: FlightLogger(rec, f"uam_{s}", geometry) for s in self.vehicles}
+        self.counters = {"datagrams": 0, "messages": 0, "other": 0}
+        self._sock: socket.socket | None = None
+        self._mav = None
+        self._parsers: dict[tuple, object] = {}
+
+    def open(self) -> "TelemetryWatcher":
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind(self.bind)
+        sock.setblocking(False)
+        self._sock = sock
+        self._mav = new_mavlink(GCS_SYSID, VIEW_COMPID)
+        log.info("view: listening on udp %s:%d for systems %s", *sock.getsockname(), sorted(self.vehicles))
+        return self
+
+    def close(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def _send(self, msg, addr) -> None:
+        try:
+            self._sock.sendto(msg.pack(self._mav), addr)
+        except OSError as exc:  # a vehicle not up yet: the next heartbeat tries again
+            log.debug("view: send to %s failed: %s", addr, exc)
+
+    def _hello(self) -> None:
+        hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                               mavlink.MAV_STATE_ACTIVE, 3)
+        for sysid, addr in self.vehicles.items():
+            self._send(hb, addr)
+            if self.loggers[sysid].shaping_s is None:
+                self._send(mavlink.MAVLink_param_request_read_message(sysid, 1, SHAPE_PARAM.encode(), -1), addr)
+
+    def _receive(self) -> None:
+        while True:
+            try:
+                data, addr = self._sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # ICMP port unreachable of a vehicle not up yet
+                continue
+            self.counters["datagrams"] += 1
+            parser = self._parsers.setdefault(addr, new_mavlink(GCS_SYSID, VIEW_COMPID))
+            for msg in parser.parse_buffer(data) or []:
+                logger = self.loggers.get(msg.get_srcSystem())
+                if logger is None or msg.get_type() == "BAD_DATA":
+                    self.counters["other"] += 1
+                    continue
+                self.counters["messages"] += 1
+                logger(msg)
+
+    def run(self, stop) -> None:
+        """Listen until ``stop.is_set()`` (a ``threading.Event``-like object), at most 0.2 s late."""
+        next_hello = 0.0
+        while not stop.is_set():
+            now = time.monotonic()
+            if now >= next_hello:
+                self._hello()
+                next_hello = now + HEARTBEAT_PERIOD_WALL_S
+            ready, _, _ = select.select([self._sock], [], [], min(0.2, max(0.0, next_hello - now)))
+            if ready:
+                self._receive()
+
+    def __enter__(self) -> "TelemetryWatcher":
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+# --- reading a recording back (tests, the README figure) ------------------------------------------------------
+def read_recording(path: str | Path) -> dict[str, dict[str, tuple[np.ndarray, list]]]:
+    """The temporal data of an .rrd file with Rerun's own reader: ``{entity path: {component column:
+    (sim_time in us as int64, values in time order)}}``. Rows without ``sim_time`` are left out."""
+    require_rerun()
+    import pyarrow as pa
+    from rerun.chunk import RrdReader
+
+    out: dict[str, dict[str, tuple[list, list]]] = {}
+    for chunk in RrdReader(str(path)).stream():
+        if chunk.is_static or TIMELINE not in chunk.timeline_names:
+            continue
+        batch = chunk.to_record_batch()
+        t_ns = batch.column(TIMELINE).cast(pa.int64()).to_numpy(zero_copy_only=False)
+        entity = out.setdefault(chunk.entity_path, {})
+        for name in batch.schema.names:
+            if name in (TIMELINE, "log_time") or name.startswith("rerun.controls"):
+                continue
+            times, values = entity.setdefault(name, ([], []))
+            times.extend(int(t) // 1000 for t in t_ns)
+            values.extend(batch.column(name).to_pylist())
+    result = {}
+    for entity, columns in out.items():
+        result[entity] = {}
+        for name, (times, values) in columns.items():
+            order = np.argsort(np.asarray(times, dtype=np.int64), kind="stable")
+            result[entity][name] = (np.asarray(times, dtype=np.int64)[order], [values[i] for i in order])
+    return result
