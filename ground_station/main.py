@@ -1,7 +1,7 @@
 """``uam-gcs paper``: fly the paper's Section 4 through MAVLink and write the results.
 
     uam-gcs paper [--case 1|2|both] [--controller ismc|smc|pid|PLUGIN|all] [--spawn] [--speed 1|F|max]
-                  [--out DIR] [--instance I] [address options] [--config FILE]
+                  [--out DIR] [--instance I] [address options] [--config FILE] [--view] [--record FILE.rrd]
 
 Without ``--spawn`` it flies the vehicle of a stack that is already running; the disturbance is the
 plant's option, and the arm controller's law its own, so start that stack to match the flight:
@@ -15,7 +15,8 @@ Outputs under ``--out`` (default ``runs/<timestamp>/``): ``case<C>_<ctrl>.tlog``
 directions), ``case<C>_<ctrl>.csv`` (the recorded series, see ``ground_station.recorder.COLUMNS``),
 ``indices.json`` (the paper's table layout), ``fig_*.png``, ``run.json`` (wall times, counters,
 peak memory of the spawned processes) and, with --spawn, each stack's process logs in
-``stack-case<C>-<ctrl>/``. Exit code 0 when every flight succeeded, 1 otherwise, 2 on bad options.
+``stack-case<C>-<ctrl>/``. ``--view`` streams every flight to a Rerun viewer, ``--record FILE.rrd``
+writes the same to a file (``ground_station.view``; entities named ``case<C>_<ctrl>``; the extra ``view``). Exit code 0 when every flight succeeded, 1 otherwise, 2 on bad options.
 """
 
 from __future__ import annotations
@@ -62,6 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ready-timeout", type=float, default=60.0, help="with --spawn: wall s for a stack to come up")
     p.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--view", action="store_true", help="stream the flights to a Rerun viewer (extra 'view')")
+    p.add_argument("--record", default=None, metavar="FILE.rrd",
+                   help="write the flights' Rerun recording to FILE.rrd (open it with: rerun FILE.rrd)")
     add_endpoint_arguments(p)
     return parser
 
@@ -100,9 +104,10 @@ class _Progress:
 
 
 def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_info: dict,
-            spawner: Spawner, stacks: StackStarter | None) -> dict:
+            spawner: Spawner, stacks: StackStarter | None, recording=None) -> dict:
     """One flight (starting its own stack with --spawn, from ``spawner``'s thread); returns its
-    recorded series. The calling thread flies at ``cfg.recording_niceness`` (priority.py)."""
+    recorded series. The calling thread flies at ``cfg.recording_niceness`` (priority.py).
+    ``recording``: a Rerun recording stream the flight's telemetry is logged to (``--view``/``--record``)."""
     from .link import VehicleLink
     from .paper import fly_paper
 
@@ -110,6 +115,7 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
     info: dict = {"case": case, "controller": controller}
     run_info["flights"][name] = info
     stack = None
+    viewer = None  # the flight's ground_station.view.FlightLogger (--view/--record)
     started = time.monotonic()
     try:
         if args.spawn:
@@ -127,10 +133,17 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
         progress = _Progress(f"case {case} {controller.upper()}", not args.no_progress)
         try:
             with VehicleLink(listen, ep.gcs_port, ep.sysid, cfg, tlog_path=out / f"{name}.tlog") as link:
+                if recording is not None:
+                    from .view import FlightLogger
+
+                    viewer = FlightLogger(recording, name)
+                    link.listeners.append(viewer)
                 flight = fly_paper(link, case, controller, cfg, progress=progress,
                                    watchdog=stack.check_alive if stack is not None else None)
         finally:
             progress.close()
+            if viewer is not None:
+                viewer.flush()
         info["flight_wall_s"] = flight.wall_s["flight"]  # arm -> mission complete
         info["setup_wall_s"] = flight.wall_s["setup"]
         info["land_wall_s"] = flight.wall_s["land"]
@@ -157,11 +170,24 @@ def run_paper(args, stacks: StackStarter | None = None) -> int:
         print("uam-gcs: --spawn needs the launcher: run the uam-gcs command "
               "(python -m uam_sitl.orchestration.gcs)", file=sys.stderr)
         return 2
-    with Spawner() as spawner:
-        return _run_paper(args, spawner, stacks)
+    recording = None
+    if args.view or args.record:
+        from .view import ViewUnavailable, close_recording, open_recording
+
+        try:
+            recording = open_recording(args.view, args.record)
+        except ViewUnavailable as exc:
+            print(f"uam-gcs: {exc}", file=sys.stderr)
+            return 2
+    try:
+        with Spawner() as spawner:
+            return _run_paper(args, spawner, stacks, recording)
+    finally:
+        if recording is not None:
+            close_recording(recording)
 
 
-def _run_paper(args, spawner: Spawner, stacks: StackStarter | None) -> int:
+def _run_paper(args, spawner: Spawner, stacks: StackStarter | None, recording=None) -> int:
     if args.spawn:
         spawner.run(stacks.prestart)  # the stacks' template process loads while this one imports
     from .plots import plot_case
@@ -198,7 +224,7 @@ def _run_paper(args, spawner: Spawner, stacks: StackStarter | None) -> int:
         flights = {}
         for ctrl in controllers:
             try:
-                rec = fly_one(args, cfg, out, case, ctrl, run_info, spawner, stacks)
+                rec = fly_one(args, cfg, out, case, ctrl, run_info, spawner, stacks, recording)
             except Exception as exc:  # noqa: BLE001 - one failed flight is reported, the others still fly
                 log.error("case %d %s failed: %s", case, ctrl, exc, exc_info=log.isEnabledFor(logging.DEBUG))
                 print(f"uam-gcs: case {case} {ctrl}: FAILED: {exc}", file=sys.stderr)

@@ -34,6 +34,7 @@ import logging
 import math
 import select
 import socket
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -153,10 +154,17 @@ def _name(raw) -> str:
 
 
 # --- logging ---------------------------------------------------------------------------------------------
+FLUSH_WALL_S = 0.25  # buffered samples go out at least this often (wall time): the live view's lag
+
+
 class FlightLogger:
     """One vehicle's telemetry -> Rerun entities (module docstring). A listener: call it with every
     MAVLink message of the vehicle, in arrival order. ``rec``: a ``rerun.RecordingStream``; ``name``:
-    the entity name ``N``. The constructor does no I/O; the static entities go out with the first message."""
+    the entity name ``N``. The constructor does no I/O; the static entities go out with the first message.
+
+    A message costs a few list appends: samples are buffered per entity and sent as columns
+    (``send_columns``) every :data:`FLUSH_WALL_S` and by :meth:`flush`; logging each sample on its own
+    costs ~0.1 ms, too slow for a ground station that keeps up with ``--speed max``."""
 
     def __init__(self, rec, name: str, geometry: Geometry | None = None) -> None:
         self.rec = rec
@@ -169,84 +177,109 @@ class FlightLogger:
         self.position: tuple | None = None
         self.joints: dict[str, tuple[int, float]] = {}  # q1, q2, q1_sp, q2_sp -> (time_us, rad)
         self.shapers = {k: LiveShaper() for k in ("x", "y", "z", "yaw")}
-        self.counters = {"messages": 0, "logged": 0}
+        self.counters = {"messages": 0, "samples": 0, "flushes": 0}
+        self._buffers: dict[tuple[str, str], tuple[list, list]] = {}  # (kind, path) -> (times us, values)
+        self._next_flush_wall = 0.0
         self._static_done = False
         self._rr = require_rerun()
 
-    def _at(self, time_us: int) -> None:
-        self.time_us = time_us if self.time_us is None else max(self.time_us, time_us)
-        self.rec.set_time(TIMELINE, duration=np.timedelta64(int(time_us), "us"))
+    # --- buffering ------------------------------------------------------------------------------------
+    def _put(self, kind: str, path: str, time_us: int, value) -> None:
+        times, values = self._buffers.setdefault((kind, path), ([], []))
+        times.append(time_us)
+        values.append(value)
+        self.counters["samples"] += 1
+        if self.time_us is None or time_us > self.time_us:
+            self.time_us = time_us
 
-    def _log(self, path: str, archetype, static: bool = False) -> None:
-        self.rec.log(path, archetype, static=static)
-        self.counters["logged"] += 1
+    def _scalar(self, path: str, time_us: int, value: float) -> None:
+        self._put("scalar", f"{self.name}/{path}", time_us, float(value))
 
-    def _scalar(self, path: str, value: float) -> None:
-        self._log(f"{self.name}/{path}", self._rr.Scalars(float(value)))
+    def flush(self) -> None:
+        """Send every buffered sample to the recording."""
+        rr = self._rr
+        for (kind, path), (times, values) in self._buffers.items():
+            if not times:
+                continue
+            index = [rr.TimeColumn(TIMELINE, duration=np.asarray(times, dtype="timedelta64[us]"))]
+            n = len(times)
+            if kind == "scalar":
+                columns = rr.Scalars.columns(scalars=np.asarray(values, dtype=float))
+            elif kind == "pose":
+                arr = np.asarray(values, dtype=float)
+                columns = rr.Transform3D.columns(translation=arr[:, :3], quaternion=arr[:, 3:])
+            elif kind == "point":
+                columns = rr.Points3D.columns(positions=np.asarray(values, dtype=float)).partition([1] * n)
+            else:  # "strip": one line strip per sample
+                columns = rr.LineStrips3D.columns(strips=np.asarray(values, dtype=float)).partition([1] * n)
+            self.rec.send_columns(path, indexes=index, columns=columns)
+            times.clear()
+            values.clear()
+        self.counters["flushes"] += 1
 
     def _log_static(self) -> None:
-        rr, g = self._rr, self.geometry
-        self._log("world", rr.ViewCoordinates.FRD, static=True)  # world NED: x forward = north, z down
-        rotors = rotor_points_body(g.d)
-        self._log(f"world/{self.name}/body", rr.Boxes3D(half_sizes=[[0.08, 0.08, 0.03]], colors=[[90, 90, 90]]),
-                  static=True)
-        self._log(f"world/{self.name}/rotors",
-                  rr.LineStrips3D([[[0.0, 0.0, 0.0], list(p)] for p in rotors], colors=[[60, 60, 60]]),
-                  static=True)
+        rr, g, n = self._rr, self.geometry, self.name
+        self.rec.log("world", rr.ViewCoordinates.FRD, static=True)  # world NED: x forward = north, z down
+        self.rec.log(f"world/{n}/body", rr.Boxes3D(half_sizes=[[0.08, 0.08, 0.03]], colors=[[90, 90, 90]]),
+                     static=True)
+        self.rec.log(f"world/{n}/rotors", rr.LineStrips3D([[[0.0, 0.0, 0.0], list(p)] for p in rotor_points_body(g.d)],
+                                                          colors=[[60, 60, 60]]), static=True)
+        self.rec.log(f"world/{n}/arm", rr.LineStrips3D.from_fields(colors=[[30, 110, 220]], radii=[0.012]),
+                     static=True)
+        self.rec.log(f"world/{n}_target", rr.Points3D.from_fields(colors=[[220, 60, 60]], radii=[0.03]), static=True)
+        self.rec.log(f"world/{n}_reference", rr.Points3D.from_fields(colors=[[40, 160, 40]], radii=[0.03]),
+                     static=True)
         self._static_done = True
 
     def __call__(self, msg) -> None:
         self.counters["messages"] += 1
         if not self._static_done:
             self._log_static()
-        kind = msg.get_type()
-        handler = getattr(self, f"_on_{kind.lower()}", None)
+        handler = getattr(self, f"_on_{msg.get_type().lower()}", None)
         if handler is not None:
             handler(msg)
+        now = time.monotonic()
+        if now >= self._next_flush_wall:
+            self.flush()
+            self._next_flush_wall = now + FLUSH_WALL_S
 
     # --- one handler per message type --------------------------------------------------------------
     def _on_attitude_quaternion(self, msg) -> None:
         self.quaternion_xyzw = (msg.q2, msg.q3, msg.q4, msg.q1)  # MAVLink [w, x, y, z]
 
     def _on_attitude(self, msg) -> None:
-        self._at(msg.time_boot_ms * 1000)
+        t = msg.time_boot_ms * 1000
         self.euler = (msg.roll, msg.pitch, msg.yaw)
         for axis, v in zip(("roll", "pitch", "yaw"), self.euler):
-            self._scalar(f"attitude/{axis}", v)
+            self._scalar(f"attitude/{axis}", t, v)
 
     def _on_local_position_ned(self, msg) -> None:
         t = msg.time_boot_ms * 1000
-        self._at(t)
-        rr = self._rr
         self.position = (msg.x, msg.y, msg.z)
-        self._log(f"world/{self.name}", rr.Transform3D(translation=self.position,
-                                                        quaternion=rr.Quaternion(xyzw=self.quaternion_xyzw)))
+        self._put("pose", f"world/{self.name}", t, self.position + tuple(self.quaternion_xyzw))
         for axis, v in zip("xyz", self.position):
-            self._scalar(f"position/{axis}", v)
+            self._scalar(f"position/{axis}", t, v)
         if self.shaping_s is None:
             return
         ref = {k: s.sample(t, self.shaping_s) for k, s in self.shapers.items()}
         if any(v is None for v in ref.values()):
             return
-        self._log(f"world/{self.name}_reference", rr.Points3D([[ref["x"], ref["y"], ref["z"]]],
-                                                              colors=[[40, 160, 40]], radii=[0.03]))
+        self._put("point", f"world/{self.name}_reference", t, (ref["x"], ref["y"], ref["z"]))
         measured = dict(zip("xyz", self.position))
         if self.euler is not None:
             measured["yaw"] = self.euler[2]
         for k, v in ref.items():
-            self._scalar(f"reference/{k}", v)
+            self._scalar(f"reference/{k}", t, v)
             if k in measured:
                 err = measured[k] - v
-                self._scalar(f"error/{k}", frames.wrap_pi(err) if k == "yaw" else err)
+                self._scalar(f"error/{k}", t, frames.wrap_pi(err) if k == "yaw" else err)
 
     def _on_position_target_local_ned(self, msg) -> None:
         t = msg.time_boot_ms * 1000
-        self._at(t)
         target = {"x": msg.x, "y": msg.y, "z": msg.z, "yaw": msg.yaw}
-        self._log(f"world/{self.name}_target", self._rr.Points3D([[msg.x, msg.y, msg.z]], colors=[[220, 60, 60]],
-                                                                 radii=[0.03]))
+        self._put("point", f"world/{self.name}_target", t, (msg.x, msg.y, msg.z))
         for k, v in target.items():
-            self._scalar(f"target/{k}", v)
+            self._scalar(f"target/{k}", t, v)
         if self.shaping_s is not None:
             measured = dict(zip("xyz", self.position or (msg.x, msg.y, msg.z)))
             measured["yaw"] = self.euler[2] if self.euler is not None else msg.yaw
@@ -258,19 +291,15 @@ class FlightLogger:
         if name not in ("q1", "q2", "q1_sp", "q2_sp"):
             return
         t = msg.time_boot_ms * 1000
-        self._at(t)
         self.joints[name] = (t, float(msg.value))
-        self._scalar(f"joints/{name.replace('_sp', '_ref')}", msg.value)
+        self._scalar(f"joints/{name.replace('_sp', '_ref')}", t, msg.value)
         if name == "q2" and self.joints.get("q1", (None,))[0] == t:
             g = self.geometry
-            pts = arm_points_body(self.joints["q1"][1], msg.value, g.l1, g.b)
-            self._log(f"world/{self.name}/arm", self._rr.LineStrips3D([pts], colors=[[30, 110, 220]],
-                                                                      radii=[0.012]))
+            self._put("strip", f"world/{self.name}/arm", t, arm_points_body(self.joints["q1"][1], msg.value, g.l1, g.b))
         if name.endswith("_sp"):
-            joint = name[:2]
-            measured = self.joints.get(joint)
+            measured = self.joints.get(name[:2])
             if measured is not None and measured[0] == t:
-                self._scalar(f"error/{joint}", measured[1] - msg.value)
+                self._scalar(f"error/{name[:2]}", t, measured[1] - msg.value)
 
     def _on_servo_output_raw(self, msg) -> None:
         if msg.port != 0:
@@ -278,18 +307,18 @@ class FlightLogger:
         t = int(msg.time_usec)  # sim time mod 2^32 us: unwrapped next to the newest time seen
         if self.time_us is not None:
             t += ((self.time_us - t + (1 << 31)) >> 32) << 32
-        self._at(t)
         for i, u in enumerate(motor_commands(msg), start=1):
-            self._scalar(f"motors/m{i}", u)
+            self._scalar(f"motors/m{i}", t, u)
 
     def _on_param_value(self, msg) -> None:
         if _name(msg.param_id) == SHAPE_PARAM and self.shaping_s is None:
             self.shaping_s = float(msg.param_value)
 
     def _on_statustext(self, msg) -> None:
-        if self.time_us is not None:
-            self._at(self.time_us)
-        self._log(f"{self.name}/status", self._rr.TextLog(_name(msg.text)))
+        if self.time_us is None:
+            return
+        self.rec.set_time(TIMELINE, duration=np.timedelta64(int(self.time_us), "us"))
+        self.rec.log(f"{self.name}/status", self._rr.TextLog(_name(msg.text)))
 
 
 def open_recording(view: bool, record: str | Path | None, recording_id: str | None = None):
@@ -326,6 +355,7 @@ class TelemetryWatcher:
 
     def __init__(self, rec, vehicles: dict[int, tuple[str, int]], geometry: Geometry | None = None,
                  bind: tuple[str, int] = ("127.0.0.1", 0)) -> None:
+        self.rec = rec
         self.vehicles = dict(vehicles)
         self.bind = bind
         self.loggers = {s: FlightLogger(rec, f"uam_{s}", geometry) for s in self.vehicles}
@@ -333,6 +363,8 @@ class TelemetryWatcher:
         self._sock: socket.socket | None = None
         self._mav = None
         self._parsers: dict[tuple, object] = {}
+        self._thread: threading.Thread | None = None
+        self._stop: threading.Event | None = None
 
     def open(self) -> "TelemetryWatcher":
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -379,6 +411,24 @@ class TelemetryWatcher:
                     continue
                 self.counters["messages"] += 1
                 logger(msg)
+
+    def start(self) -> "TelemetryWatcher":
+        """Open the socket and listen on a daemon thread of its own until :meth:`stop`."""
+        self.open()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self.run, args=(self._stop,), name="view", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        """End the thread of :meth:`start`, send what is buffered and close the socket."""
+        if self._thread is not None:
+            self._stop.set()
+            self._thread.join(timeout_s)
+            self._thread = None
+        for logger in self.loggers.values():
+            logger.flush()
+        self.close()
 
     def run(self, stop) -> None:
         """Listen until ``stop.is_set()`` (a ``threading.Event``-like object), at most 0.2 s late."""

@@ -475,6 +475,31 @@ def add_arguments(parser) -> None:
     parser.add_argument("--port-offset", type=int, default=None, help="shift every MAVLink/TCP port by N")
     parser.add_argument("--zenoh-port", type=int, default=None, help=f"Zenoh router TCP port (default {ZENOH_PORT})")
     parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    parser.add_argument("--view", action="store_true",
+                        help="stream every vehicle's telemetry to a Rerun viewer (extra 'view'; ground_station.view)")
+    parser.add_argument("--record", default=None, metavar="FILE.rrd",
+                        help="write every vehicle's telemetry as a Rerun recording (open it with: rerun FILE.rrd)")
+
+
+def _start_view(args, stack: "Stack"):
+    """``--view``/``--record``: a ``ground_station.view.TelemetryWatcher`` on every instance's GCS link
+    (a listener beside the user's ground station), started; None without those options."""
+    if not (getattr(args, "view", False) or getattr(args, "record", None)):
+        return None
+    from ground_station.view import TelemetryWatcher, open_recording
+
+    rec = open_recording(args.view, args.record)
+    vehicles = {ep.sysid: (ep.host, ep.gcs_local_port)
+                for ep in (stack.endpoints(i) for i in range(stack.options.instances))}
+    return TelemetryWatcher(rec, vehicles).start()
+
+
+def _stop_view(watcher) -> None:
+    if watcher is not None:
+        from ground_station.view import close_recording
+
+        watcher.stop()
+        close_recording(watcher.rec)
 
 
 def options_from_args(args) -> tuple[StackOptions, LauncherConfig]:
@@ -502,6 +527,14 @@ def run(args) -> int:
     except ConfigError as exc:
         print(f"uam-sitl up: {exc}", file=sys.stderr)
         return 2
+    if getattr(args, "view", False) or getattr(args, "record", None):
+        from ground_station.view import ViewUnavailable, require_rerun
+
+        try:
+            require_rerun()
+        except ViewUnavailable as exc:
+            print(f"uam-sitl up: {exc}", file=sys.stderr)
+            return 2
     stop = StopFlag().install()
     stack = Stack(opts)
     try:
@@ -517,11 +550,14 @@ def run(args) -> int:
         return 1
     print(stack.endpoint_table(), flush=True)
     print("READY: all processes up; Ctrl-C or SIGTERM stops them", flush=True)
+    watcher = None
     try:
+        watcher = _start_view(args, stack)
         while not stop.wait(0.2):
             for child in stack.poll_dead():
                 log.error("%s", stack.describe_death(child, "process died"))
     finally:
+        _stop_view(watcher)
         codes = stack.stop()
         log.info("stack stopped (%s): exit codes %s", stop.signal_name or "exit", codes)
         flush_logs()
