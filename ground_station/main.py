@@ -175,7 +175,9 @@ def run_paper(args, stacks: StackStarter | None = None) -> int:
         from .view import ViewUnavailable, close_recording, open_recording
 
         try:
-            recording = open_recording(args.view, args.record)
+            names = [f"case{c}_{k}" for c in CASES[args.case]
+                     for k in (registry.controller_names() if args.controller == "all" else (args.controller,))]
+            recording = open_recording(args.view, args.record, names)
         except ViewUnavailable as exc:
             print(f"uam-gcs: {exc}", file=sys.stderr)
             return 2

@@ -224,10 +224,10 @@ class FlightLogger:
                      static=True)
         self.rec.log(f"world/{n}/rotors", rr.LineStrips3D([[[0.0, 0.0, 0.0], list(p)] for p in rotor_points_body(g.d)],
                                                           colors=[[60, 60, 60]]), static=True)
-        self.rec.log(f"world/{n}/arm", rr.LineStrips3D.from_fields(colors=[[30, 110, 220]], radii=[0.012]),
+        self.rec.log(f"world/{n}/arm", rr.LineStrips3D.from_fields(colors=[[30, 110, 220]], radii=[0.008]),
                      static=True)
-        self.rec.log(f"world/{n}_target", rr.Points3D.from_fields(colors=[[220, 60, 60]], radii=[0.03]), static=True)
-        self.rec.log(f"world/{n}_reference", rr.Points3D.from_fields(colors=[[40, 160, 40]], radii=[0.03]),
+        self.rec.log(f"world/{n}_target", rr.Points3D.from_fields(colors=[[220, 60, 60]], radii=[0.012]), static=True)
+        self.rec.log(f"world/{n}_reference", rr.Points3D.from_fields(colors=[[40, 160, 40]], radii=[0.012]),
                      static=True)
         self._static_done = True
 
@@ -321,9 +321,35 @@ class FlightLogger:
         self.rec.log(f"{self.name}/status", self._rr.TextLog(_name(msg.text)))
 
 
-def open_recording(view: bool, record: str | Path | None, recording_id: str | None = None):
+def blueprint(names):
+    """The view's layout for the vehicles (or flights) ``names``: the 3-D scene in world NED beside
+    time series of position and reference, joints, tracking errors and motor commands."""
+    rrb = require_rerun().blueprint
+
+    def series(title: str, parts: tuple[str, ...]):
+        return rrb.TimeSeriesView(name=title, origin="/", contents=[f"+ /{n}/{p}" for n in names for p in parts])
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(name="3-D, world NED", origin="/world"),
+            rrb.Vertical(
+                series("position and shaped reference (m, NED)",
+                       ("position/**", "reference/x", "reference/y", "reference/z")),
+                series("joints and references (rad)", ("joints/**",)),
+                series("tracking errors (m, rad)", ("error/**",)),
+                series("motor commands (0..1)", ("motors/**",)),
+            ),
+            column_shares=[3, 2],
+        ),
+        rrb.TimePanel(timeline=TIMELINE),
+        collapse_panels=True,
+    )
+
+
+def open_recording(view: bool, record: str | Path | None, names=(), recording_id: str | None = None):
     """A ``rerun.RecordingStream`` that streams to a spawned Rerun viewer (``view``) and/or writes the
-    file ``record`` (.rrd, opened by ``rerun FILE.rrd``). Raises :class:`ViewUnavailable` without the extra."""
+    file ``record`` (.rrd, opened by ``rerun FILE.rrd``), laid out by :func:`blueprint` for the
+    entity names ``names``. Raises :class:`ViewUnavailable` without the extra."""
     rr = require_rerun()
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
     sinks = []
@@ -333,7 +359,7 @@ def open_recording(view: bool, record: str | Path | None, recording_id: str | No
     if record is not None:
         Path(record).parent.mkdir(parents=True, exist_ok=True)
         sinks.append(rr.FileSink(str(record)))
-    rec.set_sinks(*sinks)
+    rec.set_sinks(*sinks, default_blueprint=blueprint(tuple(names)) if names else None)
     return rec
 
 

@@ -488,9 +488,9 @@ def _start_view(args, stack: "Stack"):
         return None
     from ground_station.view import TelemetryWatcher, open_recording
 
-    rec = open_recording(args.view, args.record)
     vehicles = {ep.sysid: (ep.host, ep.gcs_local_port)
                 for ep in (stack.endpoints(i) for i in range(stack.options.instances))}
+    rec = open_recording(args.view, args.record, [f"uam_{s}" for s in vehicles])
     return TelemetryWatcher(rec, vehicles).start()
 
 
