@@ -32,8 +32,11 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import select
+import shutil
 import socket
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -58,7 +61,8 @@ SHAPE_PARAM = "UAM_SHAPE_T"  # the autopilot's minimum-jerk time (s) of the shap
 
 
 class ViewUnavailable(RuntimeError):
-    """rerun-sdk is not installed; the message is :data:`VIEW_EXTRA_HINT`."""
+    """No view to be had: rerun-sdk is not installed (the message is :data:`VIEW_EXTRA_HINT`) or its
+    viewer cannot be started; the message says which."""
 
 
 def require_rerun():
@@ -354,7 +358,16 @@ def open_recording(view: bool, record: str | Path | None, names=(), recording_id
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
     sinks = []
     if view:
-        rec.spawn(connect=False)  # the viewer binary shipped in the rerun-sdk wheel, on its default port
+        if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            raise ViewUnavailable("--view needs a display (DISPLAY or WAYLAND_DISPLAY is not set): "
+                                  "use --record FILE.rrd and open it with: rerun FILE.rrd")
+        # the viewer binary of the rerun-sdk wheel: on PATH, or beside this interpreter (a venv not activated)
+        beside = Path(sys.executable).with_name("rerun")
+        try:
+            rr.spawn(connect=False, recording=rec, executable_path=None if shutil.which("rerun") or not
+                     beside.is_file() else str(beside))
+        except RuntimeError as exc:
+            raise ViewUnavailable(f"--view: cannot start the Rerun viewer: {str(exc).splitlines()[0]}") from exc
         sinks.append(rr.GrpcSink())
     if record is not None:
         Path(record).parent.mkdir(parents=True, exist_ok=True)
@@ -363,9 +376,13 @@ def open_recording(view: bool, record: str | Path | None, names=(), recording_id
     return rec
 
 
-def close_recording(rec) -> None:
-    """Flush and close ``rec`` (the file is complete afterwards)."""
-    rec.flush()
+def close_recording(rec, timeout_s: float = 10.0) -> None:
+    """Flush and close ``rec`` (a file sink is complete afterwards). A viewer that went away is
+    reported, not raised: the flight's own outputs do not depend on it."""
+    try:
+        rec.flush(timeout_sec=timeout_s)
+    except RuntimeError as exc:
+        log.warning("view: could not send everything to the Rerun viewer: %s", exc)
     rec.disconnect()
 
 

@@ -219,3 +219,25 @@ def test_watcher_joins_the_gcs_link_as_a_listening_peer_and_logs_its_telemetry(t
     data = view.read_recording(path)
     assert sorted(_scalars(data, "/uam_1/position/x")) == [k * 50_000 for k in range(10)]
     assert "/uam_1/reference/x" in data  # UAM_SHAPE_T came in
+
+
+def test_view_without_a_display_is_refused_with_the_way_out(monkeypatch):
+    pytest.importorskip("rerun")
+    monkeypatch.setattr(view.sys, "platform", "linux")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.raises(view.ViewUnavailable, match=r"--view needs a display .* --record FILE\.rrd"):
+        view.open_recording(True, None)
+
+
+def test_uam_sitl_up_view_exits_2_before_starting_anything(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    res = subprocess.run([sys.executable, "-m", "uam_sitl.orchestration.cli", "up", "--view", "--run-dir",
+                          str(tmp_path / "run")], env=env, capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2
+    assert res.stderr.strip().splitlines()[-1].startswith("uam-sitl up: --view needs")
+    assert not (tmp_path / "run").exists()  # no stack was started

@@ -481,25 +481,33 @@ def add_arguments(parser) -> None:
                         help="write every vehicle's telemetry as a Rerun recording (open it with: rerun FILE.rrd)")
 
 
-def _start_view(args, stack: "Stack"):
-    """``--view``/``--record``: a ``ground_station.view.TelemetryWatcher`` on every instance's GCS link
-    (a listener beside the user's ground station), started; None without those options."""
-    if not (getattr(args, "view", False) or getattr(args, "record", None)):
+def _open_view(args, instances: int):
+    """``--view``/``--record``: the Rerun recording of the vehicles (``ground_station.view``). Raises
+    ``ground_station.view.ViewUnavailable``."""
+    from ground_station.view import open_recording
+
+    return open_recording(args.view, args.record, [f"uam_{i + 1}" for i in range(instances)])
+
+
+def _start_view(recording, stack: "Stack"):
+    """A ``ground_station.view.TelemetryWatcher`` on every instance's GCS link (a listener beside the
+    user's ground station), started; None without a recording."""
+    if recording is None:
         return None
-    from ground_station.view import TelemetryWatcher, open_recording
+    from ground_station.view import TelemetryWatcher
 
     vehicles = {ep.sysid: (ep.host, ep.gcs_local_port)
                 for ep in (stack.endpoints(i) for i in range(stack.options.instances))}
-    rec = open_recording(args.view, args.record, [f"uam_{s}" for s in vehicles])
-    return TelemetryWatcher(rec, vehicles).start()
+    return TelemetryWatcher(recording, vehicles).start()
 
 
-def _stop_view(watcher) -> None:
+def _stop_view(watcher, recording) -> None:
     if watcher is not None:
+        watcher.stop()
+    if recording is not None:
         from ground_station.view import close_recording
 
-        watcher.stop()
-        close_recording(watcher.rec)
+        close_recording(recording)
 
 
 def options_from_args(args) -> tuple[StackOptions, LauncherConfig]:
@@ -527,12 +535,13 @@ def run(args) -> int:
     except ConfigError as exc:
         print(f"uam-sitl up: {exc}", file=sys.stderr)
         return 2
+    recording = None
     if getattr(args, "view", False) or getattr(args, "record", None):
-        from ground_station.view import ViewUnavailable, require_rerun
+        from ground_station.view import ViewUnavailable
 
         try:
-            require_rerun()
-        except ViewUnavailable as exc:
+            recording = _open_view(args, opts.instances)
+        except ViewUnavailable as exc:  # no extra, or no viewer
             print(f"uam-sitl up: {exc}", file=sys.stderr)
             return 2
     stop = StopFlag().install()
@@ -546,18 +555,19 @@ def run(args) -> int:
     except StackError as exc:
         log.error("%s", exc)
         stack.stop()
+        _stop_view(None, recording)
         flush_logs()
         return 1
     print(stack.endpoint_table(), flush=True)
     print("READY: all processes up; Ctrl-C or SIGTERM stops them", flush=True)
     watcher = None
     try:
-        watcher = _start_view(args, stack)
+        watcher = _start_view(recording, stack)
         while not stop.wait(0.2):
             for child in stack.poll_dead():
                 log.error("%s", stack.describe_death(child, "process died"))
     finally:
-        _stop_view(watcher)
+        _stop_view(watcher, recording)
         codes = stack.stop()
         log.info("stack stopped (%s): exit codes %s", stop.signal_name or "exit", codes)
         flush_logs()
