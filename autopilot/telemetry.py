@@ -27,7 +27,7 @@ from typing import Callable
 import numpy as np
 
 from uam_sitl.contracts import frames, geo
-from uam_sitl.contracts.mav import mavlink
+from uam_sitl.contracts.mav import PWM_MAX_US, PWM_MIN_US, mavlink
 
 M = mavlink
 FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # the PX4 release (1.15.0) whose MAVLink face this mimics
@@ -36,7 +36,6 @@ CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILIT
                 | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
 HEARTBEAT_PERIOD_WALL_S = 1.0
 STATUSTEXT_LEN = 50
-PWM_MIN_US, PWM_MAX_US = 1000, 2000  # SERVO_OUTPUT_RAW of motor command 0 and 1 (PX4's PWM_MAIN_MIN/MAX)
 
 # Default stream rates (Hz, sim time) per link. 0 = not streamed unless requested.
 DEFAULT_RATES_HZ: dict[int, float] = {

@@ -45,16 +45,16 @@ from pathlib import Path
 import numpy as np
 
 from uam_sitl.contracts import frames
-from uam_sitl.contracts.mav import GCS_SYSID, mavlink, new_mavlink
+from uam_sitl.contracts.mav import GCS_SYSID, PWM_MAX_US, PWM_MIN_US, mavlink, new_mavlink
 from uam_sitl.control.shaping import min_jerk
 from uam_sitl.model.params import preset
+from uam_sitl.model.rotors import RotorConfig, rotor_positions
 
 log = logging.getLogger("gcs.view")
 
 VIEW_EXTRA_HINT = "--view needs the view extra: pip install -e '.[view]'"
 APPLICATION_ID = "uam-sitl"
 TIMELINE = "sim_time"  # Rerun duration timeline: the vehicle's sim time since its boot
-PWM_MIN_US, PWM_MAX_US = 1000, 2000  # SERVO_OUTPUT_RAW of motor command 0 and 1 (autopilot/telemetry.py)
 VIEW_COMPID = mavlink.MAV_COMP_ID_USER1  # the watcher's MAVLink component (system GCS_SYSID)
 HEARTBEAT_PERIOD_WALL_S = 1.0  # the watcher's HEARTBEAT: keeps it a live peer of the autopilot's link
 SHAPE_PARAM = "UAM_SHAPE_T"  # the autopilot's minimum-jerk time (s) of the shaped reference
@@ -110,10 +110,10 @@ def arm_points_ned(position_ned, euler_ned, q1: float, q2: float, l1: float, b: 
 
 
 def rotor_points_body(d: float) -> np.ndarray:
-    """(4, 3) rotor hubs in body FRD (m), PX4 order (``uam_sitl.model.rotors.rotor_positions`` in FLU)."""
-    a = d / math.sqrt(2.0)
-    flu = np.array([[a, -a], [-a, a], [a, a], [-a, -a]])
-    return np.column_stack([flu[:, 0], -flu[:, 1], np.zeros(4)])
+    """(4, 3) rotor hubs in body FRD (m), PX4 order: ``uam_sitl.model.rotors.rotor_positions`` (FLU)
+    at arm length ``d``, mirrored."""
+    flu = rotor_positions(RotorConfig(d=d))
+    return np.column_stack([flu[:, 0], -flu[:, 1], np.zeros(len(flu))])
 
 
 def motor_commands(msg) -> list[float]:

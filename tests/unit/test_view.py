@@ -15,7 +15,7 @@ import pytest
 from autopilot import telemetry as tm
 from ground_station import view
 from uam_sitl.contracts import frames
-from uam_sitl.contracts.mav import mavlink as M, new_mavlink
+from uam_sitl.contracts.mav import PWM_MAX_US, PWM_MIN_US, mavlink as M, new_mavlink
 from uam_sitl.control.shaping import min_jerk
 from uam_sitl.model.params import preset
 from uam_sitl.model.rotors import RotorConfig, rotor_positions
@@ -64,9 +64,10 @@ def test_arm_points_in_world_ned_follow_position_and_attitude():
 
 
 def test_rotor_points_mirror_the_models_rotor_positions():
-    cfg = RotorConfig()
-    flu = rotor_positions(cfg)
-    frd = view.rotor_points_body(cfg.d)
+    flu = rotor_positions(RotorConfig())
+    frd = view.rotor_points_body(RotorConfig().d)
+    assert np.linalg.norm(frd, axis=1) == pytest.approx([RotorConfig().d] * 4)
+    assert frd[0, 0] > 0 and frd[0, 1] > 0  # rotor 1 front right: +x forward, +y right in FRD
     np.testing.assert_allclose(frd[:, 0], flu[:, 0])
     np.testing.assert_allclose(frd[:, 1], -flu[:, 1])
     assert np.all(frd[:, 2] == 0.0)
@@ -79,7 +80,7 @@ def test_motor_commands_round_trip_through_the_autopilots_servo_output_raw():
 
     (msg,) = tm.servo_output_raw(Snap())
     assert msg.time_usec == Snap.time_us and msg.port == 0
-    assert (msg.servo1_raw, msg.servo4_raw) == (tm.PWM_MIN_US, tm.PWM_MAX_US)
+    assert (msg.servo1_raw, msg.servo4_raw) == (PWM_MIN_US, PWM_MAX_US)
     np.testing.assert_allclose(view.motor_commands(msg), Snap.motors, atol=0.5e-3)  # 1 us of PWM
 
 

@@ -21,6 +21,11 @@ COMP_SIM = 51  # the plant, as PX4's simulator side
 GCS_SYSID = 255
 GCS_COMPID = mavlink.MAV_COMP_ID_MISSIONPLANNER  # 190
 
+# SERVO_OUTPUT_RAW of a motor command u in 0..1: PWM_MIN_US + u (PWM_MAX_US - PWM_MIN_US) us (PX4's
+# PWM_MAIN_MIN / PWM_MAIN_MAX)
+PWM_MIN_US = 1000
+PWM_MAX_US = 2000
+
 # PX4 custom mode encoding: custom_mode = main_mode << 16 | sub_mode << 24 (px4_custom_mode.h)
 PX4_MAIN_MANUAL = 1
 PX4_MAIN_ALTCTL = 2
