@@ -5,7 +5,8 @@ Checks: the flight's entities exist; position, attitude, joint angles and the sh
 recording's ``sim_time`` timeline equal the flight's CSV at the same sim times (the CSV's ``t_us`` is
 counted from the sequence start ``t0_us`` of run.json) within float32 precision; the arm's links
 follow the joint angles; the motor commands (SERVO_OUTPUT_RAW) are there at the stream's rate. The
-``uam-sitl up`` watcher records a running stack's telemetry and the stack stops cleanly.
+``uam-sitl up`` watcher records a running stack's telemetry and the stack stops cleanly. Recording
+does not change the flight: without ``--record`` the CSV is bit-identical.
 Every command is a subprocess bounded by a timeout (SIGTERM, then SIGKILL)."""
 
 from __future__ import annotations
@@ -60,7 +61,18 @@ def recorded_flight(tmp_path_factory):
     with open(out / "case1_ismc.csv") as fh:
         rows = list(csv.DictReader(fh))
     t0_us = json.loads((out / "run.json").read_text())["flights"]["case1_ismc"]["t0_us"]
-    return view.read_recording(rrd), rows, t0_us
+    return view.read_recording(rrd), rows, t0_us, out
+
+
+def test_recording_does_not_change_the_flight(recorded_flight, tmp_path):
+    """The same flight without --record gives a bit-identical CSV (flights at --speed max are)."""
+    _, _, _, out = recorded_flight
+    res = _bounded([sys.executable, "-m", "uam_sitl.orchestration.gcs", "paper", "--spawn", "--case", "1",
+                    "--controller", "ismc", "--out", str(tmp_path), "--no-progress"], RUN_TIMEOUT_S)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert (tmp_path / "case1_ismc.csv").read_bytes() == (out / "case1_ismc.csv").read_bytes()
+    walls = [json.loads((d / "run.json").read_text())["flights"]["case1_ismc"]["flight_wall_s"] for d in (out, tmp_path)]
+    print(f"flight wall time with --record {walls[0]:.2f} s, without {walls[1]:.2f} s")
 
 
 def _scalars(data, path) -> dict[int, float]:
@@ -69,7 +81,7 @@ def _scalars(data, path) -> dict[int, float]:
 
 
 def test_the_recording_holds_the_flights_entities(recorded_flight):
-    data, _, _ = recorded_flight
+    data, _, _, _ = recorded_flight
     n = "case1_ismc"
     for entity in (f"/world/{n}", f"/world/{n}/arm", f"/world/{n}_target", f"/world/{n}_reference",
                    *(f"/{n}/position/{a}" for a in "xyz"), *(f"/{n}/attitude/{a}" for a in ("roll", "pitch", "yaw")),
@@ -86,7 +98,7 @@ def test_the_recording_holds_the_flights_entities(recorded_flight):
     ("joints/q1_ref", "q1_ref"), ("joints/q2_ref", "q2_ref"), ("reference/x", "x_ref"), ("reference/y", "y_ref"),
     ("reference/z", "z_ref"), ("reference/yaw", "yaw_ref")])
 def test_values_at_the_csvs_sim_times_equal_the_csv(recorded_flight, entity, column):
-    data, rows, t0_us = recorded_flight
+    data, rows, t0_us, _ = recorded_flight
     logged = _scalars(data, f"/case1_ismc/{entity}")
     times = [t0_us + int(r["t_us"]) for r in rows]
     assert all(t in logged for t in times), f"{entity}: sim times of the CSV missing in the recording"
@@ -97,7 +109,7 @@ def test_values_at_the_csvs_sim_times_equal_the_csv(recorded_flight, entity, col
 
 
 def test_the_arm_follows_the_joint_angles(recorded_flight):
-    data, rows, t0_us = recorded_flight
+    data, rows, t0_us, _ = recorded_flight
     t, strips = data["/world/case1_ismc/arm"]["LineStrips3D:strips"]
     by_time = dict(zip(t.tolist(), strips))
     checked = 0
@@ -112,7 +124,7 @@ def test_the_arm_follows_the_joint_angles(recorded_flight):
 
 
 def test_motor_commands_come_at_the_streams_rate(recorded_flight):
-    data, rows, t0_us = recorded_flight
+    data, rows, t0_us, _ = recorded_flight
     m1 = _scalars(data, "/case1_ismc/motors/m1")
     in_flight = [v for t, v in m1.items() if t0_us <= t <= t0_us + int(rows[-1]["t_us"])]
     span_s = int(rows[-1]["t_us"]) / 1e6
