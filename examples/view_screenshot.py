@@ -2,9 +2,10 @@
 
     python examples/view_screenshot.py RUN_DIR/X.rrd OUT.png --flight case1_ismc --at 12.5 [--run-json RUN_DIR/run.json]
 
-Opens the recording in ``rerun --headless`` (Viewer.spawn(headless=True); it needs a wgpu adapter, a
-software one such as Mesa's lavapipe, Debian package mesa-vulkan-drivers, will do), pauses the ``sim_time`` cursor ``--at`` sim seconds
-after the flight's sequence start (``t0_us`` of run.json; 0 without it) and saves the window as a PNG.
+Opens the recording in ``rerun --headless`` (``rerun.Viewer.spawn(headless=True)``; it needs a wgpu
+adapter: a software one such as Mesa's lavapipe, Debian package mesa-vulkan-drivers, will do), pauses
+the ``sim_time`` cursor ``--at`` sim seconds after the flight's sequence start (``t0_us`` of run.json;
+0 without it) and saves the window as a PNG.
 """
 
 from __future__ import annotations

@@ -16,7 +16,8 @@ directions), ``case<C>_<ctrl>.csv`` (the recorded series, see ``ground_station.r
 ``indices.json`` (the paper's table layout), ``fig_*.png``, ``run.json`` (wall times, counters,
 peak memory of the spawned processes) and, with --spawn, each stack's process logs in
 ``stack-case<C>-<ctrl>/``. ``--view`` streams every flight to a Rerun viewer, ``--record FILE.rrd``
-writes the same to a file (``ground_station.view``; entities named ``case<C>_<ctrl>``; the extra ``view``). Exit code 0 when every flight succeeded, 1 otherwise, 2 on bad options.
+writes the same to a file (``ground_station.view``; entities named ``case<C>_<ctrl>``; the extra
+``view``). Exit code 0 when every flight succeeded, 1 otherwise, 2 on bad options.
 """
 
 from __future__ import annotations
