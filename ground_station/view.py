@@ -485,14 +485,8 @@ class TelemetryWatcher:
             if ready:
                 self._receive()
 
-    def __enter__(self) -> "TelemetryWatcher":
-        return self.open()
 
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-
-# --- reading a recording back (tests, the README figure) ------------------------------------------------------
+# --- reading a recording back (tests, scripts) --------------------------------------------------------------
 def read_recording(path: str | Path) -> dict[str, dict[str, tuple[np.ndarray, list]]]:
     """The temporal data of an .rrd file with Rerun's own reader: ``{entity path: {component column:
     (sim_time in us as int64, values in time order)}}``. Rows without ``sim_time`` are left out."""
