@@ -626,6 +626,10 @@ def add_arguments(parser) -> None:
                        help="where the autopilot sends its offboard API stream, UDP 14540+I (default --host)")
     hosts.add_argument("--udp-bind", default=None, metavar="ADDR",
                        help="local address of the autopilot's UDP sockets (default --host if loopback, else 0.0.0.0)")
+    parser.add_argument("--view", action="store_true",
+                        help="stream every vehicle's telemetry to a Rerun viewer (extra 'view'; ground_station.view)")
+    parser.add_argument("--record", default=None, metavar="FILE.rrd",
+                        help="write every vehicle's telemetry as a Rerun recording (open it with: rerun FILE.rrd)")
 
 
 def parse_roles(text: str) -> tuple[str, ...]:
@@ -637,6 +641,35 @@ def parse_roles(text: str) -> tuple[str, ...]:
     if unknown or not names:
         raise argparse.ArgumentTypeError(f"roles are {', '.join(ROLES)} or all, got {text!r}")
     return tuple(r for r in ROLES if r in names)
+
+
+def _open_view(args, instances: int):
+    """``--view``/``--record``: the Rerun recording of the vehicles (``ground_station.view``). Raises
+    ``ground_station.view.ViewUnavailable``."""
+    from ground_station.view import open_recording
+
+    return open_recording(args.view, args.record, [f"uam_{i + 1}" for i in range(instances)])
+
+
+def _start_view(recording, stack: "Stack"):
+    """A ``ground_station.view.TelemetryWatcher`` on every instance's GCS link (a listener beside the
+    user's ground station), started; None without a recording."""
+    if recording is None:
+        return None
+    from ground_station.view import TelemetryWatcher
+
+    vehicles = {ep.sysid: (ep.host, ep.gcs_local_port)
+                for ep in (stack.endpoints(i) for i in range(stack.options.instances))}
+    return TelemetryWatcher(recording, vehicles).start()
+
+
+def _stop_view(watcher, recording) -> None:
+    if watcher is not None:
+        watcher.stop()
+    if recording is not None:
+        from ground_station.view import close_recording
+
+        close_recording(recording)
 
 
 def options_from_args(args) -> tuple[StackOptions, LauncherConfig]:
@@ -682,6 +715,15 @@ def run(args) -> int:
     except ConfigError as exc:
         print(f"uam-sitl up: {exc}", file=sys.stderr)
         return 2
+    recording = None
+    if getattr(args, "view", False) or getattr(args, "record", None):
+        from ground_station.view import ViewUnavailable
+
+        try:
+            recording = _open_view(args, opts.instances)
+        except ViewUnavailable as exc:  # no extra, or no viewer
+            print(f"uam-sitl up: {exc}", file=sys.stderr)
+            return 2
     stop = StopFlag().install()
     stack = Stack(opts)
     try:
@@ -702,15 +744,19 @@ def run(args) -> int:
     except StackError as exc:
         log.error("%s", exc)
         stack.stop()
+        _stop_view(None, recording)
         flush_logs()
         return 1
     print(stack.endpoint_table(), flush=True)
     print("READY: all processes up; Ctrl-C or SIGTERM stops them", flush=True)
+    watcher = None
     try:
+        watcher = _start_view(recording, stack)
         while not stop.wait(0.2):
             for child in stack.poll_dead():
                 log.error("%s", stack.describe_death(child, "process died"))
     finally:
+        _stop_view(watcher, recording)
         codes = stack.stop()
         log.info("stack stopped (%s): exit codes %s", stop.signal_name or "exit", codes)
         flush_logs()
