@@ -29,8 +29,8 @@ import struct
 from uam_sitl.contracts.mav import COMP_AUTOPILOT, mavlink, px4_mode_parts
 
 from .commander import mode_from_parts
-from .requests import (ArmRequest, JointRequest, LandRequest, MissionStartRequest, ModeRequest, RefusedRequest,
-                       Request, RtlRequest, TakeoffRequest, UnsupportedRequest, as_float)
+from .requests import (ArmRequest, JointRequest, LandRequest, LandStartRequest, MissionStartRequest, ModeRequest,
+                       RefusedRequest, Request, RtlRequest, TakeoffRequest, UnsupportedRequest, as_float)
 
 log = logging.getLogger("autopilot.command_handler")
 
@@ -75,10 +75,11 @@ def decode_command(command: int, params, frame: int | None = None) -> Request:
     """COMMAND_LONG / COMMAND_INT with its 7 params (``frame``: a COMMAND_INT's, None for COMMAND_LONG)
     -> one request (pure).
 
-    Decoded: 400 arm/disarm (p1 1/0, p2 21196 = force), 22 takeoff (p4 yaw deg, p7 altitude AMSL, or
-    relative to home in a COMMAND_INT with a relative-altitude frame; NaN -> MIS_TAKEOFF_ALT), 21 land,
-    20 RTL, 176 DO_SET_MODE (p1 flags, p2 PX4 main mode, p3 sub mode), 300 MISSION_START (p1 first
-    item), 187 DO_SET_ACTUATOR (p1/p2 joints normalised -1..1, NaN = leave; p7 actuator set 0).
+    Decoded: 400 arm/disarm (p1 1/0, p2 21196 = force), 22 takeoff (p4 yaw deg, p7 altitude AMSL as
+    PX4 reads it, or relative to home in a COMMAND_INT with a relative-altitude frame; NaN ->
+    MIS_TAKEOFF_ALT), 21 land, 20 RTL, 176 DO_SET_MODE (p1 flags, p2 PX4 main mode, p3 sub mode),
+    300 MISSION_START (p1 first item), 189 DO_LAND_START (the mission's landing sequence; p5/p6 unused),
+    187 DO_SET_ACTUATOR (p1/p2 joints normalised -1..1, NaN = leave; p7 actuator set 0).
     Anything else: :class:`UnsupportedRequest` (511/512/520 are answered by the telemetry, not here).
     Params that cannot be flown whatever the vehicle's state: :class:`RefusedRequest`.
     """
@@ -139,6 +140,7 @@ _DECODERS = {
     M.MAV_CMD_NAV_RETURN_TO_LAUNCH: lambda _p, _f: RtlRequest(),
     M.MAV_CMD_DO_SET_MODE: _set_mode,
     M.MAV_CMD_MISSION_START: lambda p, _f: MissionStartRequest(p[0]),
+    M.MAV_CMD_DO_LAND_START: lambda _p, _f: LandStartRequest(),
     M.MAV_CMD_DO_SET_ACTUATOR: _actuator,
 }
 

@@ -9,7 +9,8 @@
   due at t_k is sent;
 * the GCS and API UDP links (``autopilot.gcs_link``) are served in the same ``select`` loop: commands
   (``autopilot.command_handler``), parameters (``autopilot.param_protocol``), missions
-  (``autopilot.mission_protocol``), HEARTBEAT / TIMESYNC / REQUEST_DATA_STREAM (``autopilot.telemetry``);
+  (``autopilot.mission_protocol``), MAVLink FTP (``autopilot.ftp``: no files, answered at once),
+  HEARTBEAT / TIMESYNC / REQUEST_DATA_STREAM (``autopilot.telemetry``);
 * wall-clock work every loop turn: HEARTBEAT at 1 Hz, ``Vehicle.check_links`` (GCS heartbeat loss),
   arm controller liveliness news, mission re-requests, paced parameter lists, vehicle events ->
   STATUSTEXT / MISSION_CURRENT / MISSION_ITEM_REACHED;
@@ -37,6 +38,7 @@ from uam_sitl.contracts.config import ConfigError, load_config
 from uam_sitl.contracts.instance import Endpoints, add_endpoint_arguments, endpoints_from_args
 from uam_sitl.contracts.mav import COMP_AUTOPILOT, mavlink
 
+from . import ftp
 from . import telemetry as tm
 from .arm_link import ArmLawReport, ArmLink, joint_law_params
 from .command_handler import CommandHandler, addressed_to_us
@@ -123,7 +125,7 @@ class Autopilot:
             ep.sysid, extra={M.MAV_CMD_DO_SET_MISSION_CURRENT: self.mission_proto.set_current_command})
         self.counters = {"steps": 0, "slow_steps": 0, "steps_without_state": 0, "stale_state": 0, "bad_hil_state": 0,
                          "step_errors": 0, "rx_own_echo": 0, "rx_unhandled": 0, "timesync": 0,
-                         "statustexts": 0}
+                         "statustexts": 0, "ftp_answers": 0}
         # after the Vehicle's own listener (registered when it was built): it has the new law in force
         params.add_listener(self._on_param)
 
@@ -358,6 +360,12 @@ class Autopilot:
             if addressed_to_us(msg, self.ep.sysid):
                 self.telemetry.request_data_stream(rec.link.name, int(msg.req_stream_id), int(msg.req_message_rate),
                                                    int(msg.start_stop))
+            return
+        if t == "FILE_TRANSFER_PROTOCOL":
+            answer = ftp.answer(msg, self.ep.sysid) if addressed_to_us(msg, self.ep.sysid) else None
+            if answer is not None:
+                self.counters["ftp_answers"] += 1
+                self._reply(rec, answer)
             return
         if t.startswith("PARAM_"):
             if addressed_to_us(msg, self.ep.sysid) and self.param_proto.handle(msg, rec):

@@ -65,6 +65,11 @@ class MissionStartRequest:
 
 
 @dataclass(frozen=True)
+class LandStartRequest:
+    """Fly the mission's landing sequence (from its DO_LAND_START item), as PX4's DO_LAND_START."""
+
+
+@dataclass(frozen=True)
 class JointRequest:
     """Joint targets normalised to -1..1 over each joint's ARM_Q*_MIN..MAX range (NaN: leave)."""
 
@@ -88,7 +93,7 @@ class UnsupportedRequest:
 
 
 Request = (ArmRequest | TakeoffRequest | LandRequest | RtlRequest | ModeRequest | MissionStartRequest
-           | JointRequest | RefusedRequest | UnsupportedRequest)
+           | LandStartRequest | JointRequest | RefusedRequest | UnsupportedRequest)
 
 
 def as_float(v) -> float:

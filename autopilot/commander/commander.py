@@ -80,6 +80,10 @@ class Commander:
         self._events.text(SEV_WARNING if result != UNSUPPORTED else SEV_INFO, text)
         return CommandResult(result, text[:50])
 
+    def say(self, severity: int, text: str) -> None:
+        """An operator text (STATUSTEXT) that is neither a refusal nor a failsafe."""
+        self._events.text(severity, text)
+
     def failsafe(self, text: str) -> None:
         """Report a failsafe (counted, a critical operator text); the caller then acts."""
         self.counters["failsafes"] += 1
@@ -192,7 +196,7 @@ class Commander:
 
     def tick(self, t_us: int) -> None:
         """A step while armed (past the arming tick): offboard loss, takeoff done, the mode's behaviour,
-        auto-disarm after landing."""
+        auto-disarm after landing or when it does not take off."""
         if self._mode == "OFFBOARD" and self._nav.offboard.lost(t_us):
             self.failsafe("offboard setpoints lost: holding position")
             self.switch("AUTO.LOITER", t_us, "offboard loss")
@@ -204,9 +208,18 @@ class Commander:
         self._auto_disarm(t_us)
 
     def _auto_disarm(self, t_us: int) -> None:
-        delay = self._param("COM_DISARM_LAND")
-        since = self.land.landed_since_us
-        if (self._armed and self.landed and self._airborne_since_arming and delay >= 0
-                and since is not None and t_us - since >= round(delay * 1e6)):
-            self.disarm(t_us, True, "auto-disarm after landing")
+        """As PX4: COM_DISARM_LAND s after touchdown (< 0 never), or, when it has not taken off since
+        arming, COM_DISARM_PRFLT s after the arming tick (<= 0 never)."""
+        if not (self._armed and self.landed):
+            return
+        if self._airborne_since_arming:
+            delay = self._param("COM_DISARM_LAND")
+            since = self.land.landed_since_us
+            if delay >= 0 and since is not None and t_us - since >= round(delay * 1e6):
+                self.disarm(t_us, True, "auto-disarm after landing")
+            return
+        preflight = self._param("COM_DISARM_PRFLT")
+        since = self.armed_since_us
+        if preflight > 0 and since is not None and t_us - since >= round(preflight * 1e6):
+            self.disarm(t_us, True, "auto preflight disarming: no takeoff")
 

@@ -11,13 +11,15 @@ import math
 
 from uam_sitl.contracts.mav import mavlink
 
+from ..events import SEV_CRITICAL
 from ..mission import MISSION_STATE_ACTIVE, MISSION_STATE_COMPLETE
-from ..requests import (ArmRequest, CommandResult, JointRequest, LandRequest, MissionStartRequest, ModeRequest,
-                        RefusedRequest, RtlRequest, TakeoffRequest, UnsupportedRequest)
+from ..requests import (ArmRequest, CommandResult, JointRequest, LandRequest, LandStartRequest, MissionStartRequest,
+                        ModeRequest, RefusedRequest, RtlRequest, TakeoffRequest, UnsupportedRequest)
 
 log = logging.getLogger(__name__)
 
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+CANCELLED = 6  # MAV_RESULT_CANCELLED (MAVLink spec; missing from pymavlink's common dialect)
 DENIED = mavlink.MAV_RESULT_DENIED
 UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
 
@@ -35,7 +37,8 @@ class RequestHandler:
         self.counters = {"commands": 0, "commands_unsupported": 0}
         self._handlers = {
             ArmRequest: self._arm, TakeoffRequest: self._takeoff, LandRequest: self._land, RtlRequest: self._rtl,
-            ModeRequest: self._mode, MissionStartRequest: self._mission_start, JointRequest: self._joints,
+            ModeRequest: self._mode, MissionStartRequest: self._mission_start, LandStartRequest: self._land_start,
+            JointRequest: self._joints,
             RefusedRequest: self._refused, UnsupportedRequest: self._unsupported,
         }
 
@@ -69,6 +72,11 @@ class RequestHandler:
             alt = req.alt_m
         else:
             alt = req.alt_m - self.config.home.alt_m
+        if alt <= 0.0:
+            # As PX4 (which raises any altitude below home + MIS_TAKEOFF_ALT; here only those at or
+            # below home, which cannot be flown): MAVProxy's ``takeoff 2.5`` is 2.5 m AMSL.
+            alt = float(self.params.get("MIS_TAKEOFF_ALT"))
+            cmd.say(SEV_CRITICAL, f"Using minimum takeoff altitude: {alt:.2f} m")
         if not 0.0 < alt <= self.config.max_altitude_m:
             return cmd.refuse(DENIED, f"takeoff denied: altitude {alt:.1f} m above home")
         yaw_deg = req.yaw_deg
@@ -117,6 +125,13 @@ class RequestHandler:
                 self._nav.mission.restart(t_us)
             return CommandResult(ACCEPTED)
         return self._cmd.request_mode("AUTO.MISSION", t_us, "mission start")
+
+    def _land_start(self, _req: LandStartRequest, t_us: int) -> CommandResult:
+        """As PX4: the mission from its DO_LAND_START item, else CANCELLED (no planned landing)."""
+        starts = [i for i, item in enumerate(self._mission.items) if item.command == mavlink.MAV_CMD_DO_LAND_START]
+        if not starts:
+            return self._cmd.refuse(CANCELLED, "planned mission landing not available")
+        return self._mission_start(MissionStartRequest(float(starts[0])), t_us)
 
     def _joints(self, req: JointRequest, t_us: int) -> CommandResult:
         if math.isnan(req.p1) and math.isnan(req.p2):

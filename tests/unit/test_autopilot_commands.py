@@ -76,7 +76,7 @@ def test_takeoff_denied_while_disarmed_and_absurd_altitudes_denied():
     assert v.mode == "AUTO.LOITER"
     sim.command(400, 1.0)
     sim.run(0.05)
-    for alt in (math.inf, 100.0, 488.0 + 5000.0):  # AMSL: below home, infinite, far too high
+    for alt in (math.inf, 488.0 + 5000.0):  # AMSL: infinite, far too high
         assert sim.command(22, NAN, NAN, NAN, NAN, NAN, NAN, alt).result == DEN
     assert v.mode == "AUTO.LOITER"
     # a finite AMSL altitude is honoured; a relative frame in COMMAND_INT as well
@@ -86,7 +86,7 @@ def test_takeoff_denied_while_disarmed_and_absurd_altitudes_denied():
                        frame=mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT).result == ACC
     assert v.navigator.takeoff.alt_m == pytest.approx(3.0)
     texts = [e for e in sim.events if isinstance(e, StatusText) and "takeoff denied" in e.text]
-    assert len(texts) == 4
+    assert len(texts) == 3
 
 
 def test_prearm_checks_refuse_arming_with_reasons_and_force_arm_overrides():
