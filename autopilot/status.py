@@ -20,6 +20,9 @@ SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR
            | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
            | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
 PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+# Healthy means "no error" in PX4's SYS_STATUS, also for what is not present: a geofence that does not
+# exist is not breached (MAVProxy says "fence breach" when this health bit is clear).
+NO_ERROR = mavlink.MAV_SYS_STATUS_GEOFENCE
 
 
 @dataclass(frozen=True)
@@ -70,8 +73,9 @@ def landed_state(*, armed: bool, landed: bool, climbing: bool, landing: bool, ta
 
 
 def sensors_healthy(*, sensors_ok: bool, armable: bool) -> int:
-    """SYS_STATUS healthy bits: every sensor when the state is fresh, PREARM_CHECK when armable."""
-    bits = SENSORS if sensors_ok else 0
+    """SYS_STATUS healthy bits: every sensor and :data:`NO_ERROR` when the state is fresh (without a
+    plant nothing is healthy), PREARM_CHECK when armable."""
+    bits = (SENSORS | NO_ERROR) if sensors_ok else 0
     if armable:
         bits |= PREARM
     return bits

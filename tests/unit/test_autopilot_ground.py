@@ -121,3 +121,12 @@ def test_do_land_start_flies_the_mission_from_its_do_land_start_item():
     assert sim.command(mavlink.MAV_CMD_DO_LAND_START).result == ACC
     assert v.mode == "AUTO.MISSION"
     assert v.mission.current_seq >= 1
+
+
+def test_sys_status_claims_no_geofence_and_reports_none_breached():
+    """MAVProxy says "fence breach" when SYS_STATUS health lacks the GEOFENCE bit; PX4 reports health
+    as "no error", also for what is absent. No fence: not present, not enabled, not breached."""
+    st = ready_sim().vehicle.status
+    fence = mavlink.MAV_SYS_STATUS_GEOFENCE
+    assert not st.sensors_present & fence and not st.sensors_enabled & fence
+    assert st.sensors_healthy & fence
