@@ -73,9 +73,9 @@ def landed_state(*, armed: bool, landed: bool, climbing: bool, landing: bool, ta
 
 
 def sensors_healthy(*, sensors_ok: bool, armable: bool) -> int:
-    """SYS_STATUS healthy bits: every sensor and :data:`NO_ERROR` when the state is fresh (without a
-    plant nothing is healthy), PREARM_CHECK when armable."""
-    bits = (SENSORS | NO_ERROR) if sensors_ok else 0
+    """SYS_STATUS healthy bits: every sensor when the state is fresh, PREARM_CHECK when armable,
+    :data:`NO_ERROR` always."""
+    bits = NO_ERROR | (SENSORS if sensors_ok else 0)
     if armable:
         bits |= PREARM
     return bits

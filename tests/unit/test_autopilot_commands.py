@@ -9,6 +9,7 @@ import pytest
 from autopilot.commander import ArmedChanged, ModeChanged, StatusText, mode_from_parts
 from autopilot.config import AutopilotConfig
 from autopilot.params import ParamStore
+from autopilot.status import NO_ERROR
 from autopilot.vehicle import Vehicle
 from uam_sitl.contracts.mav import mavlink, px4_custom_mode
 
@@ -212,7 +213,7 @@ def test_plain_vehicle_needs_no_io_and_reports_no_plant():
     v = Vehicle(AutopilotConfig(), ParamStore())
     st = v.status
     assert not st.plant_connected and st.system_status == mavlink.MAV_STATE_CRITICAL
-    assert st.sensors_healthy == 0
+    assert st.sensors_healthy == NO_ERROR  # no sensor healthy; only what cannot fail (an absent geofence)
 
 
 def test_takeoff_sent_right_after_arming_before_the_arming_tick_keeps_its_altitude():
