@@ -1,6 +1,7 @@
-"""MAVProxy (a real ground station) connects to the autopilot's GCS port and downloads its parameters.
+"""MAVProxy (a real ground station) connects to the autopilot's GCS port, downloads its parameters and
+flies it with its own commands, typed at its prompt as a user does.
 
-MAVProxy runs as a daemon in its own process group, killed at the end even when the test fails.
+MAVProxy runs in its own process group, killed at the end even when the test fails.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import pytest
 from autopilot.params import ParamStore
 
 from .autopilot_support import BIN, AutopilotStack
+from .mavproxy_session import MavproxySession
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
@@ -69,3 +71,52 @@ def test_mavproxy_connects_and_downloads_the_parameter_list(tmp_path):
         assert params["ISMC_K1"] == pytest.approx(5.0)
         assert params["MIS_TAKEOFF_ALT"] == pytest.approx(2.5)
     assert "stopped (SIGTERM)" in st.log_text("autopilot")  # and it shut down cleanly
+
+
+# MAVProxy tries MAVLink FTP (@PARAM/param.pck) first; the autopilot NAKs it at once and MAVProxy's
+# next 1 Hz parameter poll sends PARAM_REQUEST_LIST. Without the NAK it waited out its FTP timeout (15-20 s).
+PARAMS_AFTER_CONNECT_S = 3.0
+
+
+def test_mavproxy_flies_with_its_own_commands(tmp_path):
+    """Default modules (FTP, fence, ...), commands on stdin: params, mode, arm, takeoff, land, disarm."""
+    expected = len(ParamStore().names())
+    with AutopilotStack(tmp_path) as st, MavproxySession(
+            ["--master", f"udpin:127.0.0.1:{st.ep.gcs_port}", "--state-basedir", str(tmp_path / "mavproxy")],
+            tmp_path / "mavproxy") as mp:
+        t_connect, _ = mp.wait_for("Detected vehicle 1:1", 60)
+        t_params, line = mp.wait_for(f"Received {expected} parameters", 30)
+        assert "(ftp)" not in line
+        print(f"MAVProxy: {expected} parameters {t_params - t_connect:.2f} s after connect")
+        assert t_params - t_connect < PARAMS_AFTER_CONNECT_S, f"parameters {t_params - t_connect:.2f} s after connect"
+        mp.wait_for("AP: plant link up", 30)
+
+        mark = mp.send("param show MIS_TAKEOFF_ALT")
+        mp.wait_for("MIS_TAKEOFF_ALT  2.5", 10, mark)
+        # MAVProxy's `mode NAME` cannot send a PX4 mode (pymavlink maps PX4 names to tuples, which
+        # MAVProxy passes as one float); `long DO_SET_MODE 1 main sub` is PX4's own encoding
+        mark = mp.send("long DO_SET_MODE 1 4 3")
+        mp.wait_for("DO_SET_MODE: ACCEPTED", 10, mark)
+        mark = mp.send("arm throttle")
+        mp.wait_for("COMPONENT_ARM_DISARM: ACCEPTED", 10, mark)
+        mp.wait_for("ARMED", 10, mark)
+
+        mark = mp.send("takeoff 2.5")  # param7 = 2.5 m AMSL, below home: PX4 climbs to MIS_TAKEOFF_ALT
+        mp.wait_for("NAV_TAKEOFF: ACCEPTED", 10, mark)
+        mp.wait_for("AP: Using minimum takeoff altitude: 2.50 m", 10, mark)
+        mp.wait_for("Mode TAKEOFF", 10, mark)
+        mp.wait_for("AP: takeoff done", 60, mark)
+
+        mark = mp.send("land")  # DO_LAND_START: no landing sequence in the (empty) mission
+        mp.wait_for("command : 189, result : 6", 10, mark)
+        mp.wait_for("AP: planned mission landing not available", 10, mark)
+        mark = mp.send("long NAV_LAND")  # PX4's land here
+        mp.wait_for("NAV_LAND: ACCEPTED", 10, mark)
+        mp.wait_for("Mode LAND", 10, mark)
+        mp.wait_for("AP: landed", 60, mark)
+        mark = mp.send("disarm")
+        mp.wait_for("DISARMED", 10, mark)
+        log = mp.output()
+    assert "fence breach" not in log, log
+    assert "ERROR in command" not in log, log
+    assert "stopped (SIGTERM)" in st.log_text("autopilot")
