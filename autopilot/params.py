@@ -76,7 +76,7 @@ AUTOPILOT_PARAMETERS: tuple[ParamDef, ...] = (
     _real("COM_DL_LOSS_T", 10.0, 1.0, 300.0, "GCS heartbeat loss timeout (s, wall time) -> NAV_DLL_ACT"),
     _int("NAV_DLL_ACT", 0, 0, 3, "GCS link loss action: 0 none, 1 hold, 2 return (RTL), 3 land (PX4 numbering)"),
     _real("COM_DISARM_LAND", 2.0, -1.0, 20.0, "Auto-disarm this long (s, sim time) after landing; < 0 never"),
-    _real("COM_DISARM_PRFLT", 10.0, -1.0, 20.0, "Auto-disarm this long (s, sim time) after arming without takeoff; <= 0 never"),
+    _real("COM_DISARM_PRFLT", 10.0, -1.0, 20.0, "Auto-disarm (s, sim time) after arming without takeoff; <= 0 never"),
     _real("RTL_RETURN_ALT", 3.0, 0.5, 100.0, "RTL return altitude above home (m)"),
     _real("NAV_ACC_RAD", 2.0, 0.05, 200.0, "Default waypoint acceptance radius (m) when an item gives 0"),
     _real("ARM_Q1_MIN", -math.pi / 2, -math.pi, math.pi, "Joint 1 angle at DO_SET_ACTUATOR -1 (rad)"),

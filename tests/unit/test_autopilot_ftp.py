@@ -28,7 +28,8 @@ def test_open_of_mavproxys_parameter_file_is_naked_file_not_found():
 
 
 def test_session_requests_acks_and_unknown_opcodes():
-    assert header(ftp.answer_payload(request(7, ftp.OP_TERMINATE_SESSION)))[2:5] == (ftp.OP_ACK, 0, ftp.OP_TERMINATE_SESSION)
+    acked = header(ftp.answer_payload(request(7, ftp.OP_TERMINATE_SESSION)))
+    assert acked[2:5] == (ftp.OP_ACK, 0, ftp.OP_TERMINATE_SESSION)
     assert header(ftp.answer_payload(request(7, ftp.OP_RESET_SESSIONS)))[2] == ftp.OP_ACK
     out = ftp.answer_payload(request(7, ftp.OP_BURST_READ_FILE))
     assert header(out)[2] == ftp.OP_NAK and out[12] == ftp.ERR_INVALID_SESSION
