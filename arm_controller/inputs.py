@@ -7,12 +7,15 @@ and they are missing, the answer waits for them under a wall-clock bound, then g
 newest and counts a late input. After a timeout it does not wait again until the autopilot
 publishes again (a stalled autopilot costs one timeout, not one per step).
 
-:class:`InputPolicy` is that rule as a state machine: it keeps the inputs (time-ordered
+Which inputs those are is the lockstep contract's rule (``uam_sitl.contracts.lockstep``:
+``setpoints_due``, ``joint_control_vehicle_state``); when to wait for them is this module's.
+:class:`InputPolicy` is the state machine around both: it keeps the inputs (time-ordered
 ``StampedBuffer``s), the joint targets and the times of the last two arm states answered, and says
-whether an answer has to wait (:meth:`InputPolicy.needs_wait`) and what it is made of
+whether an answer has to wait (:meth:`InputPolicy.vs_needed`) and what it is made of
 (:meth:`InputPolicy.select`). It never waits, sleeps or reads a clock, and knows nothing of Zenoh:
 the caller (``arm_controller.worker``) holds :attr:`InputPolicy.cond` around every call and does the
-waiting.
+waiting; the in-process loop (``uam_sitl.paper.inprocess.ArmSide``) calls it with every input
+already there.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import math
 import threading
 from dataclasses import dataclass
 
+from uam_sitl.contracts import lockstep
 from uam_sitl.contracts.codec import ArmSetpoint, ArmState, VehicleState
 from uam_sitl.contracts.logutil import LimitedLog
 from uam_sitl.contracts.stamped import StampedBuffer
@@ -134,9 +138,12 @@ class InputPolicy:
         self.prev_time = self.prev2_time = None
 
     def select(self, st: ArmState) -> Selected:
-        """Apply the setpoints stamped before ``st``, pick its vehicle state, and move t_{k-1} on."""
+        """Apply the setpoints stamped before ``st`` (``lockstep.setpoints_due``), pick its vehicle
+        state (``lockstep.joint_control_vehicle_state``), and move t_{k-1} on."""
         t = st.time_us
-        for sp in self.setpoints.take_before(t):
+        due = lockstep.setpoints_due(self.setpoints, t)
+        self.setpoints.drop_oldest(len(due))
+        for sp in due:
             self.targets, clamped = apply_setpoint(self.targets, sp, self.config)
             nan = [j for j, v in (("q1", sp.q1), ("q2", sp.q2)) if math.isnan(v)]
             if nan:
@@ -147,9 +154,7 @@ class InputPolicy:
                 limited(n, "arm setpoint t=%d us: %s outside the joint range, clamped to q1=%.4f q2=%.4f rad "
                         "(requested q1=%.4f q2=%.4f); %d so far", sp.time_us, ",".join(clamped),
                         self.targets.q1, self.targets.q2, sp.q1, sp.q2, n)
-        vs = self.vehicle_states.before(t)
-        if vs is not None and t - vs.time_us > self.config.max_vehicle_state_age_us:
-            vs = None
+        vs = lockstep.joint_control_vehicle_state(self.vehicle_states, t, self.config.max_vehicle_state_age_us)
         if vs is not None and self.prev_time is not None and vs.time_us < self.prev_time:
             self.counters["older_vehicle_state"] += 1
             n = self.counters["older_vehicle_state"]

@@ -31,7 +31,7 @@ import collections
 import logging
 import time
 
-from uam_sitl.contracts import bus, codec
+from uam_sitl.contracts import bus, codec, lockstep
 from uam_sitl.contracts.instance import Endpoints
 from uam_sitl.contracts.logutil import LimitedLog
 from uam_sitl.contracts.stamped import StampedBuffer
@@ -251,12 +251,16 @@ class ArmLink:
         return self._arm_state
 
     def arm_state_for(self, time_us: int, step_us: int, timeout_s: float) -> codec.ArmState | None:
-        """The newest joint state stamped at or before ``time_us``, waiting up to ``timeout_s`` wall
-        seconds for the one stamped ``time_us`` while the plant's arm bus is flowing (the newest state
-        is of the step before). The plant sends it beside HIL_SENSOR but over another transport, so
-        which arrives first is a race; taking it by its stamp keeps lockstep runs deterministic.
-        With no recent state (no bus, or a plant without one) it returns at once; on a timeout it
-        counts ``late_arm_state`` and returns the newest older one (None when there is none)."""
+        """The joint state of the step at ``time_us``: the one the step after it, t = ``time_us +
+        step_us``, is answered with by the lockstep rule (``lockstep.flight_control_arm_state``, the
+        newest stamped before t). The flight controller of t_k asks for t_{k-1}'s, telemetry for t_k's.
+
+        While the plant's arm bus is flowing (the newest state is of the step before ``time_us``) it
+        first waits up to ``timeout_s`` wall seconds for the one stamped ``time_us``: the plant sends
+        it beside HIL_SENSOR but over another transport, so which arrives first is a race; taking it
+        by its stamp keeps lockstep runs deterministic. With no recent state (no bus, or a plant
+        without one) it returns at once; on a timeout it counts ``late_arm_state`` and returns the
+        newest older one (None when there is none)."""
         history = self._history
         with self._lock:
             st = history.newest
@@ -265,7 +269,7 @@ class ArmLink:
                 if not history.wait_until(lambda: history.newest is not None and history.newest.time_us >= time_us,
                                           deadline):
                     self.counters["late_arm_state"] += 1
-            return history.at_or_before(time_us)
+            return lockstep.flight_control_arm_state(history, time_us + step_us)
 
     def take_alive_news(self) -> list[bool]:
         """Arm controller liveliness changes since the last call, in order (True = alive)."""

@@ -140,13 +140,15 @@ class ControlStep:
     ``update(t_us, estimate, joints[4], FlightReference) -> FlightOutput`` (``motor_commands``,
     ``expected_accel``) and optionally ``update_config(control_config)`` (default:
     :func:`default_controller_factory`). A non-finite output is counted, logged, resets the
-    controller and never reaches the motors as NaN.
+    controller and never reaches the motors as NaN. :attr:`last_output`: the controller's
+    ``FlightOutput`` of the last step (None when that step was idle), e.g. its attitude target.
     """
 
     def __init__(self, control_config: ControlConfig, controller_factory=None) -> None:
         self._config = control_config
         self._factory = controller_factory or default_controller_factory
         self.controller = self._factory(control_config)
+        self.last_output = None
         self.counters = {"param_apply_errors": 0, "controller_nonfinite": 0}
 
     @property
@@ -186,8 +188,9 @@ class ControlStep:
         if idle:
             motors = np.zeros(4)
             self.controller.reset()
+            self.last_output = None
         else:
-            out = self.controller.update(t_us, estimate, joints, reference)
+            self.last_output = out = self.controller.update(t_us, estimate, joints, reference)
             raw = np.asarray(out.motor_commands, dtype=float)
             accel_arr = np.asarray(out.expected_accel, dtype=float)
             if math.isfinite(float(raw.sum()) + float(accel_arr.sum())):

@@ -1,5 +1,5 @@
-"""The plant's step loop (uam_sitl.plant.loop), its input rules, the fully actuated plant and the
-in-process backend's seams (uam_sitl.paper.inprocess)."""
+"""The plant's step loop (uam_sitl.plant.loop), the fully actuated plant and the in-process
+backend's seams (uam_sitl.paper.inprocess)."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import threading
 import numpy as np
 import pytest
 
+from arm_controller.inputs import InputPolicy
 from uam_sitl.contracts import codec
 from uam_sitl.model.dynamics import RobotModel
 from uam_sitl.paper import inprocess
@@ -116,22 +117,10 @@ def test_the_divergence_predicate_ends_the_run_after_the_step():
     assert (end.reason, end.steps, end.state.q[2]) == (loop.END_DIVERGED, 3, -3.0)
 
 
-# --- the input rules ---------------------------------------------------------------------------------------
+# --- the in-process backend's pieces: the processes' objects ------------------------------------------------
 
 def _vs(t):
     return codec.VehicleState(t, (0.0,) * 6, (0.0,) * 6)
-
-
-def test_input_rules_take_the_newest_stamped_before_t_k():
-    hist = [_vs(0), _vs(10_000), _vs(20_000)]
-    assert loop.newest_before(hist, 20_000).time_us == 10_000
-    assert loop.newest_before(hist, 20_001).time_us == 20_000
-    assert loop.newest_before(hist, 0) is None and loop.newest_before([], 5) is None
-    assert loop.flight_control_arm_state(hist, 30_000).time_us == 20_000
-    assert loop.joint_control_vehicle_state(hist, 30_000, max_age_us=10_000).time_us == 20_000
-    assert loop.joint_control_vehicle_state(hist, 30_001, max_age_us=10_000) is None  # too old: hold
-    sps = [codec.ArmSetpoint(t, 0.1, 0.2) for t in (0, 10_000, 20_000)]
-    assert [sp.time_us for sp in loop.setpoints_due(sps, 20_000)] == [0, 10_000]
 
 
 class RecordingLaw:
@@ -158,6 +147,37 @@ def test_arm_side_answers_t_k_with_the_inputs_of_t_k_minus_1():
     assert law.calls[-1][3] == pytest.approx(inprocess.ArmConfig().q1_max)
 
 
+def test_arm_side_answers_as_the_arm_controller_process_does():
+    """The same inputs in the same order: ArmSide's law calls are the arm controller's (its
+    ``Answerer`` with its ``InputPolicy`` and ``LawInForce``), clamped and too old inputs included."""
+    from arm_controller.law import LawInForce
+    from arm_controller.node import COUNTERS
+    from arm_controller.worker import Answerer
+
+    cfg = inprocess.ArmConfig(max_vehicle_state_age_us=25_000)
+    ours, theirs = RecordingLaw(), RecordingLaw()
+    arm = inprocess.ArmSide(ours, cfg)
+    counters = {name: 0 for name in COUNTERS}
+    policy = InputPolicy(cfg, counters)
+    policy.set_autopilot_alive(True)
+    node = Answerer(policy, LawInForce(theirs, None), lambda torque, acks: None, counters)
+    pushes = {0: 0.1, 10_000: 9.0, 20_000: 0.3, 60_000: -0.2}  # 9 rad: clamped; nothing for 30..50 ms
+    for k in range(9):
+        t = k * 10_000
+        st = codec.ArmState(t, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        arm.answer(st)
+        node.answer(st)
+        if t in pushes:
+            sp = codec.ArmSetpoint(t, pushes[t], 0.0)
+            arm.push(_vs(t), sp)
+            policy.push_setpoint(sp)
+            policy.push_vehicle_state(_vs(t))
+    assert ours.calls == theirs.calls
+    assert any(vs is None for _t, _a, vs, _q in ours.calls[4:7])  # the vehicle state went too old: held
+    for name in ("clamped_targets", "no_vehicle_state", "arm_states", "setpoints", "vehicle_states"):
+        assert arm.counters[name] == counters[name] > 0
+
+
 class RecordingAutopilot:
     def __init__(self, inner):
         self.inner = inner
@@ -171,12 +191,15 @@ class RecordingAutopilot:
 def test_quad_backend_gives_the_flight_controller_the_joints_of_t_k_minus_1():
     spec = dataclasses.replace(inprocess.quad_spec("ismc", 1), duration_us=50_000)
     plant = inprocess.make_plant(spec)
-    fc, jc = inprocess.make_controllers(spec)
-    ap = RecordingAutopilot(inprocess.ScenarioAutopilot(spec, fc, plant.state))
-    backend = inprocess.QuadBackend(spec, plant.state, autopilot=ap, arm=inprocess.ArmSide(jc, spec.arm))
+    control, law = inprocess.make_controllers(spec)
+    ap = RecordingAutopilot(inprocess.ScenarioAutopilot(spec, control, plant.state))
+    backend = inprocess.QuadBackend(spec, plant.state, autopilot=ap, arm=inprocess.ArmSide(law, spec.arm))
     end = loop.run(plant, backend, steps=5)
     assert end.steps == 5 and backend.rec.n == 5
     assert ap.arm_times == [(0, 0), (10_000, 0), (20_000, 10_000), (30_000, 20_000), (40_000, 30_000)]
+    # the processes' objects did the work: the autopilot's intake and the arm controller's rule
+    assert ap.inner.intake.counters["steps"] == 5 and ap.inner.control.counters["controller_nonfinite"] == 0
+    assert backend.arm.counters["arm_states"] == 5 and backend.arm.counters["vehicle_states"] == 5
     # the pieces passed in are what run_quad uses by default: the same flight
     ref = inprocess.run_quad(spec)
     np.testing.assert_array_equal(backend.rec.q[:5], ref.q)

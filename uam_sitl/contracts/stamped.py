@@ -5,6 +5,8 @@ torque answering t_k, the autopilot for the arm state of t_k, the arm controller
 state of t_{k-1}. The sample comes on a Zenoh thread; the consumer waits on a condition variable
 with a wall-clock bound and goes on without it when it is late. :class:`StampedBuffer` is that
 buffer; the rules of *when* to wait stay with each consumer (they differ), the mechanism is here.
+Which sample answers which step is ``uam_sitl.contracts.lockstep``: its rules read a buffer as a
+time-ordered sequence (iterable both ways).
 
 A sample is any object with an integer ``time_us`` (sim time, microseconds), e.g. the payloads of
 ``uam_sitl.contracts.codec``. Zenoh delivers one publisher's samples in order on one link, but a
@@ -94,6 +96,13 @@ class StampedBuffer(Generic[T]):
                 out.append(self._samples.popleft())
             return out
 
+    def drop_oldest(self, n: int) -> None:
+        """Remove the ``n`` oldest samples (those a caller holding :attr:`cond` has just taken, e.g.
+        ``uam_sitl.contracts.lockstep.setpoints_due`` of this buffer)."""
+        with self.cond:
+            for _ in range(min(n, len(self._samples))):
+                self._samples.popleft()
+
     # --- reading -------------------------------------------------------------------------------------
     def __len__(self) -> int:
         return len(self._samples)
@@ -104,6 +113,11 @@ class StampedBuffer(Generic[T]):
     def __iter__(self):
         with self.cond:
             return iter(list(self._samples))
+
+    def __reversed__(self):
+        """Newest first, over a snapshot (so the rules of ``uam_sitl.contracts.lockstep`` read it)."""
+        with self.cond:
+            return reversed(self._samples.copy())
 
     @property
     def newest(self) -> T | None:

@@ -7,17 +7,21 @@ step and ordering"). For step k at sim time t_k (integer microseconds), :class:`
 1. passes the plant's state at t_k through ``uam_sitl.plant.sensors.odometry_from_state`` (float32
    ODOMETRY) and ``uam_sitl.control.estimator.estimate_from_odometry``, exactly as the autopilot sees
    it, and ``sensors.arm_state_from_state`` (the plant's ``uam/S/arm/state``);
-2. :class:`ScenarioAutopilot`: the scenario's raw targets (``uam_sitl.scenario.sequence.paper_targets``,
-   times from the start of the sequence = the arming tick) switch at their exact times; vehicle
-   targets enter the setpoint path in NED like a mission item, joint targets pass through the
-   DO_SET_ACTUATOR normalisation (float32 over the joint range); then the flight controller runs on
-   the estimate of t_k and the arm state of t_{k-1} (``loop.flight_control_arm_state``; on the first
-   step, at rest, the one of t_k), giving the motor commands, the vehicle state (with the expected
+2. :class:`ScenarioAutopilot`: the scenario driver, which stands in for the autopilot's mission and
+   commander (it stays here: the autopilot has no scenario). The scenario's raw targets
+   (``uam_sitl.scenario.sequence.paper_targets``, times from the start of the sequence = the arming
+   tick) switch at their exact times; vehicle targets enter the setpoint path in NED like a mission
+   item, joint targets pass through the DO_SET_ACTUATOR normalisation (float32 over the joint range).
+   Then the autopilot's own control step runs as ``autopilot.vehicle.Vehicle.step`` runs it
+   (``autopilot.control_step.StateIntake`` and ``ControlStep``) on the estimate of t_k and the arm
+   state of t_{k-1} (``uam_sitl.contracts.lockstep.flight_control_arm_state``; on the first step,
+   at rest, the one of t_k), giving the motor commands, the vehicle state (with the expected
    acceleration) and the arm setpoint of t_k;
-3. :class:`ArmSide`: the joint controller answers the arm state of t_k with the vehicle state and
-   arm setpoints of t_{k-1} (``loop.joint_control_vehicle_state``, ``loop.setpoints_due`` and the
-   arm controller's target handling; on the first step there is no vehicle state: the joints are
-   held); the step's vehicle state and setpoint are handed to it afterwards, for the next step;
+3. :class:`ArmSide`: the arm controller's own input rule (``arm_controller.inputs.InputPolicy``)
+   picks the vehicle state and applies the arm setpoints of t_{k-1} (on the first step there is no
+   vehicle state: the joints are held), and its joint law (``uam_sitl.control.joint.JointController``,
+   built as ``arm_controller.law.build_joint_law`` builds it) answers the arm state of t_k; the
+   step's vehicle state and setpoint are handed to it afterwards, for the next step;
 4. the loop steps the plant to t_{k+1} with those commands held (zero-order hold).
 
 The sequence starts on the arming tick with the vehicle on the ground at rest (the plant's initial
@@ -41,14 +45,16 @@ from typing import NamedTuple
 import numpy as np
 
 from arm_controller.config import ArmConfig
-from arm_controller.targets import JointTargets, apply_setpoint
+from arm_controller.inputs import InputPolicy
+from arm_controller.targets import JointTargets
+from autopilot.control_step import ControlStep, StateIntake
 from uam_sitl.control.cascade import FlightController, FullyActuatedController
 from uam_sitl.control.config import ControlConfig
 from uam_sitl.control.joint import JointController
 from uam_sitl.control.reference import SetpointPath, denormalise_joint, normalise_joint
 from uam_sitl.control.estimator import estimate_from_odometry
 
-from uam_sitl.contracts import codec, frames
+from uam_sitl.contracts import codec, frames, lockstep
 from uam_sitl.scenario import sequence as scenario
 from uam_sitl.model.dynamics import RobotModel
 from uam_sitl.plant import loop as plant_loop
@@ -187,10 +193,13 @@ def make_plant(spec: RunSpec):
 
 
 def make_controllers(spec: RunSpec):
-    """(FlightController, JointController) with the control config's own internal model."""
+    """(the autopilot's ``ControlStep`` on the flight cascade, the arm controller's joint law), each
+    with the control config's own internal model and the run's step as the tick of its first call
+    (the processes' default factories build the same at the SITL's 10 ms)."""
     model = RobotModel(spec.control.model, spec.control.params)
-    return (FlightController(spec.control, model, spec.step_us),
-            JointController(spec.control, model, spec.step_us))
+    step_us = spec.step_us
+    control = ControlStep(spec.control, lambda cfg: FlightController(cfg, model, step_us))
+    return control, JointController(spec.control, model, step_us)
 
 
 # ----------------------------------------------------------------------------- the quad: the backend's pieces
@@ -212,20 +221,14 @@ class AutopilotStep(NamedTuple):
     raw: np.ndarray
 
 
-def flight_control_step(fc, t_us: int, estimate, arm_state: codec.ArmState, ref):
-    """The flight controller's tick and the vehicle state it publishes: (FlightOutput, VehicleState).
-
-    ``arm_state``: the joints the coupling terms use (the one of t_{k-1}); ``ref``: FlightReference."""
-    out = fc.update(t_us, estimate, (arm_state.q1, arm_state.q2, arm_state.dq1, arm_state.dq2), ref)
-    return out, codec.VehicleState(t_us, tuple(estimate.pose), tuple(estimate.rates), tuple(out.expected_accel))
-
-
 class ScenarioAutopilot:
     """The autopilot's part of a step with the scenario in place of the mission: ``step(t_us,
-    estimate, arm_state) -> AutopilotStep``. ``initial``: the plant's state at the arming tick."""
+    estimate, arm_state) -> AutopilotStep``. ``control``: the autopilot's ``ControlStep``;
+    ``initial``: the plant's state at the arming tick."""
 
-    def __init__(self, spec: RunSpec, fc, initial):
-        self.fc = fc
+    def __init__(self, spec: RunSpec, control: ControlStep, initial):
+        self.control = control
+        self.intake = StateIntake()
         self.arm = spec.arm
         q = initial.q
         self.t0 = initial.time_us  # the arming tick: the sequence starts here
@@ -244,39 +247,50 @@ class ScenarioAutopilot:
             self._next += 1
 
     def step(self, t_us: int, estimate, arm_state: codec.ArmState) -> AutopilotStep:
+        """The step as ``autopilot.vehicle.Vehicle.step`` makes it: armed from the arming tick (the
+        controller reset there), always with a target to fly to, so idle only without a usable
+        estimate."""
+        if t_us == self.t0:
+            self.control.reset()
         self._switch_targets(t_us)
-        ref = self.path.flight_reference(t_us)
-        out, vs = flight_control_step(self.fc, t_us, estimate, arm_state, ref)
-        return AutopilotStep(out.motor_commands, vs, self.path.arm_setpoint(t_us), ref, out.attitude_target,
+        path, intake = self.path, self.intake
+        intake.take(t_us, estimate, arm_state)
+        ref = path.flight_reference(t_us)
+        arm_sp = path.arm_setpoint(t_us)
+        motors, vs = self.control.step(t_us, intake.estimate, intake.joints, ref, idle=not intake.ok)
+        out = self.control.last_output
+        return AutopilotStep(motors, vs, arm_sp, ref, out.attitude_target if out is not None else np.zeros(3),
                              self.raw)
 
 
 class ArmSide:
-    """The arm controller's part of a step: ``answer(arm_state) -> (tau1, tau2)`` with the vehicle
-    state and the setpoints handed over before (``push``), chosen by the rules of
-    ``uam_sitl.plant.loop``, and the arm controller's target handling (``arm_controller.targets``)."""
+    """The arm controller's part of a step: its ``InputPolicy`` and joint law, called directly.
 
-    def __init__(self, jc, arm: ArmConfig, joints=(0.0, 0.0)):
-        self.jc = jc
-        self.arm = arm
-        self.targets = JointTargets(float(joints[0]), float(joints[1]))
-        self._vehicle_states = collections.deque(maxlen=2)
-        self._setpoints: list = []
+    ``answer(arm_state) -> (tau1, tau2)`` answers the plant's arm state of t_k with the vehicle state
+    and the setpoints handed over before (``push``), as ``arm_controller.worker`` does, except that it
+    never waits: in-process every input of t_{k-1} is there before its answer. ``law``: ``update(t_us,
+    arm_state, vehicle_state | None, setpoint) -> (tau1, tau2)``; ``joints``: the initial targets (rad).
+    ``counters``: the arm controller's counters of the rule (``arm_controller.node.COUNTERS``).
+    """
+
+    def __init__(self, law, arm: ArmConfig, joints=(0.0, 0.0)):
+        self.law = law
+        self.counters = collections.Counter()
+        self.policy = InputPolicy(arm, self.counters)
+        self.policy.targets = JointTargets(float(joints[0]), float(joints[1]))
+        self.policy.set_autopilot_alive(True)
 
     def push(self, vehicle_state: codec.VehicleState, setpoint: codec.ArmSetpoint) -> None:
         """The autopilot published ``setpoint`` and then ``vehicle_state`` (one step's, in time order)."""
-        self._setpoints.append(setpoint)
-        self._vehicle_states.append(vehicle_state)
+        self.policy.push_setpoint(setpoint)
+        self.policy.push_vehicle_state(vehicle_state)
 
     def answer(self, arm_state: codec.ArmState):
         """The joint torques (N m) answering the plant's arm state of t_k."""
-        t = arm_state.time_us
-        due = plant_loop.setpoints_due(self._setpoints, t)
-        for sp in due:
-            self.targets, _clamped = apply_setpoint(self.targets, sp, self.arm)
-        del self._setpoints[:len(due)]
-        vs = plant_loop.joint_control_vehicle_state(self._vehicle_states, t, self.arm.max_vehicle_state_age_us)
-        return self.jc.update(t, arm_state, vs, self.targets.as_setpoint(t))
+        policy = self.policy
+        policy.begin(arm_state)
+        chosen = policy.select(arm_state)
+        return self.law.update(arm_state.time_us, arm_state, chosen.vehicle_state, chosen.setpoint)
 
 
 class QuadBackend(plant_loop.Backend):
@@ -287,9 +301,9 @@ class QuadBackend(plant_loop.Backend):
 
     def __init__(self, spec: RunSpec, initial, *, autopilot=None, arm=None):
         if autopilot is None or arm is None:
-            fc, jc = make_controllers(spec)
-            autopilot = autopilot if autopilot is not None else ScenarioAutopilot(spec, fc, initial)
-            arm = arm if arm is not None else ArmSide(jc, spec.arm, (initial.q[6], initial.q[7]))
+            control, law = make_controllers(spec)
+            autopilot = autopilot if autopilot is not None else ScenarioAutopilot(spec, control, initial)
+            arm = arm if arm is not None else ArmSide(law, spec.arm, (initial.q[6], initial.q[7]))
         self.autopilot = autopilot
         self.arm = arm
         self.t0 = initial.time_us
@@ -300,7 +314,7 @@ class QuadBackend(plant_loop.Backend):
         t = state.time_us
         est = estimate_from_odometry(odometry_from_state(state))
         arm_state = arm_state_from_state(state)
-        used = plant_loop.flight_control_arm_state(self._arm_states, t)
+        used = lockstep.flight_control_arm_state(self._arm_states, t)
         if used is None:  # the run's first step: the one of t_k (at rest, the same state)
             used = arm_state
         ap = self.autopilot.step(t, est, used)

@@ -1,4 +1,4 @@
-"""The plant's step loop, and the rules that say which stamped inputs each side of a step answers with.
+"""The plant's step loop and its seam to the transport, the backend.
 
 One loop steps every plant: the SITL process (``uam_sitl.sim.main.SimServer``: its backend sends the
 state over TCP and Zenoh and waits for the replies) and the in-process reference
@@ -17,15 +17,14 @@ the run diverged: the plant raised FloatingPointError and the backend did not ta
 does, e.g. the SITL, gets the plant reset to its initial state and goes on), or the ``diverged``
 predicate holds for the new state.
 
-The input rules (the second half of this module) are pure functions of time-ordered histories of
-stamped messages (anything with an integer ``time_us``); the in-process backend applies them, and
-they are the rules the autopilot and the arm controller apply to what arrives over the bus.
+Which stamped input each side of step k answers with (those of t_{k-1}) is the contract's, not the
+loop's: ``uam_sitl.contracts.lockstep``.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Callable
 
 from uam_sitl.plant.state import PlantState
 
@@ -94,36 +93,3 @@ def run(plant, backend: Backend, *, stop=None, steps: int | None = None,
         if diverged is not None and diverged(state):
             return LoopEnd(END_DIVERGED, k, state)
 
-
-# ----------------------------------------------------------------------------- the input rules of step k
-
-def newest_before(history: Sequence, t_us: int):
-    """The newest item of time-ordered ``history`` stamped strictly before ``t_us``, or None."""
-    for item in reversed(history):
-        if item.time_us < t_us:
-            return item
-    return None
-
-
-def flight_control_arm_state(arm_states: Sequence, t_k: int):
-    """The arm state the flight controller of step t_k uses: the one of t_{k-1} (in lockstep the
-    newest stamped before t_k), so the autopilot never waits for this step's joints. None when there
-    is none before t_k (the first step of a run: the SITL plant free-runs at rest before lockstep, so
-    there the autopilot has one; in-process the caller falls back to t_k's, the same rest state)."""
-    return newest_before(arm_states, t_k)
-
-
-def joint_control_vehicle_state(vehicle_states: Sequence, t_k: int, max_age_us: int):
-    """The vehicle state the joint controller answering the arm state of t_k uses: the newest stamped
-    before t_k (t_{k-1}'s in lockstep), None when there is none or it is older than ``max_age_us``
-    (the joints are then held without the coupling feed-forward)."""
-    for vs in reversed(vehicle_states):  # newest_before, written out: this runs every step
-        if vs.time_us < t_k:
-            return vs if t_k - vs.time_us <= max_age_us else None
-    return None
-
-
-def setpoints_due(setpoints: Sequence, t_k: int) -> list:
-    """The arm setpoints the joint controller applies, in order, before answering the arm state of
-    t_k: those stamped before t_k (time-ordered ``setpoints``)."""
-    return [sp for sp in setpoints if sp.time_us < t_k]

@@ -1,0 +1,56 @@
+"""Which stamped input answers which step: the t_{k-1} rules of the lockstep contract.
+
+Step k at sim time t_k (integer microseconds; docs/ARCHITECTURE.md, "Time step and ordering"): the
+plant publishes its state of t_k, the autopilot answers with motor commands, the arm controller with
+joint torques, and the plant steps to t_{k+1} with both held. Neither controller waits for the other
+within a step: each uses what the other produced for the step before,
+
+* the flight controller of t_k uses the arm state of t_{k-1} (:func:`flight_control_arm_state`);
+* the joint controller answering the arm state of t_k uses the vehicle state of t_{k-1}
+  (:func:`joint_control_vehicle_state`) and first applies the arm setpoints stamped before t_k
+  (:func:`setpoints_due`).
+
+In lockstep "of t_{k-1}" is "the newest stamped before t_k" (:func:`newest_before`): that is how
+the rules are written, so they hold on any step grid. They are pure functions of time-ordered
+sequences of stamped samples, oldest first (anything with an integer ``time_us``: the payloads of
+``uam_sitl.contracts.codec``; a list, a deque or a ``uam_sitl.contracts.stamped.StampedBuffer``).
+They never wait: when to wait for a sample that is late is each consumer's own business (the
+autopilot's ``ArmLink.arm_state_for``, the arm controller's ``InputPolicy``), and the in-process
+loop (``uam_sitl.paper.inprocess``) has every input of t_{k-1} before it needs it.
+"""
+
+from __future__ import annotations
+
+from itertools import takewhile
+
+
+def newest_before(samples, t_us: int):
+    """The newest of time-ordered ``samples`` (reversible) stamped strictly before ``t_us``, or None."""
+    for s in reversed(samples):
+        if s.time_us < t_us:
+            return s
+    return None
+
+
+def flight_control_arm_state(arm_states, t_k: int):
+    """The arm state the flight controller of step t_k uses: the one of t_{k-1}, the newest stamped
+    before t_k, so the autopilot never waits for this step's joints. None when there is none (the
+    first step of a run: the SITL plant free-runs at rest before lockstep, so there the autopilot has
+    one; in-process the caller takes t_k's, the same rest state)."""
+    return newest_before(arm_states, t_k)
+
+
+def joint_control_vehicle_state(vehicle_states, t_k: int, max_age_us: int):
+    """The vehicle state the joint controller answering the arm state of t_k uses: the newest stamped
+    before t_k (t_{k-1}'s in lockstep); None when there is none or it is more than ``max_age_us``
+    older than t_k (the joints are then held without the coupling feed-forward)."""
+    vs = newest_before(vehicle_states, t_k)
+    if vs is not None and t_k - vs.time_us > max_age_us:
+        return None
+    return vs
+
+
+def setpoints_due(setpoints, t_k: int) -> list:
+    """The arm setpoints the joint controller applies, oldest first, before answering the arm state
+    of t_k: the leading ones of time-ordered ``setpoints`` stamped before t_k."""
+    return list(takewhile(lambda sp: sp.time_us < t_k, setpoints))
