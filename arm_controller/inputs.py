@@ -141,19 +141,20 @@ class InputPolicy:
         """Apply the setpoints stamped before ``st`` (``lockstep.setpoints_due``), pick its vehicle
         state (``lockstep.joint_control_vehicle_state``), and move t_{k-1} on."""
         t = st.time_us
-        due = lockstep.setpoints_due(self.setpoints, t)
-        self.setpoints.drop_oldest(len(due))
-        for sp in due:
-            self.targets, clamped = apply_setpoint(self.targets, sp, self.config)
-            nan = [j for j, v in (("q1", sp.q1), ("q2", sp.q2)) if math.isnan(v)]
-            if nan:
-                self.counters["nan_targets"] += len(nan)
-            if clamped:
-                self.counters["clamped_targets"] += len(clamped)
-                n = self.counters["clamped_targets"]
-                limited(n, "arm setpoint t=%d us: %s outside the joint range, clamped to q1=%.4f q2=%.4f rad "
-                        "(requested q1=%.4f q2=%.4f); %d so far", sp.time_us, ",".join(clamped),
-                        self.targets.q1, self.targets.q2, sp.q1, sp.q2, n)
+        if self.setpoints:  # most steps bring none: the autopilot publishes a setpoint when it changes
+            due = lockstep.setpoints_due(self.setpoints, t)
+            self.setpoints.drop_oldest(len(due))
+            for sp in due:
+                self.targets, clamped = apply_setpoint(self.targets, sp, self.config)
+                nan = [j for j, v in (("q1", sp.q1), ("q2", sp.q2)) if math.isnan(v)]
+                if nan:
+                    self.counters["nan_targets"] += len(nan)
+                if clamped:
+                    self.counters["clamped_targets"] += len(clamped)
+                    n = self.counters["clamped_targets"]
+                    limited(n, "arm setpoint t=%d us: %s outside the joint range, clamped to q1=%.4f q2=%.4f rad "
+                            "(requested q1=%.4f q2=%.4f); %d so far", sp.time_us, ",".join(clamped),
+                            self.targets.q1, self.targets.q2, sp.q1, sp.q2, n)
         vs = lockstep.joint_control_vehicle_state(self.vehicle_states, t, self.config.max_vehicle_state_age_us)
         if vs is not None and self.prev_time is not None and vs.time_us < self.prev_time:
             self.counters["older_vehicle_state"] += 1

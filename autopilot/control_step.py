@@ -91,9 +91,7 @@ class StateIntake:
         self.time_us = 0
         self.estimate = None
         self.ok = False
-        self.pos_ned = np.zeros(3)
-        self.vel_ned = np.zeros(3)
-        self.yaw_ned = 0.0
+        self._ned = (np.zeros(3), np.zeros(3), 0.0)  # of ``estimate``; None: not computed yet
         self.joints = np.zeros(4)
         self.arm_state_seen = False
         self.counters = {"steps": 0, "bad_estimates": 0, "bad_arm_states": 0}
@@ -111,25 +109,42 @@ class StateIntake:
 
     def _take_estimate(self, estimate) -> None:
         # the sum of finite values is finite; one NaN or inf makes it not (one check instead of twelve)
-        ok = estimate is not None and math.isfinite(float(estimate.pose.sum()) + float(estimate.rates.sum()))
+        ok = estimate is not None and math.isfinite(sum(estimate.pose.tolist()) + sum(estimate.rates.tolist()))
         if not ok:
             self.counters["bad_estimates"] += 1
             self.ok = False
             return
         self.estimate = estimate
         self.ok = True
-        self.pos_ned = frames.vec_ned_from_model(estimate.pose[0:3])
-        self.vel_ned = frames.vec_ned_from_model(estimate.rates[0:3])
-        self.yaw_ned = float(frames.euler_ned_from_model(estimate.pose[3:6])[2])
+        self._ned = None  # the NED view is computed when the flight logic first reads it
+
+    def _ned_view(self) -> tuple:
+        if self._ned is None:
+            est = self.estimate
+            self._ned = (frames.vec_ned_from_model(est.pose[0:3]), frames.vec_ned_from_model(est.rates[0:3]),
+                         float(frames.euler_ned_from_model(est.pose[3:6])[2]))
+        return self._ned
+
+    @property
+    def pos_ned(self) -> np.ndarray:
+        return self._ned_view()[0]
+
+    @property
+    def vel_ned(self) -> np.ndarray:
+        return self._ned_view()[1]
+
+    @property
+    def yaw_ned(self) -> float:
+        return self._ned_view()[2]
 
     def _take_arm(self, arm) -> None:
         if arm is None:
             return
-        vals = np.array([arm.q1, arm.q2, arm.dq1, arm.dq2], dtype=float)
-        if not np.all(np.isfinite(vals)):
+        isfinite = math.isfinite  # four scalar checks: a tenth of np.isfinite on an array
+        if not (isfinite(arm.q1) and isfinite(arm.q2) and isfinite(arm.dq1) and isfinite(arm.dq2)):
             self.counters["bad_arm_states"] += 1
             return
-        self.joints = vals
+        self.joints = np.array([arm.q1, arm.q2, arm.dq1, arm.dq2], dtype=float)
         self.arm_state_seen = True
 
 
@@ -193,9 +208,11 @@ class ControlStep:
             self.last_output = out = self.controller.update(t_us, estimate, joints, reference)
             raw = np.asarray(out.motor_commands, dtype=float)
             accel_arr = np.asarray(out.expected_accel, dtype=float)
-            if math.isfinite(float(raw.sum()) + float(accel_arr.sum())):
-                motors = np.clip(raw, 0.0, 1.0)
-                accel = tuple(accel_arr.tolist())
+            accel_list = accel_arr.tolist()
+            # one finiteness check of a sum (as for the estimate), over Python floats: a fifth of numpy's
+            if math.isfinite(sum(raw.tolist()) + sum(accel_list)):
+                motors = np.minimum(np.maximum(raw, 0.0), 1.0)  # np.clip, at a quarter of its cost
+                accel = tuple(accel_list)
             else:
                 self.counters["controller_nonfinite"] += 1
                 log.error("flight controller gave non-finite output at %d us: %s", t_us, raw)

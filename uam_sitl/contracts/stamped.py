@@ -34,6 +34,9 @@ COUNTERS = (
 
 def _insert(samples: collections.deque, sample) -> tuple[bool, bool]:
     """Add ``sample`` in ``time_us`` order unless one with its stamp is there: (added, reordered)."""
+    if not samples or samples[-1].time_us < sample.time_us:  # the usual case: the newest, appended
+        samples.append(sample)
+        return True, False
     later = []
     while samples and samples[-1].time_us > sample.time_us:
         later.append(samples.pop())

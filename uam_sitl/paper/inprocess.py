@@ -47,6 +47,7 @@ import numpy as np
 from arm_controller.config import ArmConfig
 from arm_controller.inputs import InputPolicy
 from arm_controller.targets import JointTargets
+from autopilot.arm_link import setpoint_due
 from autopilot.control_step import ControlStep, StateIntake
 from uam_sitl.control.cascade import FlightController, FullyActuatedController
 from uam_sitl.control.config import ControlConfig
@@ -280,9 +281,11 @@ class ArmSide:
         self.policy.targets = JointTargets(float(joints[0]), float(joints[1]))
         self.policy.set_autopilot_alive(True)
 
-    def push(self, vehicle_state: codec.VehicleState, setpoint: codec.ArmSetpoint) -> None:
-        """The autopilot published ``setpoint`` and then ``vehicle_state`` (one step's, in time order)."""
-        self.policy.push_setpoint(setpoint)
+    def push(self, vehicle_state: codec.VehicleState, setpoint: codec.ArmSetpoint | None) -> None:
+        """The autopilot published ``setpoint`` (None: none this step) and then ``vehicle_state``
+        (one step's, in time order)."""
+        if setpoint is not None:
+            self.policy.push_setpoint(setpoint)
         self.policy.push_vehicle_state(vehicle_state)
 
     def answer(self, arm_state: codec.ArmState):
@@ -309,6 +312,7 @@ class QuadBackend(plant_loop.Backend):
         self.t0 = initial.time_us
         self.rec = _Recorder(spec.duration_us // spec.step_us)
         self._arm_states: tuple = ()  # the plant's arm states the autopilot has (the last one)
+        self._published: codec.ArmSetpoint | None = None  # the last arm setpoint handed to the arm
 
     def exchange(self, state):
         t = state.time_us
@@ -320,7 +324,12 @@ class QuadBackend(plant_loop.Backend):
         ap = self.autopilot.step(t, est, used)
         self._arm_states = (arm_state,)
         tau = self.arm.answer(arm_state)
-        self.arm.push(ap.vehicle_state, ap.arm_setpoint)
+        sp = ap.arm_setpoint
+        if setpoint_due(self._published, sp):  # what the autopilot's ArmLink publishes
+            self._published = sp
+        else:
+            sp = None
+        self.arm.push(ap.vehicle_state, sp)
         # record (model frame here; NED for the series at the end, as the ground station sees it)
         rec = self.rec
         i = rec.n
