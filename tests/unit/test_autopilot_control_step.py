@@ -34,6 +34,8 @@ def test_control_step_alone_flies_the_plant_to_a_hover_target():
     assert abs(state.q[2] - 1.0) < 0.05 and abs(state.q[0]) < 0.05  # model frame z up
     assert vs.pose == tuple(intake.estimate.pose.tolist())
     assert control.counters["controller_nonfinite"] == 0
+    att = control.last_output.attitude_target  # the controller's output of the last step, for recording
+    assert att.shape == (3,) and np.all(np.abs(att[0:2]) < 0.05)
 
 
 def test_idle_step_cuts_the_motors_and_reports_no_acceleration():
@@ -42,12 +44,14 @@ def test_idle_step_cuts_the_motors_and_reports_no_acceleration():
     ref = TargetPath(0.0).flight_reference(0)
     motors, vs = control.step(0, est, np.zeros(4), ref, idle=True)
     assert np.all(motors == 0.0) and vs.accel == (0.0,) * 6 and vs.pose[2] == 1.0
+    assert control.last_output is None  # no controller output on an idle step
     motors, vs = control.step(0, None, np.zeros(4), ref, idle=True)
     assert vs.pose == (0.0,) * 6  # no estimate yet
 
 
 def test_intake_keeps_the_last_finite_estimate_and_joints():
     intake = StateIntake()
+    assert np.all(intake.pos_ned == 0.0) and intake.yaw_ned == 0.0  # before the first estimate
     good = Estimate(10_000, np.array([1.0, 2.0, 3.0, 0.0, 0.0, 0.5]), np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.0]))
     intake.take(10_000, good, codec.ArmState(0, 0.1, 0.2, 0.0, 0.0, 0.0, 0.0))
     assert intake.ok and np.allclose(intake.pos_ned, (1.0, -2.0, -3.0)) and np.allclose(intake.vel_ned, (0.1, 0, 0))
@@ -57,3 +61,6 @@ def test_intake_keeps_the_last_finite_estimate_and_joints():
     assert not intake.ok and intake.estimate is good and intake.time_us == 20_000
     assert np.allclose(intake.joints, (0.1, 0.2, 0.0, 0.0))
     assert intake.counters == {"steps": 2, "bad_estimates": 1, "bad_arm_states": 1}
+    assert np.allclose(intake.pos_ned, (1.0, -2.0, -3.0))  # the NED view is still the last finite one's
+    intake.take(30_000, Estimate(30_000, np.array([4.0, 0.0, 1.0, 0.0, 0.0, 0.0]), np.zeros(6)), None)
+    assert intake.ok and np.allclose(intake.pos_ned, (4.0, 0.0, -1.0)) and intake.yaw_ned == 0.0
