@@ -21,7 +21,9 @@ step and ordering"). For step k at sim time t_k (integer microseconds), :class:`
    picks the vehicle state and applies the arm setpoints of t_{k-1} (on the first step there is no
    vehicle state: the joints are held), and its joint law (``uam_sitl.control.joint.JointController``,
    built as ``arm_controller.law.build_joint_law`` builds it) answers the arm state of t_k; the
-   step's vehicle state and setpoint are handed to it afterwards, for the next step;
+   step's vehicle state, and its setpoint when the autopilot's ``ArmLink`` would publish it
+   (``autopilot.arm_link.setpoint_due``: changed, or a second old), are handed to it afterwards,
+   for the next step;
 4. the loop steps the plant to t_{k+1} with those commands held (zero-order hold).
 
 The sequence starts on the arming tick with the vehicle on the ground at rest (the plant's initial
