@@ -23,7 +23,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from uam_sitl.contracts import lockstep
 from uam_sitl.contracts.codec import ArmSetpoint, ArmState, VehicleState
@@ -37,9 +37,9 @@ log = logging.getLogger("arm_controller.node")
 limited = LimitedLog(log, first=5, every=1000)  # bad input must not flood the log
 
 
-@dataclass(frozen=True)
-class Selected:
-    """What answers one arm state: its vehicle state (None: hold the joints) and joint setpoint."""
+class Selected(NamedTuple):
+    """What answers one arm state: its vehicle state (None: hold the joints) and joint setpoint (a
+    NamedTuple: one is built every step, at a third of a frozen dataclass's cost)."""
 
     vehicle_state: VehicleState | None
     setpoint: ArmSetpoint
