@@ -144,7 +144,8 @@ def test_mismatch_changes_the_plant_and_not_the_controllers():
     assert plant._p.tolist() == p.model_vector().tolist() and plant._kf == r.kf
     assert nominal.config.uam_params == PHYSICAL and nominal.config.plant_rotors == RotorConfig()
     # the controllers: the nominal model and rotors, exactly those of the unperturbed run
-    fc, jc = inprocess.make_controllers(spec)
+    control, jc = inprocess.make_controllers(spec)  # the autopilot's ControlStep, the arm's joint law
+    fc = control.controller
     assert fc.model.params == PHYSICAL and jc.model.params == PHYSICAL
     assert fc.config.rotors == RotorConfig() and spec.control == reproduce.build_spec("quad", "ismc", 1).control
     assert fc.config.params == "physical" and plant.config.nominal_params == PHYSICAL
