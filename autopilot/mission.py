@@ -74,6 +74,9 @@ CMD_CONDITION_YAW = mavlink.MAV_CMD_CONDITION_YAW  # 115
 CMD_CHANGE_SPEED = mavlink.MAV_CMD_DO_CHANGE_SPEED  # 178: MAVSDK emits it for items with a speed
 CMD_DO_JUMP = mavlink.MAV_CMD_DO_JUMP  # 177
 CMD_SET_ACTUATOR = mavlink.MAV_CMD_DO_SET_ACTUATOR  # 187
+# DO_LAND_START marks where the mission's landing sequence begins (DO_LAND_START as a command jumps
+# there, as in PX4); flown, it is done at once.
+CMD_LAND_START = mavlink.MAV_CMD_DO_LAND_START  # 189
 # Camera, gimbal, ROI and VTOL items PX4's mission manager stores and, on a vehicle without a camera,
 # gimbal or transition, passes over (MAVSDK emits them for MissionItem's camera/gimbal/vehicle fields):
 # accepted here, stored, downloaded as sent, and completed at once when reached.
@@ -89,7 +92,7 @@ IGNORED_COMMANDS = (
 )
 POSITION_COMMANDS = (CMD_WAYPOINT, CMD_LOITER_UNLIM, CMD_LOITER_TIME, CMD_LAND, CMD_TAKEOFF)
 SUPPORTED_COMMANDS = POSITION_COMMANDS + (CMD_RTL, CMD_DELAY, CMD_CONDITION_YAW, CMD_CHANGE_SPEED, CMD_DO_JUMP,
-                                          CMD_SET_ACTUATOR) + IGNORED_COMMANDS
+                                          CMD_SET_ACTUATOR, CMD_LAND_START) + IGNORED_COMMANDS
 YAW_ACCEPTANCE_RAD = math.radians(12.0)  # CONDITION_YAW is reached within PX4's MIS_YAW_ERR default
 MAX_JUMP_REPEATS = 1000
 
@@ -141,7 +144,7 @@ def validate_item(item: MissionItem, home, *, max_distance_m: float, max_altitud
     if item.command not in SUPPORTED_COMMANDS:
         return mavlink.MAV_MISSION_UNSUPPORTED
     p1, p2, p4 = item.param1, item.param2, item.param4
-    if item.command in IGNORED_COMMANDS or item.command == CMD_RTL:
+    if item.command in IGNORED_COMMANDS or item.command in (CMD_RTL, CMD_LAND_START):
         return mavlink.MAV_MISSION_ACCEPTED
     if item.command == CMD_CONDITION_YAW:  # p1 angle (deg), p2 rate, p3 direction -1/0/1, p4 1 relative
         if not (_finite(p1) and -360.0 <= p1 <= 360.0):
@@ -437,7 +440,7 @@ class MissionStore:
     def _done(self, item: MissionItem, t_us: int, pos_ned, landed: bool, yaw_ned: float) -> bool:
         if item.command == CMD_DELAY:
             return t_us - self._item_start_us >= round(item.param1 * 1e6)
-        if item.command in (CMD_SET_ACTUATOR, CMD_CHANGE_SPEED, CMD_RTL, CMD_DO_JUMP) or \
+        if item.command in (CMD_SET_ACTUATOR, CMD_CHANGE_SPEED, CMD_RTL, CMD_DO_JUMP, CMD_LAND_START) or \
                 item.command in IGNORED_COMMANDS:
             return True
         if item.command == CMD_CONDITION_YAW:

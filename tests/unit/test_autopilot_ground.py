@@ -115,8 +115,7 @@ def test_do_land_start_flies_the_mission_from_its_do_land_start_item():
     res = v.mission.replace([MissionItem(0, rel, mavlink.MAV_CMD_NAV_WAYPOINT, 1, 1, 0, 0, 0, NAN, 0, 0, -2.0),
                              MissionItem(1, rel, mavlink.MAV_CMD_DO_LAND_START, 0, 1),
                              MissionItem(2, rel, mavlink.MAV_CMD_NAV_LAND, 0, 1, 0, 0, 0, NAN, 0, 0, 0.0)])
-    if res != mavlink.MAV_MISSION_ACCEPTED:
-        pytest.skip("the mission store does not take DO_LAND_START items (so no landing sequence exists)")
+    assert res == mavlink.MAV_MISSION_ACCEPTED
     sim.command(400, 1.0)
     assert sim.command(mavlink.MAV_CMD_DO_LAND_START).result == ACC
     assert v.mode == "AUTO.MISSION"
