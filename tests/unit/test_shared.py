@@ -25,6 +25,9 @@ def test_ned_conversion_is_a_rotation_consistent_with_euler():
         np.testing.assert_allclose(frames.vec_model_from_ned(frames.vec_ned_from_model(v)), v)
         np.testing.assert_allclose(frames.euler_model_from_ned(frames.euler_ned_from_model([phi, theta, psi])),
                                    [phi, theta, psi])
+        assert frames.yaw_ned_from_model(psi) == frames.euler_ned_from_model([phi, theta, psi])[2]
+    yaws = rng.uniform(-3, 3, 5)
+    np.testing.assert_array_equal(frames.yaw_ned_from_model(yaws), [frames.euler_ned_from_model([0, 0, y])[2] for y in yaws])
 
 
 def test_quaternion_round_trip_and_matches_rotation():

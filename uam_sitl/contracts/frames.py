@@ -35,6 +35,12 @@ def euler_ned_from_model(euler) -> np.ndarray:
     return np.array([phi, -theta, -psi], dtype=float)
 
 
+def yaw_ned_from_model(psi):
+    """The NED yaw of model yaw ``psi`` (rad; a number or an array of them): -psi, the third entry
+    of :func:`euler_ned_from_model` (roll and pitch do not change yaw's sign)."""
+    return -psi
+
+
 def euler_model_from_ned(euler) -> np.ndarray:
     """[roll, pitch, yaw] NED/FRD -> [phi, theta, psi] NWU/FLU (radians)."""
     roll, pitch, yaw = euler

@@ -161,14 +161,14 @@ def _raw_row(t: scenario.Target, arm: ArmConfig) -> np.ndarray:
 def _ned_row(q: np.ndarray) -> np.ndarray:
     """[x, y, z, yaw] NED and the joints from model-frame q (8,)."""
     p = frames.vec_ned_from_model(q[0:3])
-    return np.array([p[0], p[1], p[2], -q[5], q[6], q[7]])
+    return np.array([p[0], p[1], p[2], frames.yaw_ned_from_model(q[5]), q[6], q[7]])
 
 
 def _ned_rows(q: np.ndarray) -> np.ndarray:
     """``_ned_row`` of every row of q (n, 8) -> (n, 6)."""
     out = np.empty((len(q), 6))
     out[:, 0:3] = frames.vec_ned_from_model(q[:, 0:3])  # T = diag(1, -1, -1) broadcasts over rows
-    out[:, 3] = -q[:, 5]  # psi_ned = -psi (frames.euler_ned_from_model)
+    out[:, 3] = frames.yaw_ned_from_model(q[:, 5])
     out[:, 4:6] = q[:, 6:8]
     return out
 
@@ -388,7 +388,7 @@ def run_quad(spec: RunSpec, plant=None) -> RunResult:
     k = rec.n
     rec.actual[:k] = _ned_rows(rec.q[:k])
     rec.shaped[:k, 0:3] = frames.vec_ned_from_model(rec.shaped[:k, 0:3])
-    rec.shaped[:k, 3] = -rec.shaped[:k, 3]  # psi_ned = -psi (frames.euler_ned_from_model)
+    rec.shaped[:k, 3] = frames.yaw_ned_from_model(rec.shaped[:k, 3])
     result = rec.result(spec, end.diverged, getattr(plant, "counters", {}))
     result.disturbance_onset_us = step_onset_us(plant, backend.t0, int(rec.t[k - 1]) if k else 0)
     return result
