@@ -82,13 +82,13 @@ def test_controllers_command_lists_the_plugin_and_skips_a_broken_one(plugin_dir,
     assert any(line.split()[:2] == ["3", NAME] for line in lines), proc.stdout
     k1 = next(line for line in lines if line.split()[:1] == ["STW_K1"])
     assert k1.split()[1:4] == ["5", "[0,", "100]"]
-    assert "UAM_CTRL" in proc.stdout and "3 STSMC" in proc.stdout
+    assert "UAM_CTRL" in proc.stdout and "4 STSMC" in proc.stdout
     assert "skipped plug-ins:" in proc.stdout and "this plug-in is broken on purpose" in proc.stdout
     warnings = [line for line in proc.stderr.splitlines() if "controller plug-in skipped" in line]
     assert len(warnings) == 1 and "broken" in warnings[0]
     doc = json.loads(_run(["-m", "uam_sitl.orchestration.cli", "controllers", "--json"], _env(plugin_dir), 120).stdout)
     entry = next(c for c in doc["controllers"] if c["name"] == NAME)
-    assert entry["index"] == 3 and {p["name"] for p in entry["params"]} >= {"STW_K1", "STW_ATT_W"}
+    assert entry["index"] == 4 and {p["name"] for p in entry["params"]} >= {"STW_K1", "STW_ATT_W"}
     assert doc["skipped"] == []
 
 
@@ -122,7 +122,7 @@ def test_a_stack_flies_the_plugin_and_serves_its_parameters(plugin_dir, monkeypa
     monkeypatch.syspath_prepend(str(plugin_dir))
     monkeypatch.setenv("PYTHONPATH", _env(plugin_dir)["PYTHONPATH"])
     monkeypatch.setattr(registry, "_default", registry.Registry.from_entry_points())
-    assert registry.index_of(NAME) == 3
+    assert registry.index_of(NAME) == 4
     stack = sitl_stack(controller=NAME, speed="max", fork_server=False)
     link = mavlink_link(stack)
     sysid = stack.endpoints(0).sysid
@@ -138,7 +138,7 @@ def test_a_stack_flies_the_plugin_and_serves_its_parameters(plugin_dir, monkeypa
 
     ctrl = read("UAM_CTRL")
     assert ctrl.param_type == mavlink.MAV_PARAM_TYPE_INT32
-    assert struct.unpack("<i", struct.pack("<f", ctrl.param_value))[0] == 3  # INT32 sent bytewise (PX4)
+    assert struct.unpack("<i", struct.pack("<f", ctrl.param_value))[0] == 4  # INT32 sent bytewise (PX4)
     k1 = read("STW_K1")
     assert k1.param_value == pytest.approx(5.0) and k1.param_type == mavlink.MAV_PARAM_TYPE_REAL32
     link.mav.param_set_send(sysid, 1, b"STW_K1", 6.0, mavlink.MAV_PARAM_TYPE_REAL32)

@@ -34,7 +34,7 @@ def test_definitions_hold_the_control_table_and_the_autopilot_parameters():
     ("NO_SUCH_PARAM", 1.0, "unknown"),
     ("MAV_SYS_ID", 7, "read-only"),
     ("UAM_CTRL", 1.5, "integer"),
-    ("UAM_CTRL", 3, "outside"),
+    ("UAM_CTRL", 4, "outside"),
     ("ISMC_K1", math.nan, "finite"),
     ("ISMC_K1", math.inf, "finite"),
     ("ISMC_K1", -1.0, "outside"),

@@ -7,7 +7,7 @@ import pytest
 
 from uam_sitl.control import config as cc
 from uam_sitl.control.registry import Registry
-from uam_sitl.control.laws import IsmcLaw, PidLaw, SmcLaw, make_law, sat
+from uam_sitl.control.laws import IsmcLaw, PidLaw, SmcLaw, make_law, matched_pid_gains, sat
 from uam_sitl.control.shaping import Shaper, min_jerk, quintic_coefficients
 
 
@@ -46,6 +46,23 @@ def test_smc_is_ismc_without_integral_and_pid_formula():
     pid = PidLaw(p, 1)
     v = pid.accel(np.array([0.2]), np.array([-0.1]), np.array([1.0]), 0.5)
     assert v[0] == pytest.approx(1.0 + p.kp * 0.2 + p.ki * 0.1 + p.kd * -0.1)
+
+
+def test_pid_matched_is_the_ismc_inside_the_boundary_layer_and_not_outside():
+    g = cc.IsmcGains()
+    m = matched_pid_gains(g)
+    c = g.W + g.Q / g.lam  # 21.5 1/s with the paper's gains
+    assert (m.kp, m.ki, m.kd) == pytest.approx((0.3 + 5 * c, 0.3 * c, 5 + c))
+    assert (m.kp, m.ki, m.kd) == pytest.approx((107.8, 6.45, 26.5))
+    ismc, pid = IsmcLaw(g, 1), make_law("pid-matched", g, cc.PidGains(), 1)
+    assert type(pid) is PidLaw and pid.gains == m
+    for e, de in ((0.01, 0.02), (-0.02, 0.05), (0.015, -0.03)):  # |s| < lam: the same acceleration
+        a, b = ismc.accel(np.array([e]), np.array([de]), np.zeros(1), 0.01), \
+            pid.accel(np.array([e]), np.array([de]), np.zeros(1), 0.01)
+        assert abs(ismc.last_s[0]) < g.lam and a[0] == pytest.approx(b[0], rel=1e-12)
+    a, b = ismc.accel(np.array([1.0]), np.zeros(1), np.zeros(1), 0.01), \
+        pid.accel(np.array([1.0]), np.zeros(1), np.zeros(1), 0.01)
+    assert ismc.last_s[0] > g.lam and b[0] > a[0] + 1.0  # outside: the switching term saturates at Q
 
 
 def test_lyapunov_decreases_outside_boundary_layer_double_integrator():
@@ -133,7 +150,7 @@ def test_parameter_table_maps_to_config():
     with pytest.raises(KeyError):
         reg.config_with_params(cfg, {"NOPE": 1})
     with pytest.raises(ValueError, match="outside"):
-        reg.config_with_params(cfg, {"UAM_CTRL": 3})
+        reg.config_with_params(cfg, {"UAM_CTRL": 4})
     with pytest.raises(ValueError, match="integer"):
         reg.config_with_params(cfg, {"UAM_CTRL": 0.5})
     with pytest.raises(ValueError, match="finite"):

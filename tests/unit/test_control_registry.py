@@ -43,12 +43,14 @@ def with_example(example, monkeypatch):
 
 def test_builtins_keep_their_indices_and_parameters():
     reg = Registry()
-    assert reg.names() == ("ismc", "smc", "pid") and [reg.index(n) for n in reg.names()] == [0, 1, 2]
+    assert reg.names() == ("ismc", "smc", "pid", "pid-matched")
+    assert [reg.index(n) for n in reg.names()] == [0, 1, 2, 3]
     ctrl = reg.param_spec("UAM_CTRL")
-    assert (ctrl.min, ctrl.max, ctrl.description) == (0, 2, "Controller: 0 ISMC, 1 SMC, 2 PID")
+    assert (ctrl.min, ctrl.max, ctrl.description) == (0, 3, "Controller: 0 ISMC, 1 SMC, 2 PID, 3 PID-MATCHED")
     assert {s.name for s in reg.entry("pid").params} == {"PID_KP", "PID_KI", "PID_KD", "ATT_PID_KP", "ATT_PID_KI",
                                                           "ATT_PID_KD"}
     assert "ISMC_K2" in {s.name for s in reg.entry("ismc").params} - {s.name for s in reg.entry("smc").params}
+    assert reg.entry("pid-matched").params == reg.entry("ismc").params  # derived from ISMC_*, none of its own
     for e in reg.entries:
         assert e.builtin and all(s in reg.parameters() for s in e.params)
     with pytest.raises(ValueError, match="unknown controller"):
@@ -72,16 +74,16 @@ def test_builtin_laws_from_the_registry_are_the_laws_of_laws_py():
 
 def test_a_plugin_gets_the_next_index_its_parameters_and_builds_its_laws(example, with_example):
     reg = with_example
-    assert reg.names() == ("ismc", "smc", "pid", "stsmc") and reg.index("stsmc") == 3
-    assert reg.param_spec("UAM_CTRL").max == 3 and reg.param_spec("UAM_CTRL").description.endswith("3 STSMC")
+    assert reg.names() == ("ismc", "smc", "pid", "pid-matched", "stsmc") and reg.index("stsmc") == 4
+    assert reg.param_spec("UAM_CTRL").max == 4 and reg.param_spec("UAM_CTRL").description.endswith("4 STSMC")
     names = [s.name for s in reg.parameters()]
     assert names[-len(example.PARAMS):] == [p.name for p in example.PARAMS]
     k1 = reg.param_spec("STW_K1")
     assert (k1.path, k1.type, k1.default, k1.min, k1.max, k1.unit) == (None, float, 5.0, 0.0, 100.0, "1/s")
-    cfg = reg.config_with_params(ControlConfig(), {"UAM_CTRL": 3, "STW_K1": 6.5})
+    cfg = reg.config_with_params(ControlConfig(), {"UAM_CTRL": 4, "STW_K1": 6.5})
     assert cfg.controller == "stsmc" and cfg.law_params == (("STW_K1", 6.5),)
     assert reg.param_values(cfg)["STW_K1"] == 6.5 and reg.param_values(cfg)["STW_W"] == 20.0
-    assert reg.param_values(cfg)["UAM_CTRL"] == 3
+    assert reg.param_values(cfg)["UAM_CTRL"] == 4
     with pytest.raises(ValueError, match="outside"):
         reg.config_with_params(cfg, {"STW_K1": 1000.0})
     pos = reg.make_law(cfg, "position", 3, 2.0)
@@ -142,7 +144,7 @@ def test_bad_plugins_are_skipped_each_with_one_line_and_the_good_ones_stay():
                (_plugin("other", (Param("ISMC_K1", 1.0, 0.0, 2.0),)), "param-src"),
                (_plugin("noaccel", (), law=_NoAccel()), "noaccel-src"), ("not a plug-in", "str-src")]
     reg = Registry(plugins)
-    assert reg.names() == ("ismc", "smc", "pid", "good")
+    assert reg.names() == ("ismc", "smc", "pid", "pid-matched", "good")
     assert len(reg.problems) == 4 and all("\n" not in p for p in reg.problems)
     text = " | ".join(reg.problems)
     for expect in ("already taken", "ISMC_K1", "missing accel", "not a ControllerPlugin"):
@@ -187,8 +189,8 @@ def test_entry_points_load_plugins_and_report_broken_ones_in_one_line(tmp_path, 
     monkeypatch.setattr(registry, "_default", None)
     with caplog.at_level(logging.WARNING, logger="uam_sitl.control.registry"):
         reg = registry.default_registry()
-    assert reg.names() == ("ismc", "smc", "pid", "apd", "stsmc")  # plug-ins sorted by name: 3, 4
-    assert reg.param_spec("PD_KP").default == 25.0 and reg.param_spec("UAM_CTRL").max == 4
+    assert reg.names() == ("ismc", "smc", "pid", "pid-matched", "apd", "stsmc")  # plug-ins sorted by name: 4, 5
+    assert reg.param_spec("PD_KP").default == 25.0 and reg.param_spec("UAM_CTRL").max == 5
     skipped = [r.getMessage() for r in caplog.records]
     assert len(skipped) == 2 and all(m.startswith("controller plug-in skipped: ") for m in skipped)
     assert any("ModuleNotFoundError" in m and "broken" in m for m in skipped)
@@ -205,11 +207,11 @@ def test_the_autopilot_parameter_table_holds_the_plugin_and_a_set_retunes_the_fl
 
     store = ParamStore()
     assert store.param_type("STW_K1") == PARAM_REAL32 and store.get("STW_ATT_W") == float32(25.0)
-    assert store.definition("UAM_CTRL").max == 3
+    assert store.definition("UAM_CTRL").max == 4
     assert not store.set("STW_K1", 101.0)[0]
     sim = Sim(params=store)
     v = sim.vehicle
-    assert v.params.set("UAM_CTRL", 3)[0]
+    assert v.params.set("UAM_CTRL", 4)[0]
     assert v.control_config.controller == "stsmc" and type(v.control.controller.pos_law).__name__ == "SuperTwistingLaw"
     assert v.params.set("STW_K1", 7.0)[0] and v.params.set("STW_ATT_ALPHA", 3.0)[0]
     assert v.control.controller.pos_law.k1 == 7.0 and v.control.controller.att_law.alpha == 3.0
@@ -273,15 +275,15 @@ def test_the_arm_takes_a_plugin_law_with_its_parameters_from_the_autopilot(with_
     from uam_sitl.contracts.codec import ArmControl
 
     assert {"STW_K1", "STW_ATT_W"} <= joint_law_params()  # a change of them goes to the arm
-    flying = registry.config_with_params(ControlConfig(), {"UAM_CTRL": 3, "STW_K1": 7.0})
+    flying = registry.config_with_params(ControlConfig(), {"UAM_CTRL": 4, "STW_K1": 7.0})
     sent = ArmControl.decode(control_message(1, 20_000, flying).encode())
-    assert sent.controller == "stsmc" and sent.index == 3 and dict(sent.law_params) == {"STW_K1": 7.0}
+    assert sent.controller == "stsmc" and sent.index == 4 and dict(sent.law_params) == {"STW_K1": 7.0}
     cfg = control_config_for(sent, ControlConfig())
     assert cfg.controller == "stsmc" and dict(cfg.law_params) == {"STW_K1": 7.0}
     arm = LawInForce(build_joint_law(ControlConfig()), ControlConfig())
     assert arm.offer(sent, 10_000) is None  # waits for its step
     acks = arm.due(30_000, 40_000)
-    assert [a.accepted for a in acks] == [True] and arm.controller == "stsmc" and arm.index == 3
+    assert [a.accepted for a in acks] == [True] and arm.controller == "stsmc" and arm.index == 4
     assert type(arm.law.law).__name__ == "SuperTwistingLaw"
     for bad in ((("NOT_DECLARED", 1.0),), (("STW_K1", 1e6),)):
         ack = arm.offer(dataclasses.replace(sent, seq=2, law_params=bad), 40_000)

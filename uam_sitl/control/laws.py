@@ -14,6 +14,9 @@ inertia-scaled. Channels are independent (diagonal gains, the paper's "k I"); e 
   inertia-scaled (through D) like the others, because a PID acting on generalised forces directly,
   with these gains on a pitch inertia of 0.0024 kg m^2, is a stiff system that an explicit integrator
   at 1 kHz cannot even simulate, let alone fly.
+- PID-matched: the PID law with the ISMC's equivalent linear gains (``matched_pid_gains``): inside
+  the boundary layer |s| < lam the ISMC's v is exactly this PID, so the two differ only in the
+  switching term's saturation outside it.
 
 Integral state is explicit (``.integral``), updated by forward Euler with the sample time ``dt``
 (seconds) on each call. Anti-windup, for every integral: (1) conditional integration: a channel whose
@@ -173,17 +176,32 @@ class PidLaw(_Law):
         self._g = np.array([gains.kp, gains.ki, gains.kd, 0.0, 1.0])
 
 
+def matched_pid_gains(g: IsmcGains) -> PidGains:
+    """The PID gains equal to the ISMC law ``g`` inside its boundary layer (docs/CONTROL.md, "The laws").
+
+    For |s| < lam, W s + Q sat(s/lam) = c s with c = W + Q / lam (1/s), and with
+    s = k1 e + k2 int(e) + de the ISMC's v = dd_ref + (k2 + c k1) e + c k2 int(e) + (k1 + c) de:
+    kp = k2 + c k1 (1/s^2), ki = c k2 (1/s^3), kd = k1 + c (1/s).
+    """
+    c = g.W + g.Q / g.lam
+    return PidGains(kp=g.k2 + c * g.k1, ki=c * g.k2, kd=g.k1 + c)
+
+
 def make_law(kind: str, ismc: IsmcGains, pid: PidGains, n: int, integral_limit: float = math.inf) -> _Law:
-    """The law ``kind`` ("ismc" | "smc" | "pid") over ``n`` channels."""
+    """The law ``kind`` ("ismc" | "smc" | "pid" | "pid-matched") over ``n`` channels."""
     if kind == "ismc":
         return IsmcLaw(ismc, n, integral_limit)
     if kind == "smc":
         return SmcLaw(ismc, n, integral_limit)
     if kind == "pid":
         return PidLaw(pid, n, integral_limit)
-    raise ValueError(f"unknown controller {kind!r} (ismc, smc, pid)")
+    if kind == "pid-matched":
+        return PidLaw(matched_pid_gains(ismc), n, integral_limit)
+    raise ValueError(f"unknown controller {kind!r} (ismc, smc, pid, pid-matched)")
 
 
 def law_gains(kind: str, ismc: IsmcGains, pid: PidGains):
     """The gains object law ``kind`` uses."""
+    if kind == "pid-matched":
+        return matched_pid_gains(ismc)
     return pid if kind == "pid" else ismc

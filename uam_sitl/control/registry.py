@@ -1,10 +1,12 @@
 """The one registry of controllers: every law the stack can fly, its ``UAM_CTRL`` index, its MAVLink
 parameters and the factories of its flight law and its joint law.
 
-- Built-in laws (``laws.py``): 0 ``ismc``, 1 ``smc``, 2 ``pid``; their gains are fields of
+- Built-in laws (``laws.py``): 0 ``ismc``, 1 ``smc``, 2 ``pid`` (the paper's gains), 3
+  ``pid-matched`` (the PID with the ISMC's equivalent linear gains, derived from the ISMC gains in
+  force: it has no parameters of its own, docs/CONTROL.md says why); their gains are fields of
   ``ControlConfig`` (``ismc``, ``pid``, ``att_ismc``, ``att_pid``, ``joint_*``).
 - Plug-ins: every entry point of the group ``uam_sitl.controllers`` (``importlib.metadata``) whose
-  object is a ``protocol.ControllerPlugin`` (or a callable that returns one), with the indices 3, 4, ...
+  object is a ``protocol.ControllerPlugin`` (or a callable that returns one), with the indices 4, 5, ...
   in the order of their names; their parameter values live in ``ControlConfig.law_params``. A plug-in
   that fails to import, declares itself wrongly, takes a name or a parameter name already taken, or
   whose factories do not build a working law (checked once, with the declared defaults) is reported
@@ -42,7 +44,7 @@ from uam_sitl.control.protocol import FLIGHT_AXES, JOINT_CHANNELS, ControlLaw, C
 log = logging.getLogger(__name__)
 
 ENTRY_POINT_GROUP = "uam_sitl.controllers"
-BUILTIN_CONTROLLERS = ("ismc", "smc", "pid")  # UAM_CTRL 0, 1, 2
+BUILTIN_CONTROLLERS = ("ismc", "smc", "pid", "pid-matched")  # UAM_CTRL 0, 1, 2, 3
 AXES = (*FLIGHT_AXES, "joint")  # the axis groups a law is built for
 
 
@@ -126,8 +128,11 @@ _BUILTIN_LAWS = {  # name -> (description, its own parameters)
               "ATT_ISMC_K1", "ATT_ISMC_K2", "ATT_ISMC_W", "ATT_ISMC_Q", "ATT_ISMC_LAM")),
     "smc": ("sliding mode without the integral term (ISMC's gains but k2)",
             ("ISMC_K1", "ISMC_W", "ISMC_Q", "ISMC_LAMBDA", "ATT_ISMC_K1", "ATT_ISMC_W", "ATT_ISMC_Q", "ATT_ISMC_LAM")),
-    "pid": ("PID on the commanded acceleration (inertia-scaled)",
+    "pid": ("PID on the commanded acceleration (inertia-scaled), the paper's gains",
             ("PID_KP", "PID_KI", "PID_KD", "ATT_PID_KP", "ATT_PID_KI", "ATT_PID_KD")),
+    "pid-matched": ("PID with the ISMC's equivalent linear gains inside its boundary layer (from ISMC_*)",
+                    ("ISMC_K1", "ISMC_K2", "ISMC_W", "ISMC_Q", "ISMC_LAMBDA",
+                     "ATT_ISMC_K1", "ATT_ISMC_K2", "ATT_ISMC_W", "ATT_ISMC_Q", "ATT_ISMC_LAM")),
 }
 
 
