@@ -9,6 +9,7 @@ Subcommands (each implemented in its own module, which provides ``add_arguments(
 - ``warmup``    compile and cache the numba kernels once (``uam_sitl.orchestration.warmup``)
 - ``controllers`` list the controllers (built-in and plug-ins), their UAM_CTRL index and parameters
   (``uam_sitl.orchestration.controllers``)
+- ``campaign``  a Monte Carlo campaign of paired in-process flights on Dask (``uam_sitl.paper.campaign.cli``)
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ SUBCOMMANDS = {
     "warmup": ("uam_sitl.orchestration.warmup", "compile and cache every numba kernel (done once per install)"),
     "controllers": ("uam_sitl.orchestration.controllers",
                     "list the controllers (built-in and plug-ins) with their UAM_CTRL index and parameters"),
+    "campaign": ("uam_sitl.paper.campaign.cli",
+                 "Monte Carlo campaign: N plant samples flown with every controller on Dask, paired statistics"),
 }
 
 
