@@ -260,9 +260,10 @@ def run(args) -> int:
         if args.sitl:
             from uam_sitl.paper.campaign import sitl
 
-            ok = sitl.compare(cfg, args.sitl)
-            doc["sitl"] = ok
-            storage.atomic_write(cfg.out / "summary.json", lambda p: p.write_text(json.dumps(doc, indent=2) + "\n"))
+            report = sitl.compare(cfg, args.sitl)
+            if report["agree"] < report["flown"]:
+                print("uam-sitl campaign: --sitl: a flight through the processes disagrees (sitl.json)")
+                return 1
     finally:
         client.close()
         if cluster is not None:
