@@ -16,6 +16,8 @@ gcs        benchmarks.bench_gcs            one 50 s flight through all processes
                                            peak memory of each process
 system     benchmarks.bench_system         wall time per sim second for --instances 1, 2, 4;
                                            Zenoh state -> torque round trip; peak memory
+campaign   benchmarks.bench_campaign       uam-sitl campaign throughput: in-process flights on a
+                                           LocalCluster (flights per second per core)
 peer       benchmarks.bench_peer           RotorPy 50 s quadrotor flight (sim s per wall s)
 =========  ==============================  ===================================================
 
@@ -46,6 +48,7 @@ BENCHES = [
     ("autopilot", "benchmarks.bench_autopilot", "command round trip, one control step", 3, 1),
     ("gcs", "benchmarks.bench_gcs", "one flight through all processes, paper command, memory", 3, 1),
     ("system", "benchmarks.bench_system", "--instances 1/2/4, Zenoh round trip, memory", 3, 1),
+    ("campaign", "benchmarks.bench_campaign", "campaign throughput on a LocalCluster, in-process flights", 3, 1),
     ("peer", "benchmarks.bench_peer", "RotorPy 50 s quadrotor flight (peer)", 3, 1),
 ]
 DEFAULT_OUT = "runs/benchmarks.json"
@@ -175,7 +178,7 @@ def _comparison(rows: list[dict]) -> list[str]:
     peer = by.get("peer.sim_per_wall")
     ours = [(k, v) for k, v in by.items()
             if k in ("system.realtime_ratio_1", "gcs.flight_realtime_ratio", "reproduce.realtime_ratio",
-                     "sim.realtime_ratio", "plant.realtime_ratio")]
+                     "sim.realtime_ratio", "plant.realtime_ratio", "campaign.sim_per_wall")]
     if peer is None:
         return []
     lines = [f"peer RotorPy 50 s quadrotor flight: {peer:.3g} sim s / wall s"]
