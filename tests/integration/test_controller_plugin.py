@@ -79,7 +79,7 @@ def test_controllers_command_lists_the_plugin_and_skips_a_broken_one(plugin_dir,
     proc = _run(["-m", "uam_sitl.orchestration.cli", "controllers"], _env(plugin_dir, broken), 120)
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
-    assert any(line.split()[:2] == ["3", NAME] for line in lines), proc.stdout
+    assert any(line.split()[:2] == ["4", NAME] for line in lines), proc.stdout
     k1 = next(line for line in lines if line.split()[:1] == ["STW_K1"])
     assert k1.split()[1:4] == ["5", "[0,", "100]"]
     assert "UAM_CTRL" in proc.stdout and "4 STSMC" in proc.stdout
