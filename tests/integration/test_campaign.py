@@ -33,8 +33,10 @@ def _env() -> dict:
 
 
 def _campaign(out: Path, *extra: str, timeout: float = 400) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, "-m", "uam_sitl.orchestration.cli", "campaign", *PLANTS, "--seed", "11",
-           "--controllers", "ismc,pid-matched", "--duration", "4", "--out", str(out), "--no-progress", *extra]
+    """``uam-sitl campaign`` (seed 11, ismc and pid-matched unless ``extra`` says otherwise, 4 s flights)."""
+    ctrls = [] if "--controllers" in extra else ["--controllers", "ismc,pid-matched"]
+    cmd = [sys.executable, "-m", "uam_sitl.orchestration.cli", "campaign", *PLANTS, "--seed", "11", *ctrls,
+           "--duration", "4", "--out", str(out), "--no-progress", *extra]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=_env(), cwd=ROOT)
 
 
@@ -151,3 +153,14 @@ def test_a_campaign_killed_with_sigkill_completes_on_rerun_with_every_row_once(t
     assert f"{len(stored)} already in" in done.stdout
     keys = _table(out).column("key").to_pylist()
     assert len(keys) == 12 and len(set(keys)) == 12 and stored <= set(keys)
+
+
+def test_sitl_flies_a_sample_through_the_processes_and_agrees_with_the_in_process_flight(tmp_path):
+    out = tmp_path / "sitl"
+    proc = _campaign(out, "--samples", "1", "--controllers", "ismc", "--workers", "1", "--sitl", "1", timeout=500)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    doc = json.loads((out / "sitl.json").read_text())
+    one = doc["flights"]["s000000_ismc_w0"]
+    assert doc["flown"] == 1 and one["flown"] and one["agree"], one
+    assert one["compared"] >= 15 and one["largest_rel_deviation"] < 0.10
+    assert "1 flown through the processes, 1 agree" in proc.stdout

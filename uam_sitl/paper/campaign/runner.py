@@ -108,9 +108,9 @@ def control_config_for(job: Job) -> ControlConfig:
     return cfg
 
 
-def run_spec_for(job: Job):
-    """The ``RunSpec`` of a job: the quad with the sample's plant; its noise seed where the loop has
-    sensor noise."""
+def run_spec_for(job: Job, noise: bool = True):
+    """The ``RunSpec`` of a job: the quad with the sample's plant, and (``noise``, where the loop
+    has sensor noise) the sample's noise seed."""
     from uam_sitl.paper.inprocess import RunSpec
 
     plant = sampling.plant_config_for(job.sample, job.plant_base)
@@ -118,7 +118,7 @@ def run_spec_for(job: Job):
     names = {f.name for f in dataclasses.fields(RunSpec)}
     if "plant_config" in names:
         kw["plant_config"] = plant
-    if "noise_seed" in names:
+    if noise and "noise_seed" in names:
         kw["noise_seed"] = job.sample.noise_seed
     case = 2 if plant.disturbance == "paper" else 1
     return RunSpec(plant="quad", model=plant.model, params=plant.params, control=control_config_for(job),
@@ -134,14 +134,15 @@ def base_row(job: Job) -> dict:
     return row
 
 
-def fly(job: Job) -> dict:
-    """Fly ``job`` in process and return its row (module docstring); never raises."""
+def fly(job: Job, noise: bool = True) -> dict:
+    """Fly ``job`` in process and return its row (module docstring); never raises. ``noise``: False
+    flies it with exact sensors (the comparison with the processes, ``sitl``)."""
     from uam_sitl.paper import inprocess
     from uam_sitl.paper.reproduce import command_series
 
     row = base_row(job)
     try:
-        spec = run_spec_for(job)
+        spec = run_spec_for(job, noise)
         res = inprocess.run(spec)
         row["sim_s"] = float(len(res.t_us) * spec.step_us * 1e-6)
         if res.diverged:
