@@ -56,7 +56,9 @@ def test_a_mismatched_sample_needs_the_plant_uncertainty_options():
             sampling.plant_config_for(s, PlantConfig())
         return
     pc = sampling.plant_config_for(s, PlantConfig())
-    assert pc.disturbance == "bias" and pc.uncertainty.param_scale == s.param_scale
+    assert pc.disturbance == "bias" and dict(pc.uncertainty.param_scale) == dict(s.param_scale)
+    assert pc.uncertainty.thrust_coefficient_scale == s.thrust_coefficient_scale
+    assert pc.model == PlantConfig().model and pc.step_us == PlantConfig().step_us
     assert pc.bias.force_world_n == s.force_world_n and pc.bias.joint_nm == s.joint_nm
 
 
