@@ -3,7 +3,7 @@
     uam-sitl campaign [--scenario NAME | --config FILE] [--samples N] [--seed S]
                       [--controllers ismc,smc,pid,pid-matched] [--uncertainty 0.2]
                       [--sweep ISMC_K2=0.3,1,3] [--scheduler tcp://HOST:PORT] [--workers W]
-                      [--sitl K] [--duration S] [--out DIR] [--no-progress]
+                      [--sitl K] [--noise] [--duration S] [--out DIR] [--no-progress]
 
 Draws N plant samples (``sampling``), flies each with every controller and sweep value (paired: the
 same plant for each), and writes to ``--out`` (default ``runs/campaign-<UTC time>/``)
@@ -65,6 +65,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: one per core)")
     p.add_argument("--sitl", type=int, default=0, metavar="K",
                    help="also fly K samples per controller through the real processes and compare")
+    p.add_argument("--noise", action="store_true",
+                   help="seeded sensor noise (each sample's seed) on the odometry the autopilot receives")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="length of the flown sequence (s; default the paper's 50 s)")
     p.add_argument("--out", default=None, help="output folder (default runs/campaign-<time>/); a rerun resumes")
@@ -80,6 +82,7 @@ class Settings:
     controllers: tuple
     sweep: runner.Sweep
     duration_us: int
+    noise: bool
     plant_base: object
     control_base: object
     out: Path
@@ -88,7 +91,7 @@ class Settings:
         doc = {"scenario": self.scenario, "samples": self.samples, "seed": self.seed,
                "uncertainty": self.uncertainty, "controllers": list(self.controllers),
                "sweep": {"param": self.sweep.param, "values": list(self.sweep.values)},
-               "duration_us": self.duration_us, "plant": dataclasses.asdict(self.plant_base),
+               "duration_us": self.duration_us, "noise": self.noise, "plant": dataclasses.asdict(self.plant_base),
                "control": dataclasses.asdict(self.control_base)}
         return json.loads(json.dumps(doc))  # as it reads back from campaign.json
 
@@ -157,7 +160,7 @@ def settings_from_args(args) -> Settings:
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
     out = Path(args.out) if args.out else Path("runs") / f"campaign-{stamp}"
     return Settings(scenario, samples, seed, uncertainty, ctrls, sweep, int(round(duration_s * 1e6)),
-                    plant_base, control_base, out)
+                    bool(args.noise), plant_base, control_base, out)
 
 
 def connect(scheduler: str | None, workers: int | None):
@@ -186,7 +189,8 @@ def run_campaign(cfg: Settings, client, echo=print, progress: bool = True) -> di
     store = storage.ResultStore(cfg.out)
     store.open(cfg.manifest())
     samples = sampling.draw_samples(cfg.samples, cfg.seed, cfg.uncertainty, cfg.scenario)
-    jobs = runner.make_jobs(samples, cfg.controllers, cfg.sweep, cfg.plant_base, cfg.control_base, cfg.duration_us)
+    jobs = runner.make_jobs(samples, cfg.controllers, cfg.sweep, cfg.plant_base, cfg.control_base, cfg.duration_us,
+                            cfg.noise)
     done = store.done_keys()
     todo = [j for j in jobs if j.key not in done]
     left = {}

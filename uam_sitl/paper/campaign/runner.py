@@ -71,7 +71,8 @@ def parse_sweep(text: str | None, base: ControlConfig) -> Sweep:
 @dataclass(frozen=True)
 class Job:
     """One flight of a campaign. plant_base / control_base: the campaign's ``[sim]`` / ``[control]``;
-    duration_us: the sequence's length (the paper's 50 s unless shortened)."""
+    duration_us: the sequence's length (the paper's 50 s unless shortened); noise: sensor noise on
+    the odometry the autopilot receives, seeded by the sample's noise seed (``--noise``)."""
 
     sample: sampling.PlantSample
     controller: str
@@ -82,6 +83,7 @@ class Job:
     plant_base: object
     control_base: ControlConfig
     duration_us: int
+    noise: bool = False
 
     @property
     def key(self) -> str:
@@ -94,10 +96,10 @@ def job_key(sample: int, controller: str, sweep_index: int) -> str:
 
 
 def make_jobs(samples: Iterable[sampling.PlantSample], controllers: Iterable[str], sweep: Sweep, plant_base,
-              control_base: ControlConfig, duration_us: int) -> list[Job]:
+              control_base: ControlConfig, duration_us: int, noise: bool = False) -> list[Job]:
     """Every (sample, controller, sweep point), in that order."""
     controllers = tuple(controllers)
-    return [Job(s, c, registry.index_of(c), i, p, v, plant_base, control_base, duration_us)
+    return [Job(s, c, registry.index_of(c), i, p, v, plant_base, control_base, duration_us, noise)
             for s in samples for c in controllers for i, p, v in sweep.points()]
 
 
@@ -108,9 +110,10 @@ def control_config_for(job: Job) -> ControlConfig:
     return cfg
 
 
-def run_spec_for(job: Job, noise: bool = True):
-    """The ``RunSpec`` of a job: the quad with the sample's plant, and (``noise``, where the loop
-    has sensor noise) the sample's noise seed."""
+def run_spec_for(job: Job, noise: bool | None = None):
+    """The ``RunSpec`` of a job: the quad with the sample's plant, and with sensor noise
+    (``noise``, default the job's) the sample's noise seed."""
+    noise = job.noise if noise is None else noise
     from uam_sitl.paper.inprocess import RunSpec
 
     plant = sampling.plant_config_for(job.sample, job.plant_base)
@@ -134,9 +137,9 @@ def base_row(job: Job) -> dict:
     return row
 
 
-def fly(job: Job, noise: bool = True) -> dict:
+def fly(job: Job, noise: bool | None = None) -> dict:
     """Fly ``job`` in process and return its row (module docstring); never raises. ``noise``: False
-    flies it with exact sensors (the comparison with the processes, ``sitl``)."""
+    flies it with exact sensors whatever the job says (the comparison with the processes, ``sitl``)."""
     from uam_sitl.paper import inprocess
     from uam_sitl.paper.reproduce import command_series
 
