@@ -260,7 +260,7 @@ def run(args) -> int:
         print(f"uam-sitl campaign: {exc}", file=sys.stderr)
         return 2
     try:
-        doc = run_campaign(cfg, client, progress=not args.no_progress)
+        run_campaign(cfg, client, progress=not args.no_progress)
         if args.sitl:
             from uam_sitl.paper.campaign import sitl
 

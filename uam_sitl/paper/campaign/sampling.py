@@ -14,7 +14,7 @@ Drawn per sample (``PlantSample``):
   bounds (``uam_sitl.plant.disturbance``), now persistent;
 - the 'step' onset (s after lift-off): the middle part [3, 7] s of a uniformly chosen phase 2-5 of the
   paper's sequence; the 'slow' phase (rad), uniform in [0, 2 pi);
-- a sensor-noise seed.
+- a sensor-noise seed (used with ``--noise``).
 The scenario (``SCENARIOS``) decides which of these the plant gets: the disturbance kind, and whether
 the bias applies. The controllers never see any of it: they keep the nominal model.
 """
