@@ -20,6 +20,10 @@ SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR
            | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
            | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
 PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+GEOFENCE = mavlink.MAV_SYS_STATUS_GEOFENCE
+# Healthy means "no error" in PX4's SYS_STATUS, also for what is not present: a geofence that does not
+# exist is not breached (MAVProxy says "fence breach" when this health bit is clear).
+NO_ERROR = GEOFENCE
 
 
 @dataclass(frozen=True)
@@ -70,22 +74,20 @@ def landed_state(*, armed: bool, landed: bool, climbing: bool, landing: bool, ta
 
 
 def sensors_healthy(*, sensors_ok: bool, armable: bool) -> int:
-    """SYS_STATUS healthy bits: every sensor when the state is fresh, PREARM_CHECK when armable."""
+    """SYS_STATUS healthy bits of the sensors: every sensor when the state is fresh, PREARM_CHECK when
+    armable (the geofence's bits: :func:`geofence_bits`)."""
     bits = SENSORS if sensors_ok else 0
     if armable:
         bits |= PREARM
     return bits
 
 
-GEOFENCE = mavlink.MAV_SYS_STATUS_GEOFENCE
-
-
 def geofence_bits(*, present: bool, enabled: bool, breached: bool) -> tuple[int, int, int]:
     """SYS_STATUS (present, enabled, healthy) geofence bits: present only with an uploaded fence,
-    enabled when GF_ACTION acts on it too, healthy while the vehicle is inside. No fence: no bit, so a
-    ground station sees no fence (and no breach)."""
+    enabled when GF_ACTION acts on it too, healthy while the vehicle is inside. No fence: neither
+    present nor enabled, and healthy (:data:`NO_ERROR`), so a ground station sees no fence and no breach."""
     if not present:
-        return 0, 0, 0
+        return 0, 0, NO_ERROR
     return GEOFENCE, GEOFENCE if enabled else 0, 0 if breached else GEOFENCE
 
 

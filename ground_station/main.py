@@ -1,7 +1,7 @@
 """``uam-gcs paper``: fly the paper's Section 4 through MAVLink and write the results.
 
     uam-gcs paper [--case 1|2|3|both|all] [--controller ismc|smc|pid|PLUGIN|all] [--spawn] [--speed 1|F|max]
-                  [--out DIR] [--instance I] [address options] [--config FILE]
+                  [--out DIR] [--instance I] [address options] [--config FILE] [--view] [--record FILE.rrd]
 
 Cases (``uam_sitl.scenario.cases``): 1 no disturbance, 2 the paper's disturbance, 3 persistent (a
 100 g payload and a constant bias; not in the paper); ``both`` = 1 and 2, ``all`` (default) = 1, 2, 3.
@@ -18,7 +18,9 @@ Outputs under ``--out`` (default ``runs/<timestamp>/``): ``case<C>_<ctrl>.tlog``
 directions), ``case<C>_<ctrl>.csv`` (the recorded series, see ``ground_station.recorder.COLUMNS``),
 ``indices.json`` (the paper's table layout), ``fig_*.png``, ``run.json`` (wall times, counters,
 peak memory of the spawned processes) and, with --spawn, each stack's process logs in
-``stack-case<C>-<ctrl>/``. Exit code 0 when every flight succeeded, 1 otherwise, 2 on bad options.
+``stack-case<C>-<ctrl>/``. ``--view`` streams every flight to a Rerun viewer, ``--record FILE.rrd``
+writes the same to a file (``ground_station.view``; entities named ``case<C>_<ctrl>``; the extra
+``view``). Exit code 0 when every flight succeeded, 1 otherwise, 2 on bad options.
 """
 
 from __future__ import annotations
@@ -68,6 +70,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ready-timeout", type=float, default=60.0, help="with --spawn: wall s for a stack to come up")
     p.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--view", action="store_true", help="stream the flights to a Rerun viewer (extra 'view')")
+    p.add_argument("--record", default=None, metavar="FILE.rrd",
+                   help="write the flights' Rerun recording to FILE.rrd (open it with: rerun FILE.rrd)")
     add_endpoint_arguments(p)
     return parser
 
@@ -106,9 +111,10 @@ class _Progress:
 
 
 def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_info: dict,
-            spawner: Spawner, stacks: StackStarter | None) -> dict:
+            spawner: Spawner, stacks: StackStarter | None, recording=None) -> dict:
     """One flight (starting its own stack with --spawn, from ``spawner``'s thread); returns its
-    recorded series. The calling thread flies at ``cfg.recording_niceness`` (priority.py)."""
+    recorded series. The calling thread flies at ``cfg.recording_niceness`` (priority.py).
+    ``recording``: a Rerun recording stream the flight's telemetry is logged to (``--view``/``--record``)."""
     from .link import VehicleLink
     from .paper import fly_paper
 
@@ -116,6 +122,7 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
     info: dict = {"case": case, "controller": controller}
     run_info["flights"][name] = info
     stack = None
+    viewer = None  # the flight's ground_station.view.FlightLogger (--view/--record)
     started = time.monotonic()
     try:
         if args.spawn:
@@ -135,10 +142,17 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
         progress = _Progress(f"case {case} {controller.upper()}", not args.no_progress)
         try:
             with VehicleLink(listen, ep.gcs_port, ep.sysid, cfg, tlog_path=out / f"{name}.tlog") as link:
+                if recording is not None:
+                    from .view import FlightLogger
+
+                    viewer = FlightLogger(recording, name)
+                    link.listeners.append(viewer)
                 flight = fly_paper(link, case, controller, cfg, progress=progress,
                                    watchdog=stack.check_alive if stack is not None else None)
         finally:
             progress.close()
+            if viewer is not None:
+                viewer.flush()
         info["flight_wall_s"] = flight.wall_s["flight"]  # arm -> mission complete
         info["setup_wall_s"] = flight.wall_s["setup"]
         info["land_wall_s"] = flight.wall_s["land"]
@@ -165,11 +179,26 @@ def run_paper(args, stacks: StackStarter | None = None) -> int:
         print("uam-gcs: --spawn needs the launcher: run the uam-gcs command "
               "(python -m uam_sitl.orchestration.gcs)", file=sys.stderr)
         return 2
-    with Spawner() as spawner:
-        return _run_paper(args, spawner, stacks)
+    recording = None
+    if args.view or args.record:
+        from .view import ViewUnavailable, close_recording, open_recording
+
+        try:
+            names = [f"case{c}_{k}" for c in CASES[args.case]
+                     for k in (registry.controller_names() if args.controller == "all" else (args.controller,))]
+            recording = open_recording(args.view, args.record, names)
+        except ViewUnavailable as exc:
+            print(f"uam-gcs: {exc}", file=sys.stderr)
+            return 2
+    try:
+        with Spawner() as spawner:
+            return _run_paper(args, spawner, stacks, recording)
+    finally:
+        if recording is not None:
+            close_recording(recording)
 
 
-def _run_paper(args, spawner: Spawner, stacks: StackStarter | None) -> int:
+def _run_paper(args, spawner: Spawner, stacks: StackStarter | None, recording=None) -> int:
     if args.spawn:
         spawner.run(stacks.prestart)  # the stacks' template process loads while this one imports
     from .plots import plot_case
@@ -206,7 +235,7 @@ def _run_paper(args, spawner: Spawner, stacks: StackStarter | None) -> int:
         flights = {}
         for ctrl in controllers:
             try:
-                rec = fly_one(args, cfg, out, case, ctrl, run_info, spawner, stacks)
+                rec = fly_one(args, cfg, out, case, ctrl, run_info, spawner, stacks, recording)
             except Exception as exc:  # noqa: BLE001 - one failed flight is reported, the others still fly
                 log.error("case %d %s failed: %s", case, ctrl, exc, exc_info=log.isEnabledFor(logging.DEBUG))
                 print(f"uam-gcs: case {case} {ctrl}: FAILED: {exc}", file=sys.stderr)

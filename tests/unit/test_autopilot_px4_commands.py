@@ -111,7 +111,7 @@ def test_stores_keep_their_contents_when_an_upload_is_refused():
 
 def test_sys_status_geofence_bits_only_with_a_fence():
     g = M.MAV_SYS_STATUS_GEOFENCE
-    assert geofence_bits(present=False, enabled=True, breached=True) == (0, 0, 0)
+    assert geofence_bits(present=False, enabled=True, breached=True) == (0, 0, g)  # no fence: no error
     assert geofence_bits(present=True, enabled=True, breached=False) == (g, g, g)
     assert geofence_bits(present=True, enabled=True, breached=True) == (g, g, 0)
     assert geofence_bits(present=True, enabled=False, breached=False) == (g, 0, g)
