@@ -197,10 +197,12 @@ def test_plant_flags_round_trip_case_3():
     options = cases.plant_options(3)
     flags = plant_flags(options)
     assert parse_plant_flags(flags) == options
-    assert plant_flags(cases.plant_options(1)) == ["--disturbance", "none"]
+    assert plant_flags(cases.plant_options(1)) == ["--disturbance=none"]
     slow = {"disturbance": "slow", "bias": Bias(joint_nm=(1e-3, 0.0), period_s=7.0, phase_rad=-0.5),
             "uncertainty": Uncertainty(param_scale=(("Ix", 1.2), ("b", 0.9)), motor_time_constant_scale=2.0)}
     assert parse_plant_flags(plant_flags(slow)) == slow
+    negative = {"disturbance": "bias", "bias": Bias(force_world_n=(-0.1, 0.0, 0.0))}  # not read as a flag
+    assert parse_plant_flags(plant_flags(negative)) == negative
     with pytest.raises(ValueError, match="not a plant option"):
         parse_plant_flags(["--speed", "max"])
 
@@ -212,10 +214,10 @@ def test_launcher_passes_the_case_s_plant_flags_to_uam_sim(tmp_path):
     launcher.add_arguments(p)
     opts, _ = launcher.options_from_args(p.parse_args(["--case", "3", "--run-dir", str(tmp_path)]))
     sim = launcher.Stack(opts).command("sim", 0)
-    assert sim[sim.index("--payload") + 1] == "0.1" and sim[-len(opts.plant_args):] == list(opts.plant_args)
+    assert "--payload=0.1" in sim and sim[-len(opts.plant_args):] == list(opts.plant_args)
     assert parse_plant_flags(opts.plant_args) == cases.plant_options(3)
     opts, _ = launcher.options_from_args(p.parse_args(["--disturbance", "paper", "--kf-scale", "0.9"]))
-    assert opts.disturbance == "paper" and opts.plant_args == ("--kf-scale", "0.9")
+    assert opts.disturbance == "paper" and opts.plant_args == ("--kf-scale=0.9",)
     with pytest.raises(ValueError, match="--bias-joint"):
         launcher.options_from_args(p.parse_args(["--bias-joint", "1"]))
 

@@ -259,31 +259,29 @@ def _csv(values) -> str:
 
 def plant_flags(options: dict) -> list[str]:
     """The ``uam-sim`` flags that give PlantConfig fields ``options`` (``disturbance``, ``bias``,
-    ``uncertainty``; the inverse of ``plant_options_from_args``; nominal values give no flag)."""
-    flags: list[str] = []
+    ``uncertainty``; the inverse of ``plant_options_from_args``; nominal values give no flag). Each is
+    one ``--flag=value`` word, so a value that starts with a minus sign is not read as a flag."""
+    pairs: list[tuple[str, str]] = []
     if "disturbance" in options:
-        flags += ["--disturbance", options["disturbance"]]
+        pairs.append(("--disturbance", options["disturbance"]))
     b, nb = options.get("bias", Bias()), Bias()
     for flag, attr in (("--bias-force", "force_world_n"), ("--bias-torque", "torque_body_nm"),
                        ("--bias-joint", "joint_nm")):
         if getattr(b, attr) != getattr(nb, attr):
-            flags += [flag, _csv(getattr(b, attr))]
-    if b.onset_s != nb.onset_s:
-        flags += ["--bias-onset", repr(b.onset_s)]
-    if b.period_s != nb.period_s:
-        flags += ["--bias-period", repr(b.period_s)]
-    if b.phase_rad != nb.phase_rad:
-        flags += ["--bias-phase", repr(b.phase_rad)]
+            pairs.append((flag, _csv(getattr(b, attr))))
+    for flag, attr in (("--bias-onset", "onset_s"), ("--bias-period", "period_s"), ("--bias-phase", "phase_rad")):
+        if getattr(b, attr) != getattr(nb, attr):
+            pairs.append((flag, repr(getattr(b, attr))))
     u, nu = options.get("uncertainty", Uncertainty()), Uncertainty()
     if u.payload_kg != nu.payload_kg:
-        flags += ["--payload", repr(u.payload_kg)]
+        pairs.append(("--payload", repr(u.payload_kg)))
     if u.param_scale:
-        flags += ["--param-scale", ",".join(f"{n}={f!r}" for n, f in u.param_scale)]
+        pairs.append(("--param-scale", ",".join(f"{n}={f!r}" for n, f in u.param_scale)))
     if u.thrust_coefficient_scale != 1.0:
-        flags += ["--kf-scale", repr(u.thrust_coefficient_scale)]
+        pairs.append(("--kf-scale", repr(u.thrust_coefficient_scale)))
     if u.motor_time_constant_scale != 1.0:
-        flags += ["--motor-tau-scale", repr(u.motor_time_constant_scale)]
-    return flags
+        pairs.append(("--motor-tau-scale", repr(u.motor_time_constant_scale)))
+    return [f"{flag}={value}" for flag, value in pairs]
 
 
 def parse_plant_flags(flags) -> dict:

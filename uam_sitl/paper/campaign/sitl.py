@@ -77,9 +77,8 @@ def stack_options(job: runner.Job, run_dir: Path):
         from uam_sitl.plant.uncertainty import plant_flags
 
         plant = sampling.plant_config_for(job.sample, job.plant_base)
-        flags = plant_flags({"disturbance": plant.disturbance, "bias": plant.bias, "uncertainty": plant.uncertainty})
-        # --flag=value: a value such as "-0.1,0.2,0" would otherwise be read as a flag of its own
-        kw["plant_args"] = tuple(f"{flag}={value}" for flag, value in zip(flags[::2], flags[1::2]))
+        kw["plant_args"] = tuple(plant_flags({"disturbance": plant.disturbance, "bias": plant.bias,
+                                              "uncertainty": plant.uncertainty}))
     return StackOptions(instances=1, controller=job.controller, disturbance=job.sample.disturbance
                         if job.sample.disturbance in ("none", "paper") else "none", speed="max",
                         run_dir=str(run_dir), port_offset=offset, zenoh_port=zenoh_port, log_level="WARNING", **kw)
