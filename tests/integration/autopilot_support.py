@@ -264,7 +264,7 @@ def raw_udp(port_to: int, payload: bytes, bind_port: int = 0) -> socket.socket:
 
 @contextlib.contextmanager
 def zenoh_router(endpoint: str):
-    """A Zenoh router session in the test process (PITFALLS.md: always closed)."""
+    """A Zenoh router session in the test process (docs/CLIENTS.md: always closed)."""
     from uam_sitl.contracts import bus
 
     s = bus.open_session(endpoint, mode="router")

@@ -1,4 +1,4 @@
-"""The generated kernels against a fresh sympy derivation, and the derivation against MODEL_NOTES.md."""
+"""The generated kernels against a fresh sympy derivation, and the derivation against the matrices written out in docs/MODEL.md."""
 
 from __future__ import annotations
 
@@ -50,7 +50,7 @@ def test_generated_code_matches_fresh_derivation(fresh, params):
 
 
 def _notes_terms(q, dq, p):
-    """D, C, G of the consistent planar model, written out from MODEL_NOTES.md (not from the derivation)."""
+    """D, C, G of the consistent planar model, written out from docs/MODEL.md, "The planar model's matrices" (not from the derivation)."""
     m0, m1, m2, c, b, l1 = p.m_uav, p.m_link1, p.m_link2, p.c, p.b, p.l1
     g = p.g
     phi, theta, _psi, q1, q2 = q[3], q[4], q[5], q[6], q[7]
@@ -108,7 +108,7 @@ def test_paper_model_has_the_entries_of_model_notes(params):
 
 def test_hover_inverse_mass_diagonal_of_paper_preset():
     Dinv = np.linalg.inv(RobotModel("paper", PAPER).mass_matrix(np.zeros(8)))
-    # MODEL_NOTES.md: diag(D^-1) ~ [0.58, 0.58, 0.58, 417, 417, 21.8, 631, 609]. The x entry is 0.606
+    # docs/MODEL.md: diag(D^-1) ~ [0.58, 0.58, 0.58, 417, 417, 21.8, 631, 609]. The x entry is 0.606
     # by the notes' own D (the arm couples x with theta and q), 1/M = 0.578 for y and z.
     expected = [0.606, 0.578, 0.578, 417, 417, 21.8, 631, 609]
     np.testing.assert_allclose(np.diag(Dinv), expected, rtol=2e-3)

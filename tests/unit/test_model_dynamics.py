@@ -52,7 +52,7 @@ def test_paper_and_full_agree_in_planar_motion(params):
 
 
 def test_full_model_arm_adds_roll_inertia_and_couples_y_with_roll():
-    """Out of plane the models differ (MODEL_NOTES.md): the hanging arm adds roll inertia in `full`."""
+    """Out of plane the models differ (docs/MODEL.md): the hanging arm adds roll inertia in `full`."""
     q = np.zeros(8)
     q[6], q[7] = np.pi / 6, np.pi / 4
     Dp = RobotModel("paper", PHYSICAL).mass_matrix(q)

@@ -1,6 +1,6 @@
 """Frame conventions, and the one place where the model's frame meets MAVLink's NED.
 
-Model frame (the paper's, MODEL_NOTES.md): world x north, y west, z up (NWU, right-handed); body x
+Model frame (the paper's, docs/MODEL.md): world x north, y west, z up (NWU, right-handed); body x
 forward, y left, z up (FLU); ZYX Euler angles with R = Rz(psi) Ry(theta) Rx(phi) mapping body to world.
 Generalised coordinates theta_vec = [x, y, z, phi, theta, psi, q1, q2].
 
@@ -89,7 +89,7 @@ def euler_from_quaternion(q) -> np.ndarray:
 
 
 def euler_rates_to_body_rates_matrix(phi: float, theta: float) -> np.ndarray:
-    """W with omega_body = W [phi_dot, theta_dot, psi_dot] (MODEL_NOTES.md)."""
+    """W with omega_body = W [phi_dot, theta_dot, psi_dot] (docs/MODEL.md)."""
     cf, sf = math.cos(phi), math.sin(phi)
     ct, st = math.cos(theta), math.sin(theta)
     return np.array([[1.0, 0.0, -st], [0.0, cf, sf * ct], [0.0, -sf, cf * ct]])

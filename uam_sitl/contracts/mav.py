@@ -1,6 +1,6 @@
 """MAVLink set-up and the PX4 constants every process shares.
 
-Import pymavlink through this module: it selects MAVLink 2 *before* pymavlink is imported (PITFALLS.md:
+Import pymavlink through this module: it selects MAVLink 2 *before* pymavlink is imported (docs/CLIENTS.md:
 otherwise ``mavutil`` speaks MAVLink 1) and uses the ``common`` dialect.
 """
 

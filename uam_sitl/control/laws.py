@@ -4,7 +4,7 @@ Every law here returns the *commanded acceleration* ``v`` of its channels; the c
 generalised forces with its model, tau = D(q) v + C(q, dq) + G(q) (computed torque), so every law is
 inertia-scaled. Channels are independent (diagonal gains, the paper's "k I"); e = ref - actual.
 
-- ISMC (MODEL_NOTES.md "The control law"):
+- ISMC (docs/CONTROL.md, "The laws"):
     s = k1 e + k2 int(e) + de,   ds/dt = -W s - Q sat(s / lam)
     v = dd_ref + k1 de + k2 e + W s + Q sat(s / lam)
   With exact cancellation the error obeys the reaching law above, so V = 1/2 s^T s decreases at

@@ -1,6 +1,6 @@
 """Symbolic Euler-Lagrange derivation of the UAM's two models, and the code generator.
 
-Coordinates (model frame, MODEL_NOTES.md): world NWU z-up, body FLU, ZYX Euler angles,
+Coordinates (model frame, docs/MODEL.md): world NWU z-up, body FLU, ZYX Euler angles,
 R = Rz(psi) Ry(theta) Rx(phi) body -> world; q = [x, y, z, phi, theta, psi, q1, q2],
 body angular velocity omega_b = W(phi, theta) [phi', theta', psi'].
 
@@ -11,7 +11,7 @@ Both models start from the kinetic energy T(q, q') and the potential energy V(q)
     G(q)   = dV/dq
     D q'' + C + G = u                                (d/dt dT/dq' - dT/dq + dV/dq = u)
 
-``paper``: the paper's planar model with its typos fixed (MODEL_NOTES.md): the link centres move in
+``paper``: the paper's planar model with its typos fixed (docs/MODEL.md): the link centres move in
     the world x-z plane whatever the roll and yaw, at angles a1 = q1 - theta, a2 = q1 + q2 - theta
     from the world vertical; link rotational energy 1/2 I_link a'^2.
 ``full``: 3-D multibody. The arm hangs from the body origin in the body x-z plane, joints about body

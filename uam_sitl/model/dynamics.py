@@ -1,6 +1,6 @@
 """The UAM's rigid-body dynamics D(q) q'' + C(q, q') + G(q) = u behind one interface, both models.
 
-Frames and units (MODEL_NOTES.md, uam_sitl/frames.py): model frame world NWU z-up, body FLU, ZYX Euler;
+Frames and units (docs/MODEL.md, uam_sitl/contracts/frames.py): model frame world NWU z-up, body FLU, ZYX Euler;
 q = [x, y, z, phi, theta, psi, q1, q2] (m, rad), q' their time derivatives (Euler-angle rates, not
 body rates). Generalised forces u: world force [Fx, Fy, Fz] (N) on x, y, z; u_E = W^T tau_body
 (N m) on the Euler angles, with omega_body = W(phi, theta) [phi', theta', psi']; joint motor torques

@@ -11,7 +11,7 @@ its program (``uam-sim-1``, ``uam-autopilot-1``, ...: ``ps -e``, ``pgrep``), sin
 the template's.
 
 Forking is safe here because the template opens nothing: no Zenoh session, no socket, no file
-(PITFALLS.md: never fork a process that holds a Zenoh session). The template process itself ends
+(docs/CLIENTS.md, "Zenoh": never fork a process that holds a Zenoh session). The template process itself ends
 with the process that started it (the forkserver watches its parent's pipe); every child asks the
 kernel for SIGTERM when the template dies (``PR_SET_PDEATHSIG``), as ``launcher._guarded_argv`` does
 for an exec'd child.

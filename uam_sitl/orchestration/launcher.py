@@ -8,7 +8,7 @@ test fixtures (``uam_sitl.testing``)::
         ep = stack.endpoints(0)              # uam_sitl.contracts.instance.Endpoints of instance 0
 
 Processes are plain subprocesses of the same interpreter (``python -m <module>``); the launcher never
-holds a Zenoh session while it starts them (PITFALLS.md: never fork with a session open). Instance ``i``
+holds a Zenoh session while it starts them (docs/CLIENTS.md, "Zenoh": never fork with a session open). Instance ``i``
 has system id ``i + 1``, ports ``uam_sitl.contracts.instance.endpoints(i, port_offset=...)`` and keys
 ``uam/<i+1>/...``. Every process writes its stdout+stderr to ``<run_dir>/<name>.log``
 (``router``, ``sim-1``, ``autopilot-1``, ``arm-1``, ...); each autopilot gets a fresh parameter

@@ -1,6 +1,6 @@
 """``uam-sitl router [--listen tcp/127.0.0.1:7447]``: a Zenoh router as a Python session in router mode.
 
-There is no ``zenohd`` binary here (PITFALLS.md): a Python session opened with ``mode: "router"``
+There is no ``zenohd`` binary in the Python package (docs/CLIENTS.md, "Zenoh"): a Python session opened with ``mode: "router"``
 routes for the peers and clients that connect to it. Multicast scouting is off
 (``uam_sitl.contracts.bus.session_config``). Runs until SIGINT/SIGTERM, then closes the session.
 """

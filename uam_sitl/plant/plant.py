@@ -3,7 +3,7 @@
 ``Plant(config).step(motor_commands, joint_torques)`` advances one ``step_us`` with the commands held
 constant (zero-order hold) by fixed-step RK4 in ``substeps`` sub-steps. The state integrated is
 [q (8), dq (8), omega_rotor (4)]: model frame (world NWU z-up, body FLU, ZYX Euler, see
-uam_sitl/frames.py), rotor speeds in rad/s. The motor lag is integrated in the same RK4 stages.
+uam_sitl/contracts/frames.py), rotor speeds in rad/s. The motor lag is integrated in the same RK4 stages.
 The whole step (sub-steps, RK4 stages, model, rotors, contact) is one numba call.
 
 Generalised force in flight: u = [R e_z T, W^T tau_body, tau_joint] + disturbance, with the rotor
