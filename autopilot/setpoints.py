@@ -38,7 +38,7 @@ class PositionTarget:
                 np.asarray(self.acc, dtype=float))
 
 
-# --- the setpoint path: H2's shaper path plus velocity targets ---------------------------------------
+# --- the setpoint path: the shaped path plus velocity targets -------------------------------------------
 
 class TargetPath:
     """Raw targets -> the controllers' references, around ``uam_sitl.control.reference.SetpointPath``.
