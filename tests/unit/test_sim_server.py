@@ -19,7 +19,8 @@ from uam_sitl.sim.sim_link import (
     encode_step,
     odometry_from_message,
 )
-from uam_sitl.sim.main import SimConfig, SimServer, parse_speed
+from uam_sitl.contracts.speed import parse_speed
+from uam_sitl.sim.main import SimConfig, SimServer
 from uam_sitl.plant.state import PlantState
 
 pytestmark = pytest.mark.timeout(30)

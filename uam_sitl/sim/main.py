@@ -33,6 +33,7 @@ from uam_sitl.plant import loop as plant_loop, sensors
 from uam_sitl.plant.uncertainty import add_plant_arguments, plant_options_from_args
 from uam_sitl.contracts.instance import Endpoints, add_endpoint_arguments, endpoints_from_args
 from uam_sitl.contracts.logutil import StopFlag, flush_logs, setup_logging
+from uam_sitl.contracts.speed import parse_speed
 from uam_sitl.sim.sim_link import (
     ActuatorCommand,
     RejectedCommand,
@@ -47,20 +48,6 @@ _limited = limited_log(log)
 
 SECTION = "sim"
 WAIT_SLICE_S = 0.1  # a lockstep wait looks at the stop flag this often (wall clock, s)
-
-
-def parse_speed(text: str) -> float:
-    """``"1"``, a positive factor ``"F"`` or ``"max"`` -> speed factor (``math.inf`` for max)."""
-    s = str(text).strip().lower()
-    if s == "max":
-        return math.inf
-    try:
-        f = float(s)
-    except ValueError:
-        raise ValueError(f"speed must be a positive number or 'max', got {text!r}") from None
-    if not (math.isfinite(f) and f > 0):
-        raise ValueError(f"speed must be a positive number or 'max', got {text!r}")
-    return f
 
 
 @dataclass(frozen=True)
