@@ -82,14 +82,14 @@ class _IntegralProbe:
     """The scenario autopilot, recording after each step the integral state of the flight
     controller's position law and of the joint controller's law (whatever their kind)."""
 
-    def __init__(self, inner, fc, jc):
-        self.inner, self.fc, self.jc = inner, fc, jc
+    def __init__(self, inner, control, jc):
+        self.inner, self.control, self.jc = inner, control, jc
         self.pos: list[np.ndarray] = []
         self.joint: list[np.ndarray] = []
 
     def step(self, t_us, estimate, arm_state):
         out = self.inner.step(t_us, estimate, arm_state)
-        self.pos.append(np.array(self.fc.pos_law.integral, dtype=float))
+        self.pos.append(np.array(self.control.controller.pos_law.integral, dtype=float))
         self.joint.append(np.array(self.jc.law.integral, dtype=float))
         return out
 
@@ -102,8 +102,8 @@ def fly_traced(spec):
     from uam_sitl.plant import loop as plant_loop
 
     plant = inprocess.make_plant(spec)
-    fc, jc = inprocess.make_controllers(spec)
-    probe = _IntegralProbe(inprocess.ScenarioAutopilot(spec, fc, plant.state), fc, jc)
+    control, jc = inprocess.make_controllers(spec)  # the autopilot's ControlStep, the arm's joint law
+    probe = _IntegralProbe(inprocess.ScenarioAutopilot(spec, control, plant.state), control, jc)
     arm = inprocess.ArmSide(jc, spec.arm, (plant.state.q[6], plant.state.q[7]))
     backend = inprocess.QuadBackend(spec, plant.state, autopilot=probe, arm=arm)
     end = plant_loop.run(plant, backend, steps=spec.duration_us // spec.step_us, diverged=inprocess._diverged)
@@ -111,7 +111,7 @@ def fly_traced(spec):
     k = rec.n
     rec.actual[:k] = inprocess._ned_rows(rec.q[:k])
     rec.shaped[:k, 0:3] = frames.vec_ned_from_model(rec.shaped[:k, 0:3])
-    rec.shaped[:k, 3] = -rec.shaped[:k, 3]
+    rec.shaped[:k, 3] = frames.yaw_ned_from_model(rec.shaped[:k, 3])
     res = rec.result(spec, end.diverged, getattr(plant, "counters", {}))
     return res, np.array(probe.pos[:k]).reshape(-1, 3), np.array(probe.joint[:k]).reshape(-1, 2)
 
