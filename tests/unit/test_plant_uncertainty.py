@@ -289,3 +289,42 @@ def test_reproduce_hands_a_step_onset_to_the_recovery_index():
     assert tuple(details["spec"]["plant_config"]["bias"]["joint_nm"]) == (0.01, 0.0)
     ix = result["indices"]["table2_case1_no_disturbance"]["pid"]
     assert 0.0 < ix["recovery_time_s"] < 24.0  # the joint comes back within the phase
+
+
+def test_odometry_noise_reaches_the_autopilots_state_source_only_when_asked(tmp_path):
+    """``uam-sim --noise-seed N`` keeps ODOMETRY exact (HIL_SENSOR and GPS noisy); with
+    ``--odometry-noise`` ODOMETRY carries the in-process loop's motion-capture noise, seeded: two
+    plants with one seed send the same bytes. ``uam-sitl up`` passes both on to uam-sim."""
+    from uam_sitl.contracts.mav import new_mavlink
+    from uam_sitl.orchestration import launcher
+    from uam_sitl.plant.plant import Plant, PlantConfig
+    from uam_sitl.sim import main as sim_main
+    from uam_sitl.sim.sim_link import encode_step
+
+    state = Plant(PlantConfig()).state
+
+    def odometry(config):
+        server = sim_main.SimServer(config, sim_main.Endpoints(0), Plant(PlantConfig()), link=object())
+        raw = encode_step(new_mavlink(1, 1), state, server.setup, with_gps=False)
+        msgs = new_mavlink(2, 1).parse_buffer(raw)
+        return next(m for m in msgs if m.get_type() == "ODOMETRY")
+
+    exact = odometry(sim_main.SimConfig())
+    noisy_sensors = odometry(sim_main.SimConfig(noise_seed=3))
+    assert (exact.x, exact.y, exact.z, list(exact.q)) == (noisy_sensors.x, noisy_sensors.y, noisy_sensors.z,
+                                                           list(noisy_sensors.q))
+    a = odometry(sim_main.SimConfig(noise_seed=3, odometry_noise=True))
+    b = odometry(sim_main.SimConfig(noise_seed=3, odometry_noise=True))
+    assert (a.x, a.y, a.z) != (exact.x, exact.y, exact.z) and abs(a.x - exact.x) < 0.01
+    assert (a.x, a.y, a.z, list(a.q), a.vx) == (b.x, b.y, b.z, list(b.q), b.vx)
+    with pytest.raises(ValueError, match="noise_seed"):
+        sim_main.SimConfig(odometry_noise=True)
+    p = argparse.ArgumentParser()
+    launcher.add_arguments(p)
+    opts, _ = launcher.options_from_args(p.parse_args(["--noise-seed", "7", "--odometry-noise",
+                                                       "--run-dir", str(tmp_path)]))
+    sim = launcher.Stack(opts).command("sim", 0)
+    assert "--noise-seed=7" in sim and "--odometry-noise" in sim
+    args = sim_main.build_parser().parse_args(["--noise-seed", "7", "--odometry-noise"])
+    sim_cfg, _plant = sim_main.configure(args)
+    assert sim_cfg.noise_seed == 7 and sim_cfg.odometry_noise

@@ -88,7 +88,8 @@ class StackOptions:
     zenoh_port: the router's TCP port on 127.0.0.1; processes: which kinds to start per instance;
     extra_args: ``((kind, (arg, ...)), ...)`` appended to that kind's command line;
     plant_args: ``uam-sim`` plant flags (``uam_sitl.plant.uncertainty.plant_flags``: bias, payload,
-    mismatch; a ``--disturbance`` among them overrides ``disturbance``), checked here;
+    mismatch; a ``--disturbance`` among them overrides ``disturbance``), checked here; noise_seed,
+    odometry_noise: the plant's sensor noise (``uam-sim --noise-seed N [--odometry-noise]``);
     stop_timeout_s: wall-clock bound of ``stop()`` before SIGKILL; orphan_guard: children get
     SIGTERM if the launcher dies (Linux); fork_server: start the processes as forks of a warmed-up
     template (``uam_sitl.orchestration.forkserver``; Linux; ~0.9 s of start-up CPU less per process, and ~15 %
@@ -115,6 +116,8 @@ class StackOptions:
     processes: tuple = PROCESS_KINDS
     extra_args: tuple = ()
     plant_args: tuple = ()
+    noise_seed: int | None = None
+    odometry_noise: bool = False
     stop_timeout_s: float = 5.0
     orphan_guard: bool = True
     fork_server: bool = True
@@ -135,6 +138,8 @@ class StackOptions:
             raise ValueError(f"disturbance must be one of {', '.join(DISTURBANCES)}, got {self.disturbance!r}")
         parse_speed(str(self.speed))
         parse_plant_flags(self.plant_args)
+        if self.odometry_noise and self.noise_seed is None:
+            raise ValueError("odometry_noise needs noise_seed (--odometry-noise needs --noise-seed)")
         if not 0 < self.zenoh_port < 65536:
             raise ValueError(f"zenoh_port must be 1..65535, got {self.zenoh_port}")
         unknown = set(self.processes) - set(PROCESS_KINDS)
@@ -325,6 +330,8 @@ class Stack:
             common += ["--config", str(o.config)]
         if kind == "sim":
             args = common + ["--speed", str(o.speed), "--disturbance", o.disturbance] + [str(a) for a in o.plant_args]
+            if o.noise_seed is not None:
+                args += [f"--noise-seed={o.noise_seed}"] + (["--odometry-noise"] if o.odometry_noise else [])
         elif kind == "autopilot":
             args = common + ["--controller", o.controller, "--state-dir", str(self._state_dir(instance))]
         elif kind == "arm":
@@ -605,6 +612,10 @@ def add_arguments(parser) -> None:
                         help="start the plant of this case of uam-gcs paper (3: payload + bias; the flags below "
                              "override its options)")
     add_plant_arguments(parser)  # --disturbance, bias, payload and mismatch: passed on to uam-sim
+    parser.add_argument("--noise-seed", type=int, default=None, metavar="N",
+                        help="sensor noise on, seeded N, passed on to uam-sim")
+    parser.add_argument("--odometry-noise", action="store_true",
+                        help="with --noise-seed: noise on ODOMETRY too, the autopilot's state source")
     parser.add_argument("--speed", default=None, help="sim speed: 1 (real time), a factor F, or max (default 1)")
     parser.add_argument("--config", default=None, help="TOML file given to every process (also [launcher])")
     parser.add_argument("--run-dir", default=None, help="folder of every process's log (default runs/<timestamp>/)")
@@ -689,6 +700,8 @@ def options_from_args(args) -> tuple[StackOptions, LauncherConfig]:
                             stop_timeout_s=cfg.stop_timeout_s, fork_server=cfg.fork_server,
                             start_router="router" in roles, processes=tuple(k for k in PROCESS_KINDS if k in roles),
                             router=getattr(args, "router", None), plant_args=plant_args_from_args(args),
+                            noise_seed=getattr(args, "noise_seed", None),
+                            odometry_noise=bool(getattr(args, "odometry_noise", False)),
                             **addresses)
     except ValueError as exc:
         raise ConfigError(f"{args.config}:[launcher] or options: {exc}" if args.config else str(exc)) from exc

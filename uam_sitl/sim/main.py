@@ -61,6 +61,9 @@ class SimConfig:
         nobody waits for the plant then, so it does not spin a core.
     gps_period_us: sim time between HIL_GPS messages (us; 100 000 = 10 Hz).
     noise_seed: seed of the sensor noise generator; None = exact sensors (no noise).
+    odometry_noise: with ``noise_seed``, ODOMETRY (the autopilot's state source) carries the same
+        motion-capture noise as the in-process loop's (``sensors.noisy_odometry``); False: it stays
+        exact while HIL_SENSOR, HIL_GPS and HIL_STATE_QUATERNION are noisy.
     status_period_s: wall time between counter log lines (s).
     home: geodetic origin of the local NED frame.
     """
@@ -70,6 +73,7 @@ class SimConfig:
     free_run_speed: float = 1.0
     gps_period_us: int = 100_000
     noise_seed: int | None = None
+    odometry_noise: bool = False
     status_period_s: float = 10.0
     home: geo.Home = geo.DEFAULT_HOME
 
@@ -81,6 +85,8 @@ class SimConfig:
             raise ValueError(f"free_run_speed must be > 0, got {self.free_run_speed}")
         if self.gps_period_us <= 0:
             raise ValueError(f"gps_period_us must be > 0, got {self.gps_period_us}")
+        if self.odometry_noise and self.noise_seed is None:
+            raise ValueError("odometry_noise needs noise_seed (the seed of the noise)")
         if not self.status_period_s > 0:
             raise ValueError(f"status_period_s must be > 0, got {self.status_period_s}")
 
@@ -165,8 +171,11 @@ class SimServer(plant_loop.Backend):
         self.arm_bus = arm_bus
         self._clock = clock
         rng = np.random.default_rng(config.noise_seed) if config.noise_seed is not None else None
+        # the odometry's own generator: its draws do not shift the other sensors' noise
+        odometry_rng = np.random.default_rng([config.noise_seed, 1]) if config.odometry_noise else None
         self.setup = SensorSetup(home=config.home, g=gravity,
-                                 noise=sensors.SensorNoise() if rng is not None else None, rng=rng)
+                                 noise=sensors.SensorNoise() if rng is not None else None, rng=rng,
+                                 odometry_rng=odometry_rng)
         self.lockstep = False
         self.motors = np.zeros(4)
         self.torques = np.zeros(2)
@@ -417,6 +426,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lockstep-timeout", type=float, default=None, metavar="S",
                    help="wall-clock bound on a lockstep reply (s, default 0.5)")
     p.add_argument("--noise-seed", type=int, default=None, metavar="N", help="turn sensor noise on, seeded N")
+    p.add_argument("--odometry-noise", action="store_true",
+                   help="with --noise-seed: noise on ODOMETRY too, the autopilot's state source (motion-capture size)")
     add_plant_arguments(p)  # --disturbance, the bias, payload and mismatch options (docs/SIM.md)
     p.add_argument("--no-zenoh", action="store_true", help="no arm bus (plant and MAVLink only)")
     p.add_argument("--log-file", default=None, help="also log to this file")
@@ -436,7 +447,7 @@ def configure(args):
     if args.lockstep_timeout is not None and not args.lockstep_timeout > 0:
         raise cfgmod.ConfigError(f"--lockstep-timeout: must be > 0 s, got {args.lockstep_timeout}")
     sim_cfg = cfgmod.with_overrides(sim_cfg, "option", speed=args.speed, lockstep_timeout_s=args.lockstep_timeout,
-                                    noise_seed=args.noise_seed)
+                                    noise_seed=args.noise_seed, odometry_noise=args.odometry_noise or None)
     plant_cfg = cfgmod.with_overrides(plant_cfg, "option --model/--params", model=args.model, params=args.params)
     try:
         options = plant_options_from_args(args, {"bias": plant_cfg.bias, "uncertainty": plant_cfg.uncertainty})

@@ -64,12 +64,14 @@ _limited = limited_log(log)
 
 @dataclass(frozen=True)
 class SensorSetup:
-    """What the sensor messages need besides the state: home point, gravity (m/s^2), noise + its RNG."""
+    """What the sensor messages need besides the state: home point, gravity (m/s^2), noise + its RNG,
+    and ``odometry_rng``: with ``noise``, the generator of ODOMETRY's noise (None: ODOMETRY exact)."""
 
     home: geo.Home = geo.DEFAULT_HOME
     g: float = sensors.G0
     noise: sensors.SensorNoise | None = None
     rng: np.random.Generator | None = None
+    odometry_rng: np.random.Generator | None = None
 
 
 def _packed(mav, msg) -> bytes:
@@ -91,6 +93,13 @@ def encode_step(mav, state: PlantState, setup: SensorSetup, *, with_gps: bool) -
     f = sensors.hil_frame_from_state(state, home=setup.home, g=setup.g, with_gps=with_gps, noise=setup.noise,
                                      rng=setup.rng)
     p, q, v, w = f.pos_ned, list(f.q_ned_frd), f.vel_frd, f.rates_frd
+    if setup.noise is not None and setup.odometry_rng is not None:
+        # the in-process loop's odometry noise (white, isotropic, so the same on the body-frame velocity)
+        odo = sensors.noisy_odometry(sensors.Odometry(t, np.asarray(p, np.float32), np.asarray(q, np.float32),
+                                                      np.asarray(v, np.float32), np.asarray(w, np.float32)),
+                                     setup.noise, setup.odometry_rng)
+        p, q, v, w = (odo.position_ned.tolist(), odo.q_ned_frd.tolist(), odo.velocity_ned.tolist(),
+                      odo.rates_frd.tolist())
     out = bytearray()
     out += _packed(mav, mav.odometry_encode(
         t, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, p[0], p[1], p[2], q, v[0], v[1], v[2],
