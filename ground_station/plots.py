@@ -24,14 +24,16 @@ import numpy as np  # noqa: E402
 
 from uam_sitl.scenario import cases  # noqa: E402
 
-COLORS = {"ismc": "tab:blue", "smc": "tab:green", "pid": "tab:red"}
-STYLE = {"ismc": {"lw": 1.6, "zorder": 4}, "smc": {"lw": 1.2, "ls": "-.", "zorder": 3}, "pid": {"lw": 1.2, "zorder": 2}}
+COLORS = {"ismc": "tab:blue", "smc": "tab:green", "pid": "tab:red", "pid-matched": "tab:purple"}
+STYLE = {"ismc": {"lw": 1.6, "zorder": 4}, "smc": {"lw": 1.2, "ls": "-.", "zorder": 3}, "pid": {"lw": 1.2, "zorder": 2},
+         "pid-matched": {"lw": 1.0, "ls": ":", "zorder": 5}}
 FIGURE_NUMBERS = {1: {"traj": 5, "pose": 6, "joints": 7}, 2: {"traj": 9, "pose": 10, "joints": 11}}
 # the tracking-error curves overlap where the laws agree: line style and markers (placed at different
 # samples for each controller) keep every curve visible
 ERROR_STYLE = {"ismc": {"ls": "-", "marker": "o", "lw": 1.4, "zorder": 4},
                "smc": {"ls": "-.", "marker": "s", "lw": 1.2, "zorder": 3},
-               "pid": {"ls": "--", "marker": "^", "lw": 1.2, "zorder": 2}}
+               "pid": {"ls": "--", "marker": "^", "lw": 1.2, "zorder": 2},
+               "pid-matched": {"ls": ":", "marker": "D", "lw": 1.0, "zorder": 5}}
 ERROR_FLOOR = 1e-6  # m / rad: |error| below this is drawn at it (log axis)
 ERROR_ENVELOPE_S = 0.2  # the curves are the running max of |error| over this window: levels, not zero crossings
 ERROR_PANELS = (("x", "x north (m)"), ("y", "y east (m)"), ("z", "z down (m)"),
