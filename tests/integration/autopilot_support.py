@@ -7,6 +7,7 @@ started, also when the test fails, and keeps their logs under the test's tmp_pat
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import signal
 import socket
@@ -14,6 +15,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+import pytest
 
 from uam_sitl.contracts.instance import endpoints
 from uam_sitl.contracts.mav import mavlink, mavutil
@@ -273,3 +276,15 @@ def zenoh_router(endpoint: str):
     finally:
         s.close()
 
+
+async def until_async(agen, pred, timeout: float, what: str):
+    """The first item of async generator ``agen`` (a MAVSDK subscription) with ``pred(item)``; the test
+    fails after ``timeout`` s of wall time, naming ``what`` it waited for."""
+    async def first():
+        async for item in agen:
+            if pred(item):
+                return item
+    try:
+        return await asyncio.wait_for(first(), timeout)
+    except asyncio.TimeoutError:
+        pytest.fail(f"MAVSDK: timed out waiting for {what}")

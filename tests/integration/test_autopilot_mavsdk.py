@@ -13,23 +13,11 @@ import pytest
 
 from uam_sitl.contracts import geo
 
-from .autopilot_support import AutopilotStack
+from .autopilot_support import AutopilotStack, until_async
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(400)]
 
 mavsdk = pytest.importorskip("mavsdk")
-
-
-async def _until(agen, pred, timeout: float, what: str):
-    """The first item of async generator ``agen`` with ``pred(item)``; fails after ``timeout`` s."""
-    async def first():
-        async for item in agen:
-            if pred(item):
-                return item
-    try:
-        return await asyncio.wait_for(first(), timeout)
-    except asyncio.TimeoutError:
-        pytest.fail(f"MAVSDK: timed out waiting for {what}")
 
 
 async def _fly(api_port: int) -> dict:
@@ -51,20 +39,20 @@ async def _fly(api_port: int) -> dict:
         tel, action = TelemetryAsync(system), ActionAsync(system)
         offboard, mission = OffboardAsync(system), MissionAsync(system)
 
-        health = await _until(tel.subscribe_health(), lambda h: h.is_global_position_ok and h.is_home_position_ok
+        health = await until_async(tel.subscribe_health(), lambda h: h.is_global_position_ok and h.is_home_position_ok
                               and h.is_armable and h.is_local_position_ok, 90, "a healthy, armable vehicle")
         seen["health"] = health
         await action.set_takeoff_altitude(2.0)  # MAVSDK writes MIS_TAKEOFF_ALT
         seen["takeoff_alt"] = await action.get_takeoff_altitude()
         await action.arm()
-        await _until(tel.subscribe_armed(), bool, 20, "armed")
+        await until_async(tel.subscribe_armed(), bool, 20, "armed")
         await action.takeoff()
-        await _until(tel.subscribe_position(), lambda p: p.relative_altitude_m > 1.8, 120, "takeoff to 2 m")
+        await until_async(tel.subscribe_position(), lambda p: p.relative_altitude_m > 1.8, 120, "takeoff to 2 m")
 
         # offboard: a setpoint first, then start; fly 1 m north at 2 m up
         await offboard.set_position_ned(PositionNedYaw(1.0, 0.0, -2.0, 0.0))
         await offboard.start()
-        pv = await _until(tel.subscribe_position_velocity_ned(),
+        pv = await until_async(tel.subscribe_position_velocity_ned(),
                           lambda p: abs(p.position.north_m - 1.0) < 0.15 and abs(p.position.down_m + 2.0) < 0.15,
                           120, "the offboard position setpoint")
         seen["offboard"] = (pv.position.north_m, pv.position.east_m, pv.position.down_m)
@@ -83,13 +71,13 @@ async def _fly(api_port: int) -> dict:
         downloaded = await mission.download_mission()
         seen["downloaded"] = len(downloaded.mission_items)
         await mission.start_mission()
-        await _until(mission.subscribe_mission_progress(),
+        await until_async(mission.subscribe_mission_progress(),
                      lambda p: p.total > 0 and p.current == p.total, 180, "the mission to finish")
         seen["finished"] = await mission.is_mission_finished()
 
         await action.land()
-        await _until(tel.subscribe_in_air(), lambda a: not a, 180, "landing")
-        await _until(tel.subscribe_armed(), lambda a: not a, 60, "auto-disarm")
+        await until_async(tel.subscribe_in_air(), lambda a: not a, 180, "landing")
+        await until_async(tel.subscribe_armed(), lambda a: not a, 60, "auto-disarm")
     return seen
 
 

@@ -22,7 +22,7 @@ import pytest
 
 from uam_sitl.contracts import geo
 
-from .autopilot_support import AutopilotStack
+from .autopilot_support import AutopilotStack, until_async
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(400)]
 
@@ -33,17 +33,6 @@ SPEED = "4"  # sim time factor: MAVSDK's own timeouts are wall time
 def latlon(n: float, e: float) -> tuple[float, float]:
     lat, lon, _ = geo.geodetic_from_ned(HOME, n, e, 0.0)
     return lat, lon
-
-
-async def _until(agen, pred, timeout: float, what: str):
-    async def first():
-        async for item in agen:
-            if pred(item):
-                return item
-    try:
-        return await asyncio.wait_for(first(), timeout)
-    except asyncio.TimeoutError:
-        pytest.fail(f"MAVSDK 4: timed out waiting for {what}")
 
 
 async def _examples_v4(api_port: int) -> dict:
@@ -67,9 +56,9 @@ async def _examples_v4(api_port: int) -> dict:
         assert system is not None
         tel, action, mission = TelemetryAsync(system), ActionAsync(system), MissionAsync(system)
         fence, raw = GeofenceAsync(system), MissionRawAsync(system)
-        await _until(tel.subscribe_health(), lambda h: h.is_global_position_ok and h.is_home_position_ok
+        await until_async(tel.subscribe_health(), lambda h: h.is_global_position_ok and h.is_home_position_ok
                      and h.is_armable, 90, "a healthy vehicle")
-        home = await _until(tel.subscribe_home(), lambda p: math.isfinite(p.absolute_altitude_m), 30, "home")
+        home = await until_async(tel.subscribe_home(), lambda p: math.isfinite(p.absolute_altitude_m), 30, "home")
 
         # mission.py: waypoints, return to launch after the mission, wait until landed
         items = []
@@ -82,28 +71,28 @@ async def _examples_v4(api_port: int) -> dict:
         await mission.upload_mission(MissionPlan(items))
         await action.arm()
         await mission.start_mission()
-        await _until(tel.subscribe_in_air(), bool, 60, "in the air")
-        await _until(mission.subscribe_mission_progress(), lambda p: p.total > 0 and p.current == p.total, 120,
+        await until_async(tel.subscribe_in_air(), bool, 60, "in the air")
+        await until_async(mission.subscribe_mission_progress(), lambda p: p.total > 0 and p.current == p.total, 120,
                      "the mission to finish")
-        seen["rtl_mode"] = await _until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.RETURN_TO_LAUNCH,
+        seen["rtl_mode"] = await until_async(tel.subscribe_flight_mode(), lambda m: m == FlightMode.RETURN_TO_LAUNCH,
                                         30, "RTL after the mission")
-        await _until(tel.subscribe_in_air(), lambda a: not a, 120, "landed after RTL")
-        pv = await _until(tel.subscribe_position_velocity_ned(), lambda p: True, 5, "position")
+        await until_async(tel.subscribe_in_air(), lambda a: not a, 120, "landed after RTL")
+        pv = await until_async(tel.subscribe_position_velocity_ned(), lambda p: True, 5, "position")
         seen["after_mission"] = (pv.position.north_m, pv.position.east_m)
-        await _until(tel.subscribe_armed(), lambda a: not a, 60, "auto-disarm")
+        await until_async(tel.subscribe_armed(), lambda a: not a, 60, "auto-disarm")
 
         # goto_location.py: take off, go 2 m north
         await action.set_takeoff_altitude(2.0)
         await action.arm()
         await action.takeoff()
-        await _until(tel.subscribe_position(), lambda p: p.relative_altitude_m > 1.8, 60, "takeoff")
+        await until_async(tel.subscribe_position(), lambda p: p.relative_altitude_m > 1.8, 60, "takeoff")
         lat, lon = latlon(2.0, 0.0)
         await action.goto_location(lat, lon, home.absolute_altitude_m + 2.5, 0.0)
-        pv = await _until(tel.subscribe_position_velocity_ned(),
+        pv = await until_async(tel.subscribe_position_velocity_ned(),
                           lambda p: abs(p.position.north_m - 2.0) < 0.2 and abs(p.position.down_m + 2.5) < 0.2, 60,
                           "the goto point")
         seen["goto"] = (pv.position.north_m, pv.position.east_m, pv.position.down_m)
-        seen["goto_mode"] = await _until(tel.subscribe_flight_mode(), lambda m: True, 5, "mode")
+        seen["goto_mode"] = await until_async(tel.subscribe_flight_mode(), lambda m: True, 5, "mode")
 
         # do_orbit.py: circle the point it is at
         await action.do_orbit(1.5, 1.0, OrbitYawBehavior.HOLD_FRONT_TO_CIRCLE_CENTER, lat, lon,
@@ -114,29 +103,29 @@ async def _examples_v4(api_port: int) -> dict:
             radii.append(math.hypot(p.position.north_m - 2.0, p.position.east_m))
             return len(radii) > 200
 
-        await _until(tel.subscribe_position_velocity_ned(), on_circle, 60, "an orbit")
+        await until_async(tel.subscribe_position_velocity_ned(), on_circle, 60, "an orbit")
         seen["orbit_radius"] = sum(radii[-100:]) / 100
 
         # geofence.py: an inclusion square around home the orbit is outside of -> GF_ACTION 2: hold
         square = [Point(*latlon(n, e)) for n, e in ((-1.0, -1.0), (-1.0, 1.0), (1.0, 1.0), (1.0, -1.0))]
         await fence.upload_geofence(GeofenceData(polygons=[Polygon(square, FenceType.INCLUSION)], circles=[]))
-        seen["breach_mode"] = await _until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 30,
+        seen["breach_mode"] = await until_async(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 30,
                                            "hold on the fence breach")
         await fence.clear_geofence()
-        await _until(tel.subscribe_position_velocity_ned(),
+        await until_async(tel.subscribe_position_velocity_ned(),
                      lambda p: math.hypot(p.velocity.north_m_s, p.velocity.east_m_s) < 0.1, 60, "holding still")
 
         # rally points: from 2.5 m north, RTL lands at the closer one (3 m north), not at home
         glat, glon = latlon(2.5, 0.0)
         await action.goto_location(glat, glon, home.absolute_altitude_m + 2.5, 0.0)
-        await _until(tel.subscribe_position_velocity_ned(),
+        await until_async(tel.subscribe_position_velocity_ned(),
                      lambda p: abs(p.position.north_m - 2.5) < 0.2 and abs(p.position.east_m) < 0.2, 60, "2.5 m north")
         rlat, rlon = latlon(3.0, 0.0)
         await raw.upload_rally_points([RawItem(0, 6, 5100, 0, 1, 0.0, 0.0, 0.0, 0.0, geo.to_e7(rlat),
                                                geo.to_e7(rlon), 0.0, 2)])
         await action.return_to_launch()
-        await _until(tel.subscribe_in_air(), lambda a: not a, 120, "landed at the rally point")
-        pv = await _until(tel.subscribe_position_velocity_ned(), lambda p: True, 5, "position")
+        await until_async(tel.subscribe_in_air(), lambda a: not a, 120, "landed at the rally point")
+        pv = await until_async(tel.subscribe_position_velocity_ned(), lambda p: True, 5, "position")
         seen["rally_landing"] = (pv.position.north_m, pv.position.east_m)
     return seen
 
