@@ -9,8 +9,9 @@
   due at t_k is sent;
 * the GCS and API UDP links (``autopilot.gcs_link``) are served in the same ``select`` loop: commands
   (``autopilot.command_handler``), parameters (``autopilot.param_protocol``), missions
-  (``autopilot.mission_protocol``), MAVLink FTP (``autopilot.ftp``: no files, answered at once),
-  HEARTBEAT / TIMESYNC / REQUEST_DATA_STREAM (``autopilot.telemetry``);
+  (``autopilot.mission_protocol``), MAVLink FTP (``autopilot.ftp``: the parameter file of
+  ``autopilot.param_file``, a NAK at once for anything else), HEARTBEAT / TIMESYNC /
+  REQUEST_DATA_STREAM (``autopilot.telemetry``);
 * wall-clock work every loop turn: HEARTBEAT at 1 Hz, ``Vehicle.check_links`` (GCS heartbeat loss),
   arm controller liveliness news, mission re-requests, paced parameter lists, vehicle events ->
   STATUSTEXT / MISSION_CURRENT / MISSION_ITEM_REACHED;
@@ -38,7 +39,7 @@ from uam_sitl.contracts.config import ConfigError, load_config
 from uam_sitl.contracts.instance import Endpoints, add_endpoint_arguments, endpoints_from_args
 from uam_sitl.contracts.mav import COMP_AUTOPILOT, mavlink
 
-from . import ftp
+from . import ftp, param_file
 from . import telemetry as tm
 from .arm_link import ArmLawReport, ArmLink, joint_law_params
 from .command_handler import CommandHandler, addressed_to_us
@@ -119,6 +120,7 @@ class Autopilot:
         self._next_bad_report_wall = 0.0
         self._bad_reported: dict[str, int] = {}
         self.param_proto = ParamProtocol(params, self._reply, self.statustext, self._announce)
+        self.ftp = ftp.FtpServer(lambda path: param_file.read_only_file(params, path))
         self.mission_proto = MissionProtocol(self.vehicle.mission, self._reply, self.broadcast, self.statustext,
                                              self._mission_current_msg, lambda: self.time_us,
                                              fence_store=self.vehicle.fence, rally_store=self.vehicle.rally,
@@ -192,7 +194,7 @@ class Autopilot:
         for name, part in (("plant", self.plant), ("commands", self.commands), ("params", self.param_proto),
                            ("mission", self.mission_proto), ("telemetry", self.telemetry),
                            ("arm_link", self.arm_link), ("arm_law", self.arm_law), ("vehicle", self.vehicle),
-                           ("param_store", self.params)):
+                           ("param_store", self.params), ("ftp", self.ftp)):
             counters = getattr(part, "counters", None)
             if isinstance(counters, dict):
                 out.update({f"{name}.{k}": v for k, v in counters.items()})
@@ -394,10 +396,10 @@ class Autopilot:
                                                    int(msg.start_stop))
             return
         if t == "FILE_TRANSFER_PROTOCOL":
-            answer = ftp.answer(msg, self.ep.sysid) if addressed_to_us(msg, self.ep.sysid) else None
-            if answer is not None:
-                self.counters["ftp_answers"] += 1
-                self._reply(rec, answer)
+            answers = self.ftp.answer(msg, self.ep.sysid, wall_s) if addressed_to_us(msg, self.ep.sysid) else []
+            if answers:
+                self.counters["ftp_answers"] += len(answers)
+                rec.link.send_many(answers, rec.addr)
             return
         if t.startswith("PARAM_"):
             if addressed_to_us(msg, self.ep.sysid) and self.param_proto.handle(msg, rec):
