@@ -31,6 +31,12 @@ def _parse_parm(path) -> dict:
     return out
 
 
+def _exit_counters(log_text: str) -> dict:
+    """The counters the autopilot logs when it stops (``name=value`` after "counters: ")."""
+    line = next(line for line in log_text.splitlines() if "stopped (" in line and "counters: " in line)
+    return dict(item.split("=", 1) for item in line.split("counters: ", 1)[1].split())
+
+
 def test_mavproxy_connects_and_downloads_the_parameter_list(tmp_path):
     mavproxy = BIN / "mavproxy.py"
     if not mavproxy.exists():
@@ -73,8 +79,8 @@ def test_mavproxy_connects_and_downloads_the_parameter_list(tmp_path):
     assert "stopped (SIGTERM)" in st.log_text("autopilot")  # and it shut down cleanly
 
 
-# MAVProxy tries MAVLink FTP (@PARAM/param.pck) first; the autopilot NAKs it at once and MAVProxy's
-# next 1 Hz parameter poll sends PARAM_REQUEST_LIST. Without the NAK it waited out its FTP timeout (15-20 s).
+# MAVProxy fetches @PARAM/param.pck over MAVLink FTP at its first 1 Hz parameter poll; the transfer
+# itself takes milliseconds (benchmarks/bench_mavproxy.py measures the time after connect).
 PARAMS_AFTER_CONNECT_S = 3.0
 
 
@@ -86,9 +92,21 @@ def test_mavproxy_flies_with_its_own_commands(tmp_path):
             tmp_path / "mavproxy") as mp:
         t_connect, _ = mp.wait_for("Detected vehicle 1:1", 60)
         t_params, line = mp.wait_for(f"Received {expected} parameters", 30)
-        assert "(ftp)" not in line
+        assert line.endswith("(ftp)"), line  # the packed file over MAVLink FTP, not PARAM_REQUEST_LIST
         print(f"MAVProxy: {expected} parameters {t_params - t_connect:.2f} s after connect")
         assert t_params - t_connect < PARAMS_AFTER_CONNECT_S, f"parameters {t_params - t_connect:.2f} s after connect"
+        _, saved = mp.wait_for(f"Saved {expected} parameters to ", 10)
+        parm = mp.workdir / saved.split(" to ", 1)[1].strip()  # MAVProxy's mav.parm (relative to its cwd)
+        via_ftp = parm.read_text()
+        store = ParamStore()
+        assert _parse_parm(parm) == pytest.approx({n: float(v) for n, v in store.values().items()}, abs=1e-6)
+        # the same list as PARAM_VALUEs (PARAM_REQUEST_LIST, as QGroundControl asks): the same file
+        mp.send("set param_ftp 0")
+        mark = mp.send("param fetch")
+        _, line = mp.wait_for(f"Received {expected} parameters", 30, mark)
+        assert "(ftp)" not in line, line
+        mp.wait_for(f"Saved {expected} parameters to", 10, mark)
+        assert parm.read_text() == via_ftp
         mp.wait_for("AP: plant link up", 30)
 
         mark = mp.send("param show MIS_TAKEOFF_ALT")
@@ -119,4 +137,7 @@ def test_mavproxy_flies_with_its_own_commands(tmp_path):
         log = mp.output()
     assert "fence breach" not in log, log
     assert "ERROR in command" not in log, log
-    assert "stopped (SIGTERM)" in st.log_text("autopilot")
+    autopilot_log = st.log_text("autopilot")
+    assert "stopped (SIGTERM)" in autopilot_log
+    counters = _exit_counters(autopilot_log)
+    assert counters.get("ftp.files_opened") == "1" and counters.get("params.param_lists") == "1", counters
