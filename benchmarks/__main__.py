@@ -46,6 +46,7 @@ BENCHES = [
     ("sim", "benchmarks.bench_sim", "the plant process in lockstep with a scripted autopilot", 3, 1),
     ("reproduce", "benchmarks.bench_reproduce", "controller + plant in-process, six quad runs", 3, 1),
     ("autopilot", "benchmarks.bench_autopilot", "command round trip, one control step", 3, 1),
+    ("mavproxy", "benchmarks.bench_mavproxy", "MAVProxy param list after connect (MAVLink FTP), transfer alone", 3, 1),
     ("gcs", "benchmarks.bench_gcs", "one flight through all processes, paper command, memory", 3, 1),
     ("system", "benchmarks.bench_system", "--instances 1/2/4, Zenoh round trip, memory", 3, 1),
     ("campaign", "benchmarks.bench_campaign", "campaign throughput on a LocalCluster, in-process flights", 3, 1),
