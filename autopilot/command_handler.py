@@ -78,7 +78,8 @@ def decode_command(command: int, params, frame: int | None = None) -> Request:
 
     Decoded: 400 arm/disarm (p1 1/0, p2 21196 = force), 22 takeoff (p4 yaw deg, p7 altitude AMSL as
     PX4 reads it, or relative to home in a COMMAND_INT with a relative-altitude frame; NaN ->
-    MIS_TAKEOFF_ALT), 21 land, 20 RTL, 176 DO_SET_MODE (p1 flags, p2 PX4 main mode, p3 sub mode),
+    MIS_TAKEOFF_ALT), 21 land, 20 RTL, 176 DO_SET_MODE (p1 flags, p2 PX4 main mode, p3 sub mode; p1 without CUSTOM_MODE_ENABLED:
+    :func:`mode_of_base_mode`),
     300 MISSION_START (p1 first item), 189 DO_LAND_START (the mission's landing sequence; p5/p6 unused),
     187 DO_SET_ACTUATOR (p1/p2 joints normalised -1..1, NaN = leave; p7 actuator set 0),
     192 DO_REPOSITION (p1 speed, p2 flags: bit 0 CHANGE_MODE is required as PX4 requires it, p4 yaw,
@@ -101,9 +102,26 @@ def decode_command(command: int, params, frame: int | None = None) -> Request:
     return decode(p, frame)
 
 
+def mode_of_base_mode(base_mode: int) -> tuple[bool, str | None]:
+    """PX4's reading of a base mode without CUSTOM_MODE_ENABLED (Commander, "use base mode"):
+    (whether the flags name a mode, its name). AUTO_ENABLED -> AUTO.MISSION; MANUAL_INPUT_ENABLED
+    with GUIDED_ENABLED -> POSCTL, else STABILIZED or MANUAL (None: not flown here); neither flag ->
+    (False, None). MAVProxy's ``mode 4`` sends base mode 4 (AUTO_ENABLED) this way."""
+    base_mode = int(base_mode)
+    if base_mode & M.MAV_MODE_FLAG_AUTO_ENABLED:
+        return True, "AUTO.MISSION"
+    if base_mode & M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED:
+        return True, "POSCTL" if base_mode & M.MAV_MODE_FLAG_GUIDED_ENABLED else None
+    return False, None
+
+
 def decode_set_mode(base_mode: int, custom_mode: int) -> Request:
-    """The SET_MODE message (base_mode must have CUSTOM_MODE_ENABLED; PX4 custom_mode) -> a request."""
+    """The SET_MODE message (PX4 custom_mode with CUSTOM_MODE_ENABLED, else the base mode's flags as
+    :func:`mode_of_base_mode` reads them) -> a request."""
     if not int(base_mode) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        named, mode = mode_of_base_mode(base_mode)
+        if named:
+            return ModeRequest(mode, "SET_MODE")
         return RefusedRequest(M.MAV_RESULT_UNSUPPORTED, "SET_MODE without custom mode unsupported")
     main, sub = px4_mode_parts(int(custom_mode))
     return ModeRequest(mode_from_parts(main, sub), "SET_MODE")
@@ -126,6 +144,9 @@ def _set_mode(p, _frame) -> Request:
     if not all(math.isfinite(v) for v in p[0:3]):
         return RefusedRequest(M.MAV_RESULT_DENIED, "set mode denied: params not finite")
     if not int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        named, mode = mode_of_base_mode(int(p[0]))
+        if named:
+            return ModeRequest(mode, "command")
         return RefusedRequest(M.MAV_RESULT_UNSUPPORTED, "set mode: only custom (PX4) modes")
     return ModeRequest(mode_from_parts(int(p[1]), int(p[2])), "command")
 

@@ -112,7 +112,7 @@ def test_mavproxy_flies_with_its_own_commands(tmp_path):
         mark = mp.send("param show MIS_TAKEOFF_ALT")
         mp.wait_for("MIS_TAKEOFF_ALT  2.5", 10, mark)
         # MAVProxy's `mode NAME` cannot send a PX4 mode (pymavlink maps PX4 names to tuples, which
-        # MAVProxy passes as one float); `long DO_SET_MODE 1 main sub` is PX4's own encoding
+        # MAVProxy passes as one float: docs/CLIENTS.md); `long DO_SET_MODE 1 main sub` is PX4's own encoding
         mark = mp.send("long DO_SET_MODE 1 4 3")
         mp.wait_for("DO_SET_MODE: ACCEPTED", 10, mark)
         mark = mp.send("arm throttle")
@@ -124,6 +124,12 @@ def test_mavproxy_flies_with_its_own_commands(tmp_path):
         mp.wait_for("AP: Using minimum takeoff altitude: 2.50 m", 10, mark)
         mp.wait_for("Mode TAKEOFF", 10, mark)
         mp.wait_for("AP: takeoff done", 60, mark)
+        # `mode NUMBER` sends DO_SET_MODE with that base mode, read as PX4 reads base-mode flags
+        mark = mp.send("mode 4")  # AUTO_ENABLED -> MISSION, denied: there is no mission
+        mp.wait_for("AP: mission: no mission uploaded", 10, mark)
+        mark = mp.send("mode 72")  # MANUAL_INPUT | GUIDED -> POSCTL
+        mp.wait_for("DO_SET_MODE: ACCEPTED", 10, mark)
+        mp.wait_for("Mode POSCTL", 10, mark)
 
         mark = mp.send("land")  # DO_LAND_START: no landing sequence in the (empty) mission
         mp.wait_for("command : 189, result : 6", 10, mark)

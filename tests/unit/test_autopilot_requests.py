@@ -71,3 +71,15 @@ def test_unknown_commands_and_bad_param_counts():
     assert decode_command(400, None) == RefusedRequest(FAILED, "command 400: expected 7 params")
     # an unreadable param is NaN, as pymavlink never gives it but a hand-made message might
     assert decode_command(400, ("x", 0, 0, 0, 0, 0, 0)) == RefusedRequest(DENIED, "arm: param1 must be 0 or 1, got nan")
+
+
+def test_base_mode_without_custom_flag_is_read_as_px4_reads_it():
+    auto, manual, guided, stabilize = 4, 64, 8, 16  # MAV_MODE_FLAG_*
+    assert decode_command(176, p7(auto, 0, 0)) == ModeRequest("AUTO.MISSION", "command")  # MAVProxy's `mode 4`
+    assert decode_command(176, p7(auto | manual | guided, 0, 0)) == ModeRequest("AUTO.MISSION", "command")
+    assert decode_command(176, p7(manual | guided, 0, 0)) == ModeRequest("POSCTL", "command")
+    assert decode_command(176, p7(manual | stabilize, 0, 0)) == ModeRequest(None, "command")  # STABILIZED
+    assert decode_command(176, p7(manual, 0, 0)) == ModeRequest(None, "command")  # MANUAL
+    assert decode_set_mode(auto, 0) == ModeRequest("AUTO.MISSION", "SET_MODE")
+    assert decode_set_mode(manual | guided, 12345) == ModeRequest("POSCTL", "SET_MODE")
+    assert decode_set_mode(guided | stabilize, 0) == RefusedRequest(UNSUPPORTED, "SET_MODE without custom mode unsupported")
