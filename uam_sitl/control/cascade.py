@@ -39,11 +39,14 @@ import numpy as np
 
 from uam_sitl.contracts import frames
 
+from uam_sitl.control import kernels
 from uam_sitl.control.allocation import Allocator
 from uam_sitl.control.config import ControlConfig
 from uam_sitl.control import registry
 from uam_sitl.control.reference import FlightReference
 from uam_sitl.contracts.linalg import matmul, matvec
+from uam_sitl.control.laws import _Law
+from uam_sitl.model.dynamics import RobotModel
 
 
 @dataclass(frozen=True)
@@ -114,6 +117,20 @@ class FlightController:
         self._accel_limit = np.array([c.limits.max_accel_xy, c.limits.max_accel_xy, c.limits.max_accel_z])
         self.pos_law = registry.make_law(c, "position", 3, c.limits.integral_limit_pos)
         self.att_law = registry.make_law(c, "attitude", 3, c.limits.integral_limit_att)
+        self._compiled_cfg()
+
+    def _compiled_cfg(self) -> None:
+        """The compiled tick's configuration vector, or None when a law or the model is not one the
+        kernel knows (a plug-in law stays on the Python path, ``update_python``)."""
+        c = self.config
+        ok = (isinstance(self.pos_law, _Law) and isinstance(self.att_law, _Law)
+              and isinstance(self.model, RobotModel))
+        self._kcfg = None if not ok else np.array([
+            c.limits.max_tilt_rad, float(c.attitude_feedforward), float(c.motor_lag_compensation),
+            0.0 if c.joint_feedforward == "full" else 1.0, c.rotors.kf, c.rotors.tau_motor,
+            c.rotors.omega_max, self.allocator.f_max])
+        self._kout = np.empty(kernels.FLIGHT_OUT)
+        self._kref = np.zeros(kernels.FLIGHT_REF)
 
     def reset(self) -> None:
         """Zero the integrals and the memory of the last tick."""
@@ -121,11 +138,9 @@ class FlightController:
         self.att_law.reset()
         self._last_t = None
         self._alpha = np.zeros(3)
-        self._sat = np.zeros(4, dtype=bool)
-        self._tilt_clipped = False
-        self._att_d_prev = None
-        self._att_rate_prev = np.zeros(2)
-        self._omega = None  # internal model of the rotor speeds (rad/s), for the lag compensation
+        # the memory between ticks, one array (layout: ``kernels.FLIGHT_MEM``): tilt clipped, the last
+        # attitude target and its rate, the rotor-speed model of the lag compensation, saturations
+        self._mem = np.zeros(kernels.FLIGHT_MEM)
 
     def update_config(self, config: ControlConfig) -> None:
         """New gains / limits in flight, keeping the integrals; a new controller kind starts its own
@@ -143,6 +158,7 @@ class FlightController:
             self.att_law.integral_limit = config.limits.integral_limit_att
         if config.rotors != old.rotors:
             self.allocator = Allocator.from_rotors(config.rotors)
+        self._compiled_cfg()
 
     def _dt(self, t_us: int) -> float:
         if self._last_t is None or t_us <= self._last_t:
@@ -159,8 +175,36 @@ class FlightController:
         time derivatives; model frame). joints: [q1, q2, dq1, dq2] (rad, rad/s), e.g. from the last
         ``uam/S/arm/state``; their accelerations are taken as ``ref.joint_acc``. ref: the shaped
         reference (model frame).
+
+        Built-in laws run as one compiled call (``kernels.flight_kernel``); a plug-in law runs
+        ``update_python``, the same arithmetic step by step in Python.
         """
+        if self._kcfg is None:
+            return self.update_python(t_us, estimate, joints, ref)
         dt = self._dt(t_us)
+        r = self._kref
+        r[0:3] = ref.pos
+        r[3:6] = ref.vel
+        r[6:9] = ref.acc
+        r[9], r[10], r[11] = ref.yaw, ref.yaw_rate, ref.yaw_acc
+        if ref.joint_acc is None:
+            r[12] = r[13] = 0.0
+        else:
+            r[12:14] = ref.joint_acc
+        pl, al, out = self.pos_law, self.att_law, self._kout
+        kernels.flight_kernel(
+            self.model.id, self.model.p, pl.KIND, pl._g, pl.integral, pl._last_v, pl.last_clipped, pl.last_s,
+            pl.integral_limit, self._accel_limit, al.KIND, al._g, al.integral, al._last_v, al.last_clipped,
+            al.last_s, al.integral_limit, self._mem, self._kcfg, self.allocator.B, self.allocator.A, dt,
+            estimate.pose, estimate.rates, np.asarray(joints, dtype=np.float64), r, out)
+        self._alpha = out[14:17].copy()
+        return FlightOutput(out[0:4].copy(), float(out[4]), out[5:8].copy(), out[8:11].copy(),
+                            out[11:17].copy(), out[17:21] != 0.0)
+
+    def update_python(self, t_us: int, estimate, joints, ref: FlightReference) -> FlightOutput:
+        """``update`` in plain Python and numpy, for any ``ControlLaw`` (the reference of the compiled tick)."""
+        dt = self._dt(t_us)
+        mem = self._mem
         lim = self.config.limits
         q = np.empty(8)
         dq = np.empty(8)
@@ -181,13 +225,15 @@ class FlightController:
             M_att = M[3:6, 3:6] - matmul(D[3:6, 6:8], matmul(inv, D[6:8, 3:6]))
 
         # 1. position loop -> world force
-        freeze_p = np.array([self._tilt_clipped, self._tilt_clipped, self._sat[0]])
+        tilt_clipped = bool(mem[0])
+        freeze_p = np.array([tilt_clipped, tilt_clipped, bool(mem[11])])
         a = self.pos_law.accel(ref.pos - q[0:3], ref.vel - dq[0:3], ref.acc, dt,
                                limit=self._accel_limit, freeze=freeze_p)
         F = matvec(M[0:3, 0:3], a) + hv[0:3]
 
         # 2. attitude target and thrust
-        phi_d, theta_d, self._tilt_clipped = attitude_from_force(F, ref.yaw, lim.max_tilt_rad)
+        phi_d, theta_d, clipped = attitude_from_force(F, ref.yaw, lim.max_tilt_rad)
+        mem[0] = float(clipped)
         cf, sf = math.cos(q[3]), math.sin(q[3])
         ct, st = math.cos(q[4]), math.sin(q[4])
         cp, sp = math.cos(q[5]), math.sin(q[5])
@@ -196,15 +242,17 @@ class FlightController:
 
         # 3. attitude loop -> body moments; the target's rate and acceleration by finite differences
         att_d = np.array([phi_d, theta_d])
-        if self._att_d_prev is None or not self.config.attitude_feedforward:
+        if mem[1] == 0.0 or not self.config.attitude_feedforward:
             rate_d = np.zeros(2)
         else:
-            rate_d = (att_d - self._att_d_prev) / dt
-        acc_d = (rate_d - self._att_rate_prev) / dt if self.config.attitude_feedforward > 1 else np.zeros(2)
-        self._att_d_prev, self._att_rate_prev = att_d, rate_d
+            rate_d = (att_d - mem[2:4]) / dt
+        acc_d = (rate_d - mem[4:6]) / dt if self.config.attitude_feedforward > 1 else np.zeros(2)
+        mem[1] = 1.0
+        mem[2:4] = att_d
+        mem[4:6] = rate_d
         e_att = np.array([phi_d - q[3], theta_d - q[4], frames.wrap_pi(ref.yaw - q[5])])
         de_att = np.array([rate_d[0] - dq[3], rate_d[1] - dq[4], ref.yaw_rate - dq[5]])
-        freeze_a = self._sat[1:4]
+        freeze_a = mem[12:15] != 0.0
         alpha = self.att_law.accel(e_att, de_att, np.array([acc_d[0], acc_d[1], ref.yaw_acc]), dt, freeze=freeze_a)
         u_E = matvec(M_att, alpha) + matvec(M[3:6, 0:3], a) + hv[3:6]
         tau = body_moments_from_euler_torques(u_E, cf, sf, ct, st)
@@ -214,7 +262,7 @@ class FlightController:
             alloc = self._allocate_lag_compensated(thrust, tau, dt)
         else:
             alloc = self.allocator.allocate(thrust, tau)
-        self._sat = alloc.saturated
+        mem[11:15] = alloc.saturated
         self._alpha = alpha
         return FlightOutput(alloc.commands, float(alloc.wrench[0]), alloc.wrench[1:4].copy(),
                             np.array([phi_d, theta_d, ref.yaw]), np.concatenate([a, alpha]), alloc.saturated)
@@ -231,11 +279,13 @@ class FlightController:
         """
         rc = self.config.rotors
         a = math.exp(-dt / rc.tau_motor)
-        if self._omega is None:  # first tick after reset: the motors are at rest (disarmed)
-            self._omega = np.zeros(4)
-        w_lo = a * self._omega
+        mem = self._mem
+        if mem[6] == 0.0:  # first tick after reset: the motors are at rest (disarmed)
+            mem[6] = 1.0
+            mem[7:11] = 0.0
+        omega = mem[7:11].copy()
+        w_lo = a * omega
         w_hi = w_lo + (1.0 - a) * rc.omega_max
-        omega = self._omega
 
         def command(f):
             w = np.sqrt(np.maximum(f, 0.0) / rc.kf)
@@ -243,7 +293,7 @@ class FlightController:
 
         alloc = self.allocator.allocate(thrust, tau, rc.kf * w_lo * w_lo, rc.kf * w_hi * w_hi, command)
         w_cmd = alloc.commands * rc.omega_max
-        self._omega = w_cmd + (self._omega - w_cmd) * a
+        mem[7:11] = w_cmd + (omega - w_cmd) * a
         return alloc
 
 

@@ -22,9 +22,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from uam_sitl.control import registry
+from uam_sitl.control import kernels, registry
 from uam_sitl.control.config import ControlConfig
+from uam_sitl.control.laws import _Law
 from uam_sitl.contracts.linalg import matvec
+from uam_sitl.model.dynamics import RobotModel
+
+_FEEDFORWARD = {"none": 0, "translational": 1, "full": 2}  # kernels.joint_kernel's ``ff``
 
 
 class JointController:
@@ -39,8 +43,10 @@ class JointController:
         self.step_us = int(step_us)
         self.law = registry.make_law(config, "joint", 2, config.limits.integral_limit_joint)
         self._last_t = None
-        self._D = None
-        self._h = None
+        self._zeros6 = np.zeros(6)
+        self._arm = np.empty(4)
+        self._sp = np.empty(6)
+        self._out = np.empty(2)
 
     def reset(self) -> None:
         self.law.reset()
@@ -55,17 +61,47 @@ class JointController:
             self.law.integral_limit = config.limits.integral_limit_joint
         self.config = config
 
-    def update(self, t_us: int, arm_state, vehicle_state, arm_setpoint) -> tuple[float, float]:
-        """Joint torques (N m) at sim time ``t_us``.
-
-        arm_state: ``codec.ArmState`` (q1, q2, dq1, dq2); vehicle_state: ``codec.VehicleState`` or None;
-        arm_setpoint: ``codec.ArmSetpoint`` (targets and their feed-forward rate / acceleration).
-        """
+    def _dt(self, t_us: int) -> float:
         if self._last_t is None or t_us <= self._last_t:
             dt = self.step_us * 1e-6
         else:
             dt = (t_us - self._last_t) * 1e-6
         self._last_t = t_us
+        return dt
+
+    def update(self, t_us: int, arm_state, vehicle_state, arm_setpoint) -> tuple[float, float]:
+        """Joint torques (N m) at sim time ``t_us``.
+
+        arm_state: ``codec.ArmState`` (q1, q2, dq1, dq2); vehicle_state: ``codec.VehicleState`` or None;
+        arm_setpoint: ``codec.ArmSetpoint`` (targets and their feed-forward rate / acceleration).
+        A built-in law runs as one compiled call (``kernels.joint_kernel``), a plug-in law
+        ``update_python`` (the same arithmetic in Python).
+        """
+        law = self.law
+        if not (isinstance(law, _Law) and isinstance(self.model, RobotModel)):
+            return self.update_python(t_us, arm_state, vehicle_state, arm_setpoint)
+        dt = self._dt(t_us)
+        arm, sp, z = self._arm, self._sp, self._zeros6
+        arm[0], arm[1], arm[2], arm[3] = arm_state.q1, arm_state.q2, arm_state.dq1, arm_state.dq2
+        s = arm_setpoint
+        sp[0], sp[1], sp[2], sp[3], sp[4], sp[5] = s.q1, s.q2, s.dq1, s.dq2, s.ddq1, s.ddq2
+        if vehicle_state is None:
+            has, pose, rates, accel = False, z, z, z
+        else:
+            has = True
+            pose = np.asarray(vehicle_state.pose, dtype=np.float64)
+            rates = np.asarray(vehicle_state.rates, dtype=np.float64)
+            accel = np.asarray(vehicle_state.accel, dtype=np.float64)
+        out = self._out
+        kernels.joint_kernel(self.model.id, self.model.p, law.KIND, law._g, law.integral, law._last_v,
+                             law.last_clipped, law.last_s, law.integral_limit, dt, has,
+                             _FEEDFORWARD[self.config.joint_feedforward], pose, rates, accel, arm, sp,
+                             self.config.limits.max_joint_torque, out)
+        return float(out[0]), float(out[1])
+
+    def update_python(self, t_us: int, arm_state, vehicle_state, arm_setpoint) -> tuple[float, float]:
+        """``update`` in plain Python and numpy, for any ``ControlLaw`` (the reference of the compiled tick)."""
+        dt = self._dt(t_us)
         q = np.zeros(8)
         dq = np.zeros(8)
         a_v = np.zeros(6)
