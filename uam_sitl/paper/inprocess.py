@@ -55,14 +55,15 @@ from uam_sitl.control.cascade import FlightController, FullyActuatedController
 from uam_sitl.control.config import ControlConfig
 from uam_sitl.control.joint import JointController
 from uam_sitl.control.reference import SetpointPath, denormalise_joint, normalise_joint
-from uam_sitl.control.estimator import estimate_from_odometry
+from uam_sitl.control.estimator import Estimate, estimate_from_odometry, estimate_kernel
 
 from uam_sitl.contracts import codec, frames, lockstep
 from uam_sitl.scenario import cases, sequence as scenario
 from uam_sitl.model.dynamics import RobotModel
 from uam_sitl.plant import loop as plant_loop
 from uam_sitl.plant.plant import PlantConfig
-from uam_sitl.plant.sensors import SensorNoise, arm_state_from_state, noisy_odometry, odometry_from_state
+from uam_sitl.plant.sensors import (SensorNoise, arm_state_from_state, noisy_odometry, odometry_from_state,
+                                    odometry_kernel)
 
 CHANNEL_NAMES = tuple(name for name, _attr, _kind in scenario.CHANNELS)  # x, y, z, yaw, q1, q2
 
@@ -215,14 +216,20 @@ def make_plant(spec: RunSpec):
     return Plant(spec.quad_plant_config())
 
 
-def odometry_source(noise_seed: int | None):
-    """state -> the odometry the autopilot receives: exact (``sensors.odometry_from_state``), or with
-    ``noise_seed`` that with seeded white noise (``sensors.noisy_odometry``, ``SensorNoise`` defaults)."""
+def estimate_source(noise_seed: int | None):
+    """state -> the autopilot's estimate of the odometry it receives: exact (``sensors.odometry_kernel``
+    and ``estimator.estimate_kernel``, the compiled halves of ``sensors.odometry_from_state`` and
+    ``estimator.estimate_from_odometry``, without the Odometry in between), or with ``noise_seed``
+    seeded white noise on that odometry (``sensors.noisy_odometry``, ``SensorNoise`` defaults)."""
     if noise_seed is None:
-        return odometry_from_state
+        def exact(state):
+            pose, rates = estimate_kernel(odometry_kernel(state.q, state.dq))
+            return Estimate(state.time_us, pose, rates)
+
+        return exact
     rng = np.random.default_rng(noise_seed)
     noise = SensorNoise()
-    return lambda state: noisy_odometry(odometry_from_state(state), noise, rng)
+    return lambda state: estimate_from_odometry(noisy_odometry(odometry_from_state(state), noise, rng))
 
 
 def make_controllers(spec: RunSpec):
@@ -344,12 +351,12 @@ class QuadBackend(plant_loop.Backend):
         self.t0 = initial.time_us
         self.rec = _Recorder(spec.duration_us // spec.step_us)
         self._arm_states: tuple = ()  # the plant's arm states the autopilot has (the last one)
-        self._odometry = odometry_source(spec.noise_seed)
+        self._estimate = estimate_source(spec.noise_seed)
         self._published: codec.ArmSetpoint | None = None  # the last arm setpoint handed to the arm
 
     def exchange(self, state):
         t = state.time_us
-        est = estimate_from_odometry(self._odometry(state))
+        est = self._estimate(state)
         arm_state = arm_state_from_state(state)
         used = lockstep.flight_control_arm_state(self._arm_states, t)
         if used is None:  # the run's first step: the one of t_k (at rest, the same state)

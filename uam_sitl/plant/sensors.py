@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from uam_sitl.contracts import codec, frames, geo
 from uam_sitl.plant.state import PlantState
@@ -42,19 +43,46 @@ def arm_state_from_state(state: PlantState) -> codec.ArmState:
                           float(tau[0]), float(tau[1]))
 
 
+ODOMETRY_FIELDS = 13  # packed float32 ODOMETRY: position_ned (3), q_ned_frd (4), velocity_ned (3), rates_frd (3)
+
+
+@njit(cache=True)
+def odometry_kernel(q, dq):
+    """ODOMETRY of model-frame q, dq (8,) packed in one float32 array (``ODOMETRY_FIELDS``).
+
+    The arithmetic of ``frames.euler_ned_from_model``, ``frames.quaternion_from_euler``,
+    ``frames.euler_rates_to_body_rates_matrix`` with ``linalg.matvec`` and ``frames.vec_ned_from_model``,
+    in their order (the same bits).
+    """
+    out = np.empty(ODOMETRY_FIELDS, dtype=np.float32)
+    # position and velocity, NWU -> NED
+    out[0], out[1], out[2] = q[0] * 1.0, q[1] * -1.0, q[2] * -1.0
+    out[7], out[8], out[9] = dq[0] * 1.0, dq[1] * -1.0, dq[2] * -1.0
+    # attitude: R_ned_frd's Euler angles [phi, -theta, -psi], as a quaternion [w, x, y, z]
+    roll, pitch, yaw = q[3], -q[4], -q[5]
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    out[3] = cr * cp * cy + sr * sp * sy
+    out[4] = sr * cp * cy - cr * sp * sy
+    out[5] = cr * sp * cy + sr * cp * sy
+    out[6] = cr * cp * sy - sr * sp * cy
+    # body rates omega_flu = W [phi', theta', psi'], FLU -> FRD
+    cf, sf = math.cos(q[3]), math.sin(q[3])
+    ct, st = math.cos(q[4]), math.sin(q[4])
+    w = np.empty((3, 3))
+    w[0, 0], w[0, 1], w[0, 2] = 1.0, 0.0, -st
+    w[1, 0], w[1, 1], w[1, 2] = 0.0, cf, sf * ct
+    w[2, 0], w[2, 1], w[2, 2] = 0.0, -sf, cf * ct
+    omega = matvec(w, dq[3:6])
+    out[10], out[11], out[12] = omega[0] * 1.0, omega[1] * -1.0, omega[2] * -1.0
+    return out
+
+
 def odometry_from_state(state: PlantState) -> Odometry:
-    q, dq = state.q, state.dq
-    euler_ned = frames.euler_ned_from_model(q[3:6])
-    quat = frames.quaternion_from_euler(*euler_ned)
-    omega_flu = matvec(frames.euler_rates_to_body_rates_matrix(q[3], q[4]), np.ascontiguousarray(dq[3:6]))
-    f32 = np.float32
-    return Odometry(
-        time_us=state.time_us,
-        position_ned=frames.vec_ned_from_model(q[0:3]).astype(f32),
-        q_ned_frd=quat.astype(f32),
-        velocity_ned=frames.vec_ned_from_model(dq[0:3]).astype(f32),
-        rates_frd=frames.vec_ned_from_model(omega_flu).astype(f32),
-    )
+    """The plant's ODOMETRY at ``state.time_us`` (float32 fields, NED/FRD; one compiled call)."""
+    packed = odometry_kernel(state.q, state.dq)
+    return Odometry(state.time_us, packed[0:3], packed[3:7], packed[7:10], packed[10:13])
 
 
 # =====================================================================================================
