@@ -21,6 +21,11 @@ campaign   benchmarks.bench_campaign       uam-sitl campaign throughput: in-proc
 peer       benchmarks.bench_peer           RotorPy 50 s quadrotor flight (sim s per wall s)
 =========  ==============================  ===================================================
 
+After them, the ``vs_peer.*`` rows (``benchmarks.common.PEER_RATIOS``): each speed figure over the
+peer's, measured in the same run, beside the issue's target (>= 6x for a flight through the
+processes, <= 0.3x RotorPy's 50 s wall for the one-flight command, >= 50x in-process and per core
+in a campaign).
+
 A benchmark that is missing or fails is a row marked "not run" with the reason; nothing is made up.
 Exit status 0 when every benchmark ran (targets missed are reported, not an error), 1 otherwise.
 """
@@ -38,7 +43,7 @@ import traceback
 from datetime import datetime, timezone
 from pathlib import Path
 
-from benchmarks.common import Figure, collect, format_table
+from benchmarks.common import Figure, collect, format_table, peer_ratios
 
 # (group, module, what, repetitions normal, repetitions --quick)
 BENCHES = [
@@ -148,6 +153,7 @@ def main(argv=None) -> int:
                 rows.append(Figure(f"{group}", note=error).as_dict())
             if group == "peer":
                 print(f"  [peer] {error}", flush=True)
+    rows += [fig.as_dict() for fig in peer_ratios(rows)]
     print()
     print(format_table(rows))
     comparison = _comparison(rows)
@@ -178,7 +184,7 @@ def _comparison(rows: list[dict]) -> list[str]:
     peer = by.get("peer.sim_per_wall")
     ours = [(k, v) for k, v in by.items()
             if k in ("system.realtime_ratio_1", "gcs.flight_realtime_ratio", "reproduce.realtime_ratio",
-                     "sim.realtime_ratio", "plant.realtime_ratio", "campaign.sim_per_wall")]
+                     "sim.realtime_ratio", "plant.realtime_ratio", "campaign.sim_per_wall_per_core")]
     if peer is None:
         return []
     lines = [f"peer RotorPy 50 s quadrotor flight: {peer:.3g} sim s / wall s"]

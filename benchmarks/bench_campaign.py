@@ -5,8 +5,9 @@ samples, 10 s) is flown on a ``LocalCluster`` of one worker process per core, af
 start-up and one warm-up flight per worker (numba caches) that are reported apart. The same flights are
 also flown serially in this process, which gives the cost of one flight without Dask. Figures:
 ``campaign.flights_per_s`` and ``campaign.flights_per_s_per_core`` (the campaign's throughput),
-``campaign.sim_per_wall`` (simulated seconds per wall second over the whole cluster, beside the
-peer's in the runner's comparison), ``campaign.serial_flight_s`` and ``campaign.dask_efficiency``
+``campaign.sim_per_wall`` (simulated seconds per wall second over the whole cluster) and
+``campaign.sim_per_wall_per_core`` (the same per core, over the peer's in the runner's
+``vs_peer.campaign_per_core``), ``campaign.serial_flight_s`` and ``campaign.dask_efficiency``
 (per-core throughput on the cluster over the serial one: 1 = no overhead). The plants are nominal
 under the paper's disturbance unless the plant has its uncertainty options (then mismatched under a
 bias, the default campaign). ``python -m benchmarks.bench_campaign`` prints them.
@@ -69,6 +70,7 @@ def run(quick: bool = False) -> dict:
         "campaign.flights_per_s": {"value": len(jobs) / wall, "unit": "flights/s"},
         "campaign.flights_per_s_per_core": {"value": per_core, "unit": "flights/s"},
         "campaign.sim_per_wall": {"value": sim_s / wall, "unit": "sim s / wall s"},
+        "campaign.sim_per_wall_per_core": {"value": sim_s / wall / cores, "unit": "sim s / wall s"},
         "campaign.serial_flight_s": {"value": serial, "unit": "s"},
         "campaign.dask_efficiency": {"value": per_core * serial, "unit": "x", "target": ">= 0.5"},
         "campaign.cluster_startup_s": {"value": startup, "unit": "s"},

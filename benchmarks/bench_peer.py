@@ -41,12 +41,12 @@ def flight(flight_s: float = FLIGHT_S) -> dict:
 
     env = Environment(vehicle=Multirotor(quad_params), controller=SE3Control(quad_params),
                       trajectory=HoverTraj(x0=np.array([1.0, 1.0, 1.0])), sim_rate=SIM_RATE_HZ)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     result = env.run(t_final=flight_s)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     sim_s = float(min(flight_s, result["time"][-1]))
     end = result["state"]["x"][-1]
-    return {"wall_s": wall, "sim_s": sim_s, "exit": str(result["exit"].value),
+    return {"wall_s": wall, "cpu_s": cpu, "sim_s": sim_s, "exit": str(result["exit"].value),
             "end_error_m": float(np.linalg.norm(end - np.array([1.0, 1.0, 1.0])))}
 
 
@@ -56,6 +56,7 @@ def run(quick: bool = False) -> dict:
     return {
         "sim_per_wall": {"value": f["sim_s"] / f["wall_s"], "unit": "sim s / wall s",
                          "target": ""},
+        "sim_per_cpu": {"value": f["sim_s"] / f["cpu_s"], "unit": "sim s / CPU s"},
         "flight_wall_s": {"value": f["wall_s"], "unit": "s"},
         "end_error_m": {"value": f["end_error_m"], "unit": "m"},
         "what": f"RotorPy {_version()} Crazyflie + SE3Control, {FLIGHT_S:.0f} s at {SIM_RATE_HZ} Hz",

@@ -49,6 +49,29 @@ TARGETS: dict[str, tuple[str, str]] = {
     "system.realtime_ratio_1": (">= 20", "x"),
 }
 
+# Issue 15: every speed figure as a ratio to the peer (RotorPy's 50 s flight, ``bench_peer``) measured
+# in the same run, the only comparison that holds on a shared machine. Row name -> (our figure, the
+# peer's figure it is divided by, target of the ratio, what it is). A rate over the peer's rate:
+# higher is better; a wall time over the peer's wall time: lower is better.
+PEER_RATIOS: dict[str, tuple[str, str, str, str]] = {
+    "vs_peer.flight_through_processes": ("gcs.flight_realtime_ratio", "peer.sim_per_wall", ">= 6",
+                                         "one 50 s flight through plant, autopilot, arm, router, ground station"),
+    "vs_peer.stack_one_vehicle": ("system.realtime_ratio_1", "peer.sim_per_wall", ">= 6",
+                                  "the stack with one vehicle (uam-sitl up), sim s per wall s"),
+    "vs_peer.one_flight_command_wall": ("gcs.paper_one_wall_s", "peer.flight_wall_s", "<= 0.3",
+                                        "uam-gcs paper --spawn --case 1: wall time over RotorPy's 50 s flight's"),
+    "vs_peer.in_process": ("reproduce.realtime_ratio", "peer.sim_per_wall", ">= 50",
+                           "uam-sitl reproduce's loop (controllers + plant in one process)"),
+    "vs_peer.in_process_cpu": ("reproduce.cpu_realtime_ratio", "peer.sim_per_cpu", ">= 50",
+                               "the same per CPU second of each (less sensitive to other load)"),
+    "vs_peer.campaign_per_core": ("campaign.sim_per_wall_per_core", "peer.sim_per_wall", ">= 50",
+                                  "a campaign's in-process flights on a LocalCluster, per core"),
+    "vs_peer.plant_alone": ("plant.realtime_ratio", "peer.sim_per_wall", "",
+                            "the plant alone, commands replayed"),
+    "vs_peer.plant_process": ("sim.realtime_ratio", "peer.sim_per_wall", "",
+                              "the plant process in lockstep with a scripted autopilot"),
+}
+
 PEAK_RSS_TARGET_MB = 200.0
 _TARGET_RE = re.compile(r"^\s*(<=|>=|<|>)\s*([-+0-9.eE]+)\s*$")
 
@@ -158,6 +181,17 @@ def collect(group: str, results: list[dict]) -> tuple[list[Figure], dict]:
             fig.target = targets.get(key, fig.target or known_target)
             fig.unit = units.get(key, fig.unit or known_unit)
     return list(table.values()), notes
+
+
+def peer_ratios(rows: list[dict]) -> list[Figure]:
+    """The :data:`PEER_RATIOS` rows of this run's figures (medians): one per figure that ran beside
+    a peer that ran; none without the peer."""
+    by = {r["name"]: r["value"] for r in rows if r.get("value") is not None}
+    out = []
+    for name, (ours, peer, target, what) in PEER_RATIOS.items():
+        if ours in by and by.get(peer):
+            out.append(Figure(name, [by[ours] / by[peer]], "x peer", target, what))
+    return out
 
 
 def format_value(v: float | None) -> str:
