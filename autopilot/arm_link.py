@@ -66,6 +66,8 @@ def setpoint_due(last: codec.ArmSetpoint | None, sp: codec.ArmSetpoint) -> bool:
     one, one :data:`SETPOINT_REFRESH_US` or more after ``last``, or one from a sim clock that went back."""
     if last is None or not 0 <= sp.time_us - last.time_us < SETPOINT_REFRESH_US:
         return True
+    if (sp.q1, sp.q2, sp.dq1, sp.dq2, sp.ddq1, sp.ddq2) == (last.q1, last.q2, last.dq1, last.dq2, last.ddq1, last.ddq2):
+        return False  # the same values (most steps): no NaN to make comparable
     return _setpoint_values(sp) != _setpoint_values(last)
 
 
