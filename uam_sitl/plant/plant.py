@@ -315,6 +315,25 @@ def _clean(a, last, lo, hi):
     return out, n_bad, n_clip
 
 
+@njit(cache=True)
+def _step_commanded(mid, x0, on_ground, motor, last_motor, tau, last_tau, tau_lim, omega_max, dist, p, rp, dt,
+                    substeps):
+    """One quad step from raw commands: ``_clean`` of the motor commands (0..1) and the joint torques
+    (+-tau_lim), then ``_step_packed`` with them. One call per step.
+
+    Returns (packed (42,), clean motor commands (4,), on_ground, lift-off sub-step or -1, n lift-offs,
+    n touchdowns, finite, [motor non-finite, motor out of range, joint non-finite, joint clamped],
+    their sum).
+    """
+    m, m_bad, m_clip = _clean(motor, last_motor, 0.0, 1.0)
+    t, t_bad, t_clip = _clean(tau, last_tau, -tau_lim, tau_lim)
+    out, on_ground, liftoff, n_lift, n_touch, finite = _step_packed(
+        mid, x0, on_ground, True, m * omega_max, t, dist, p, rp, dt, substeps)
+    counts = np.empty(4, dtype=np.int64)
+    counts[0], counts[1], counts[2], counts[3] = m_bad, m_clip, t_bad, t_clip
+    return out, m, on_ground, liftoff, n_lift, n_touch, finite, counts, m_bad + m_clip + t_bad + t_clip
+
+
 # ----------------------------------------------------------------------------- the plant
 
 class Plant:
@@ -397,40 +416,36 @@ class Plant:
             return None
         return a
 
-    def _clean_motor(self, motor_commands) -> np.ndarray:
-        a = self._as_vector(motor_commands, 4, "motor commands")
-        if a is None:
-            return self._motor
-        out, n_bad, n_clip = _clean(a, self._motor, 0.0, 1.0)
-        if n_bad:
-            self._count("motor_nonfinite", f"motor commands {a.tolist()}; last value held", n_bad)
-        if n_clip:
-            self._count("motor_out_of_range", f"motor commands {a.tolist()}; clamped to 0..1", n_clip)
-        return out
-
-    def _clean_joint(self, joint_torques) -> np.ndarray:
-        a = self._as_vector(joint_torques, 2, "joint torques")
-        if a is None:
-            return self._tau
-        lim = self._tau_lim
-        out, n_bad, n_clip = _clean(a, self._tau, -lim, lim)
-        if n_bad:
-            self._count("joint_nonfinite", f"joint torques {a.tolist()} N m; last value held", n_bad)
-        if n_clip:
-            self._count("joint_torque_clamped", f"joint torques {a.tolist()} N m; clamped to +-{lim}", n_clip)
-        return out
+    def _count_cleaning(self, motor, tau, counts) -> None:
+        """Count and log what ``_step_commanded`` replaced or clamped in the raw commands."""
+        if counts[0]:
+            self._count("motor_nonfinite", f"motor commands {motor.tolist()}; last value held", int(counts[0]))
+        if counts[1]:
+            self._count("motor_out_of_range", f"motor commands {motor.tolist()}; clamped to 0..1", int(counts[1]))
+        if counts[2]:
+            self._count("joint_nonfinite", f"joint torques {tau.tolist()} N m; last value held", int(counts[2]))
+        if counts[3]:
+            self._count("joint_torque_clamped",
+                        f"joint torques {tau.tolist()} N m; clamped to +-{self._tau_lim}", int(counts[3]))
 
     def step(self, motor_commands=(0.0, 0.0, 0.0, 0.0), joint_torques=(0.0, 0.0)) -> PlantState:
         """Advance one step_us with ``motor_commands`` (4, 0..1, PX4 quad-X order) and
         ``joint_torques`` (2, N m) held; returns the state at the new time."""
-        self._motor = self._clean_motor(motor_commands)
-        self._tau = self._clean_joint(joint_torques)
+        motor = self._as_vector(motor_commands, 4, "motor commands")
+        if motor is None:  # rejected: the last (clean) commands held
+            motor = self._motor
+        tau = self._as_vector(joint_torques, 2, "joint torques")
+        if tau is None:
+            tau = self._tau
         if self._dist_kind != "none" and self._airborne_since_us is not None:
             t_s = (self._time_us - self._airborne_since_us) * 1e-6
             self._dist = dist_mod.generalised_disturbance(self._dist_kind, t_s, self._x[0:8], self._bias)
-        out, on_ground, liftoff, n_lift, n_touch, finite = _step_packed(
-            self._mid, self._x, self._on_ground, True, self._motor * self._omega_max, self._tau, self._dist,
-            self._p, self._rp, self._dt, self._substeps)
+        out, self._motor, on_ground, liftoff, n_lift, n_touch, finite, counts, n_cleaned = _step_commanded(
+            self._mid, self._x, self._on_ground, motor, self._motor, tau, self._tau, self._tau_lim,
+            self._omega_max, self._dist, self._p, self._rp, self._dt, self._substeps)
+        self._tau = out[32:34].copy()
+        if n_cleaned:
+            self._count_cleaning(motor, tau, counts)
         if not finite:
             # only reachable through the Euler angles' gimbal lock (|theta| -> 90 deg): keep the
             # process alive, hold the last finite state, make it visible
