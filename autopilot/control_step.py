@@ -56,11 +56,16 @@ def default_controller_factory(control_config):
 
 
 def warm_up_controllers(control_config) -> None:
-    """Run a throw-away flight controller of every kind for a few ticks, so the compiled kernels it
-    uses are loaded before the first step that needs them (loading them on the arming tick took about
+    """Run the estimator once and a throw-away flight controller of every kind for a few ticks, so the
+    compiled kernels they use are loaded before the first step that needs them (loading them on the arming tick took about
     0.5 s, and the plant counted late lockstep replies)."""
-    from uam_sitl.control.estimator import Estimate
+    from uam_sitl.control.estimator import Estimate, estimate_from_odometry
     from uam_sitl.control.reference import FlightReference
+    from uam_sitl.plant.sensors import Odometry
+
+    f32 = np.float32  # the estimate of an ODOMETRY as the plant link decodes it (float32 fields)
+    estimate_from_odometry(Odometry(0, np.zeros(3, f32), np.array([1.0, 0.0, 0.0, 0.0], f32), np.zeros(3, f32),
+                                    np.zeros(3, f32)))
 
     for kind in ("ismc", "smc", "pid"):
         fc = default_controller_factory(dataclasses.replace(control_config, controller=kind))

@@ -13,13 +13,16 @@ import uam_sitl.sim.main  # noqa: F401
 from arm_controller.main import build_joint_law, warm_up
 from uam_sitl.control.config import ControlConfig
 from autopilot.vehicle import warm_up_controllers
+from uam_sitl.control.estimator import estimate_from_odometry
 from uam_sitl.plant.plant import Plant, PlantConfig
+from uam_sitl.plant.sensors import odometry_from_state
 
 
 def _load_kernels() -> None:
     plant = Plant(PlantConfig())
     for _ in range(2):
-        plant.step([0.1, 0.1, 0.1, 0.1], [0.0, 0.0])
+        state = plant.step([0.1, 0.1, 0.1, 0.1], [0.0, 0.0])
+    estimate_from_odometry(odometry_from_state(state))  # the plant's ODOMETRY, the autopilot's estimate
     warm_up_controllers(ControlConfig())
     for controller in ("ismc", "smc", "pid"):
         warm_up(build_joint_law(controller))
