@@ -33,7 +33,7 @@ u = D v + C + G applied directly as generalised forces (N, N m).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -49,9 +49,9 @@ from uam_sitl.control.laws import _Law
 from uam_sitl.model.dynamics import RobotModel
 
 
-@dataclass(frozen=True)
-class FlightOutput:
-    """One tick of the flight controller.
+class FlightOutput(NamedTuple):
+    """One tick of the flight controller (a NamedTuple: one is built every tick, at a third of a
+    frozen dataclass's cost).
 
     motor_commands: (4,) 0..1, PX4 order. thrust: N along body z (allocated). moments: (3,) N m body
     FLU (allocated). attitude_target: [phi_d, theta_d, psi_d] rad. expected_accel: (6,) the
@@ -129,7 +129,6 @@ class FlightController:
             c.limits.max_tilt_rad, float(c.attitude_feedforward), float(c.motor_lag_compensation),
             0.0 if c.joint_feedforward == "full" else 1.0, c.rotors.kf, c.rotors.tau_motor,
             c.rotors.omega_max, self.allocator.f_max])
-        self._kout = np.empty(kernels.FLIGHT_OUT)
         self._kref = np.zeros(kernels.FLIGHT_REF)
 
     def reset(self) -> None:
@@ -191,15 +190,14 @@ class FlightController:
             r[12] = r[13] = 0.0
         else:
             r[12:14] = ref.joint_acc
-        pl, al, out = self.pos_law, self.att_law, self._kout
-        kernels.flight_kernel(
+        pl, al = self.pos_law, self.att_law
+        out = kernels.flight_kernel(
             self.model.id, self.model.p, pl.KIND, pl._g, pl.integral, pl._last_v, pl.last_clipped, pl.last_s,
             pl.integral_limit, self._accel_limit, al.KIND, al._g, al.integral, al._last_v, al.last_clipped,
             al.last_s, al.integral_limit, self._mem, self._kcfg, self.allocator.B, self.allocator.A, dt,
-            estimate.pose, estimate.rates, np.asarray(joints, dtype=np.float64), r, out)
-        self._alpha = out[14:17].copy()
-        return FlightOutput(out[0:4].copy(), float(out[4]), out[5:8].copy(), out[8:11].copy(),
-                            out[11:17].copy(), out[17:21] != 0.0)
+            estimate.pose, estimate.rates, np.asarray(joints, dtype=np.float64), r)
+        self._alpha = out[14:17]
+        return FlightOutput(out[0:4], float(out[4]), out[5:8], out[8:11], out[11:17], out[17:21] != 0.0)
 
     def update_python(self, t_us: int, estimate, joints, ref: FlightReference) -> FlightOutput:
         """``update`` in plain Python and numpy, for any ``ControlLaw`` (the reference of the compiled tick)."""

@@ -121,13 +121,13 @@ def attitude_from_force(fx_w, fy_w, fz_w, yaw, max_tilt):
 @njit(cache=True)
 def flight_kernel(mid, p, pos_kind, pos_g, pos_int, pos_last_v, pos_clip, pos_s, pos_ilim, acc_lim,
                   att_kind, att_g, att_int, att_last_v, att_clip, att_s, att_ilim,
-                  mem, cfg, B, A, dt, pose, rates, joints, ref, out):
-    """One tick of the cascade (module docstring; ``cascade`` gives the maths). Writes ``out``.
+                  mem, cfg, B, A, dt, pose, rates, joints, ref):
+    """One tick of the cascade (module docstring; ``cascade`` gives the maths): a new ``FLIGHT_OUT`` array.
 
     mid, p: the internal model (``RobotModel.id``, ``.p``). pos_* / att_*: the position and
     attitude laws' kind, gains and state (``laws._Law``: integral, last output, clipped flags,
     sliding variable; updated in place) and integral bounds; acc_lim (3,): |a| bound (m/s^2).
-    mem, cfg, ref, out: the layouts of the module docstring. B, A: the allocation's inverse and
+    mem, cfg, ref: the layouts of the module docstring. B, A: the allocation's inverse and
     wrench matrices. dt: s since the last tick. pose, rates (6,), joints [q1, q2, dq1, dq2].
     """
     q = np.empty(8)
@@ -230,6 +230,7 @@ def flight_kernel(mid, p, pos_kind, pos_g, pos_int, pos_last_v, pos_clip, pos_s,
             lo[i] = 0.0
             hi[i] = cfg[7]
     f, sat = _allocate_kernel(B, thrust, t0, t1, t2, lo, hi)
+    out = np.empty(FLIGHT_OUT)
     for i in range(4):
         if cfg[2] != 0.0:
             w = math.sqrt(max(f[i], 0.0) / kf)
@@ -250,6 +251,7 @@ def flight_kernel(mid, p, pos_kind, pos_g, pos_int, pos_last_v, pos_clip, pos_s,
     for i in range(3):
         out[11 + i] = a[i]
         out[14 + i] = alpha[i]
+    return out
 
 
 @njit(cache=True)
