@@ -50,7 +50,7 @@ from .gcs_link import GcsLinks
 from .geofence import PLAN_FILE, load_plan, save_plan
 from .mission_protocol import MissionProtocol
 from .params import ParamStore
-from .param_protocol import ParamProtocol
+from .param_protocol import ParamProtocol, load_notices
 from .plant_link import PlantLink, SensorStep, odometry_from_hil_state
 from .vehicle import MissionCurrent, MissionItemReached, StatusText, Vehicle
 
@@ -69,7 +69,8 @@ CHECK_LINKS_WALL_S = 0.1  # Vehicle.check_links period (GCS heartbeat loss is ju
 PLANT_STALE_WALL_S = 1.5  # no step for this long: SYS_STATUS goes out with the heartbeat (wall time)
 BAD_INPUT_REPORT_WALL_S = 10.0  # how often new bad-input counts are summarised in the log
 BAD_INPUT_COUNTERS = ("rx_bad_crc", "rx_bad_frame", "rx_unknown_msg", "rx_errors", "rx_bad", "bad_odometry",
-                      "bad_arm_state", "setpoints_rejected", "param_refused", "param_unknown", "out_of_sequence",
+                      "bad_arm_state", "setpoints_rejected", "param_refused", "param_unknown", "param_type_mismatch",
+                      "out_of_sequence",
                       "bad_requests", "unsupported", "command_errors", "step_errors", "bad_hil_state",
                       "sensor_time_not_increasing")
 STATE_SOURCES = ("odometry", "hil_state")
@@ -119,6 +120,9 @@ class Autopilot:
         self._next_bad_report_wall = 0.0
         self._bad_reported: dict[str, int] = {}
         self.param_proto = ParamProtocol(params, self._reply, self.statustext, self._announce)
+        # what the parameter file gave at start, told to each link once a ground station is there
+        self._param_notices = load_notices(params)
+        self._noticed_links: set = set()
         self.mission_proto = MissionProtocol(self.vehicle.mission, self._reply, self.broadcast, self.statustext,
                                              self._mission_current_msg, lambda: self.time_us,
                                              fence_store=self.vehicle.fence, rally_store=self.vehicle.rally,
@@ -381,6 +385,7 @@ class Autopilot:
         if t == "HEARTBEAT":
             if msg.type in GCS_TYPES:
                 self.vehicle.gcs_heartbeat(wall_s)
+                self._tell_param_notices(rec)
             return
         if t == "TIMESYNC":
             answer = tm.timesync_reply(msg, self.time_us)
@@ -413,6 +418,16 @@ class Autopilot:
             self._unhandled_types.add(t)
             log.info("ignoring %s from %d/%d on the %s link (not handled)", t, msg.get_srcSystem(),
                      msg.get_srcComponent(), rec.link.name)
+
+    def _tell_param_notices(self, rec) -> None:
+        """The parameter file's start-up notices (``load_notices``) to a link's first ground station."""
+        if not self._param_notices or rec.link in self._noticed_links:
+            return
+        self._noticed_links.add(rec.link)
+        for severity, text in self._param_notices:
+            self.counters["statustexts"] += 1
+            for m in self.telemetry.statustext(severity, text):
+                self._reply(rec, m)
 
     # --- wall-clock work --------------------------------------------------------------------------------
     def housekeeping(self, wall_s: float) -> None:
@@ -512,25 +527,33 @@ def main(argv=None) -> int:
         if not accepted:
             log.error("--controller %s: %s", args.controller, reason)
             return 2
+        params.carried_over.pop("UAM_CTRL", None)  # this run's, from the command line
+    if params.carried_over:
+        log.warning("parameters carried over from %s: %s", params.path,
+                    " ".join(f"{n}={v:g}" for n, v in params.carried_over.items()))
     log.info("parameters: %s", params.path)
+    params.start_writer()  # off the lockstep loop from here on; params.close() writes what is pending
     stop = logutil.StopFlag().install()
     try:
         ap = Autopilot(ep, config, params, zenoh=not args.no_zenoh, state_source=args.state_source,
                        control_config=control_config)
     except (ConfigError, ValueError) as exc:
         log.error("bad configuration: %s", exc)
+        params.close()
         return 2
     try:
         ap.open()
     except Exception as exc:  # noqa: BLE001 - a port in use, a Zenoh endpoint that does not parse, ...
         log.error("cannot start: %s", exc)
         ap.close()
+        params.close()
         logutil.flush_logs()
         return 1
     try:
         ap.run(stop)
     finally:
         ap.close()
+        params.close()
         ap.report_bad_input()
         log.info("stopped (%s); counters: %s", stop.signal_name or "exit",
                  " ".join(f"{k}={v}" for k, v in sorted(ap.all_counters().items()) if v))

@@ -139,8 +139,12 @@ def _finite(v) -> bool:
     return isinstance(v, (int, float)) and math.isfinite(v)
 
 
-def validate_item(item: MissionItem, home, *, max_distance_m: float, max_altitude_m: float) -> int:
-    """MAV_MISSION_RESULT for one item (ACCEPTED when it can be flown). Pure."""
+def validate_item(item: MissionItem, home, *, max_distance_m: float, max_altitude_m: float,
+                  ground_down_m: float = 0.0) -> int:
+    """MAV_MISSION_RESULT for one item (ACCEPTED when it can be flown). Pure.
+
+    ``ground_down_m``: NED down coordinate of the ground (m; home's NED origin); a position below it
+    is INVALID_PARAM7, except a NAV_LAND's, whose altitude is not flown (it lands on the ground)."""
     if item.command not in SUPPORTED_COMMANDS:
         return mavlink.MAV_MISSION_UNSUPPORTED
     p1, p2, p4 = item.param1, item.param2, item.param4
@@ -201,7 +205,9 @@ def validate_item(item: MissionItem, home, *, max_distance_m: float, max_altitud
     if math.isfinite(n) and math.hypot(n, e) > max_distance_m:
         return mavlink.MAV_MISSION_INVALID_PARAM5_X
     up = -d
-    if up > max_altitude_m or (item.command == CMD_TAKEOFF and up <= 0.0) or up < -1.0:
+    if up > max_altitude_m or (item.command == CMD_TAKEOFF and up <= 0.0):
+        return mavlink.MAV_MISSION_INVALID_PARAM7
+    if d > ground_down_m and item.command != CMD_LAND:  # below the ground
         return mavlink.MAV_MISSION_INVALID_PARAM7
     return mavlink.MAV_MISSION_ACCEPTED
 
@@ -276,10 +282,11 @@ class MissionStore:
     """
 
     def __init__(self, home, *, max_distance_m: float = 1000.0, max_altitude_m: float = 120.0,
-                 takeoff_tolerance_m: float = 0.1) -> None:
+                 takeoff_tolerance_m: float = 0.1, ground_down_m: float = 0.0) -> None:
         self.home = home
         self.max_distance_m = max_distance_m
         self.max_altitude_m = max_altitude_m
+        self.ground_down_m = ground_down_m  # NED down of the ground (m): no item position below it
         self.takeoff_tolerance_m = takeoff_tolerance_m
         self.default_acceptance_m = 2.0
         self.items: list[MissionItem] = []
@@ -313,7 +320,7 @@ class MissionStore:
             if it.seq != i:
                 return mavlink.MAV_MISSION_INVALID_SEQUENCE, i
             res = validate_item(it, self.home, max_distance_m=self.max_distance_m,
-                                max_altitude_m=self.max_altitude_m)
+                                max_altitude_m=self.max_altitude_m, ground_down_m=self.ground_down_m)
             if res == mavlink.MAV_MISSION_ACCEPTED and it.command == CMD_DO_JUMP and \
                     not (int(it.param1) < len(items) and int(it.param1) != i):
                 res = mavlink.MAV_MISSION_INVALID_PARAM1  # a jump outside the mission or onto itself

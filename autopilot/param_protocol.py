@@ -3,14 +3,19 @@
 * PARAM_REQUEST_LIST: every parameter as PARAM_VALUE, paced (``PACE_PER_POLL`` per loop turn, at most
   one turn per ``PACE_WALL_S``) so a burst does not overflow a client's socket buffer;
 * PARAM_REQUEST_READ: by name (``param_index = -1``) or by index; unknown -> STATUSTEXT, no value;
-* PARAM_SET: the store decides; the answer is always one PARAM_VALUE with the value in force (the
-  new one, or the old one when refused, plus a STATUSTEXT with the reason); an accepted change is
-  also announced on the other links. An unknown name gets a
-  STATUSTEXT only (there is no value to report), as PX4 does.
+* PARAM_SET: a ``param_type`` other than the parameter's is refused (PARAM_VALUE of the value in
+  force, counted as ``param_type_mismatch``, logged a few times), as PX4 answers it; otherwise the
+  store decides; the answer is always one PARAM_VALUE with the value in force (the new one, or the
+  old one when refused, plus a STATUSTEXT with the reason); an accepted change is also announced on
+  the other links. An unknown name gets a STATUSTEXT only (there is no value to report), as PX4 does.
 
 Integers use PX4's byte-wise encoding (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE): an INT32's four
 little-endian bytes travel in the float ``param_value`` field (:func:`encode_value`/:func:`decode_value`).
-Received values are decoded with the *store's* type for the name, not the type the sender claims.
+A REAL32 read as an INT32's bytes (or the reverse) would be another number altogether (1e-45 is
+the INT32 1), hence the type check before decoding.
+
+:func:`load_notices`: what the parameter file gave at start (moved aside, entries skipped, values
+carried over from an earlier run), as STATUSTEXTs for each ground station that connects.
 """
 
 from __future__ import annotations
@@ -19,11 +24,11 @@ import logging
 import math
 from collections import deque
 
+from uam_sitl.contracts.logutil import LimitedLog
 from uam_sitl.contracts.mav import decode_param_value, encode_param_value, mavlink
 
-from .params import PARAM_INT32
-
 log = logging.getLogger("autopilot.param_protocol")
+_type_log = LimitedLog(log, first=5, every=1000)
 
 PACE_PER_POLL = 8  # PARAM_VALUEs sent per loop turn while a list is being sent
 PACE_WALL_S = 0.002  # at least this long (wall) between two turns -> <= 4000 values/s
@@ -49,7 +54,7 @@ class ParamProtocol:
         self._queue: deque = deque()  # (reply, index) still to send for PARAM_REQUEST_LIST
         self._last_pace_wall = -math.inf
         self.counters = {"param_lists": 0, "param_reads": 0, "param_sets": 0, "param_refused": 0,
-                         "param_unknown": 0, "param_values_sent": 0}
+                         "param_unknown": 0, "param_type_mismatch": 0, "param_values_sent": 0}
 
     def value_message(self, name: str):
         store = self.store
@@ -104,9 +109,13 @@ class ParamProtocol:
             self._statustext(mavlink.MAV_SEVERITY_WARNING, f"Param set: unknown {name}"[:50])
             return
         ptype = self.store.param_type(name)
+        if msg.param_type != ptype:
+            n = self.counters["param_type_mismatch"] = self.counters["param_type_mismatch"] + 1
+            _type_log.so_far(n, "PARAM_SET %s refused: param_type %d, the parameter's is %d", name,
+                             msg.param_type, ptype)
+            self._send_value(reply, name)  # the value in force, unchanged
+            return
         value = decode_param_value(msg.param_value, ptype)
-        if ptype != PARAM_INT32 and msg.param_type == PARAM_INT32:
-            log.info("PARAM_SET %s: sender claims INT32, the parameter is REAL32; read as REAL32", name)
         accepted, _now, reason = self.store.set(name, value)
         if not accepted:
             self.counters["param_refused"] += 1
@@ -131,3 +140,18 @@ class ParamProtocol:
                 break
             reply, index = self._queue.popleft()
             self._send_value(reply, self.store.name_at(index))
+
+
+def load_notices(store) -> list[tuple[int, str]]:
+    """(MAV_SEVERITY, text) of what ``store.load()`` found: a file moved aside (error), entries
+    skipped (warning), values carried over from an earlier run (notice, names and values)."""
+    out = []
+    if store.load_error is not None:
+        out.append((mavlink.MAV_SEVERITY_ERROR, f"Params: {store.load_error}"))
+    if store.load_skipped:
+        out.append((mavlink.MAV_SEVERITY_WARNING,
+                    f"Params: {len(store.load_skipped)} stored value(s) skipped: {store.load_skipped[0]}"))
+    if store.carried_over:
+        listed = " ".join(f"{n}={v:g}" for n, v in store.carried_over.items())
+        out.append((mavlink.MAV_SEVERITY_NOTICE, f"Params carried over from {store.path}: {listed}"))
+    return out

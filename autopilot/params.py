@@ -4,11 +4,24 @@ Definitions are the controller registry's ``uam_sitl.control.registry.parameters
 choice, the built-in gains, every installed plug-in's parameters) plus the autopilot's own (:data:`AUTOPILOT_PARAMETERS`, PX4 names and meanings where PX4 has
 them). Each parameter is INT32 or REAL32 (MAVLink MAV_PARAM_TYPE) with a range.
 
-``set`` refuses unknown names, read-only parameters, wrong types (a fraction for an INT32), NaN/inf and
-out-of-range values: it then returns the value in force and the reason, and nothing changes.
+``set`` refuses unknown names, read-only parameters, wrong types (a fraction for an INT32), NaN/inf,
+out-of-range values and physically meaningless ones (a gain the law needs > 0 that is not, a
+condition among related parameters broken: the registry's ``ParamSpec.positive`` and
+``BUILTIN_RELATIONS``, and ``ARM_Qn_MIN`` < ``ARM_Qn_MAX`` here): it then returns the value in force
+and the reason, and nothing changes.
+
 Accepted values are written to ``params.json`` (only values that differ from the defaults) atomically
-(temporary file + ``os.replace``) on every accepted set; ``load()`` reads it at start. A corrupt file
-is logged and kept aside as ``params.json.bad``, and the defaults are used.
+(temporary file + fsync + ``os.replace``). Without a writer each accepted change is written at once;
+with :meth:`ParamStore.start_writer` (the autopilot process) a thread writes them coalesced, at most
+once per ``SAVE_INTERVAL_WALL_S`` of wall time, and :meth:`ParamStore.close` writes what is pending,
+so a flood of PARAM_SETs never waits for the disk in the lockstep loop.
+
+``load()`` reads the file at start. A file that cannot be decoded (larger than ``MAX_FILE_BYTES``,
+not UTF-8, not JSON, nested too deep, not this schema, a value that is not a number) is one error
+line: it is moved aside as ``params.json.bad`` (``.bad-1``, ``.bad-2``, ... when that exists) and
+the defaults are used (:attr:`ParamStore.load_error`). Unknown names and refused values in a file
+that decodes are skipped one by one (:attr:`ParamStore.load_skipped`); the values that differ from
+the defaults after loading are :attr:`ParamStore.carried_over` (a reused state directory says so).
 
 Where the file lives: ``--state-dir DIR``, by default ``$XDG_STATE_HOME/uam-sitl/instance-I/``
 (``~/.local/state/uam-sitl/instance-I/params.json`` when XDG_STATE_HOME is unset), see
@@ -22,6 +35,8 @@ import logging
 import math
 import os
 import tempfile
+import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable
@@ -37,11 +52,15 @@ PARAM_REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
 PARAMS_FILE = "params.json"
 FILE_VERSION = 1
 _INT32_MIN, _INT32_MAX = -(2**31), 2**31 - 1
+MAX_FILE_BYTES = 64 * 1024  # a file of every parameter changed is ~2 kB: a larger one is not ours
+SAVE_INTERVAL_WALL_S = 0.5  # with a writer: at most one write (and fsync) per this much wall time
+MAX_ASIDE_FILES = 100  # params.json.bad, .bad-1 .. .bad-99; the last is reused beyond
 
 
 @dataclass(frozen=True)
 class ParamDef:
-    """One parameter: id (<= 16 chars), MAV_PARAM_TYPE (INT32/REAL32), default, [min, max], read-only."""
+    """One parameter: id (<= 16 chars), MAV_PARAM_TYPE (INT32/REAL32), default, [min, max], read-only,
+    positive (a value <= 0 is refused: the control law needs it > 0)."""
 
     name: str
     param_type: int
@@ -50,6 +69,7 @@ class ParamDef:
     max: float
     description: str = ""
     readonly: bool = False
+    positive: bool = False
 
     def __post_init__(self) -> None:
         if not 0 < len(self.name) <= 16:
@@ -104,8 +124,14 @@ def control_param_defs() -> tuple[ParamDef, ...]:
     out = []
     for spec in registry.parameters():
         ptype = PARAM_INT32 if spec.type is int else PARAM_REAL32
-        out.append(ParamDef(spec.name, ptype, spec.type(spec.default), spec.min, spec.max, spec.description))
+        out.append(ParamDef(spec.name, ptype, spec.type(spec.default), spec.min, spec.max, spec.description,
+                            positive=spec.positive))
     return tuple(out)
+
+
+def _control_relations_check(name: str, value: float, values: dict) -> str | None:
+    """The registry's conditions among related control parameters, with ``name`` set to ``value``."""
+    return registry.relation_problem({**values, name: value}, (name,))
 
 
 def default_definitions(sysid: int = 1) -> tuple[ParamDef, ...]:
@@ -145,9 +171,15 @@ class ParamStore:
         self._order = names
         self._values: dict[str, float] = {d.name: self._canonical(d, d.default) for d in defs}
         self.path = Path(path) if path is not None else None
-        self.counters = {"set_accepted": 0, "set_refused": 0, "save_errors": 0, "load_errors": 0}
+        self.counters = {"set_accepted": 0, "set_refused": 0, "save_errors": 0, "load_errors": 0, "saves": 0}
         self._listeners: list[Callable[[str, float], None]] = []
-        self._validators: list[Callable[[str, float, dict], str | None]] = [_joint_range_check]
+        self._validators: list[Callable[[str, float, dict], str | None]] = [_joint_range_check,
+                                                                            _control_relations_check]
+        self._lock = threading.Lock()  # values vs the writer thread's snapshot
+        self._writer: _Writer | None = None
+        self.load_error: str | None = None  # why the file was moved aside (one line), None when it was not
+        self.load_skipped: list[str] = []  # why entries of a decoded file were skipped
+        self.carried_over: dict[str, float] = {}  # non-default values read from the file
 
     @classmethod
     def for_instance(cls, instance: int, state_dir: str | os.PathLike | None = None) -> "ParamStore":
@@ -224,6 +256,8 @@ class ParamStore:
         tol = 1e-6 * max(1.0, abs(d.max), abs(d.min)) if d.param_type == PARAM_REAL32 else 0.0
         if v < d.min - tol or v > d.max + tol:
             return f"{name}: {v:g} outside [{d.min:g}, {d.max:g}]"
+        if d.positive and not v > 0.0:
+            return f"{name} must be > 0 (the law needs it), got {v:g}"
         for fn in self._validators if cross else ():
             why = fn(name, v, self._values)
             if why is not None:
@@ -244,10 +278,14 @@ class ParamStore:
         v = min(max(v, d.min), d.max)
         new = self._canonical(d, v)
         changed = new != self._values[name]
-        self._values[name] = new
+        with self._lock:
+            self._values[name] = new
         self.counters["set_accepted"] += 1
         if changed:
-            self.save()
+            if self._writer is not None:
+                self._writer.request()
+            else:
+                self.save()
             for fn in list(self._listeners):
                 fn(name, new)
         return True, new, None
@@ -260,6 +298,7 @@ class ParamStore:
             reason = self.check(name, value, cross=False)
             if reason is not None:
                 self.counters["load_errors"] += 1
+                self.load_skipped.append(reason)
                 log.warning("%s: ignoring stored value: %s", self.path, reason)
                 continue
             self._values[name] = self._canonical(self._defs[name], value)
@@ -270,6 +309,7 @@ class ParamStore:
                 why = fn(name, self._values[name], others)
                 if why is not None:
                     self.counters["load_errors"] += 1
+                    self.load_skipped.append(why)
                     log.warning("%s: ignoring stored value: %s", self.path, why)
                     d = self._defs[name]
                     self._values[name] = self._canonical(d, d.default)
@@ -279,33 +319,43 @@ class ParamStore:
     def load(self) -> bool:
         """Read the parameter file if there is one; True when values were loaded.
 
-        A file that is not valid JSON of this schema is renamed ``params.json.bad`` and the defaults
-        stay; unknown names or bad values in it are skipped one by one (logged, counted)."""
+        A file that does not decode (module docstring) is moved aside, :attr:`load_error` says why
+        in one line, and the defaults stay; unknown names or refused values in a file that decodes
+        are skipped one by one (logged, counted, :attr:`load_skipped`)."""
         if self.path is None or not self.path.exists():
             return False
         try:
-            data = json.loads(self.path.read_text())
-            if not isinstance(data, dict) or data.get("version") != FILE_VERSION or not isinstance(
-                    data.get("values"), dict):
-                raise ValueError("not a uam-sitl parameter file of version %d" % FILE_VERSION)
-        except (OSError, ValueError) as exc:  # JSONDecodeError is a ValueError
+            data = decode_file(self.path)
+        except ValueError as exc:
             self.counters["load_errors"] += 1
-            bad = self.path.with_name(self.path.name + ".bad")
-            log.error("parameter file %s is unusable (%s): defaults used, file kept as %s", self.path, exc, bad)
-            try:
-                os.replace(self.path, bad)
-            except OSError as exc2:
-                log.error("could not move %s aside: %s", self.path, exc2)
+            self.load_error = f"{self.path.name} unusable ({exc}): defaults used, moved to {self._move_aside()}"
+            log.error("parameter file %s", self.load_error)
             return False
-        self.set_many(data["values"])
-        log.info("loaded %d parameter(s) from %s", len(data["values"]), self.path)
+        self.set_many(data)
+        self.carried_over = {n: self._values[n] for n in self._order
+                             if not self._defs[n].readonly and not self.is_default(n)}
+        log.info("loaded %d parameter(s) from %s", len(data), self.path)
         return True
+
+    def _move_aside(self) -> str:
+        """Rename the file to the first free ``params.json.bad[-n]``; the new name (or why not)."""
+        names = [self.path.name + ".bad"] + [f"{self.path.name}.bad-{n}" for n in range(1, MAX_ASIDE_FILES)]
+        target = next((self.path.with_name(n) for n in names if not self.path.with_name(n).exists()),
+                      self.path.with_name(names[-1]))
+        try:
+            os.replace(self.path, target)
+        except OSError as exc:
+            log.error("could not move %s aside: %s", self.path, exc)
+            return f"not moved: {exc.strerror or exc}"
+        return target.name
 
     def save(self) -> bool:
         """Write the values that differ from their defaults, atomically. False (logged) on error."""
         if self.path is None:
             return False
-        changed = {n: v for n, v in self._values.items() if not self._defs[n].readonly and not self.is_default(n)}
+        with self._lock:
+            changed = {n: v for n, v in self._values.items()
+                       if not self._defs[n].readonly and not self.is_default(n)}
         text = json.dumps({"version": FILE_VERSION, "values": changed}, indent=1, sort_keys=True)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -324,4 +374,95 @@ class ParamStore:
             self.counters["save_errors"] += 1
             log.error("could not write parameter file %s: %s", self.path, exc)
             return False
+        self.counters["saves"] += 1
         return True
+
+    def start_writer(self, interval_s: float = SAVE_INTERVAL_WALL_S) -> None:
+        """From now on accepted changes are written by a thread, coalesced, at most once per
+        ``interval_s`` (wall); :meth:`close` writes what is pending. No-op without a file."""
+        if self.path is not None and self._writer is None:
+            self._writer = _Writer(self.save, interval_s)
+            self._writer.start()
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        """Write pending changes now and stop the writer thread (changes are then written at once)."""
+        writer, self._writer = self._writer, None
+        if writer is not None and not writer.close(timeout_s):
+            log.error("parameter writer did not finish within %.1f s; writing here", timeout_s)
+            self.save()
+
+
+def decode_file(path: Path) -> dict:
+    """``{name: number}`` of a parameter file; ValueError with a one-line reason when it does not
+    decode: larger than ``MAX_FILE_BYTES``, unreadable, not UTF-8, not JSON, nested too deep, not
+    this schema, or a value that is not a number."""
+    try:
+        with open(path, "rb") as fh:
+            raw = fh.read(MAX_FILE_BYTES + 1)  # never more than the limit, whatever the file's size
+    except OSError as exc:
+        raise ValueError(f"cannot read: {exc.strerror or exc}") from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise ValueError(f"larger than {MAX_FILE_BYTES} bytes")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"not UTF-8 (byte {exc.start})") from None
+    try:
+        data = json.loads(text)
+    except RecursionError:
+        raise ValueError("nested too deeply") from None
+    except ValueError as exc:  # JSONDecodeError
+        raise ValueError(f"not JSON: {' '.join(str(exc).split())}") from None
+    if not isinstance(data, dict) or data.get("version") != FILE_VERSION or not isinstance(data.get("values"), dict):
+        raise ValueError(f"not a uam-sitl parameter file of version {FILE_VERSION}")
+    values = data["values"]
+    for name, value in values.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"value of {name[:20]!r} is a {type(value).__name__}, not a number")
+    return values
+
+
+class _Writer:
+    """Calls ``write()`` from a daemon thread after :meth:`request`, at most once per ``interval_s``
+    of wall time (requests meanwhile coalesce into the next write); :meth:`close` writes what is
+    pending without waiting for the interval."""
+
+    def __init__(self, write: Callable[[], bool], interval_s: float) -> None:
+        self._write = write
+        self._interval_s = float(interval_s)
+        self._cond = threading.Condition()
+        self._dirty = False
+        self._closing = False
+        self._thread = threading.Thread(target=self._run, name="param-writer", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def request(self) -> None:
+        with self._cond:
+            self._dirty = True
+            self._cond.notify()
+
+    def _run(self) -> None:
+        last = -math.inf
+        while True:
+            with self._cond:
+                while not self._dirty and not self._closing:
+                    self._cond.wait()
+                if not self._dirty:
+                    return  # closing with nothing pending
+                wait = last + self._interval_s - time.monotonic()
+                if wait > 0 and not self._closing:
+                    self._cond.wait(wait)  # more requests coalesce; close() cuts the wait short
+                    continue
+                self._dirty = False
+            self._write()
+            last = time.monotonic()
+
+    def close(self, timeout_s: float) -> bool:
+        """Write what is pending and stop; False when the thread did not finish in ``timeout_s``."""
+        with self._cond:
+            self._closing = True
+            self._cond.notify()
+        self._thread.join(timeout_s)
+        return not self._thread.is_alive()

@@ -206,15 +206,16 @@ class SetpointError(ValueError):
 
 def decode_offboard(frame: int, type_mask: int, pos, vel, acc, yaw: float, yaw_rate: float,
                     vehicle_ned, vehicle_yaw: float, *, max_distance_m: float, max_altitude_m: float,
-                    max_speed_mps: float) -> PositionTarget:
+                    max_speed_mps: float, ground_down_m: float) -> PositionTarget:
     """SET_POSITION_TARGET_LOCAL_NED fields -> a LOCAL_NED :class:`PositionTarget` (pure).
 
     Frames (PX4's reading): LOCAL_NED (1) absolute; LOCAL_OFFSET_NED (7) position relative to the
     vehicle, NED axes; BODY_NED (8) position and velocity relative to the vehicle in its yaw-rotated
     axes (forward, right, down). Ignored fields become NaN. Acceleration is accepted as feed-forward
     data only (it is reported, not flown). Raises :class:`SetpointError` for unknown frames, the force
-    bit, non-finite used fields, partial position/velocity groups, or values past the limits
-    (``max_*``: horizontal distance from home, altitude above home, speed).
+    bit, non-finite used fields, partial position/velocity groups, values past the limits
+    (``max_*``: horizontal distance from home, altitude above home, speed), or a position below the
+    ground (NED down > ``ground_down_m``, m).
     """
     if frame not in OFFBOARD_FRAMES:
         raise SetpointError(f"unsupported frame {frame}")
@@ -255,6 +256,8 @@ def decode_offboard(frame: int, type_mask: int, pos, vel, acc, yaw: float, yaw_r
             raise SetpointError(f"position {math.hypot(p[0], p[1]):.1f} m from home > {max_distance_m:g} m")
         if -p[2] > max_altitude_m:
             raise SetpointError(f"altitude {-p[2]:.1f} m > {max_altitude_m:g} m")
+        if p[2] > ground_down_m:
+            raise SetpointError(f"position {p[2] - ground_down_m:.2f} m below the ground")
     if use_vel and float(np.linalg.norm(v)) > max_speed_mps:
         raise SetpointError(f"speed {float(np.linalg.norm(v)):.1f} m/s > {max_speed_mps:g} m/s")
     if use_yaw_rate and abs(yaw_rate) > 2 * math.pi * 2:

@@ -71,7 +71,8 @@ class Vehicle:
         self.control = ControlStep(control_config_from_params(base, params), controller_factory)
         self.mission = MissionStore(config.home, max_distance_m=config.max_distance_m,
                                     max_altitude_m=config.max_altitude_m,
-                                    takeoff_tolerance_m=config.takeoff_tolerance_m)
+                                    takeoff_tolerance_m=config.takeoff_tolerance_m,
+                                    ground_down_m=-config.ground_z_m)
         self.fence = GeofenceStore(config.home, max_distance_m=config.max_distance_m,
                                    max_altitude_m=config.max_altitude_m)
         self.rally = RallyStore(config.home, max_distance_m=config.max_distance_m,

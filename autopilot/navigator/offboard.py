@@ -37,7 +37,8 @@ class OffboardMode:
         try:
             sp = decode_offboard(int(frame), int(type_mask), pos, vel, acc, as_float(yaw), as_float(yaw_rate),
                                  ctx.pos_ned, ctx.yaw_ned, max_distance_m=cfg.max_distance_m,
-                                 max_altitude_m=cfg.max_altitude_m, max_speed_mps=cfg.max_speed_mps)
+                                 max_altitude_m=cfg.max_altitude_m, max_speed_mps=cfg.max_speed_mps,
+                                 ground_down_m=ctx.ground_down)
         except (SetpointError, TypeError, ValueError) as exc:
             self.counters["offboard_rejected"] += 1
             # a bad stream must not flood the link

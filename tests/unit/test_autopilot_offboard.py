@@ -13,7 +13,7 @@ from .autopilot_sim import Sim
 
 NAN = math.nan
 CUSTOM = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-LIM = dict(max_distance_m=100.0, max_altitude_m=50.0, max_speed_mps=10.0)
+LIM = dict(max_distance_m=100.0, max_altitude_m=50.0, max_speed_mps=10.0, ground_down_m=0.0)
 
 
 def dec(frame, mask, pos=(0, 0, 0), vel=(0, 0, 0), acc=(0, 0, 0), yaw=0.0, yaw_rate=0.0, here=(0, 0, 0), hyaw=0.0):

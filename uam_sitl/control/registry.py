@@ -34,7 +34,7 @@ import math
 import threading
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Iterable, Mapping
+from typing import Callable, Iterable, Mapping
 
 import numpy as np
 
@@ -54,7 +54,8 @@ class ParamSpec:
 
     name: parameter id (<= 16 chars); path: dotted ``ControlConfig`` field (None for a plug-in's
     parameter, held in ``ControlConfig.law_params``); type: int or float; default/min/max: in
-    ``unit`` (for UAM_CTRL the controller's index); description: one line.
+    ``unit`` (for UAM_CTRL the controller's index); description: one line; positive: the law needs
+    a value > 0 (0 is refused although ``min`` is 0: the loop would lose its restoring term).
     """
 
     name: str
@@ -65,6 +66,7 @@ class ParamSpec:
     max: float
     description: str
     unit: str = ""
+    positive: bool = False
 
 
 @dataclass(frozen=True)
@@ -122,6 +124,41 @@ _BUILTIN_ROWS = (
     ("UAM_TILT_MAX", "limits.max_tilt_rad", float, 0.05, 1.2, "rad", "Largest commanded roll/pitch (rad)"),
     ("UAM_SHAPE_T", "shaping_s", float, 0.0, 10.0, "s", "Min-jerk setpoint transition time (s), 0 = steps"),
 )
+# Gains without which a law has no restoring term: the ISMC/SMC surface slope k1 (s = k1 e + de
+# with k1 = 0 never brings e back), the PID's kp and kd (without kd the PID on a double integrator
+# has no damping, without kp no stiffness).
+_POSITIVE_GAINS = frozenset({"ISMC_K1", "PID_KP", "PID_KD", "ATT_ISMC_K1", "ATT_PID_KP", "ATT_PID_KD"})
+
+
+@dataclass(frozen=True)
+class ParamRelation:
+    """A condition on several parameters together: ``holds(values)`` (values by name) must be
+    true; ``why`` says what breaks when it is not (one line)."""
+
+    names: tuple[str, ...]
+    holds: Callable[[Mapping[str, float]], bool]
+    why: str
+
+
+def _reaching(w: str, q: str) -> ParamRelation:
+    # ds/dt = -W s - Q sat(s / lam): with W = Q = 0 nothing drives the sliding variable s to 0
+    return ParamRelation((w, q), lambda v: v[w] + v[q] > 0.0,
+                         f"{w} and {q} are both 0: nothing drives the sliding variable to 0")
+
+
+def _routh(kp: str, ki: str, kd: str) -> ParamRelation:
+    # the PID on a double integrator has the characteristic polynomial s^3 + kd s^2 + kp s + ki,
+    # Hurwitz iff kd kp > ki (Routh)
+    return ParamRelation((kp, ki, kd), lambda v: v[kd] * v[kp] > v[ki],
+                         f"{kd} * {kp} must exceed {ki} (else the PID loop is unstable)")
+
+
+# Conditions among the built-in parameters, checked on every change of one of their names.
+BUILTIN_RELATIONS: tuple[ParamRelation, ...] = (
+    _reaching("ISMC_W", "ISMC_Q"), _reaching("ATT_ISMC_W", "ATT_ISMC_Q"),
+    _routh("PID_KP", "PID_KI", "PID_KD"), _routh("ATT_PID_KP", "ATT_PID_KI", "ATT_PID_KD"),
+)
+
 _BUILTIN_LAWS = {  # name -> (description, its own parameters)
     "ismc": ("integral sliding mode, the paper's law (Section 3)",
              ("ISMC_K1", "ISMC_K2", "ISMC_W", "ISMC_Q", "ISMC_LAMBDA",
@@ -140,8 +177,27 @@ _BUILTIN_LAWS = {  # name -> (description, its own parameters)
 def _builtin_specs() -> tuple[ParamSpec, ...]:
     """The built-in rows with their defaults (those of ``ControlConfig()``), without UAM_CTRL."""
     default = ControlConfig()
-    return tuple(ParamSpec(name, path, typ, typ(_get(default, path)), lo, hi, desc, unit)
+    return tuple(ParamSpec(name, path, typ, typ(_get(default, path)), lo, hi, desc, unit, name in _POSITIVE_GAINS)
                  for name, path, typ, lo, hi, unit, desc in _BUILTIN_ROWS)
+
+
+def value_problem(spec: ParamSpec, value: float) -> str | None:
+    """Why ``value`` is physically meaningless for ``spec`` on its own (None when it is not): a gain
+    the law needs > 0 that is not. Range, type and finiteness are the callers' range checks."""
+    if spec.positive and not value > 0.0:
+        return f"{spec.name} must be > 0 (the law needs it), got {value:g}"
+    return None
+
+
+def relation_problem(values: Mapping[str, float], changed: Iterable[str]) -> str | None:
+    """Why ``values`` (by name) break a :data:`BUILTIN_RELATIONS` condition that involves one of the
+    ``changed`` names (None when none is broken); conditions whose names are not all in ``values``
+    are skipped."""
+    changed = set(changed)
+    for rel in BUILTIN_RELATIONS:
+        if changed.intersection(rel.names) and all(n in values for n in rel.names) and not rel.holds(values):
+            return rel.why
+    return None
 
 
 def _builtin_gains(cfg: ControlConfig, axes: str) -> tuple[IsmcGains, PidGains]:
@@ -316,7 +372,9 @@ class Registry:
         """A copy of ``cfg`` with the parameters ``{name: value}`` applied.
 
         Raises KeyError for an unknown name and ValueError for a value that is not finite, out of
-        [min, max], or not an integer where the parameter is one; ``cfg`` is never changed.
+        [min, max], not an integer where the parameter is one, a gain the law needs > 0 that is not
+        (:func:`value_problem`) or a result that breaks a :data:`BUILTIN_RELATIONS` condition among
+        the names given; ``cfg`` is never changed.
         """
         out = cfg
         for name, value in values.items():
@@ -330,12 +388,18 @@ class Registry:
                 if v != int(v):
                     raise ValueError(f"{name}: integer expected, got {value!r}")
                 v = int(v)
+            why = value_problem(spec, v)
+            if why is not None:
+                raise ValueError(why)
             if spec.name == "UAM_CTRL":
                 out = dataclasses.replace(out, controller=self.entries[v].name)
             elif spec.path is None:
                 out = dataclasses.replace(out, law_params={**dict(out.law_params), name: v})
             else:
                 out = _replace_path(out, spec.path.split("."), v)
+        why = relation_problem(self.param_values(out), values)
+        if why is not None:
+            raise ValueError(why)
         return out
 
     # --- laws ----------------------------------------------------------------------------------------------
