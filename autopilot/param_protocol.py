@@ -119,7 +119,7 @@ class ParamProtocol:
         accepted, _now, reason = self.store.set(name, value)
         if not accepted:
             self.counters["param_refused"] += 1
-            self._statustext(mavlink.MAV_SEVERITY_WARNING, f"Param refused: {reason}"[:50])
+            self._statustext(mavlink.MAV_SEVERITY_WARNING, f"Param refused: {reason}")  # chunked when long
         self._send_value(reply, name)  # the value in force: new, or the old one when refused
         if accepted and self._announce is not None:
             self._announce(reply, self.value_message(name))

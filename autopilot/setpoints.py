@@ -257,7 +257,7 @@ def decode_offboard(frame: int, type_mask: int, pos, vel, acc, yaw: float, yaw_r
         if -p[2] > max_altitude_m:
             raise SetpointError(f"altitude {-p[2]:.1f} m > {max_altitude_m:g} m")
         if p[2] > ground_down_m:
-            raise SetpointError(f"position {p[2] - ground_down_m:.2f} m below the ground")
+            raise SetpointError("below the ground")
     if use_vel and float(np.linalg.norm(v)) > max_speed_mps:
         raise SetpointError(f"speed {float(np.linalg.norm(v)):.1f} m/s > {max_speed_mps:g} m/s")
     if use_yaw_rate and abs(yaw_rate) > 2 * math.pi * 2:
