@@ -230,3 +230,20 @@ def test_a_mission_item_below_the_ground_is_refused():
     store = MissionStore(DEFAULT_HOME, ground_down_m=-2.0)  # the ground 2 m above home's NED origin
     assert store.validate([_item(M.MAV_CMD_NAV_WAYPOINT, 1.5)]) == (M.MAV_MISSION_INVALID_PARAM7, 0)
     assert store.validate([_item(M.MAV_CMD_NAV_WAYPOINT, 2.5)]) == (M.MAV_MISSION_ACCEPTED, None)
+
+
+# --- a reused run folder ---------------------------------------------------------------------------------
+def test_the_launcher_says_what_a_reused_run_folder_carries_over(tmp_path, caplog):
+    from uam_sitl.orchestration.launcher import Stack, StackOptions
+
+    stack = Stack(StackOptions(run_dir=str(tmp_path)))
+    state = tmp_path / "state-1"
+    state.mkdir()
+    stack._report_reused_state(0)  # nothing there yet: nothing said
+    assert "carries over" not in caplog.text
+    (state / "params.json").write_text(json.dumps({"version": 1, "values": {"PID_KP": 20.0, "UAM_CTRL": 2}}))
+    stack._report_reused_state(0)
+    assert "carries over PID_KP=20" in caplog.text and "UAM_CTRL" not in caplog.text
+    (state / "params.json").write_bytes(b"[" * 200_000)
+    stack._report_reused_state(0)
+    assert "larger than" in caplog.text and (state / "params.json").exists()  # the autopilot moves it, not this

@@ -343,6 +343,24 @@ class Stack:
     def _state_dir(self, instance: int) -> Path:
         return self.run_dir / f"state-{instance + 1}"
 
+    def _report_reused_state(self, instance: int) -> None:
+        """Say (WARNING) which parameters a reused run folder's autopilot will carry over; UAM_CTRL
+        is left out, ``--controller`` sets it."""
+        from autopilot.params import PARAMS_FILE, decode_file
+
+        path = self._state_dir(instance) / PARAMS_FILE
+        if not path.exists():
+            return
+        try:
+            values = decode_file(path)
+        except ValueError as exc:
+            log.warning("%s is unusable (%s): the autopilot moves it aside and uses the defaults", path, exc)
+            return
+        values.pop("UAM_CTRL", None)
+        if values:
+            log.warning("reused run folder: autopilot %d carries over %s (from %s)", instance + 1,
+                        " ".join(f"{n}={v:g}" for n, v in sorted(values.items())), path)
+
     # --- addresses it binds ----------------------------------------------------------------------------
     def binds(self) -> list[Bind]:
         """Every address a process of this stack binds, the router's first."""
@@ -395,6 +413,7 @@ class Stack:
                 self._wait_router(router_timeout_s)
             for i in range(self.options.instances):
                 self._state_dir(i).mkdir(parents=True, exist_ok=True)
+                self._report_reused_state(i)
                 for kind in PROCESS_KINDS:
                     if kind in self.options.processes:
                         self._spawn(f"{kind}-{i + 1}", kind, i)
