@@ -134,7 +134,7 @@ def test_positions_below_the_ground_are_refused(api):
     # an offboard position 1 m below the ground: no ACK exists for it, the reason is a STATUSTEXT
     api.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 2552, 0.0, 0.0, 1.0,
                                                0, 0, 0, 0, 0, 0, 0.0, 0.0)
-    assert _wait_text(api, "below the ground", 5.0) is not None
+    assert _wait_text(api, "offboard setpoint rejected: below the ground", 5.0) is not None
     # a reposition (MAVSDK's goto) 5 m below home: DENIED with a reason
     api.drain()
     mark = api.mark()
@@ -143,7 +143,7 @@ def test_positions_below_the_ground_are_refused(api):
                              to_e7(DEFAULT_HOME.lat_deg), to_e7(DEFAULT_HOME.lon_deg), DEFAULT_HOME.alt_m - 5.0)
     ack = api.wait_since(mark, "COMMAND_ACK", 3.0, lambda a: a.command == M.MAV_CMD_DO_REPOSITION)
     assert ack is not None and ack.result == M.MAV_RESULT_DENIED
-    assert _wait_text(api, "below the ground", 5.0) is not None
+    assert _wait_text(api, "reposition denied: below the ground", 5.0) is not None
     # a mission waypoint 2 m below home: MISSION_ACK with an error
     item = M.MAVLink_mission_item_int_message(1, 1, 0, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_NAV_WAYPOINT,
                                               0, 1, 0.0, 0.5, 0.0, math.nan, to_e7(DEFAULT_HOME.lat_deg),
@@ -158,6 +158,7 @@ def test_positions_below_the_ground_are_refused(api):
         else:
             api.mav.send(item)
     assert ack is not None and ack.type == M.MAV_MISSION_INVALID_PARAM7
+    assert _wait_text(api, "rejected: item 0", 5.0) is not None
 
 
 # --- a flood of PARAM_SETs ---------------------------------------------------------------------------------

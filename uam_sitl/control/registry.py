@@ -18,7 +18,10 @@ Everything that needs the list asks here: ``ControlConfig``'s check of ``control
 The MAVLink control parameters (``parameters()``; ids <= 16 characters): ``UAM_CTRL`` (the index),
 the built-in gains and the cascade's limits (each mapped onto a ``ControlConfig`` field by a dotted
 path), then each plug-in's own. ``param_values(cfg)`` reads them from a configuration,
-``config_with_params(cfg, values)`` applies a set.
+``config_with_params(cfg, values)`` applies a set. What is physically meaningless is declared here
+once: ``ParamSpec.positive`` (the gains a law needs > 0) and ``BUILTIN_RELATIONS`` (conditions
+among related gains: the ISMC's reaching gains not both 0, the PID's Routh condition); the
+autopilot's parameter store and ``config_with_params`` refuse both.
 
 The plug-ins are looked up once per process, on the first question that needs them; a built-in name
 needs none, so building a built-in law never loads a plug-in.
