@@ -16,9 +16,9 @@ with :meth:`ParamStore.start_writer` (the autopilot process) a thread writes the
 once per ``SAVE_INTERVAL_WALL_S`` of wall time, and :meth:`ParamStore.close` writes what is pending,
 so a flood of PARAM_SETs never waits for the disk in the lockstep loop.
 
-``load()`` reads the file at start. A file that cannot be decoded (larger than ``MAX_FILE_BYTES``,
-not UTF-8, not JSON, nested too deep, not this schema, a value that is not a number) is one error
-line: it is moved aside as ``params.json.bad`` (``.bad-1``, ``.bad-2``, ... when that exists) and
+``load()`` reads the file at start. A file that cannot be decoded (not a regular file, larger than
+``MAX_FILE_BYTES``, not UTF-8, not JSON, nested too deep, not this schema, a value that is not a
+number) is one error line: it is moved aside as ``params.json.bad`` (``.bad-1``, ``.bad-2``, ... when that exists) and
 the defaults are used (:attr:`ParamStore.load_error`). Unknown names and refused values in a file
 that decodes are skipped one by one (:attr:`ParamStore.load_skipped`); the values that differ from
 the defaults after loading are :attr:`ParamStore.carried_over` (a reused state directory says so).
@@ -34,6 +34,7 @@ import json
 import logging
 import math
 import os
+import stat
 import tempfile
 import threading
 import time
@@ -394,10 +395,14 @@ class ParamStore:
 
 def decode_file(path: Path) -> dict:
     """``{name: number}`` of a parameter file; ValueError with a one-line reason when it does not
-    decode: larger than ``MAX_FILE_BYTES``, unreadable, not UTF-8, not JSON, nested too deep, not
+    decode: not a regular file, larger than ``MAX_FILE_BYTES``, unreadable, not UTF-8, not JSON, nested too deep, not
     this schema, or a value that is not a number."""
     try:
-        with open(path, "rb") as fh:
+        # O_NONBLOCK: a FIFO put in its place must not block the start; only a regular file is read
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+        with os.fdopen(fd, "rb") as fh:
+            if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):
+                raise ValueError("not a regular file")
             raw = fh.read(MAX_FILE_BYTES + 1)  # never more than the limit, whatever the file's size
     except OSError as exc:
         raise ValueError(f"cannot read: {exc.strerror or exc}") from None

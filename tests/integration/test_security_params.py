@@ -70,7 +70,8 @@ def _running(stack) -> bool:
 
 
 # --- a params.json that does not decode ---------------------------------------------------------------
-@pytest.mark.parametrize("content, why", [(b"[" * 200_000, "larger than"), (b'{"version": 1, "\xc3\x28": 2}', "not UTF-8")],
+@pytest.mark.parametrize("content, why", [(b"[" * 200_000, "larger than"),
+                                          (b'{"version": 1, "\xc3\x28": 2}', "not UTF-8")],
                          ids=["deep-brackets", "bad-utf8"])
 def test_an_undecodable_params_file_leaves_defaults_and_tells_the_gcs(tmp_path, content, why):
     state = tmp_path / "state"
@@ -181,7 +182,8 @@ def test_a_param_set_flood_delays_neither_heartbeats_nor_lockstep_replies(tmp_pa
         try:
             time.sleep(2.0)
             for i in range(FLOOD):  # as fast as one socket sends them; every one a change
-                name, value = ("MIS_TAKEOFF_ALT", 2.0 + (i % 40) * 0.05) if i % 2 else ("PID_KP", 30.0 + (i % 40) * 0.25)
+                name, value = (("MIS_TAKEOFF_ALT", 2.0 + (i % 40) * 0.05) if i % 2
+                               else ("PID_KP", 30.0 + (i % 40) * 0.25))
                 api.mav.param_set_send(1, 1, name.encode(), encode_param_value(value, M.MAV_PARAM_TYPE_REAL32),
                                        M.MAV_PARAM_TYPE_REAL32)
             answers = _collect_until_quiet(api, "PARAM_VALUE", quiet_s=2.0, timeout_s=20.0)

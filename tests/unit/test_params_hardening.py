@@ -247,3 +247,13 @@ def test_the_launcher_says_what_a_reused_run_folder_carries_over(tmp_path, caplo
     (state / "params.json").write_bytes(b"[" * 200_000)
     stack._report_reused_state(0)
     assert "larger than" in caplog.text and (state / "params.json").exists()  # the autopilot moves it, not this
+
+
+def test_a_fifo_in_place_of_the_file_does_not_block_the_start(tmp_path):
+    import os
+
+    path = tmp_path / "params.json"
+    os.mkfifo(path)
+    s = ParamStore(path=path)
+    assert not s.load()  # returns at once: nothing opened the FIFO for writing
+    assert "not a regular file" in s.load_error and (tmp_path / "params.json.bad").exists()
