@@ -42,11 +42,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable
 
+from uam_sitl.contracts.logutil import LimitedLog
 from uam_sitl.contracts.mav import mavlink
 
 from uam_sitl.control import registry
 
 log = logging.getLogger(__name__)
+_save_errors = LimitedLog(log, first=5, every=100, level=logging.ERROR)  # a full disk retries every write
 
 PARAM_INT32 = mavlink.MAV_PARAM_TYPE_INT32
 PARAM_REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
@@ -373,7 +375,7 @@ class ParamStore:
                 raise
         except OSError as exc:
             self.counters["save_errors"] += 1
-            log.error("could not write parameter file %s: %s", self.path, exc)
+            _save_errors.so_far(self.counters["save_errors"], "could not write parameter file %s: %s", self.path, exc)
             return False
         self.counters["saves"] += 1
         return True
@@ -388,9 +390,13 @@ class ParamStore:
     def close(self, timeout_s: float = 5.0) -> None:
         """Write pending changes now and stop the writer thread (changes are then written at once)."""
         writer, self._writer = self._writer, None
-        if writer is not None and not writer.close(timeout_s):
+        if writer is None:
+            return
+        if not writer.close(timeout_s):
             log.error("parameter writer did not finish within %.1f s; writing here", timeout_s)
             self.save()
+        elif writer.pending:
+            self.save()  # its last write failed: one more try
 
 
 def decode_file(path: Path) -> dict:
@@ -429,8 +435,8 @@ def decode_file(path: Path) -> dict:
 
 class _Writer:
     """Calls ``write()`` from a daemon thread after :meth:`request`, at most once per ``interval_s``
-    of wall time (requests meanwhile coalesce into the next write); :meth:`close` writes what is
-    pending without waiting for the interval."""
+    of wall time (requests meanwhile coalesce into the next write; a failed write, ``write()``
+    False, is retried after the interval); :meth:`close` writes what is pending without waiting."""
 
     def __init__(self, write: Callable[[], bool], interval_s: float) -> None:
         self._write = write
@@ -442,6 +448,11 @@ class _Writer:
 
     def start(self) -> None:
         self._thread.start()
+
+    @property
+    def pending(self) -> bool:
+        """A change not written yet (after close: the last write failed)."""
+        return self._dirty
 
     def request(self) -> None:
         with self._cond:
@@ -461,7 +472,11 @@ class _Writer:
                     self._cond.wait(wait)  # more requests coalesce; close() cuts the wait short
                     continue
                 self._dirty = False
-            self._write()
+            if not self._write():
+                with self._cond:
+                    self._dirty = True  # retried after the interval (a full disk may empty)
+                if self._closing:
+                    return  # close() then writes once more from its caller
             last = time.monotonic()
 
     def close(self, timeout_s: float) -> bool:

@@ -257,3 +257,28 @@ def test_a_fifo_in_place_of_the_file_does_not_block_the_start(tmp_path):
     s = ParamStore(path=path)
     assert not s.load()  # returns at once: nothing opened the FIFO for writing
     assert "not a regular file" in s.load_error and (tmp_path / "params.json.bad").exists()
+
+
+def test_a_failed_background_write_is_retried(tmp_path, monkeypatch):
+    path = tmp_path / "params.json"
+    s = ParamStore(path=path)
+    real_save, calls = s.save, []
+
+    def flaky_save():
+        calls.append(time.monotonic())
+        if len(calls) == 1:
+            s.counters["save_errors"] += 1
+            return False  # a full disk, once
+        return real_save()
+
+    monkeypatch.setattr(s, "save", flaky_save)
+    s.start_writer(interval_s=0.1)
+    try:
+        assert s.set("RTL_RETURN_ALT", 5.0)[0]
+        end = time.monotonic() + 3.0
+        while len(calls) < 2 and time.monotonic() < end:
+            time.sleep(0.02)
+    finally:
+        s.close()
+    assert len(calls) == 2 and calls[1] - calls[0] >= 0.09
+    assert json.loads(path.read_text())["values"] == {"RTL_RETURN_ALT": 5.0}
