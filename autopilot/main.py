@@ -69,10 +69,9 @@ CHECK_LINKS_WALL_S = 0.1  # Vehicle.check_links period (GCS heartbeat loss is ju
 PLANT_STALE_WALL_S = 1.5  # no step for this long: SYS_STATUS goes out with the heartbeat (wall time)
 BAD_INPUT_REPORT_WALL_S = 10.0  # how often new bad-input counts are summarised in the log
 BAD_INPUT_COUNTERS = ("rx_bad_crc", "rx_bad_frame", "rx_unknown_msg", "rx_errors", "rx_bad", "bad_odometry",
-                      "bad_arm_state", "setpoints_rejected", "param_refused", "param_unknown", "param_type_mismatch",
-                      "out_of_sequence",
+                      "bad_arm_state", "setpoints_rejected", "param_refused", "param_unknown", "out_of_sequence",
                       "bad_requests", "unsupported", "command_errors", "step_errors", "bad_hil_state",
-                      "sensor_time_not_increasing")
+                      "sensor_time_not_increasing", "param_type_mismatch")
 STATE_SOURCES = ("odometry", "hil_state")
 GCS_TYPES = (M.MAV_TYPE_GCS, M.MAV_TYPE_ONBOARD_CONTROLLER)
 
