@@ -115,7 +115,7 @@ def test_bad_commands_are_clamped_or_rejected_and_counted():
 
 
 def test_same_inputs_same_outputs_bit_for_bit():
-    rng = np.random.default_rng(5)
+    rng = np.random.default_rng(7)  # an open-loop flight that stays in the air (most tumble and crash)
     motors = U_HOVER * (1.0 + 0.1 * rng.uniform(-1, 1, size=(300, 4))) + 0.05
     joints = 0.05 * rng.uniform(-1, 1, size=(300, 2))
     runs = []

@@ -21,10 +21,17 @@ The returned PlantState carries q'' at its own time under the inputs just applie
 accelerometer reads then), and the joint torques and disturbance that acted over the step that ended
 there (the disturbance is evaluated at the start of each step and held, like the commands).
 
+Crash (``PlantState.crashed``): a touchdown faster than ``crash_impact_speed_mps`` or more tilted
+than ``crash_tilt_rad``, or an integration that became non-finite (the Euler angles' gimbal lock at
+|theta| = 90 deg in a tumble), ends in the crash state: the vehicle rests on the ground where it came
+down (z = 0, level, yaw kept, every rate zero, the joints still where they were), its rotors and the
+arm's motors stopped. While crashed the plant keeps stepping and holds that rest state (sim time
+advances, every value finite) and ignores the commands, until a step whose motor commands are all
+zero (the autopilot disarmed): from then on it is an ordinary vehicle resting on the ground. Each
+crash is counted (``crashes``) and logged (ERROR). A crash never raises.
+
 Bad commands (non-finite, out of range, wrong shape) are clamped or rejected, counted in
-``counters`` and logged; the plant keeps going (also through a diverged integration, which can only
-come from the Euler angles' gimbal lock at |theta| = 90 deg: counted, last state held).
-Deterministic: same inputs, same outputs, bit for bit.
+``counters`` and logged; the plant keeps going. Deterministic: same inputs, same outputs, bit for bit.
 
 ``FullyActuatedPlant`` (the paper's numerical experiment: every coordinate actuated, the generalised
 force applied directly, no ground) is integrated by the same kernel, the one RK4 of both plants,
@@ -72,6 +79,10 @@ class PlantConfig:
         airborne (then the base velocities are kept).
     initial_rotor_speed: rad/s (4).
     noise_seed: seed of the optional sensor noise (the sensors use it; the physics is noise-free).
+    crash_impact_speed_mps: a touchdown descending faster than this (m/s, at the start of the step
+        that touches down) is a crash (6 m/s: a fall from 1.8 m; a landing comes down at < 1 m/s).
+    crash_tilt_rad: a touchdown with the body z axis tilted more than this from the vertical (rad,
+        at the start of that step) is a crash (landing on its side or back).
     """
 
     model: str = "full"
@@ -87,6 +98,8 @@ class PlantConfig:
     noise_seed: int = 0
     uncertainty: Uncertainty = field(default_factory=Uncertainty)
     bias: Bias = field(default_factory=Bias)
+    crash_impact_speed_mps: float = 6.0
+    crash_tilt_rad: float = math.radians(60.0)
 
     def __post_init__(self):
         model_id(self.model)
@@ -110,6 +123,10 @@ class PlantConfig:
             raise ValueError(f"initial_q: z = {self.initial_q[2]} is below the ground (z >= 0)")
         if abs(self.initial_q[4]) >= math.pi / 2:
             raise ValueError("initial_q: |theta| must be below 90 deg (gimbal lock)")
+        if not (math.isfinite(self.crash_impact_speed_mps) and self.crash_impact_speed_mps > 0):
+            raise ValueError(f"crash_impact_speed_mps must be > 0 (m/s), got {self.crash_impact_speed_mps!r}")
+        if not (math.isfinite(self.crash_tilt_rad) and 0 < self.crash_tilt_rad <= math.pi):
+            raise ValueError(f"crash_tilt_rad must be in (0, pi] (rad), got {self.crash_tilt_rad!r}")
 
     @property
     def nominal_params(self) -> UAMParams:
@@ -325,7 +342,7 @@ class Plant:
 
     COUNTER_NAMES = ("steps", "motor_nonfinite", "motor_out_of_range", "joint_nonfinite",
                      "joint_torque_clamped", "commands_rejected", "liftoffs", "touchdowns",
-                     "state_nonfinite")
+                     "state_nonfinite", "crashes", "steps_crashed")
 
     def __init__(self, config: PlantConfig | None = None):
         self.config = config if config is not None else PlantConfig()
@@ -342,6 +359,8 @@ class Plant:
         self._tau_lim = cfg.joint_torque_limit
         self._dist_kind = cfg.disturbance
         self._bias = cfg.bias
+        self._crash_speed = cfg.crash_impact_speed_mps
+        self._crash_cos_tilt = math.cos(cfg.crash_tilt_rad)
         self.counters: dict[str, int] = {k: 0 for k in self.COUNTER_NAMES}
         self.reset()
 
@@ -361,6 +380,7 @@ class Plant:
         self._motor = np.zeros(4)
         self._tau = np.zeros(2)
         self._dist = np.zeros(8)
+        self._crashed = False
         ddq = self._accel()
         self._state = self._make_state(ddq)
         return self._state
@@ -378,6 +398,11 @@ class Plant:
     @property
     def time_us(self) -> int:
         return self._time_us
+
+    @property
+    def crashed(self) -> bool:
+        """In the crash state (module docstring): resting on the ground, motors stopped."""
+        return self._crashed
 
     # -- input checking: clamp / reject, count, log
 
@@ -425,6 +450,8 @@ class Plant:
         ``joint_torques`` (2, N m) held; returns the state at the new time."""
         self._motor = self._clean_motor(motor_commands)
         self._tau = self._clean_joint(joint_torques)
+        if self._crashed:
+            return self._step_crashed()
         if self._dist_kind != "none" and self._airborne_since_us is not None:
             t_s = (self._time_us - self._airborne_since_us) * 1e-6
             self._dist = dist_mod.generalised_disturbance(self._dist_kind, t_s, self._x[0:8], self._bias)
@@ -432,24 +459,73 @@ class Plant:
             self._mid, self._x, self._on_ground, True, self._motor * self._omega_max, self._tau, self._dist,
             self._p, self._rp, self._dt, self._substeps)
         if not finite:
-            # only reachable through the Euler angles' gimbal lock (|theta| -> 90 deg): keep the
-            # process alive, hold the last finite state, make it visible
+            # a NaN or inf in the integrator (in a tumble: the Euler angles' gimbal lock at
+            # |theta| = 90 deg) is never propagated: the vehicle has crashed
             self._count("state_nonfinite", f"integration diverged at t = {self._time_us} us "
-                        f"(theta = {self._x[4]:.3f} rad, gimbal lock at +-pi/2); last state held")
-            out = np.concatenate((self._x, self._state.ddq, self._state.rotor_thrust, self._tau, self._dist))
-            on_ground, n_lift, n_touch = self._on_ground, 0, 0
+                        f"(theta = {self._x[4]:.3f} rad, gimbal lock at +-pi/2)")
+            return self._crash(out, "the integration became non-finite")
         if n_lift or n_touch:
             self.counters["liftoffs"] += n_lift
             self.counters["touchdowns"] += n_touch
             if liftoff >= 0 and self._airborne_since_us is None:
                 self._airborne_since_us = self._time_us + (liftoff * self.config.step_us) // self._substeps
                 log.info("plant: lift-off at t = %d us", self._airborne_since_us)
+            if n_touch:
+                why = self._impact(self._x)
+                if why is not None:
+                    return self._crash(out, why)
         self._x = out[0:20].copy()
         self._on_ground = on_ground
         self._time_us += self._step_us
         self.counters["steps"] += 1
         self._state = PlantState(self._time_us, out[0:8], out[8:16], out[20:28], out[16:20], out[28:32],
                                  out[32:34], out[34:42], on_ground, self._airborne_since_us)
+        return self._state
+
+    # -- the crash state (module docstring, "Crash")
+
+    def _impact(self, x) -> str | None:
+        """Why a touchdown from state ``x`` (the step's start) is a crash, or None for a landing."""
+        descent = -float(x[10])  # m/s, model z is up
+        cos_tilt = math.cos(x[3]) * math.cos(x[4])  # body z axis . world z axis
+        if descent > self._crash_speed:
+            return f"ground impact at {descent:.1f} m/s (limit {self._crash_speed:g} m/s)"
+        if cos_tilt < self._crash_cos_tilt:
+            return (f"touchdown tilted {math.degrees(math.acos(max(-1.0, min(1.0, cos_tilt)))):.0f} deg "
+                    f"(limit {math.degrees(math.acos(self._crash_cos_tilt)):.0f} deg)")
+        return None
+
+    def _crash(self, out: np.ndarray, why: str) -> PlantState:
+        """Enter the crash state from the step's result ``out`` (packed, possibly non-finite): rest on
+        the ground where it came down, level, yaw kept, rates zero, rotors and arm motors stopped."""
+        x = np.zeros(N_STATE)
+        for i in (0, 1, 5, 6, 7):  # x, y, yaw, joint angles: the new value, else the last, else 0
+            v = float(out[i])
+            if not math.isfinite(v):
+                v = float(self._x[i])
+            x[i] = v if math.isfinite(v) else 0.0
+        x[5] = math.remainder(x[5], 2.0 * math.pi)
+        self._x = x
+        self._on_ground = True
+        self._crashed = True
+        self.counters["crashes"] += 1
+        log.error("plant: CRASH at t = %d us: %s; the vehicle rests on the ground at x %.2f, y %.2f m, "
+                  "motors stopped (%d crash(es) so far)", self._time_us, why, x[0], x[1], self.counters["crashes"])
+        return self._step_crashed(may_end=False)
+
+    def _step_crashed(self, may_end: bool = True) -> PlantState:
+        """A step in the crash state: the rest state held. It ends at a later step whose motor
+        commands are all zero (``may_end``: this is such a later step)."""
+        self._tau = np.zeros(2)
+        self._dist = np.zeros(8)
+        if may_end and not self._motor.any():
+            self._crashed = False
+            log.warning("plant: motors commanded off after the crash at t = %d us: the vehicle rests on the "
+                        "ground and may fly again", self._time_us)
+        self._time_us += self._step_us
+        self.counters["steps"] += 1
+        self.counters["steps_crashed"] += 1
+        self._state = self._make_state(np.zeros(8))
         return self._state
 
     def _make_state(self, ddq) -> PlantState:
@@ -466,6 +542,7 @@ class Plant:
             disturbance=self._dist.copy(),
             on_ground=self._on_ground,
             airborne_since_us=self._airborne_since_us,
+            crashed=self._crashed,
         )
 
 

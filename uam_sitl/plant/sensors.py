@@ -4,10 +4,17 @@
 like a motion-capture system). The in-process reproduction passes its state through exactly this
 function and the autopilot's ``estimate_from_odometry``, so SITL and in-process see the same numbers.
 ``arm_state_from_state`` is the joint state the plant publishes on ``uam/S/arm/state``, in both too.
+
+The functions the plant publishes through (``odometry_from_state``, ``arm_state_from_state``,
+``hil_frame_from_state``) take any state: :func:`bounded_state` first replaces non-finite values by 0 and
+clamps the rest into ``STATE_LIMITS`` (far beyond any flight, inside every MAVLink field's range and
+the ISA formulas' domain), so the readings are always finite and every message encodes and decodes.
+A state within the limits passes unchanged (bit for bit).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -16,6 +23,43 @@ import numpy as np
 from uam_sitl.contracts import codec, frames, geo
 from uam_sitl.plant.state import PlantState
 from uam_sitl.contracts.linalg import matvec
+
+
+# |value| limits of a state the sensors report (bounded_state): position north/west (m), height (m;
+# ISA and alt_mm stay valid), Euler and joint angles (rad), velocities (m/s, rad/s), accelerations
+# (m/s^2, rad/s^2), joint torques (N m)
+POSITION_LIMIT_M = 1.0e6
+HEIGHT_LIMIT_M = 1.0e4
+ANGLE_LIMIT_RAD = 1.0e4
+RATE_LIMIT = 1.0e3
+ACCEL_LIMIT = 1.0e5
+TORQUE_LIMIT_NM = 1.0e6
+STATE_LIMITS = ((POSITION_LIMIT_M, POSITION_LIMIT_M, HEIGHT_LIMIT_M) + (ANGLE_LIMIT_RAD,) * 5  # q
+                + (RATE_LIMIT,) * 8  # dq
+                + (ACCEL_LIMIT,) * 8  # ddq
+                + (TORQUE_LIMIT_NM,) * 2)  # joint_torque
+
+
+def _bounded(values: list) -> tuple[list, int]:
+    out, n = [], 0
+    for v, lim in zip(values, STATE_LIMITS):
+        if not -lim <= v <= lim:  # also NaN
+            n += 1
+            v = 0.0 if v != v else max(-lim, min(lim, v))
+        out.append(v)
+    return out, n
+
+
+def bounded_state(state: PlantState) -> tuple[PlantState, int]:
+    """(``state`` with q, dq, ddq and joint_torque inside ``STATE_LIMITS``, number of values changed):
+    non-finite values become 0, the others are clamped. ``state`` itself when nothing is out of range."""
+    values = state.q.tolist() + state.dq.tolist() + state.ddq.tolist() + state.joint_torque.tolist()
+    # every |value| is at most their sum, and every limit is at least RATE_LIMIT (NaN/inf fail here)
+    if sum(map(abs, values)) <= RATE_LIMIT or all(-lim <= v <= lim for v, lim in zip(values, STATE_LIMITS)):
+        return state, 0
+    out, n = _bounded(values)
+    return dataclasses.replace(state, q=np.array(out[0:8]), dq=np.array(out[8:16]), ddq=np.array(out[16:24]),
+                               joint_torque=np.array(out[24:26])), n
 
 
 @dataclass(frozen=True)
@@ -37,12 +81,14 @@ class Odometry:
 def arm_state_from_state(state: PlantState) -> codec.ArmState:
     """The joints at ``state.time_us``: angles (rad), rates (rad/s) and the torques applied over the
     step that ended there (N m)."""
+    state, _ = bounded_state(state)
     q, dq, tau = state.q, state.dq, state.joint_torque
     return codec.ArmState(state.time_us, float(q[6]), float(q[7]), float(dq[6]), float(dq[7]),
                           float(tau[0]), float(tau[1]))
 
 
 def odometry_from_state(state: PlantState) -> Odometry:
+    state, _ = bounded_state(state)
     q, dq = state.q, state.dq
     euler_ned = frames.euler_ned_from_model(q[3:6])
     quat = frames.quaternion_from_euler(*euler_ned)
@@ -325,7 +371,9 @@ def hil_frame_from_state(state: PlantState, *, home: geo.Home = geo.DEFAULT_HOME
                          noise: SensorNoise | None = None, rng: np.random.Generator | None = None) -> HilFrame:
     """One step's sensor frame in plain float arithmetic (no small numpy arrays: ~10 us instead of
     ~50 us). The formulas are those of ``frames`` (rotation_zyx, quaternion_from_euler, the NWU/NED
-    flip, euler_rates_to_body_rates_matrix) written out; the unit tests hold them equal."""
+    flip, euler_rates_to_body_rates_matrix) written out; the unit tests hold them equal. Any state:
+    it is bounded first (:func:`bounded_state`)."""
+    state, _ = bounded_state(state)
     x, y, z, phi, theta, psi = state.q[0:6].tolist()
     dx, dy, dz, dphi, dtheta, dpsi = state.dq[0:6].tolist()
     ax, ay, az = state.ddq[0:3].tolist()

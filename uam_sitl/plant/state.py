@@ -20,6 +20,7 @@ class PlantState:
     disturbance:  the generalised disturbance force acting             (N, N m; 8-vector like q)
     on_ground:    resting on the ground (contact active)
     airborne_since_us: sim time of the first lift-off, None before it
+    crashed:      the vehicle crashed and rests on the ground, its motors stopped (plant.py, "Crash")
     """
 
     time_us: int
@@ -32,3 +33,4 @@ class PlantState:
     disturbance: np.ndarray
     on_ground: bool
     airborne_since_us: int | None = None
+    crashed: bool = False

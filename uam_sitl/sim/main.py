@@ -188,7 +188,8 @@ class SimServer(plant_loop.Backend):
         self._next_status = 0.0
         self._step_i = 0
         self._counters = {k: 0 for k in ("steps", "lockstep_starts", "late_replies", "stale_replies",
-                                         "late_torque", "torque_in_lockstep", "plant_failures")}
+                                         "late_torque", "torque_in_lockstep", "plant_failures",
+                                         "sensor_values_clamped", "publish_errors")}
 
     # --- lifecycle -----------------------------------------------------------------------------------------
     def open(self) -> "SimServer":
@@ -310,15 +311,28 @@ class SimServer(plant_loop.Backend):
 
         The autopilot's reply is the longer way round each step (measured: the torque is back first in
         three steps of four), and the autopilot needs the joints of t_k only after its reply (its
-        flight controller takes those of t_{k-1}): the TCP frame goes first, the Zenoh put after it."""
+        flight controller takes those of t_{k-1}): the TCP frame goes first, the Zenoh put after it.
+
+        A state beyond what the messages carry is bounded first (``sensors.bounded_state``, counted);
+        an unexpected failure to publish is logged (rate-limited) and counted, and the plant goes on."""
         t_k = state.time_us
-        if self.link.connected:
-            with_gps = t_k >= self._next_gps_us
-            if with_gps:
-                self._next_gps_us = t_k + self.config.gps_period_us
-            self.link.send(encode_step(self.link.mav, state, self.setup, with_gps=with_gps))
-        if self.arm_bus is not None:
-            self.arm_bus.publish_state(sensors.arm_state_from_state(state))
+        state, n_clamped = sensors.bounded_state(state)
+        if n_clamped:
+            self._counters["sensor_values_clamped"] += n_clamped
+            _limited.so_far(self._counters["sensor_values_clamped"],
+                            "state at t=%d us out of the sensors' range: %d value(s) bounded", t_k, n_clamped)
+        try:
+            if self.link.connected:
+                with_gps = t_k >= self._next_gps_us
+                if with_gps:
+                    self._next_gps_us = t_k + self.config.gps_period_us
+                self.link.send(encode_step(self.link.mav, state, self.setup, with_gps=with_gps))
+            if self.arm_bus is not None:
+                self.arm_bus.publish_state(sensors.arm_state_from_state(state))
+        except Exception:  # noqa: BLE001 - no state may stop the plant
+            n = self._count("publish_errors")
+            _limited(n, "publishing the state at t=%d us failed (%d so far)", t_k, n, level=logging.ERROR,
+                     exc_info=True)
 
     def _answers_in_lockstep(self, t_k: int, stop) -> bool:
         """Wait (bounded) for the actuator reply and the arm torque stamped ``t_k`` and take them; late
