@@ -69,6 +69,7 @@ COUNTERS = (
     "duplicate_arm_state",  # an arm state with the same time as the previous one
     "time_reset",          # sim time went back (plant restarted): history cleared
     "law_errors",          # the law raised or returned a non-finite torque (zero torque sent)
+    "worker_errors",       # an unexpected exception in handling one input (logged; the worker goes on)
     "deferred",            # arm states answered by the worker (inputs not yet here), not inline
     "older_vehicle_state",  # answered with a vehicle state older than t_{k-1} (lockstep broken or late)
     "reordered_inputs",    # a vehicle state or setpoint that arrived after a newer one (put back in order)

@@ -103,7 +103,10 @@ class Answerer:
             if item is _STOP:
                 continue
             if callable(item):
-                item()
+                try:
+                    item()
+                except Exception as exc:  # noqa: BLE001 - no job may stop the answers
+                    self._job_failed(exc)
                 continue
             with self.cond:
                 while self._busy:  # an inline answer of an earlier state is still going
@@ -111,11 +114,22 @@ class Answerer:
                 self._busy = True
             try:
                 self._answer_and_publish(item)
+            except Exception as exc:  # noqa: BLE001 - one arm state that fails must not stop the worker
+                self._job_failed(exc)
             finally:
                 with self.cond:
                     self._busy = False
                     self._pending -= 1
                     self.cond.notify_all()
+
+    def _job_failed(self, exc: Exception) -> None:
+        """An unexpected exception in handling one input: counted (``worker_errors``), logged
+        (rate-limited, with the traceback); the worker goes on with the next one."""
+        with self.cond:
+            self.counters["worker_errors"] += 1
+            n = self.counters["worker_errors"]
+        limited(n, "arm controller worker: handling an input failed (%s); %d so far", exc, n, level=logging.ERROR,
+                exc_info=True)
 
     def _answer_and_publish(self, st: ArmState) -> None:
         torque, acks = self.answer_with_acks(st)

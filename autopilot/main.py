@@ -56,6 +56,7 @@ from .vehicle import MissionCurrent, MissionItemReached, StatusText, Vehicle
 
 log = logging.getLogger("autopilot")
 _first_errors = logutil.LimitedLog(log, first=10, every=None)
+_input_errors = logutil.LimitedLog(log, first=10, every=1000)
 
 M = mavlink
 # The arm state of step t_k comes over Zenoh while HIL_SENSOR(t_k) comes over TCP: wait this long for
@@ -71,7 +72,7 @@ BAD_INPUT_REPORT_WALL_S = 10.0  # how often new bad-input counts are summarised 
 BAD_INPUT_COUNTERS = ("rx_bad_crc", "rx_bad_frame", "rx_unknown_msg", "rx_errors", "rx_bad", "bad_odometry",
                       "bad_arm_state", "setpoints_rejected", "param_refused", "param_unknown", "out_of_sequence",
                       "bad_requests", "unsupported", "command_errors", "step_errors", "bad_hil_state",
-                      "sensor_time_not_increasing")
+                      "sensor_time_not_increasing", "input_errors")
 STATE_SOURCES = ("odometry", "hil_state")
 GCS_TYPES = (M.MAV_TYPE_GCS, M.MAV_TYPE_ONBOARD_CONTROLLER)
 
@@ -128,7 +129,7 @@ class Autopilot:
             ep.sysid, extra={M.MAV_CMD_DO_SET_MISSION_CURRENT: self.mission_proto.set_current_command})
         self.counters = {"steps": 0, "slow_steps": 0, "steps_without_state": 0, "stale_state": 0, "bad_hil_state": 0,
                          "step_errors": 0, "rx_own_echo": 0, "rx_unhandled": 0, "timesync": 0,
-                         "statustexts": 0, "ftp_answers": 0}
+                         "statustexts": 0, "ftp_answers": 0, "input_errors": 0}
         # after the Vehicle's own listener (registered when it was built): it has the new law in force
         params.add_listener(self._on_param)
 
@@ -464,12 +465,23 @@ class Autopilot:
         wall = time.monotonic()
         if self.plant in readable:
             for step in self.plant.read():
-                self.on_step(step, wall)
+                self._guarded(self.on_step, step, wall)
         for link in self.links.links:
             if link in readable:
                 for rec in link.receive(wall):
-                    self.dispatch(rec, wall)
-        self.housekeeping(time.monotonic())
+                    self._guarded(self.dispatch, rec, wall)
+        self._guarded(self.housekeeping, time.monotonic())
+
+    def _guarded(self, handle, *args) -> None:
+        """``handle(*args)``; an unexpected exception is counted (``input_errors``) and logged
+        (the first ones, then every 1000th, with the traceback), and the loop goes on."""
+        try:
+            handle(*args)
+        except Exception:  # noqa: BLE001 - no input may stop the autopilot
+            self.counters["input_errors"] += 1
+            n = self.counters["input_errors"]
+            _input_errors(n, "%s failed (%d so far)", getattr(handle, "__name__", handle), n, level=logging.ERROR,
+                          exc_info=True)
 
     def run(self, stop_flag) -> None:
         """Loop until ``stop_flag.is_set()`` (checked at least every ``LOOP_TIMEOUT_WALL_S``)."""

@@ -85,6 +85,12 @@ AUTOPILOT_PARAMETERS: tuple[ParamDef, ...] = (
     _real("ARM_Q1_MAX", math.pi / 2, -math.pi, math.pi, "Joint 1 angle at DO_SET_ACTUATOR +1 (rad)"),
     _real("ARM_Q2_MIN", -math.pi / 2, -math.pi, math.pi, "Joint 2 angle at DO_SET_ACTUATOR -1 (rad)"),
     _real("ARM_Q2_MAX", math.pi / 2, -math.pi, math.pi, "Joint 2 angle at DO_SET_ACTUATOR +1 (rad)"),
+    # the failure detector (autopilot/commander/failure_detector.py): a crash -> "crash detected", disarm
+    _real("FD_FAIL_R", 60.0, 0.0, 180.0, "Roll beyond this (deg) for FD_FAIL_R_TTRI is a crash; 0 check off"),
+    _real("FD_FAIL_P", 60.0, 0.0, 180.0, "Pitch beyond this (deg) for FD_FAIL_P_TTRI is a crash; 0 check off"),
+    _real("FD_FAIL_R_TTRI", 0.3, 0.02, 5.0, "Roll failure trigger time (s, sim time)"),
+    _real("FD_FAIL_P_TTRI", 0.3, 0.02, 5.0, "Pitch failure trigger time (s, sim time)"),
+    _real("UAM_FD_IMP_SPD", 3.0, 0.0, 50.0, "Velocity lost within one step (m/s) that is an impact (crash); 0 off"),
 )
 
 

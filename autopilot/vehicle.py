@@ -145,6 +145,7 @@ class Vehicle:
         self.intake.take(t_us, estimate, arm)
         cmd = self.commander
         cmd.update_landed(t_us)
+        cmd.check_failure(t_us)
         if cmd.arming_tick_due:
             self.control.reset()
             cmd.arming_tick(t_us)

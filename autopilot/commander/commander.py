@@ -13,6 +13,7 @@ from ..events import SEV_CRITICAL, SEV_INFO, SEV_WARNING, ArmedChanged, ModeChan
 from ..geofence import GF_NONE, GF_WARNING, geofence_mode
 from ..mission import MISSION_STATE_NOT_STARTED, MISSION_STATE_PAUSED
 from ..requests import CommandResult
+from .failure_detector import FailureDetector, FailureLimits
 from .rules import prearm_failures
 
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
@@ -34,6 +35,8 @@ class Commander:
     items, its state), ``config`` and ``params``. Drives ``navigator`` (enter / tick a mode's
     behaviour, home). Posts StatusText, ModeChanged and ArmedChanged to ``events``. ``fence``: the
     geofence (``autopilot.geofence.GeofenceStore``; None: none) judged each step (:meth:`check_fence`).
+    ``failure``: the failure detector (:class:`~autopilot.commander.failure_detector.FailureDetector`)
+    judged each step while armed (:meth:`check_failure`).
     """
 
     def __init__(self, config, params, intake, links, land, navigator, mission, events, fence=None) -> None:
@@ -52,7 +55,8 @@ class Commander:
         self._arm_tick_pending = False  # armed, the targets are set on the next step (the arming tick)
         self._airborne_since_arming = False
         self.armed_since_us: int | None = None  # sim time of the arming tick
-        self.counters = {"commands_refused": 0, "mode_changes": 0, "failsafes": 0}
+        self.failure = FailureDetector()
+        self.counters = {"commands_refused": 0, "mode_changes": 0, "failsafes": 0, "crashes_detected": 0}
 
     # --- state ----------------------------------------------------------------------------------------
     @property
@@ -221,6 +225,24 @@ class Commander:
             if self._mode == "AUTO.MISSION":
                 self.switch("AUTO.RTL", t_us, "mission return")
         self._auto_disarm(t_us)
+
+    def check_failure(self, t_us: int) -> None:
+        """The failure detector on the last step's estimate, while armed: a crash is reported
+        ("crash detected", critical) and the vehicle disarmed at once, in the air too."""
+        intake = self._intake
+        if not (self._armed and intake.ok):
+            self.failure.reset()
+            return
+        pose = intake.estimate.pose
+        # NED roll = phi, NED pitch = -theta (frames.euler_ned_from_model); the limits are symmetric
+        why = self.failure.update(t_us, float(pose[3]), float(pose[4]), intake.vel_ned,
+                                  FailureLimits.from_params(self.params))
+        if why is None:
+            return
+        self.counters["crashes_detected"] += 1
+        self.failure.reset()
+        self.failsafe(why)
+        self.disarm(t_us, True, "crash detected")
 
     def check_fence(self, t_us: int) -> None:
         """Judge the geofence at the last step's position (every step, so SYS_STATUS shows it). A new
