@@ -463,7 +463,7 @@ class Plant:
             # |theta| = 90 deg) is never propagated: the vehicle has crashed
             self._count("state_nonfinite", f"integration diverged at t = {self._time_us} us "
                         f"(theta = {self._x[4]:.3f} rad, gimbal lock at +-pi/2)")
-            return self._crash(out, "the integration became non-finite")
+            return self._crash(self._x, "the integration became non-finite")  # where the step began
         if n_lift or n_touch:
             self.counters["liftoffs"] += n_lift
             self.counters["touchdowns"] += n_touch
@@ -495,14 +495,12 @@ class Plant:
                     f"(limit {math.degrees(math.acos(self._crash_cos_tilt)):.0f} deg)")
         return None
 
-    def _crash(self, out: np.ndarray, why: str) -> PlantState:
-        """Enter the crash state from the step's result ``out`` (packed, possibly non-finite): rest on
-        the ground where it came down, level, yaw kept, rates zero, rotors and arm motors stopped."""
+    def _crash(self, where: np.ndarray, why: str) -> PlantState:
+        """Enter the crash state at ``where`` (a state: the touchdown's, or the last finite one): rest
+        on the ground there, level, yaw and joint angles kept, rates zero, rotors and arm motors stopped."""
         x = np.zeros(N_STATE)
-        for i in (0, 1, 5, 6, 7):  # x, y, yaw, joint angles: the new value, else the last, else 0
-            v = float(out[i])
-            if not math.isfinite(v):
-                v = float(self._x[i])
+        for i in (0, 1, 5, 6, 7):  # x, y, yaw, joint angles
+            v = float(where[i])
             x[i] = v if math.isfinite(v) else 0.0
         x[5] = math.remainder(x[5], 2.0 * math.pi)
         self._x = x
