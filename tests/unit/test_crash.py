@@ -298,11 +298,11 @@ def _critical(sim) -> list[str]:
 
 
 def test_a_flip_is_detected_the_vehicle_disarms_and_the_plant_goes_on():
-    """Attitude gains of 0 (in range) and a reposition flip the vehicle: "crash detected", critical,
+    """Attitude gains near their lower bound and a reposition flip the vehicle: "crash detected", critical,
     a disarm in the air; the plant comes to rest on the ground and keeps stepping."""
     sim = _hovering_sim()
     for name in ("ATT_ISMC_K1", "ATT_ISMC_K2", "ATT_ISMC_W"):
-        assert sim.params.set(name, 0.0)[0]
+        assert sim.params.set(name, 0.001)[0]
     sim.command(M.MAV_CMD_DO_REPOSITION, -1, 1, 0, NAN, 47.3977 + 0.0002, 8.5456, 490.0)
     assert sim.run(5.0, until=lambda s: not s.vehicle.armed), "the flipped vehicle did not disarm"
     texts = _critical(sim)
