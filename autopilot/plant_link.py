@@ -129,7 +129,7 @@ def odometry_from_hil_state(msg, home: geo.Home) -> Odometry:
     north, east, down = geo.ned_from_geodetic(home, geo.from_e7(msg.lat), geo.from_e7(msg.lon), msg.alt / 1000.0)
     f32 = np.float32
     q = np.array(msg.attitude_quaternion, dtype=f32)
-    if not (np.all(np.isfinite(q)) and 0.9 < float(np.linalg.norm(q)) < 1.1):
+    if not (np.all(np.isfinite(q)) and 0.9 < float(np.linalg.norm(q.astype(float))) < 1.1):  # no float32 overflow
         raise ValueError(f"HIL_STATE_QUATERNION quaternion not unit: {q}")
     rates = np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], dtype=f32)
     if not np.all(np.isfinite(rates)):

@@ -22,7 +22,6 @@ from autopilot.plant_link import PlantLink
 from uam_sitl.contracts import codec
 from uam_sitl.contracts.instance import endpoints
 from uam_sitl.contracts.mav import COMP_SIM, mavlink as M, new_mavlink
-from uam_sitl.control.estimator import estimate_from_odometry
 from uam_sitl.model.params import PHYSICAL
 from uam_sitl.model.rotors import RotorConfig, command_from_thrust
 from uam_sitl.plant import sensors
@@ -208,9 +207,31 @@ def test_the_zenoh_codec_decodes_any_payload_or_raises_codec_error():
     assert decoded > 0 and refused > 0 and decoded + refused == 6000
 
 
-def test_the_autopilot_flies_on_through_frames_of_any_state():
+F32_EXTREMES = (0.0, 3.0e38, -3.0e38, math.inf, -math.inf, math.nan, 1e10, -1e10, 1.0, -1.0)
+
+
+def _raw_step(mav, rng, t_us) -> bytes:
+    """ODOMETRY, HIL_STATE_QUATERNION and HIL_SENSOR as a hostile plant could send them: any float32,
+    any integer in the fields' ranges."""
+    def f(n):
+        return [float(rng.choice(F32_EXTREMES)) if rng.random() < 0.5 else float(rng.normal() * 1e3)
+                for _ in range(n)]
+    cov = [NAN] + [0.0] * 20
+    i32 = lambda: int(rng.integers(-2**31, 2**31))  # noqa: E731
+    i16 = lambda: int(rng.integers(-2**15, 2**15))  # noqa: E731
+    out = mav.odometry_encode(t_us, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD, *f(3), f(4), *f(6), cov, cov,
+                              0, 6, 100).pack(mav)
+    out += mav.hil_state_quaternion_encode(t_us, f(4), *f(3), i32(), i32(), i32(), i16(), i16(), i16(), 0, 0,
+                                           i16(), i16(), i16()).pack(mav)
+    out += mav.hil_sensor_encode(t_us, *f(13), 0x1FFF, 0).pack(mav)
+    return out
+
+
+@pytest.mark.parametrize("state_source", ["odometry", "hil_state"])
+def test_the_autopilot_flies_on_through_frames_of_any_state(state_source):
     """An armed, flying autopilot fed 500 steps of extreme HIL frames through its MAVLink face
-    (PlantLink.feed -> Autopilot.on_step): nothing raises, the motor commands stay in 0..1."""
+    (PlantLink.feed -> Autopilot.on_step), half of them from extreme plant states, half with any
+    float32 in the fields (NaN, inf, 3e38): nothing raises, the motor commands stay in 0..1."""
     sim = Sim()
     sim.run(0.5)
     sim.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
@@ -218,19 +239,24 @@ def test_the_autopilot_flies_on_through_frames_of_any_state():
     sim.run(4.0)
     assert sim.vehicle.armed and sim.ned()[2] < -1.0
     ap = Autopilot(endpoints(0), AutopilotConfig(arm_alive_at_start=True), sim.params, zenoh=False,
-                   vehicle=sim.vehicle)
+                   vehicle=sim.vehicle, state_source=state_source)
     sent = []
     ap.plant.send_actuators = lambda t, motors, armed: sent.append((t, tuple(motors))) or True
     mav = new_mavlink(1, COMP_SIM)
     rng = np.random.default_rng(3)
     t0 = sim.t_us
     for k in range(500):
-        state = _extreme_state(rng, t0 + (k + 1) * 10_000)
-        for step in ap.plant.feed(encode_step(mav, state, SensorSetup(), with_gps=k % 10 == 0)):
+        t_us = t0 + (k + 1) * 10_000
+        data = encode_step(mav, _extreme_state(rng, t_us), SensorSetup(), with_gps=k % 10 == 0) if k % 2 \
+            else _raw_step(mav, rng, t_us)
+        for step in ap.plant.feed(data):
             ap.on_step(step, time.monotonic())
     assert len(sent) == 500 and ap.counters["step_errors"] == 0
     assert all(0.0 <= m <= 1.0 for _, motors in sent for m in motors)
-    est = estimate_from_odometry(ap.plant.odometry)
+    assert ap.plant.counters["rx_bad"] == 0
+    if state_source == "odometry":
+        assert ap.plant.counters["bad_odometry"] > 0  # the hostile ones dropped
+    est = ap.vehicle.intake.estimate
     assert _finite(est.pose) and _finite(est.rates)
 
 
