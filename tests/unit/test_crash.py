@@ -111,6 +111,17 @@ def test_a_non_finite_integration_is_a_crash_never_a_nan():
     assert _base_at_rest(states[-1]) and states[-1].time_us == 500_000
 
 
+def test_a_nan_that_got_through_to_the_integrator_is_a_crash(monkeypatch):
+    """Should a NaN torque ever pass the command checks, the plant does not propagate it."""
+    plant = Plant(PlantConfig(initial_q=(0.5, 0.0, 2.0, 0.0, 0.0, 0.0, 0.2, 0.0)))
+    for _ in range(5):
+        plant.step((U_HOVER,) * 4, (0.0, 0.0))
+    monkeypatch.setattr(plant, "_clean_joint", lambda _tau: np.array([NAN, 0.0]))
+    s = plant.step((U_HOVER,) * 4, (NAN, 0.0))
+    assert s.crashed and plant.counters["state_nonfinite"] == 1 and _at_rest(s)
+    assert s.q[0] == pytest.approx(0.5, abs=1e-3) and s.q[6] == pytest.approx(0.2, abs=1e-2)  # where the step began
+
+
 def test_crash_limits_are_checked():
     for kwargs in ({"crash_impact_speed_mps": 0.0}, {"crash_impact_speed_mps": NAN}, {"crash_tilt_rad": 0.0},
                    {"crash_tilt_rad": 4.0}):
