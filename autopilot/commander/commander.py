@@ -35,8 +35,8 @@ class Commander:
     items, its state), ``config`` and ``params``. Drives ``navigator`` (enter / tick a mode's
     behaviour, home). Posts StatusText, ModeChanged and ArmedChanged to ``events``. ``fence``: the
     geofence (``autopilot.geofence.GeofenceStore``; None: none) judged each step (:meth:`check_fence`).
-    ``failure``: the failure detector (:class:`~autopilot.commander.failure_detector.FailureDetector`)
-    judged each step while armed (:meth:`check_failure`).
+    Its ``failure`` (:class:`~autopilot.commander.failure_detector.FailureDetector`) is judged each
+    step while armed (:meth:`check_failure`).
     """
 
     def __init__(self, config, params, intake, links, land, navigator, mission, events, fence=None) -> None:

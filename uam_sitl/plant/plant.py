@@ -24,8 +24,8 @@ there (the disturbance is evaluated at the start of each step and held, like the
 Crash (``PlantState.crashed``): a touchdown faster than ``crash_impact_speed_mps`` or more tilted
 than ``crash_tilt_rad``, or an integration that became non-finite (the Euler angles' gimbal lock at
 |theta| = 90 deg in a tumble), ends in the crash state: the vehicle rests on the ground where it came
-down (z = 0, level, yaw kept, every rate zero, the joints still where they were), its rotors and the
-arm's motors stopped. While crashed the plant keeps stepping and holds that rest state (sim time
+down (for a non-finite integration: below where the step began) with z = 0, level, yaw and joint
+angles kept, every rate zero, its rotors and the arm's motors stopped. While crashed the plant keeps stepping and holds that rest state (sim time
 advances, every value finite) and ignores the commands, until a step whose motor commands are all
 zero (the autopilot disarmed): from then on it is an ordinary vehicle resting on the ground. Each
 crash is counted (``crashes``) and logged (ERROR). A crash never raises.
