@@ -112,12 +112,13 @@ def test_a_non_finite_integration_is_a_crash_never_a_nan():
 
 
 def test_a_nan_that_got_through_to_the_integrator_is_a_crash(monkeypatch):
-    """Should a NaN torque ever pass the command checks, the plant does not propagate it."""
+    """Should a NaN ever reach the integrator past the command checks (here through the generalised
+    disturbance, which enters the compiled step unchecked), the plant does not propagate it."""
     plant = Plant(PlantConfig(initial_q=(0.5, 0.0, 2.0, 0.0, 0.0, 0.0, 0.2, 0.0)))
     for _ in range(5):
         plant.step((U_HOVER,) * 4, (0.0, 0.0))
-    monkeypatch.setattr(plant, "_clean_joint", lambda _tau: np.array([NAN, 0.0]))
-    s = plant.step((U_HOVER,) * 4, (NAN, 0.0))
+    monkeypatch.setattr(plant, "_dist", np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, NAN, 0.0]))
+    s = plant.step((U_HOVER,) * 4, (0.0, 0.0))
     assert s.crashed and plant.counters["state_nonfinite"] == 1 and _at_rest(s)
     assert s.q[0] == pytest.approx(0.5, abs=1e-3) and s.q[6] == pytest.approx(0.2, abs=1e-2)  # where the step began
 
