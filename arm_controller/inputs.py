@@ -16,6 +16,12 @@ whether an answer has to wait (:meth:`InputPolicy.vs_needed`) and what it is mad
 the caller (``arm_controller.worker``) holds :attr:`InputPolicy.cond` around every call and does the
 waiting; the in-process loop (``uam_sitl.paper.inprocess.ArmSide``) calls it with every input
 already there.
+
+Stamps are checked, not trusted (``lockstep.beyond_next_step``): a vehicle state or setpoint stamped
+beyond the step after the newest arm state answered cannot come from an honest autopilot (it has not
+seen that step), so it is refused on arrival and counted (``future_inputs``); while the step is not
+known yet (the first two arm states), what is beyond is dropped as soon as it is. A refused sample is
+never kept: it cannot push true ones out of the bounded history, stand in for t_{k-1}'s, or end a wait.
 """
 
 from __future__ import annotations
@@ -67,14 +73,46 @@ class InputPolicy:
     # --- inputs -----------------------------------------------------------------------------------------
     def push_vehicle_state(self, vs: VehicleState) -> None:
         self.counters["vehicle_states"] += 1
+        if self._refused(vs, "vehicle state"):
+            return
         if self.vehicle_states.insert(vs):
             self.counters["reordered_inputs"] += 1
         self.vs_stalled = False
 
     def push_setpoint(self, sp: ArmSetpoint) -> None:
         self.counters["setpoints"] += 1
+        if self._refused(sp, "setpoint"):
+            return
         if self.setpoints.insert(sp):
             self.counters["reordered_inputs"] += 1
+
+    @property
+    def step_us(self) -> int | None:
+        """The plant's step (sim time, us) as the last two arm states answered show it; None before."""
+        if self.prev_time is None or self.prev2_time is None:
+            return None
+        return self.prev_time - self.prev2_time
+
+    def _refused(self, sample, what: str) -> bool:
+        """True (counted ``future_inputs``, logged) when ``sample`` is stamped beyond the step after the
+        newest arm state answered."""
+        if not lockstep.beyond_next_step(sample.time_us, self.prev_time, self.step_us):
+            return False
+        self.counters["future_inputs"] += 1
+        n = self.counters["future_inputs"]
+        limited(n, "%s stamped t=%d us refused: beyond the step after the arm state t=%d us; %d so far",
+                what, sample.time_us, self.prev_time, n)
+        return True
+
+    def _drop_beyond_next_step(self) -> None:
+        """Drop the inputs kept from before the step was known that are beyond the next one now."""
+        step = self.step_us
+        if step is None:
+            return
+        limit = self.prev_time + step
+        dropped = self.vehicle_states.drop_after(limit) + self.setpoints.drop_after(limit)
+        if dropped:
+            self.counters["future_inputs"] += dropped
 
     def set_autopilot_alive(self, alive: bool) -> bool:
         """Record the autopilot's liveliness; True when it changed. Gone: its last state goes stale,
@@ -167,4 +205,5 @@ class InputPolicy:
             self.counters["no_vehicle_state"] += 1
         if self.prev_time is None or t > self.prev_time:
             self.prev2_time, self.prev_time = self.prev_time, t
+            self._drop_beyond_next_step()
         return Selected(vs, self.targets.as_setpoint(t))

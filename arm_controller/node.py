@@ -72,6 +72,7 @@ COUNTERS = (
     "deferred",            # arm states answered by the worker (inputs not yet here), not inline
     "older_vehicle_state",  # answered with a vehicle state older than t_{k-1} (lockstep broken or late)
     "reordered_inputs",    # a vehicle state or setpoint that arrived after a newer one (put back in order)
+    "future_inputs",       # ... stamped beyond the step after the newest arm state: refused, never kept
     "controls",            # joint-law configurations received (uam/S/arm/control)
     "garbled_control",     # ... that did not decode (no answer: their number is unknown)
     "controls_accepted",   # ... put in force at their step (acknowledged)

@@ -16,8 +16,15 @@ Keys come from ``uam_sitl.contracts.instance.Endpoints`` and payloads from ``uam
 * subscribes ``uam/S/arm/state`` (``codec.ArmState``): the newest one is :attr:`ArmLink.arm_state`;
   :meth:`ArmLink.arm_state_for` hands out the one of a given step (the flight controller's coupling
   terms use t_{k-1}'s, telemetry's NAMED_VALUE_FLOAT q1/q2 t_k's);
-* declares the liveliness token ``uam/S/alive/autopilot`` and watches ``uam/S/alive/arm``; changes are
-  queued and handed out by :meth:`ArmLink.take_alive_news` in the autopilot's loop.
+* declares the liveliness token ``uam/S/alive/autopilot`` and watches ``uam/S/alive/arm``. The arm
+  controller counts as alive while its token is there *and* the plant's arm states say it answers in
+  lockstep (``lockstep.arm_answers``: the torque the plant applied is recent), so a token declared by
+  anyone else does not hide a dead arm controller; changes are queued and handed out by
+  :meth:`ArmLink.take_alive_news` in the autopilot's loop.
+
+Stamps are checked (``lockstep.beyond_next_step``): an arm state stamped beyond the step after the
+autopilot's current one is refused on arrival and counted (``future_arm_state``); it is never waited
+for, never pushes a true one out of the history, never judges the arm controller.
 
 Zenoh callbacks run on Zenoh's threads: they only decode, store and append to a queue. A payload
 that does not decode is dropped, counted (``bad_arm_state``, ``bad_control_ack``) and logged. The
@@ -164,10 +171,15 @@ class ArmLink:
         self._acks: collections.deque = collections.deque()
         self._arm_state: codec.ArmState | None = None
         self._last_setpoint: codec.ArmSetpoint | None = None  # the last one published
+        self._current_us: int | None = None  # the autopilot's current step t_k (sim time, us), once known
+        self._step_us: int | None = None
+        self._token_alive = False  # the arm controller's liveliness token is there
+        self._answering = True  # the plant's newest arm state says the arm controller answers
         self.counters = {"arm_states": 0, "bad_arm_state": 0, "published": 0, "publish_errors": 0,
                          "setpoints_published": 0,
                          "arm_alive_changes": 0, "late_arm_state": 0, "reordered_arm_state": 0,
-                         "controls_published": 0, "control_acks": 0, "bad_control_ack": 0}
+                         "controls_published": 0, "control_acks": 0, "bad_control_ack": 0,
+                         "future_arm_state": 0, "arm_not_answering": 0}
 
     # --- lifecycle -----------------------------------------------------------------------------------
     def open(self) -> "ArmLink":
@@ -211,8 +223,35 @@ class ArmLink:
             return
         with self._lock:
             self.counters["arm_states"] += 1
-            self._take_in_order(st)
-            self._arm_state = self._history.newest
+            if lockstep.beyond_next_step(st.time_us, self._current_us, self._step_us):
+                self.counters["future_arm_state"] += 1
+                n = self.counters["future_arm_state"]
+                refused = True
+            else:
+                refused = False
+                self._take_in_order(st)
+                self._arm_state = self._history.newest
+                news = self._judge_answers(self._arm_state)
+        if refused:
+            _limited(n, "arm state stamped t=%d us refused: beyond the step after t=%s us (%d so far)",
+                     st.time_us, self._current_us, n)
+        elif news is not None:
+            log.warning("arm controller %s (plant: last torque applied t=%d us, arm state t=%d us)",
+                        "answers in lockstep again" if news else "NOT answering in lockstep",
+                        self._arm_state.torque_time_us, self._arm_state.time_us)
+
+    def _judge_answers(self, newest: codec.ArmState) -> bool | None:
+        """Under ``_lock``: whether the arm controller answers, from the plant's ``newest`` arm state;
+        the new verdict when it changed (queued as alive news when the token is there), else None."""
+        answering = lockstep.arm_answers(newest)
+        if answering == self._answering:
+            return None
+        self._answering = answering
+        if not answering:
+            self.counters["arm_not_answering"] += 1
+        if self._token_alive:
+            self._alive_news.append(answering)
+        return answering
 
     def _take_in_order(self, st: codec.ArmState) -> None:
         """Under ``_lock``: keep the history in time order (one that arrives after a newer one is
@@ -238,11 +277,14 @@ class ArmLink:
             self._acks.append(ack)
 
     def _on_arm_alive(self, sample) -> None:
-        alive = sample.kind == self._put_kind
+        token = sample.kind == self._put_kind
         with self._lock:
-            self._alive_news.append(alive)
+            self._token_alive = token
+            self._alive_news.append(token and self._answering)
             self.counters["arm_alive_changes"] += 1
-        log.info("arm controller %s (%s)", "alive" if alive else "LOST", sample.key_expr)
+            answering = self._answering
+        log.info("arm controller token %s (%s)%s", "declared" if token else "LOST", sample.key_expr,
+                 "" if answering else "; the plant says it does not answer in lockstep")
 
     # --- loop side ------------------------------------------------------------------------------------------
     @property
@@ -271,8 +313,20 @@ class ArmLink:
                     self.counters["late_arm_state"] += 1
             return lockstep.flight_control_arm_state(history, time_us + step_us)
 
+    def begin_step(self, t_us: int, step_us: int) -> None:
+        """The autopilot's current step is ``t_us`` (sim time, us), steps of ``step_us``: arm states
+        stamped after ``t_us + step_us`` are refused from now on, and any kept from before the step
+        was known are dropped (counted ``future_arm_state``)."""
+        with self._lock:
+            self._current_us, self._step_us = t_us, step_us
+            dropped = self._history.drop_after(t_us + step_us)
+            if dropped:
+                self.counters["future_arm_state"] += dropped
+                self._arm_state = self._history.newest
+
     def take_alive_news(self) -> list[bool]:
-        """Arm controller liveliness changes since the last call, in order (True = alive)."""
+        """Arm controller liveliness news since the last call, in order (True = alive: its token is
+        there and it answers in lockstep)."""
         with self._lock:
             news = list(self._alive_news)
             self._alive_news.clear()

@@ -309,8 +309,10 @@ class Autopilot:
             try:
                 # the coupling terms use the joints of t_{k-1}, as the arm controller uses the vehicle
                 # state of t_{k-1}: neither waits for the other within a step (ARCHITECTURE.md)
-                arm = (self.arm_link.arm_state_for(t - self._step_us, self._step_us, ARM_STATE_WAIT_S)
-                       if self.arm_link is not None else None)
+                arm = None
+                if self.arm_link is not None:
+                    self.arm_link.begin_step(t, self._step_us)  # arm states beyond t + step refused
+                    arm = self.arm_link.arm_state_for(t - self._step_us, self._step_us, ARM_STATE_WAIT_S)
                 t_step = time.perf_counter()
                 out = self.vehicle.step(t, estimate_from_odometry(odo), arm)
                 spent = time.perf_counter() - t_step

@@ -46,12 +46,17 @@ def _finite(name: str, values) -> None:
 
 
 # --- uam/S/arm/state: plant -> arm controller, autopilot -------------------------------------------
-_ARM_STATE = struct.Struct("<Q6d")
+_ARM_STATE = struct.Struct("<Q6dQ")
 
 
 @dataclass(frozen=True)
 class ArmState:
-    """Joint state at sim time ``time_us``: angles (rad), rates (rad/s), torques applied (N m)."""
+    """Joint state at sim time ``time_us``: angles (rad), rates (rad/s), torques applied (N m).
+
+    ``torque_time_us``: the stamp of the arm torque the plant applied over the step that ended at
+    ``time_us`` (sim time, us): in lockstep with an arm controller that answers, the previous step's;
+    0 while none has been applied since the plant started. It is how the others know the arm
+    controller answers in lockstep (``uam_sitl.contracts.lockstep.arm_answers``)."""
 
     time_us: int
     q1: float
@@ -60,18 +65,19 @@ class ArmState:
     dq2: float
     tau1: float
     tau2: float
+    torque_time_us: int = 0
 
     KIND = 1
 
     def encode(self) -> bytes:
         return _header(self.KIND) + _ARM_STATE.pack(self.time_us, self.q1, self.q2, self.dq1, self.dq2,
-                                                    self.tau1, self.tau2)
+                                                    self.tau1, self.tau2, self.torque_time_us)
 
     @classmethod
     def decode(cls, payload: bytes) -> "ArmState":
-        t, *vals = _check(payload, cls.KIND, _ARM_STATE, "ArmState")
+        t, *vals, torque_t = _check(payload, cls.KIND, _ARM_STATE, "ArmState")
         _finite("ArmState", vals)
-        return cls(t, *vals)
+        return cls(t, *vals, torque_t)
 
 
 # --- uam/S/arm/torque: arm controller -> plant -------------------------------------------------------

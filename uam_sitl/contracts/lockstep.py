@@ -17,6 +17,13 @@ sequences of stamped samples, oldest first (anything with an integer ``time_us``
 They never wait: when to wait for a sample that is late is each consumer's own business (the
 autopilot's ``ArmLink.arm_state_for``, the arm controller's ``InputPolicy``), and the in-process
 loop (``uam_sitl.paper.inprocess``) has every input of t_{k-1} before it needs it.
+
+A stamp is checked, not trusted (docs/SECURITY.md, "Stamps are checked, not trusted"): no honest
+producer can be more than one step ahead of the consumer's current step (:func:`beyond_next_step`),
+so a sample stamped later is refused on arrival, counted, and never kept to be waited for or to push
+an honest one out; the plant applies only the torque stamped with the step it waits for. Whether
+the arm controller answers in lockstep is read off the plant's arm state (:func:`arm_answers`), not
+off a liveliness token that anyone on the bus can declare.
 """
 
 from __future__ import annotations
@@ -54,3 +61,26 @@ def setpoints_due(setpoints, t_k: int) -> list:
     """The arm setpoints the joint controller applies, oldest first, before answering the arm state
     of t_k: the leading ones of time-ordered ``setpoints`` stamped before t_k."""
     return list(takewhile(lambda sp: sp.time_us < t_k, setpoints))
+
+
+# The arm controller answers in lockstep while the torque the plant applied is at most this much older
+# than the arm state that reports it (sim time, us): one step in lockstep; 20 steps of 10 ms leave room
+# for the free run before lockstep, where the plant takes the newest torque without waiting.
+ARM_ANSWER_MAX_AGE_US = 200_000
+
+
+def beyond_next_step(stamp_us: int, current_us: int | None, step_us: int | None) -> bool:
+    """True when a sample stamped ``stamp_us`` is from beyond the step after the consumer's current
+    one, ``current_us`` (its newest step, sim time us) with steps of ``step_us``: no honest producer
+    is there yet, so the sample is refused. False while the consumer does not know its step yet
+    (``current_us`` or ``step_us`` None; the caller drops what is beyond once it does)."""
+    if current_us is None or step_us is None:
+        return False
+    return stamp_us > current_us + step_us
+
+
+def arm_answers(arm_state, max_age_us: int = ARM_ANSWER_MAX_AGE_US) -> bool:
+    """True when the plant's ``arm_state`` (``codec.ArmState``) says the arm controller answers: the
+    torque it applied over the step that ended at ``arm_state.time_us`` is at most ``max_age_us``
+    older than that (``torque_time_us`` 0: none yet, counted as old as the plant's clock)."""
+    return arm_state.time_us - arm_state.torque_time_us <= max_age_us

@@ -99,6 +99,16 @@ class StampedBuffer(Generic[T]):
                 out.append(self._samples.popleft())
             return out
 
+    def drop_after(self, t_us: int) -> int:
+        """Remove the samples stamped after ``t_us`` (ones a consumer refuses once it knows its step,
+        ``uam_sitl.contracts.lockstep.beyond_next_step``); returns how many."""
+        with self.cond:
+            n = 0
+            while self._samples and self._samples[-1].time_us > t_us:
+                self._samples.pop()
+                n += 1
+            return n
+
     def drop_oldest(self, n: int) -> None:
         """Remove the ``n`` oldest samples (those a caller holding :attr:`cond` has just taken, e.g.
         ``uam_sitl.contracts.lockstep.setpoints_due`` of this buffer)."""

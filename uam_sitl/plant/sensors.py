@@ -34,12 +34,12 @@ class Odometry:
     rates_frd: np.ndarray
 
 
-def arm_state_from_state(state: PlantState) -> codec.ArmState:
+def arm_state_from_state(state: PlantState, torque_time_us: int = 0) -> codec.ArmState:
     """The joints at ``state.time_us``: angles (rad), rates (rad/s) and the torques applied over the
-    step that ended there (N m)."""
+    step that ended there (N m), which answered the arm state stamped ``torque_time_us`` (us; 0: none)."""
     q, dq, tau = state.q, state.dq, state.joint_torque
     return codec.ArmState(state.time_us, float(q[6]), float(q[7]), float(dq[6]), float(dq[7]),
-                          float(tau[0]), float(tau[1]))
+                          float(tau[0]), float(tau[1]), int(torque_time_us))
 
 
 def odometry_from_state(state: PlantState) -> Odometry:

@@ -5,9 +5,17 @@ every step, takes ``uam/S/arm/torque`` (``codec.ArmTorque``), declares the livel
 ``uam/S/alive/sim`` and watches ``uam/S/alive/arm``.
 
 In lockstep the plant waits for the torque stamped t_k (:meth:`ArmBus.wait_torque`), but only while it
-can expect one: the arm controller's token is present *and* the state publisher has a matching
-subscriber (a put before the subscriber is matched is lost, so waiting then would only time out).
-Otherwise it holds the last torque without waiting.
+can expect one: the arm controller's token is present, the state publisher has a matching
+subscriber (a put before the subscriber is matched is lost, so waiting then would only time out),
+*and* the arm controller answers: after :data:`GIVE_UP_STEPS` steps in a row without its torque the
+plant stops waiting for it (a token alone, which anyone on the bus can declare, does not hold the
+lockstep) until a torque answering a published step arrives again. Otherwise it holds the last
+torque without waiting.
+
+Stamps are checked on arrival: a torque is kept only when it answers one of the last
+:data:`TORQUE_WINDOW` arm states the plant published; one stamped later than the newest is
+``torque_future``, any other ``torque_past``; both are dropped and counted, so a torque from the
+future never stands in for the answer of a step to come.
 
 The constructor does no I/O; ``open()`` opens the session (``uam_sitl.contracts.bus.BusNode``),
 ``close()`` closes it (always: a session left open hangs the interpreter at exit).
@@ -15,6 +23,7 @@ The constructor does no I/O; ``open()`` opens the session (``uam_sitl.contracts.
 
 from __future__ import annotations
 
+import collections
 import logging
 
 import zenoh
@@ -27,22 +36,28 @@ from uam_sitl.sim.sim_link import limited_log
 log = logging.getLogger("uam_sitl.sim.arm_bus")
 _limited = limited_log(log)
 
+TORQUE_WINDOW = 8  # published arm states a torque may answer (the free run takes late answers too)
+GIVE_UP_STEPS = 3  # lockstep steps in a row without the arm's torque before the plant stops waiting
+
 
 class ArmBus:
-    """Zenoh endpoint of the plant. ``counters``: torque_received, bad_torque (undecodable, dropped),
-    stale_torque (older than the newest one, ignored), arm_appeared, arm_lost."""
+    """Zenoh endpoint of the plant. ``counters``: torque_received, bad_torque (undecodable or
+    non-finite, dropped), torque_future / torque_past (stamped after the newest published arm state /
+    with no step of the window: dropped), stale_torque (arrived after a newer one, put in its place),
+    arm_appeared, arm_lost, arm_not_answering (times the plant stopped waiting for the arm)."""
 
     def __init__(self, endpoints: Endpoints, *, session_factory=bus.open_session) -> None:
         self.endpoints = endpoints
         self._bus = bus.BusNode(endpoints.zenoh_router, session_factory=session_factory)
         self._pub = None
-        # the newest torque only: one older than it answers a step the plant has left
-        self._torques: StampedBuffer[codec.ArmTorque] = StampedBuffer(1)
+        self._torques: StampedBuffer[codec.ArmTorque] = StampedBuffer(TORQUE_WINDOW)
         self._cond = self._torques.cond
+        self._published: collections.deque = collections.deque(maxlen=TORQUE_WINDOW)  # stamps, oldest first
         self._arm_alive = False
         self._matched = False
-        self.counters = {k: 0 for k in ("torque_received", "bad_torque", "stale_torque", "arm_appeared",
-                                        "arm_lost")}
+        self._missed = 0  # lockstep steps in a row the arm's torque did not come
+        self.counters = {k: 0 for k in ("torque_received", "bad_torque", "torque_future", "torque_past",
+                                        "stale_torque", "arm_appeared", "arm_lost", "arm_not_answering")}
 
     def open(self) -> "ArmBus":
         self._bus.open(self._declare)
@@ -85,8 +100,17 @@ class ArmBus:
             return
         with self._cond:
             self.counters["torque_received"] += 1
-            if self._torques.insert(torque):
-                self.counters["stale_torque"] += 1
+            refused = torque_refusal(torque.time_us, self._published)
+            if refused is None:
+                if self._torques.insert(torque):
+                    self.counters["stale_torque"] += 1
+                self._missed = 0
+                return
+            self.counters[refused] += 1
+            n = self.counters[refused]
+            newest = self._published[-1] if self._published else None
+        _limited.so_far(n, "arm torque stamped t=%d us dropped (%s; newest arm state published t=%s us)",
+                        torque.time_us, refused, newest)
 
     def _on_arm_alive(self, sample) -> None:
         alive = sample.kind == zenoh.SampleKind.PUT
@@ -107,11 +131,36 @@ class ArmBus:
         return self._arm_alive
 
     @property
+    def answering(self) -> bool:
+        """False once the arm controller missed :data:`GIVE_UP_STEPS` lockstep steps in a row, until a
+        torque answering a published step arrives again."""
+        return self._missed < GIVE_UP_STEPS
+
+    @property
     def expects_torque(self) -> bool:
         """True when a torque answering each published state can be expected."""
-        return self._arm_alive and self._matched
+        return self._arm_alive and self._matched and self.answering
+
+    def torque_missed(self, t_us: int) -> None:
+        """The torque answering ``t_us`` did not come in lockstep; the :data:`GIVE_UP_STEPS`-th miss in
+        a row ends the waiting for it (counted ``arm_not_answering``, logged)."""
+        with self._cond:
+            self._missed += 1
+            gave_up = self._missed == GIVE_UP_STEPS
+            if gave_up:
+                self.counters["arm_not_answering"] += 1
+        if gave_up:
+            log.warning("arm controller has not answered %d steps in a row (t=%d us): not waiting for its torque "
+                        "until it answers again (its liveliness token alone does not count)", GIVE_UP_STEPS, t_us)
 
     def publish_state(self, state: codec.ArmState) -> None:
+        """Publish the arm state of one step; its stamp is one a torque may answer from now on. A stamp
+        not after the last one means the plant restarted: torques of the old clock are dropped."""
+        with self._cond:
+            if self._published and state.time_us <= self._published[-1]:
+                self._published.clear()
+                self._torques.clear()
+            self._published.append(state.time_us)
         self._pub.put(state.encode())
 
     def latest_torque(self) -> codec.ArmTorque | None:
@@ -122,3 +171,13 @@ class ArmBus:
         Returns None when it did not come in time, a newer one came instead (this step's answer will
         not come any more) or the arm controller went away meanwhile."""
         return self._torques.wait_stamped(time_us, deadline, gone=lambda: not self._arm_alive)
+
+
+def torque_refusal(stamp_us: int, published) -> str | None:
+    """Why a torque stamped ``stamp_us`` is refused, given the stamps of the arm states the plant
+    ``published`` (oldest first, the last few): ``"torque_future"`` when it is stamped after the
+    newest (no arm state of that step exists yet), ``"torque_past"`` when it answers none of them;
+    None when it answers one of them."""
+    if not published or stamp_us > published[-1]:
+        return "torque_future"
+    return None if stamp_us in published else "torque_past"

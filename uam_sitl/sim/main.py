@@ -11,7 +11,10 @@ Per step k at sim time t_k: send ODOMETRY, HIL_STATE_QUATERNION, [HIL_GPS], HIL_
 publish ``uam/S/arm/state`` (t_k); in lockstep wait (wall clock, ``lockstep_timeout_s``) for the
 HIL_ACTUATOR_CONTROLS and, while the arm controller is alive, the torque stamped t_k; then integrate
 to t_{k+1}. Before the first HIL_ACTUATOR_CONTROLS with the lockstep flag, and after a disconnect, it
-free-runs (no waiting; motors off after a disconnect).
+free-runs (no waiting; motors off after a disconnect). Its trust in the lockstep peer is bounded
+(docs/SECURITY.md, "Lockstep with a bounded trust"): after ``motor_stop_after_s`` of wall time without
+a usable reply for its step it stops the motors (``motor_stops``), and it stops waiting for an arm
+controller that does not answer (``uam_sitl.sim.arm_bus``).
 
 Options: docs/SIM.md.
 """
@@ -65,6 +68,8 @@ class SimConfig:
         motion-capture noise as the in-process loop's (``sensors.noisy_odometry``); False: it stays
         exact while HIL_SENSOR, HIL_GPS and HIL_STATE_QUATERNION are noisy.
     status_period_s: wall time between counter log lines (s).
+    motor_stop_after_s: in lockstep, wall time (s) without a usable HIL_ACTUATOR_CONTROLS for the step
+        waited for (late, or rejected) after which the motors are stopped (commands 0) until one comes.
     home: geodetic origin of the local NED frame.
     """
 
@@ -75,6 +80,7 @@ class SimConfig:
     noise_seed: int | None = None
     odometry_noise: bool = False
     status_period_s: float = 10.0
+    motor_stop_after_s: float = 1.0
     home: geo.Home = geo.DEFAULT_HOME
 
     def __post_init__(self) -> None:
@@ -89,6 +95,8 @@ class SimConfig:
             raise ValueError("odometry_noise needs noise_seed (the seed of the noise)")
         if not self.status_period_s > 0:
             raise ValueError(f"status_period_s must be > 0, got {self.status_period_s}")
+        if not (math.isfinite(self.motor_stop_after_s) and self.motor_stop_after_s > 0):
+            raise ValueError(f"motor_stop_after_s must be > 0, got {self.motor_stop_after_s}")
 
     @property
     def speed_factor(self) -> float:
@@ -179,6 +187,9 @@ class SimServer(plant_loop.Backend):
         self.lockstep = False
         self.motors = np.zeros(4)
         self.torques = np.zeros(2)
+        self.torque_time_us = 0  # stamp of the arm torque in self.torques (0: none yet)
+        self._last_reply_wall = 0.0  # wall time of the last usable reply in lockstep (or of its start)
+        self.motors_stopped = False  # stopped for want of a reply (motor_stop_after_s)
         self._opened = False
         self._next_gps_us = 0  # sim time of the next HIL_GPS
         # one run's loop state (set by run()): stop flag, speeds, pacer, next status log, steps
@@ -188,7 +199,8 @@ class SimServer(plant_loop.Backend):
         self._next_status = 0.0
         self._step_i = 0
         self._counters = {k: 0 for k in ("steps", "lockstep_starts", "late_replies", "stale_replies",
-                                         "late_torque", "torque_in_lockstep", "plant_failures")}
+                                         "late_torque", "torque_in_lockstep", "plant_failures",
+                                         "motor_stops")}
 
     # --- lifecycle -----------------------------------------------------------------------------------------
     def open(self) -> "SimServer":
@@ -302,6 +314,7 @@ class SimServer(plant_loop.Backend):
         self.link.drop_client("plant reset")
         self.motors = np.zeros(4)
         self.torques = np.zeros(2)
+        self.torque_time_us = 0
         self._next_gps_us = 0
         return True
 
@@ -318,7 +331,7 @@ class SimServer(plant_loop.Backend):
                 self._next_gps_us = t_k + self.config.gps_period_us
             self.link.send(encode_step(self.link.mav, state, self.setup, with_gps=with_gps))
         if self.arm_bus is not None:
-            self.arm_bus.publish_state(sensors.arm_state_from_state(state))
+            self.arm_bus.publish_state(sensors.arm_state_from_state(state, self.torque_time_us))
 
     def _answers_in_lockstep(self, t_k: int, stop) -> bool:
         """Wait (bounded) for the actuator reply and the arm torque stamped ``t_k`` and take them; late
@@ -331,15 +344,15 @@ class SimServer(plant_loop.Backend):
             self.motors = np.zeros(4)
         elif reply is None and stop.is_set():
             return False
-        elif reply is None:
-            n = self._count("late_replies")
-            _limited.so_far(n, "no HIL_ACTUATOR_CONTROLS for t=%d us within %.3f s: holding the last command",
-                            t_k, timeout)
         elif isinstance(reply, ActuatorCommand):
-            self.motors = np.asarray(reply.motors, dtype=float)
-            if not reply.lockstep:
-                self._enter_free_run("autopilot cleared the lockstep flag")
-        # (a RejectedCommand answers the step too: the last command is held)
+            self._take_reply(reply)
+        else:
+            if reply is None:
+                n = self._count("late_replies")
+                _limited.so_far(n, "no HIL_ACTUATOR_CONTROLS for t=%d us within %.3f s: holding the last command",
+                                t_k, timeout)
+            # (a RejectedCommand answers the step too: the last command is held)
+            self._stop_motors_if_silent(t_k)
         if bus is None:
             return True
         if not (self.lockstep and bus.expects_torque):
@@ -351,10 +364,34 @@ class SimServer(plant_loop.Backend):
         if torque is None:
             n = self._count("late_torque")
             _limited.so_far(n, "no arm torque for t=%d us within %.3f s: holding the last torque", t_k, timeout)
+            bus.torque_missed(t_k)
         else:
             self._counters["torque_in_lockstep"] += 1
             self.torques = np.array([torque.tau1, torque.tau2])
+            self.torque_time_us = torque.time_us
         return True
+
+    def _take_reply(self, reply: ActuatorCommand) -> None:
+        """A usable reply for the step waited for: its motor commands are in force."""
+        self.motors = np.asarray(reply.motors, dtype=float)
+        self._last_reply_wall = self._clock()
+        if self.motors_stopped:
+            self.motors_stopped = False
+            log.info("autopilot answers again at t=%d us: motor commands in force", reply.time_us)
+        if not reply.lockstep:
+            self._enter_free_run("autopilot cleared the lockstep flag")
+
+    def _stop_motors_if_silent(self, t_k: int) -> None:
+        """No usable reply for ``motor_stop_after_s`` of wall time: stop the motors (once per silence),
+        so a peer that answered once and went silent does not hold its last command for ever."""
+        silent_s = self._clock() - self._last_reply_wall
+        if self.motors_stopped or silent_s < self.config.motor_stop_after_s:
+            return
+        self.motors_stopped = True
+        self.motors = np.zeros(4)
+        n = self._count("motor_stops")
+        log.warning("no usable HIL_ACTUATOR_CONTROLS for %.2f s of wall time (t=%d us, peer %s): motors stopped "
+                    "(%d so far) until the autopilot answers", silent_s, t_k, self.link.peer, n)
 
     def _answers_in_free_run(self, t_k: int) -> None:
         """Take whatever arrived, without waiting; the first reply with the lockstep flag starts lockstep."""
@@ -365,6 +402,8 @@ class SimServer(plant_loop.Backend):
                     self.motors = np.asarray(cmd.motors, dtype=float)
                     if cmd.lockstep and not self.lockstep:
                         self.lockstep = True
+                        self.motors_stopped = False
+                        self._last_reply_wall = self._clock()
                         self._count("lockstep_starts")
                         log.info("lockstep started at sim time %.3f s (first HIL_ACTUATOR_CONTROLS with the "
                                  "lockstep flag)", t_k / 1e6)
@@ -411,6 +450,7 @@ class SimServer(plant_loop.Backend):
         latest = self.arm_bus.latest_torque()
         if latest is not None:
             self.torques = np.array([latest.tau1, latest.tau2])
+            self.torque_time_us = latest.time_us
 
 
 # --- command line ------------------------------------------------------------------------------------------
