@@ -147,7 +147,7 @@ def test_up_starts_two_vehicles_prints_endpoints_and_stops_on_sigterm(tmp_path):
 def test_up_reports_a_killed_child_with_exit_code_and_log_tail(tmp_path):
     offset, zport = free_port_offset(1)
     launcher = Launcher(["--speed", "max", "--port-offset", str(offset), "--zenoh-port", str(zport),
-                         "--run-dir", str(tmp_path)])
+                         "--run-dir", str(tmp_path), "--on-death", "keep"])
     try:
         launcher.wait_line(r"^READY", START_TIMEOUT_S)
         pids = launcher.child_pids()

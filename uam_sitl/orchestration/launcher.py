@@ -209,6 +209,16 @@ class Child:
         return self.popen is not None and self.popen.poll() is None
 
 
+def _signal_note(returncode: int | None) -> str:
+    """`` (SIGKILL)`` for a process ended by a signal (a negative exit code), else ''."""
+    if returncode is None or returncode >= 0:
+        return ""
+    try:
+        return f" ({signal.Signals(-returncode).name})"
+    except ValueError:
+        return f" (signal {-returncode})"
+
+
 def _read_from(path, offset: int) -> str:
     """Text of file ``path`` from byte ``offset`` on ('' if it does not exist)."""
     try:
@@ -522,7 +532,7 @@ class Stack:
         return out
 
     def describe_death(self, child: Child, what: str = "exited") -> str:
-        return (f"{what}: {child.name} (pid {child.pid}) exit code {child.returncode}; "
+        return (f"{what}: {child.name} (pid {child.pid}) exit code {child.returncode}{_signal_note(child.returncode)}; "
                 f"last lines of {child.log_path}:\n{log_tail(child.log_path)}")
 
     def cpu_seconds(self) -> dict[str, float]:
@@ -622,6 +632,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--port-offset", type=int, default=None, help="shift every MAVLink/TCP port by N")
     parser.add_argument("--zenoh-port", type=int, default=None, help=f"Zenoh router TCP port (default {ZENOH_PORT})")
     parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    parser.add_argument("--on-death", choices=ON_DEATH, default="stop",
+                        help="when a process dies: stop the whole stack and exit 1 (default), or keep the rest running")
     hosts = parser.add_argument_group("across hosts", "one part of a stack per host (INTERFACES.md, 'Across hosts')")
     hosts.add_argument("--role", type=parse_roles, default=None, metavar="ROLE[,ROLE...]",
                        help=f"what to start here: {', '.join(ROLES)} or all (default all)")
@@ -719,6 +731,9 @@ def plant_args_from_args(args) -> tuple:
     return tuple(plant_flags(options))
 
 
+ON_DEATH = ("stop", "keep")  # what `uam-sitl up` does when a process dies (--on-death)
+
+
 def run(args) -> int:
     from uam_sitl.contracts.logutil import StopFlag, flush_logs, setup_logging
 
@@ -763,16 +778,29 @@ def run(args) -> int:
     print(stack.endpoint_table(), flush=True)
     print("READY: all processes up; Ctrl-C or SIGTERM stops them", flush=True)
     watcher = None
+    code = 0
     try:
         watcher = _start_view(recording, stack)
-        while not stop.wait(0.2):
-            for child in stack.poll_dead():
-                log.error("%s", stack.describe_death(child, "process died"))
+        while code == 0 and not stop.wait(0.2):
+            code = _report_deaths(stack, getattr(args, "on_death", "stop"))
     finally:
         _stop_view(watcher, recording)
         codes = stack.stop()
-        log.info("stack stopped (%s): exit codes %s", stop.signal_name or "exit", codes)
+        log.info("stack stopped (%s): exit codes %s", stop.signal_name or ("a process died" if code else "exit"), codes)
         flush_logs()
+    return code
+
+
+def _report_deaths(stack: "Stack", on_death: str) -> int:
+    """Report each process that died since the last look (name, pid, exit code or signal, log tail);
+    1 when the stack is to stop for it (``on_death`` "stop"), else 0."""
+    dead = stack.poll_dead()
+    for child in dead:
+        log.error("%s", stack.describe_death(child, "process died"))
+    if dead and on_death == "stop":
+        log.error("stopping the stack: %s died (--on-death keep keeps the rest running)",
+                  ", ".join(c.name for c in dead))
+        return 1
     return 0
 
 
