@@ -236,9 +236,10 @@ class ArmLink:
             _limited(n, "arm state stamped t=%d us refused: beyond the step after t=%s us (%d so far)",
                      st.time_us, self._current_us, n)
         elif news is not None:
-            log.warning("arm controller %s (plant: last torque applied t=%d us, arm state t=%d us)",
-                        "answers in lockstep again" if news else "NOT answering in lockstep",
-                        self._arm_state.torque_time_us, self._arm_state.time_us)
+            log.log(logging.INFO if news else logging.WARNING,
+                    "arm controller %s (plant: last torque applied t=%d us, arm state t=%d us)",
+                    "answers in lockstep again" if news else "NOT answering in lockstep",
+                    self._arm_state.torque_time_us, self._arm_state.time_us)
 
     def _judge_answers(self, newest: codec.ArmState) -> bool | None:
         """Under ``_lock``: whether the arm controller answers, from the plant's ``newest`` arm state;

@@ -18,6 +18,7 @@ What the tests observe, on the wire:
 from __future__ import annotations
 
 import ast
+import contextlib
 import re
 import select
 import socket
@@ -367,10 +368,11 @@ def busiest(tap: MavlinkTap) -> Connection:
     return max(conns, key=lambda c: len(c.actuator))
 
 
-def fly_recorded(run_dir, *, speed: str, steps: int, timeout_s: float, **options) -> RecordedFlight:
+def fly_recorded(run_dir, *, speed: str, steps: int, timeout_s: float, attacker=None, **options) -> RecordedFlight:
     """Start a stack (autopilot 0 behind a :class:`MavlinkTap`), fly the paper's mission for ``steps``
-    steps after the arming tick, stop the stack and return what was seen. Everything started here is
-    stopped here, also on failure."""
+    steps after the arming tick, stop the stack and return what was seen. ``attacker(stack)``: a
+    context manager entered once the stack is ready and left before it stops (a hostile peer that
+    runs through the flight). Everything started here is stopped here, also on failure."""
     from uam_sitl.contracts.instance import endpoints
     from uam_sitl.orchestration.launcher import Stack
     from uam_sitl.testing import free_port_offset, stack_options
@@ -386,7 +388,7 @@ def fly_recorded(run_dir, *, speed: str, steps: int, timeout_s: float, **options
         stack.wait_ready(60)
         ep = stack.endpoints(0)
         ztap = ZenohTap(stack.zenoh_endpoint, [ep.key_arm_state, ep.key_arm_torque]).open()
-        with vehicle_link(stack) as link:
+        with (attacker(stack) if attacker is not None else contextlib.nullcontext()), vehicle_link(stack) as link:
             start_paper_mission(link)
             deadline = time.monotonic() + timeout_s
             while steps_since_arming(busiest(tap)) < steps:
