@@ -82,7 +82,7 @@ class Vehicle:
         self.links = LinkState(arm_alive=bool(config.arm_alive_at_start))
         land = LandDetector(config.landed_tolerance_m, config.landed_speed_mps, config.landed_time_us)
         self.navigator = Navigator(config, params, self.path, self.intake, land, self.mission, self.events,
-                                   self.rally)
+                                   self.rally, arm_alive=lambda: self.links.arm_alive)
         self.commander = Commander(config, params, self.intake, self.links, land, self.navigator, self.mission,
                                    self.events, self.fence)
         self._requests = RequestHandler(config, params, self.commander, self.navigator, self.mission, self.fence)

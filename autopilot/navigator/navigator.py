@@ -26,14 +26,16 @@ class Navigator:
     """The behaviours (``takeoff``, ``land``, ``rtl``, ``mission``, ``offboard``, ``reposition`` (in
     AUTO.LOITER), ``orbit``; hold is a function) and the joint targets (``joints``), over one context
     (``config``, ``params``, ``path``, ``intake``, ``land`` detector, ``events``; ``mission``: the
-    mission store; ``rally``: the rally points RTL may return to)."""
+    mission store; ``rally``: the rally points RTL may return to; ``arm_alive()``: whether an arm
+    controller is alive, for the joint targets)."""
 
-    def __init__(self, config, params, path, intake, land, mission, events, rally=None) -> None:
+    def __init__(self, config, params, path, intake, land, mission, events, rally=None,
+                 arm_alive=lambda: True) -> None:
         self.ctx = ctx = NavContext(config, params, path, intake, land, events)
         self.takeoff = TakeoffMode(ctx)
         self.land = LandMode(ctx)
         self.rtl = RtlMode(ctx, self.land, rally)
-        self.joints = ArmJoints(ctx)
+        self.joints = ArmJoints(ctx, arm_alive)
         self.mission = MissionMode(ctx, mission, self.land, self.joints)
         self.offboard = OffboardMode(ctx)
         self.reposition = RepositionMode(ctx)

@@ -348,3 +348,22 @@ def test_the_plant_reports_the_stamp_of_the_torque_it_applied():
     srv._publish(srv.plant.step(np.zeros(4), srv.torques))
     assert codec.ArmState.decode(bus._pub.puts[-1]).torque_time_us == state.time_us
     assert arm_bus_mod.TORQUE_WINDOW >= 2
+
+
+# --- joint commands: applied, or the operator is told why not ------------------------------------------------
+
+def test_an_accepted_joint_command_without_an_arm_controller_says_so():
+    from tests.unit.autopilot_sim import Sim
+    from uam_sitl.contracts.mav import mavlink
+
+    sim = Sim()
+    sim.run(0.1)
+    sim.vehicle.set_arm_controller_alive(False, sim.t_us)  # disarmed on the ground: nothing frozen
+    assert sim.command(mavlink.MAV_CMD_DO_SET_ACTUATOR, 0.5).result == mavlink.MAV_RESULT_ACCEPTED
+    assert [t for t in sim.texts() if "arm targets kept (command)" in t]
+    sim.run(0.2)
+    assert sim.out.arm_setpoint.q1 > 0  # kept: published, so an arm controller that comes applies it
+    sim.vehicle.set_arm_controller_alive(True, sim.t_us)
+    before = len(sim.texts())
+    assert sim.command(mavlink.MAV_CMD_DO_SET_ACTUATOR, -0.5).result == mavlink.MAV_RESULT_ACCEPTED
+    assert not [t for t in sim.texts()[before:] if "arm targets" in t]
