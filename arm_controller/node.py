@@ -97,7 +97,8 @@ class ArmNode:
         self.config = config
         self.endpoints = endpoints
         self.counters: dict[str, int] = {name: 0 for name in COUNTERS}
-        self._bus = bus.BusNode(endpoints.zenoh_router, session_factory=session_factory)
+        self._bus = bus.BusNode(endpoints.zenoh_router, session_factory=session_factory,
+                                config_file=endpoints.zenoh_config)
         self._publisher = None
         self._ack_publisher = None
         self._token = None                     # liveliness token uam/S/alive/arm, once torques can arrive

@@ -154,7 +154,7 @@ class ArmLink:
 
     def __init__(self, ep: Endpoints, *, session_factory=None) -> None:
         self.ep = ep
-        self._bus = bus.BusNode(ep.zenoh_router, session_factory=session_factory)
+        self._bus = bus.BusNode(ep.zenoh_router, session_factory=session_factory, config_file=ep.zenoh_config)
         self._pub_setpoint = None
         self._pub_vehicle = None
         self._pub_control = None

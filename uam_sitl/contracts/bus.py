@@ -2,8 +2,10 @@
 
 Multicast scouting is off everywhere; processes are peers that connect to the router's explicit
 loopback endpoint (a peer opens even before the router is up and connects when it appears), and listen
-on loopback only; with the router on another host they are clients of it (:func:`session_config`). Always use the session as a context manager or close it: a session never closed
-hangs the interpreter at exit. Never fork a process that holds a session.
+on loopback only; with the router on another host they are clients of it (:func:`session_config`).
+Each process's ``--zenoh-config`` file adds its credentials, the access rules and TLS
+(``uam_sitl.orchestration.zenoh_security``). Always use the session as a context manager or close it:
+a session never closed hangs the interpreter at exit. Never fork a process that holds a session.
 """
 
 from __future__ import annotations
@@ -11,42 +13,71 @@ from __future__ import annotations
 import json
 import logging
 import threading
+from pathlib import Path
 from typing import Callable
 
 import zenoh
 
 log = logging.getLogger("uam_sitl.contracts.bus")
 
+CLIENT_TIMEOUT_MS = 5000  # a tool's client session gives up joining the bus after this (wall time)
 
-def session_config(router: str, *, mode: str = "peer", listen: list[str] | None = None) -> "zenoh.Config":
+
+def session_config(router: str, *, mode: str = "peer", listen: list[str] | None = None,
+                   config_file: str | None = None) -> "zenoh.Config":
     """Config for a session in ``mode`` (``peer``, ``client`` or ``router``) around ``router``.
 
-    ``router`` is the router's endpoint (``tcp/127.0.0.1:7447``): connected to by peers and clients,
-    listened on by the router itself. A ``peer`` whose router is not on loopback (the stack spread
-    over hosts, INTERFACES.md "Across hosts") is opened as a ``client``: all its traffic goes through
-    the router.
+    ``router`` is the router's endpoint (``tcp/127.0.0.1:7447``, or ``tls/...`` on an encrypted bus):
+    connected to by peers and clients, listened on by the router itself. A ``peer`` whose router is
+    not on loopback (the stack spread over hosts, INTERFACES.md "Across hosts") is opened as a
+    ``client``: all its traffic goes through the router. ``config_file``: the process's security
+    config (a JSON object, Zenoh's config schema: credentials, access control, TLS; ``uam_sitl.orchestration.zenoh_security``);
+    the topology above is put over it, except a ``mode`` the file names (a tool's ``client``).
     """
+    return zenoh.Config.from_json5(json.dumps(session_config_dict(router, mode=mode, listen=listen,
+                                                                  security=load_security(config_file))))
+
+
+def load_security(config_file: str | None) -> dict:
+    """The JSON object of a ``--zenoh-config`` file ({} for None); ValueError naming the file."""
+    if config_file is None:
+        return {}
+    try:
+        data = json.loads(Path(config_file).read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"zenoh config {config_file}: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ValueError(f"zenoh config {config_file}: not a JSON object")
+    return data
+
+
+def session_config_dict(router: str, *, mode: str = "peer", listen: list[str] | None = None,
+                        security: dict | None = None) -> dict:
+    """:func:`session_config` as a plain dict (pure)."""
+    out = json.loads(json.dumps(security or {}))  # a deep copy
+    mode = out.pop("mode", mode)
     if mode == "peer" and not _on_loopback(router):
         # a router on another host: peers would gossip their loopback locators, which the peers on
         # other hosts cannot reach, and their samples would not arrive; a client sends all through it
         mode = "client"
-    cfg = zenoh.Config()
-    cfg.insert_json5("mode", json.dumps(mode))
-    cfg.insert_json5("scouting/multicast/enabled", "false")
-    cfg.insert_json5("scouting/gossip/enabled", "true")
+    out["mode"] = mode
+    out["scouting"] = {"multicast": {"enabled": False}, "gossip": {"enabled": True}}
+    proto = router.partition("/")[0]
     if mode == "router":
-        cfg.insert_json5("listen/endpoints", json.dumps([router] + list(listen or [])))
+        out["listen"] = {"endpoints": [router] + list(listen or [])}
     else:
-        cfg.insert_json5("connect/endpoints", json.dumps([router]))
-        # keep retrying the router instead of failing to open while it is not up yet
-        cfg.insert_json5("connect/timeout_ms", "-1")
-        cfg.insert_json5("connect/exit_on_failure", "false")
+        # keep retrying the router instead of failing to open while it is not up yet; a tool (a
+        # client by its file) gives up after CLIENT_TIMEOUT_MS and says why (open_session)
+        retry = not (security or {}).get("mode") == "client"
+        out["connect"] = {"endpoints": [router], "timeout_ms": -1 if retry else CLIENT_TIMEOUT_MS,
+                          "exit_on_failure": not retry}
         if mode == "peer":
-            cfg.insert_json5("listen/endpoints", json.dumps(list(listen or ["tcp/127.0.0.1:0"])))
+            out["listen"] = {"endpoints": list(listen or [f"{proto}/127.0.0.1:0"])}
     # a killed process is seen at once (its links close); a hung one within about a second. Shorter
     # leases expired spuriously on a loaded 2-core machine (keep-alives starved), tripping failsafes.
-    cfg.insert_json5("transport/link/tx/lease", "1000")
-    return cfg
+    transport = out.setdefault("transport", {})
+    transport.setdefault("link", {}).setdefault("tx", {})["lease"] = 1000
+    return out
 
 
 def _on_loopback(endpoint: str) -> bool:
@@ -65,15 +96,29 @@ def direct(callback) -> "zenoh.handlers.Callback":
     return zenoh.handlers.Callback(callback, indirect=False)
 
 
-def open_session(router: str, *, mode: str = "peer") -> "zenoh.Session":
-    return zenoh.open(session_config(router, mode=mode))
+class BusRefused(RuntimeError):
+    """A tool's session could not join the bus: one line naming the router, the user and why."""
+
+
+def open_session(router: str, *, mode: str = "peer", config_file: str | None = None) -> "zenoh.Session":
+    """Open a session (:func:`session_config`). A client that cannot join (wrong or missing
+    credentials, no router) raises :class:`BusRefused`; a peer opens and waits for neighbours."""
+    security = load_security(config_file)
+    cfg = zenoh.Config.from_json5(json.dumps(session_config_dict(router, mode=mode, security=security)))
+    try:
+        return zenoh.open(cfg)
+    except zenoh.ZError as exc:
+        user = security.get("transport", {}).get("auth", {}).get("usrpwd", {}).get("user")
+        who = f"user {user!r}" if user else "no credentials"
+        raise BusRefused(f"cannot join the Zenoh bus at {router} ({who}): wrong or missing credentials, "
+                         f"or no router there ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from None
 
 
 class BusNode:
     """One process's endpoint on the onboard bus: its session and everything declared on it.
 
     ``open(declare)`` opens the session towards ``router`` (``session_factory(router)``, default
-    :func:`open_session`) and runs ``declare(self)``, in which the owner declares its publishers,
+    :func:`open_session` with the process's ``config_file``, its ``--zenoh-config``) and runs ``declare(self)``, in which the owner declares its publishers,
     subscribers and liveliness with the methods below; if anything fails, everything opened so far
     is closed and the exception goes on. Entities declared later (a liveliness token declared once
     its conditions hold) are closed with the rest. :meth:`close` undeclares in reverse order and
@@ -85,9 +130,10 @@ class BusNode:
     answered with an older sample and two runs parted.
     """
 
-    def __init__(self, router: str, *, session_factory: Callable | None = None) -> None:
+    def __init__(self, router: str, *, session_factory: Callable | None = None,
+                 config_file: str | None = None) -> None:
         self.router = router
-        self._session_factory = session_factory or open_session
+        self._session_factory = session_factory or (lambda r: open_session(r, config_file=config_file))
         self._session = None
         self._entities: list = []
         self._lock = threading.Lock()

@@ -7,7 +7,8 @@ run on different hosts, INTERFACES.md "Across hosts").
 Addresses: ``host`` is the plant's (the plant listens there, the autopilot connects there, and by
 default the autopilot sends its GCS and API streams there too); ``gcs_host`` / ``api_host`` are
 where the autopilot sends those streams when they go elsewhere; ``udp_bind`` is the local address
-of the autopilot's two UDP sockets; ``zenoh_router`` the router every process connects to.
+of the autopilot's two UDP sockets; ``zenoh_router`` the router every process connects to, and
+``zenoh_config`` the process's bus credentials and access rules (``uam_sitl.contracts.bus``).
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ class Endpoints:
     gcs_host: str | None = None  # None: ``host``
     api_host: str | None = None  # None: ``host``
     udp_bind: str | None = None  # None: ``host`` if it is loopback, else every interface
+    zenoh_config: str | None = None  # the process's bus credentials file (--zenoh-config); None: an open bus
 
     @property
     def sysid(self) -> int:
@@ -144,6 +146,9 @@ def add_endpoint_arguments(parser) -> None:
                         help="local address of the autopilot's UDP sockets (default --host if loopback, else 0.0.0.0)")
     parser.add_argument("--zenoh", dest="zenoh_router", default=None,
                         help=f"Zenoh router endpoint (default {ZENOH_ROUTER})")
+    parser.add_argument("--zenoh-config", default=None, metavar="FILE",
+                        help="this process's Zenoh security config: credentials, access rules, TLS "
+                             "(uam-sitl up writes one per process; uam-sitl zenoh-credentials for several hosts)")
 
 
 def endpoints_from_args(args) -> Endpoints:
@@ -158,4 +163,5 @@ def endpoints_from_args(args) -> Endpoints:
         gcs_host=args.gcs_host,
         api_host=args.api_host,
         udp_bind=args.udp_bind,
+        zenoh_config=getattr(args, "zenoh_config", None),
     )

@@ -102,6 +102,12 @@ class StackOptions:
     connects there); gcs_host, api_host: where the autopilot sends its GCS / offboard-API streams
     (default ``host``); udp_bind: local address of the autopilot's UDP sockets
     (``uam_sitl.contracts.instance.Endpoints``).
+
+    The bus (``uam_sitl.orchestration.zenoh_security``): zenoh_auth: every process joins with its
+    role's credentials under the access rules, written per run into ``<run_dir>/zenoh/`` (False: an
+    open bus, ``--zenoh-open``); zenoh_tls: the links are TLS (mutual, a per-run CA; endpoints
+    ``tls/ADDR:PORT``); zenoh_credentials: a folder written by ``uam-sitl zenoh-credentials`` to use
+    instead of fresh credentials (every host of a stack spread over hosts holds the same set).
     """
 
     instances: int = 1
@@ -127,6 +133,9 @@ class StackOptions:
     gcs_host: str | None = None
     api_host: str | None = None
     udp_bind: str | None = None
+    zenoh_auth: bool = True
+    zenoh_tls: bool = False
+    zenoh_credentials: str | None = None
 
     def __post_init__(self) -> None:
         if not 1 <= self.instances <= 254:
@@ -149,11 +158,14 @@ class StackOptions:
             raise ValueError(f"stop_timeout_s must be > 0, got {self.stop_timeout_s}")
         if self.router is not None:
             split_endpoint(self.router)
+        if (self.zenoh_tls or self.zenoh_credentials) and not self.zenoh_auth:
+            raise ValueError("zenoh_tls and zenoh_credentials need zenoh_auth (--zenoh-open turns them off)")
 
     @property
     def router_listen(self) -> str:
-        """The endpoint the router listens on."""
-        return self.router or f"tcp/{LOOPBACK}:{self.zenoh_port}"
+        """The endpoint the router listens on (``tls/`` on a TLS bus)."""
+        endpoint = self.router or f"tcp/{LOOPBACK}:{self.zenoh_port}"
+        return "tls/" + endpoint.partition("/")[2] if self.zenoh_tls else endpoint
 
     @property
     def zenoh_endpoint(self) -> str:
@@ -274,6 +286,8 @@ class Stack:
         self.children: dict[str, Child] = {}
         self._lock = threading.Lock()
         self._started = False
+        self.zenoh_credentials = None  # zenoh_security.Credentials made for this run (None: given or open)
+        self._bus_files: dict = {}  # process name -> its --zenoh-config
 
     # --- addresses -------------------------------------------------------------------------------------
     def endpoints(self, instance: int) -> Endpoints:
@@ -302,6 +316,7 @@ class Stack:
         lines.insert(1, "  ".join("-" * w for w in widths))
         started = [k for k in ROLES if (k == "router" and self.options.start_router) or k in self.options.processes]
         lines.append(f"zenoh router: {self.zenoh_endpoint}   here: {', '.join(started)}   logs: {self.run_dir}")
+        lines.append(self.bus_summary())
         lines.append("MAVLink: a GCS listens on udp GCS port (QGC/MAVProxy: udpin:0.0.0.0:PORT), "
                      "MAVSDK on the API port (udpin://0.0.0.0:PORT)")
         return "\n".join(lines)
@@ -317,10 +332,12 @@ class Stack:
     def command(self, kind: str, instance: int | None = None) -> list:
         """The arguments (after the module) of process ``kind`` of ``instance``."""
         o = self.options
+        security = self._bus_files.get(kind if instance is None else f"{kind}-{instance + 1}")
+        bus_args = ["--zenoh-config", str(security)] if security else []
         if kind == "router":
-            return ["--listen", o.router_listen, "--log-level", o.log_level]
+            return ["--listen", o.router_listen, "--log-level", o.log_level] + bus_args
         common = ["--instance", str(instance), "--port-offset", str(o.port_offset), "--zenoh", o.zenoh_endpoint,
-                  "--log-level", o.log_level]
+                  "--log-level", o.log_level] + bus_args
         if o.host != LOOPBACK:
             common += ["--host", o.host]
         for option, value in (("--gcs-host", o.gcs_host), ("--api-host", o.api_host), ("--udp-bind", o.udp_bind)):
@@ -387,6 +404,8 @@ class Stack:
         if self.run_dir is None:
             self.run_dir = default_run_dir()
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        self._prepare_bus()
+        (log.info if self.options.zenoh_auth else log.warning)("%s", self.bus_summary())
         self._started = True
         _LIVE_STACKS.add(self)
         try:
@@ -403,6 +422,50 @@ class Stack:
             raise
         log.info("stack started in %s: %s", self.run_dir, ", ".join(f"{c.name}[{c.pid}]" for c in self.children.values()))
         return self
+
+    # --- the bus's credentials (uam_sitl.orchestration.zenoh_security) ---------------------------------
+    def _prepare_bus(self) -> None:
+        """Each process's ``--zenoh-config``: fresh credentials written into ``<run_dir>/zenoh/``, or
+        those of ``zenoh_credentials``; none on an open bus."""
+        from uam_sitl.orchestration import zenoh_security as zs
+
+        o = self.options
+        if not o.zenoh_auth:
+            self._bus_files = {}
+            return
+        names = zs.process_names(o.instances)
+        if o.zenoh_credentials:
+            folder = Path(o.zenoh_credentials)
+            files = {n: zs.config_path(folder, n) for n in names}
+            wanted = [n for n in names if n == zs.TOOLS or zs.role_of(n) == zs.ROUTER and o.start_router
+                      or n.rsplit("-", 1)[0] in o.processes]
+            missing = [str(files[n]) for n in wanted if not files[n].is_file()]
+            if missing:
+                raise StackError(f"--zenoh-credentials {folder}: no {', '.join(missing)} "
+                                 f"(uam-sitl zenoh-credentials {folder} --instances {o.instances} writes them)")
+            if (folder / zs.CA_CERT).is_file() != o.zenoh_tls:
+                raise StackError(f"--zenoh-credentials {folder}: written {'with' if not o.zenoh_tls else 'without'} "
+                                 f"--tls; pass {'--zenoh-tls' if not o.zenoh_tls else 'credentials made with --tls'}")
+            self._bus_files = files
+        else:
+            self.zenoh_credentials = zs.generate(o.instances, tls=o.zenoh_tls,
+                                                 hosts=(split_endpoint(o.router_listen)[1],))
+            self._bus_files = zs.write(self.zenoh_credentials, self.run_dir / "zenoh")
+
+    def zenoh_config_file(self, process: str = "tools") -> str | None:
+        """The ``--zenoh-config`` of ``process`` (``router``, ``sim-1``, ..., ``tools``: a client that
+        observes); None on an open bus."""
+        path = self._bus_files.get(process)
+        return None if path is None else str(path)
+
+    def bus_summary(self) -> str:
+        """The start-up line that says how the bus is protected."""
+        o = self.options
+        if not o.zenoh_auth:
+            return "zenoh bus: OPEN (--zenoh-open): any process that reaches the router or a peer may join and publish"
+        folder = Path(self.zenoh_config_file()).parent
+        return (f"zenoh bus: authenticated users, access control (default deny)"
+                f"{', TLS (mutual)' if o.zenoh_tls else ''}; credentials in {folder}")
 
     def _spawn(self, name: str, kind: str, instance: int | None) -> Child:
         module = MODULES[kind]
@@ -480,7 +543,7 @@ class Stack:
         expected = set(self.expected_tokens())
         deadline = time.monotonic() + timeout
         seen: set[str] = set()
-        with open_session(self.zenoh_endpoint) as session:
+        with open_session(self.zenoh_endpoint, config_file=self.zenoh_config_file()) as session:
             while True:
                 for child in list(self.children.values()):
                     if not child.running():
@@ -602,6 +665,7 @@ class LauncherConfig:
     ready_timeout_s: float = 60.0
     stop_timeout_s: float = 5.0
     fork_server: bool = True  # processes forked from a warmed-up template (StackOptions.fork_server)
+    zenoh_auth: bool = True  # bus credentials and access rules (StackOptions.zenoh_auth; --zenoh-open)
 
 
 def add_arguments(parser) -> None:
@@ -622,6 +686,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--port-offset", type=int, default=None, help="shift every MAVLink/TCP port by N")
     parser.add_argument("--zenoh-port", type=int, default=None, help=f"Zenoh router TCP port (default {ZENOH_PORT})")
     parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    add_bus_arguments(parser)
     hosts = parser.add_argument_group("across hosts", "one part of a stack per host (INTERFACES.md, 'Across hosts')")
     hosts.add_argument("--role", type=parse_roles, default=None, metavar="ROLE[,ROLE...]",
                        help=f"what to start here: {', '.join(ROLES)} or all (default all)")
@@ -641,6 +706,18 @@ def add_arguments(parser) -> None:
                         help="stream every vehicle's telemetry to a Rerun viewer (extra 'view'; ground_station.view)")
     parser.add_argument("--record", default=None, metavar="FILE.rrd",
                         help="write every vehicle's telemetry as a Rerun recording (open it with: rerun FILE.rrd)")
+
+
+def add_bus_arguments(parser) -> None:
+    """How the Zenoh bus is protected (docs/SECURITY.md; uam_sitl.orchestration.zenoh_security)."""
+    bus = parser.add_argument_group("bus security", "Zenoh credentials and access rules: on unless --zenoh-open")
+    bus.add_argument("--zenoh-open", action="store_true", default=None,
+                     help="an open bus: no credentials, no access rules (also [launcher] zenoh_auth = false)")
+    bus.add_argument("--zenoh-tls", action="store_true",
+                     help="TLS (mutual, a per-run CA) on every Zenoh link; the router's endpoint becomes tls/ADDR:PORT")
+    bus.add_argument("--zenoh-credentials", default=None, metavar="DIR",
+                     help="use the credentials in DIR (uam-sitl zenoh-credentials DIR) instead of fresh ones: "
+                          "every host of a stack spread over hosts gets the same set")
 
 
 def parse_roles(text: str) -> tuple[str, ...]:
@@ -702,6 +779,9 @@ def options_from_args(args) -> tuple[StackOptions, LauncherConfig]:
                             router=getattr(args, "router", None), plant_args=plant_args_from_args(args),
                             noise_seed=getattr(args, "noise_seed", None),
                             odometry_noise=bool(getattr(args, "odometry_noise", False)),
+                            zenoh_auth=cfg.zenoh_auth and not getattr(args, "zenoh_open", None),
+                            zenoh_tls=bool(getattr(args, "zenoh_tls", False)),
+                            zenoh_credentials=getattr(args, "zenoh_credentials", None),
                             **addresses)
     except ValueError as exc:
         raise ConfigError(f"{args.config}:[launcher] or options: {exc}" if args.config else str(exc)) from exc

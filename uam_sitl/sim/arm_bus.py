@@ -32,9 +32,10 @@ class ArmBus:
     """Zenoh endpoint of the plant. ``counters``: torque_received, bad_torque (undecodable, dropped),
     stale_torque (older than the newest one, ignored), arm_appeared, arm_lost."""
 
-    def __init__(self, endpoints: Endpoints, *, session_factory=bus.open_session) -> None:
+    def __init__(self, endpoints: Endpoints, *, session_factory=None) -> None:
         self.endpoints = endpoints
-        self._bus = bus.BusNode(endpoints.zenoh_router, session_factory=session_factory)
+        self._bus = bus.BusNode(endpoints.zenoh_router, session_factory=session_factory,
+                                config_file=endpoints.zenoh_config)
         self._pub = None
         # the newest torque only: one older than it answers a step the plant has left
         self._torques: StampedBuffer[codec.ArmTorque] = StampedBuffer(1)

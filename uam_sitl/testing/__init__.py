@@ -28,6 +28,7 @@ from __future__ import annotations
 import contextlib
 import sys
 import time
+from pathlib import Path
 
 from uam_sitl.contracts.instance import LOOPBACK
 from uam_sitl.orchestration.launcher import Stack, StackOptions
@@ -98,13 +99,31 @@ def mavlink_connection(stack: Stack, instance: int = 0, link: str = "api", timeo
         conn.close()
 
 
-@contextlib.contextmanager
-def zenoh_session_for(stack_or_endpoint):
-    """A Zenoh session (peer) on a stack's router (or an endpoint string); closed on exit."""
+def open_bus_session(stack_or_endpoint, role: str = "tools"):
+    """A Zenoh session on a stack's router (or an endpoint string: a peer of an open bus). On a stack
+    with bus credentials it is a client with ``role``'s user (default ``tools``: it may subscribe and
+    query, not publish; ``plant``, ``autopilot``, ``arm``: a test acting as that role)."""
     from uam_sitl.contracts.bus import open_session
 
-    endpoint = stack_or_endpoint if isinstance(stack_or_endpoint, str) else stack_or_endpoint.zenoh_endpoint
-    session = open_session(endpoint)
+    if isinstance(stack_or_endpoint, str):
+        return open_session(stack_or_endpoint)
+    stack = stack_or_endpoint
+    config = stack.zenoh_config_file("tools")
+    if config is not None and role != "tools":
+        from uam_sitl.orchestration import zenoh_security
+
+        if stack.zenoh_credentials is None:
+            raise ValueError("a session as another role needs the credentials the stack made itself")
+        folder = Path(config).parent
+        config = str(zenoh_security.write_role_client(stack.zenoh_credentials, folder, role,
+                                                      folder / f"as-{role}.json"))
+    return open_session(stack.zenoh_endpoint, config_file=config)
+
+
+@contextlib.contextmanager
+def zenoh_session_for(stack_or_endpoint, role: str = "tools"):
+    """:func:`open_bus_session` as a context manager: closed on exit."""
+    session = open_bus_session(stack_or_endpoint, role)
     try:
         yield session
     finally:
@@ -154,14 +173,12 @@ if pytest is not None:
 
     @pytest.fixture
     def zenoh_session():
-        """Factory: ``zenoh_session(stack_or_endpoint)`` -> an open zenoh.Session; closed at teardown."""
-        from uam_sitl.contracts.bus import open_session
-
+        """Factory: ``zenoh_session(stack_or_endpoint, role="tools")`` -> an open zenoh.Session
+        (:func:`open_bus_session`); closed at teardown."""
         sessions = []
 
-        def make(stack_or_endpoint):
-            ep = stack_or_endpoint if isinstance(stack_or_endpoint, str) else stack_or_endpoint.zenoh_endpoint
-            s = open_session(ep)
+        def make(stack_or_endpoint, role: str = "tools"):
+            s = open_bus_session(stack_or_endpoint, role)
             sessions.append(s)
             return s
 
