@@ -27,9 +27,9 @@ RUN python -m pip install --upgrade pip && python -m pip install -e . \
 USER uam
 WORKDIR /home/uam
 # Run folders, parameter files and ground-station output go here (a volume in compose.yaml).
-RUN mkdir -p /home/uam/runs /home/uam/.cache
+RUN mkdir -p /home/uam/runs /home/uam/.cache && mkdir -m 0700 /home/uam/zenoh
 # Compile the numba kernels into the image (NUMBA_CACHE_DIR): containers start without a compile storm.
 RUN uam-sitl warmup
-VOLUME ["/home/uam/runs"]
+VOLUME ["/home/uam/runs", "/home/uam/zenoh"]
 
 CMD ["uam-sitl", "--help"]

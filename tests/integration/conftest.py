@@ -198,9 +198,10 @@ class ZenohTap:
     """Records every sample of ``keys`` (wildcards allowed) as (key, sim time_us, wall arrival, value).
     No I/O in the constructor; :meth:`open` subscribes, :meth:`close` closes the session."""
 
-    def __init__(self, router: str, keys) -> None:
+    def __init__(self, router: str, keys, config_file: str | None = None) -> None:
         self.router = router
         self.keys = list(keys)
+        self.config_file = config_file  # the stack's tools credentials (Stack.zenoh_config_file())
         self.samples: list[tuple[str, int, float, object]] = []
         self.bad = 0
         self.lock = threading.Lock()
@@ -209,7 +210,7 @@ class ZenohTap:
     def open(self) -> "ZenohTap":
         from uam_sitl.contracts.bus import open_session
 
-        self._session = open_session(self.router)
+        self._session = open_session(self.router, config_file=self.config_file)
         for key in self.keys:
             self._session.declare_subscriber(key, self._on_sample)
         return self
@@ -324,7 +325,7 @@ def zenoh_tap():
     taps = []
 
     def make(stack, keys):
-        tap = ZenohTap(stack.zenoh_endpoint, keys).open()
+        tap = ZenohTap(stack.zenoh_endpoint, keys, stack.zenoh_config_file()).open()
         taps.append(tap)
         return tap
 
@@ -385,7 +386,7 @@ def fly_recorded(run_dir, *, speed: str, steps: int, timeout_s: float, **options
         stack.start()
         stack.wait_ready(60)
         ep = stack.endpoints(0)
-        ztap = ZenohTap(stack.zenoh_endpoint, [ep.key_arm_state, ep.key_arm_torque]).open()
+        ztap = ZenohTap(stack.zenoh_endpoint, [ep.key_arm_state, ep.key_arm_torque], stack.zenoh_config_file()).open()
         with vehicle_link(stack) as link:
             start_paper_mission(link)
             deadline = time.monotonic() + timeout_s

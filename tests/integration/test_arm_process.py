@@ -45,7 +45,7 @@ def test_arm_process_answers_every_state_and_stops_on_sigterm(tmp_path):
     n = 200
     with Stack(stack_options(processes=("arm",), run_dir=str(tmp_path), instances=2)) as stack:
         ep = stack.endpoints(1)  # the second vehicle: keys uam/2/...
-        with zenoh_session_for(stack) as z:
+        with zenoh_session_for(stack, role="plant") as z:  # this test plays the plant
             sub = z.declare_subscriber(ep.key_arm_torque, on_torque)
             other = z.declare_subscriber(stack.endpoints(0).key_arm_torque, lambda s: torques.append(None))
             pub = z.declare_publisher(ep.key_arm_state)

@@ -34,7 +34,7 @@ def test_second_up_on_the_same_addresses_fails_at_once_and_touches_nothing(sitl_
     stack = sitl_stack(instances=1, speed="1")
     o = stack.options
     ep = stack.endpoints(0)
-    with ZenohTap(stack.zenoh_endpoint, [ep.key_arm_torque, ep.key_arm_state]).open() as tap:
+    with ZenohTap(stack.zenoh_endpoint, [ep.key_arm_torque, ep.key_arm_state], stack.zenoh_config_file()).open() as tap:
         tap.wait_for(lambda t: len(t.times(ep.key_arm_torque)) >= 20, 20, "torques of the running stack")
         tokens_before = _alive_tokens(tap)
         assert tokens_before == sorted(ep.key_alive(k) for k in ("sim", "autopilot", "arm"))

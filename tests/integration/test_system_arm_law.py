@@ -40,7 +40,7 @@ def test_param_set_uam_ctrl_changes_the_law_on_the_arm_and_a_refusal_is_reported
         sitl_stack, mavlink_link, zenoh_session):
     stack = sitl_stack(speed="4")
     ep = stack.endpoints(0)
-    z = zenoh_session(stack)
+    z = zenoh_session(stack, role="autopilot")  # it forges a configuration below, as the autopilot could
     seen: dict[str, list] = {"control": [], "ack": []}
     cond = threading.Condition()
 

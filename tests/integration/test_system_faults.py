@@ -35,7 +35,7 @@ def flying(tmp_path_factory):
     """(stack, link, zenoh tap): one vehicle at --speed 1, armed and flying the paper's mission."""
     with running_stack(speed="1", run_dir=str(tmp_path_factory.mktemp("faults"))) as stack:
         ep = stack.endpoints(0)
-        with ZenohTap(stack.zenoh_endpoint, [ep.key_arm_state, ep.key_arm_torque]) as ztap:
+        with ZenohTap(stack.zenoh_endpoint, [ep.key_arm_state, ep.key_arm_torque], stack.zenoh_config_file()) as ztap:
             with vehicle_link(stack) as link:
                 start_paper_mission(link)
                 link.wait_for(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.z < -0.3, 30,

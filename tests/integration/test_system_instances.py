@@ -36,7 +36,7 @@ def test_three_vehicles_fly_their_own_missions_without_cross_talk(sitl_stack):
     assert len({e.ns for e in eps}) == N
 
     keys = ["uam/*/arm/state", "uam/*/arm/torque", "uam/*/vehicle/state"]
-    with ZenohTap(stack.zenoh_endpoint, keys) as ztap:
+    with ZenohTap(stack.zenoh_endpoint, keys, stack.zenoh_config_file()) as ztap:
         links = [vehicle_link(stack, i) for i in range(N)]
         try:
             for i, link in enumerate(links):

@@ -84,7 +84,7 @@ def _option(argv: list[str], name: str) -> str | None:
 
 def test_compose_has_one_service_per_process_and_a_gcs_profile():
     services = _compose()["services"]
-    assert set(services) == PROCESS_SERVICES | {"gcs"}
+    assert set(services) == PROCESS_SERVICES | {"gcs", "credentials"}
     assert services["gcs"].get("profiles") == ["gcs"]
     for name in PROCESS_SERVICES:
         assert not services[name].get("profiles"), f"{name} must start by default"
@@ -111,6 +111,25 @@ def test_each_process_service_is_one_role_of_uam_sitl_up():
         assert _option(argv, "--role") == name, f"{name}: --role {_option(argv, '--role')}"
         ns = _parse("uam-sitl", argv[1:])
         assert ns.role == (name,)
+
+
+def test_every_role_joins_the_bus_with_the_credentials_the_init_service_wrote():
+    from uam_sitl.orchestration import launcher
+
+    services = _compose()["services"]
+    argv = _command(services["credentials"])
+    assert argv[:2] == ["uam-sitl", "zenoh-credentials"]
+    folder = _parse("uam-sitl", argv[1:]).folder
+    mounts = {v.split(":")[1]: v.split(":")[0] for v in services["credentials"]["volumes"]}
+    assert folder in mounts, f"the credentials are written outside every volume: {folder}"
+    for name in PROCESS_SERVICES:
+        svc = services[name]
+        args = _parse("uam-sitl", _command(svc)[1:])
+        assert args.zenoh_credentials == folder and not args.zenoh_open, name
+        assert f"{mounts[folder]}:{folder}" in svc["volumes"], f"{name} does not mount the credentials volume"
+        assert svc["depends_on"]["credentials"] == {"condition": "service_completed_successfully"}, name
+        opts, _ = launcher.options_from_args(args)
+        assert opts.zenoh_auth and opts.zenoh_credentials == folder
 
 
 def test_services_reach_each_other_by_service_name():

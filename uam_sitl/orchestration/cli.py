@@ -9,6 +9,8 @@ Subcommands (each implemented in its own module, which provides ``add_arguments(
 - ``warmup``    compile and cache the numba kernels once (``uam_sitl.orchestration.warmup``)
 - ``controllers`` list the controllers (built-in and plug-ins), their UAM_CTRL index and parameters
   (``uam_sitl.orchestration.controllers``)
+- ``zenoh-credentials`` write a stack's bus credentials once, for a stack spread over hosts
+  (``uam_sitl.orchestration.zenoh_security``)
 - ``campaign``  a Monte Carlo campaign of paired in-process flights on Dask (``uam_sitl.paper.campaign.cli``)
 """
 
@@ -25,6 +27,8 @@ SUBCOMMANDS = {
     "warmup": ("uam_sitl.orchestration.warmup", "compile and cache every numba kernel (done once per install)"),
     "controllers": ("uam_sitl.orchestration.controllers",
                     "list the controllers (built-in and plug-ins) with their UAM_CTRL index and parameters"),
+    "zenoh-credentials": ("uam_sitl.orchestration.zenoh_security",
+                          "write one stack's Zenoh bus credentials (and TLS files) for uam-sitl up --zenoh-credentials"),
     "campaign": ("uam_sitl.paper.campaign.cli",
                  "Monte Carlo campaign: N plant samples flown with every controller on Dask, paired statistics"),
 }

@@ -283,3 +283,34 @@ def make_tls(processes, hosts=()) -> Tls:
                 .sign(ca_key, hashes.SHA256()))
         leaves[process] = (cert.public_bytes(serialization.Encoding.PEM).decode(), pem_key(key))
     return Tls(ca.public_bytes(serialization.Encoding.PEM).decode(), leaves)
+
+
+# --- uam-sitl zenoh-credentials DIR ---------------------------------------------------------------------
+
+def add_arguments(parser) -> None:
+    parser.add_argument("folder", metavar="DIR", help="where to write the files (created mode 0700)")
+    parser.add_argument("--instances", "-n", type=int, default=1, help="vehicles of the stack (default 1)")
+    parser.add_argument("--tls", action="store_true",
+                        help="also a CA and a certificate per process (then: uam-sitl up --zenoh-tls)")
+    parser.add_argument("--hosts", default="", metavar="ADDR[,ADDR...]",
+                        help="with --tls: the addresses or names the router is reached at (its certificate "
+                             "names them; loopback always)")
+
+
+def run(args) -> int:
+    """Write one stack's credentials into ``args.folder`` and say which host needs which files."""
+    if not 1 <= args.instances <= 254:
+        print(f"uam-sitl zenoh-credentials: --instances must be 1..254, got {args.instances}")
+        return 2
+    hosts = tuple(h.strip() for h in args.hosts.split(",") if h.strip())
+    creds = generate(args.instances, tls=args.tls, hosts=hosts)
+    files = write(creds, Path(args.folder))
+    shared = [DICTIONARY] + ([CA_CERT] if args.tls else [])
+    print(f"wrote the bus credentials of {args.instances} vehicle(s) into {args.folder} (mode 0600):")
+    for process, path in files.items():
+        own = [path.name] + ([f"{process}.crt.pem", f"{process}.key.pem"] if args.tls else [])
+        needs = own + (shared if process != TOOLS else shared[1:])
+        print(f"  {process:<12} {role_of(process):<9} {' '.join(needs)}")
+    print("copy each host the files of its processes (same folder path) and pass "
+          f"uam-sitl up --role ... --zenoh-credentials {args.folder}" + (" --zenoh-tls" if args.tls else ""))
+    return 0
