@@ -60,22 +60,33 @@ def _wait_for_line(path: Path, text: str, proc, timeout_s: float) -> None:
     raise TimeoutError(f"{path.name}: no {text!r} within {timeout_s} s")
 
 
-def zenoh_round_trip(rounds: int = ZENOH_ROUNDS, *, instance: int = 0) -> dict:
-    """Median / p99 of the arm state -> torque round trip (microseconds) through a real ``uam-arm``."""
+def zenoh_round_trip(rounds: int = ZENOH_ROUNDS, *, instance: int = 0, secure: bool = False, tls: bool = False) -> dict:
+    """Median / p99 of the arm state -> torque round trip (microseconds) through a real ``uam-arm``;
+    ``secure``: every session with its role's credentials under the access rules, as ``uam-sitl up``
+    runs them (``tls``: and mutual TLS), this process as the plant."""
     from uam_sitl.contracts.bus import open_session
     from uam_sitl.contracts.codec import ArmState, ArmTorque
     from uam_sitl.contracts.instance import endpoints
     from uam_sitl.orchestration.router import READY_LINE
 
-    router = f"tcp/127.0.0.1:{free_port()}"
+    router = f"{'tls' if tls else 'tcp'}/127.0.0.1:{free_port()}"
     ep = endpoints(instance, zenoh_router=router)
     with tempfile.TemporaryDirectory(prefix="uam-bench-") as tmp:
         tmp = Path(tmp)
-        with _process([sys.executable, "-m", "uam_sitl.orchestration.router", "--listen", router], tmp / "router.log") as rp:
+        files = {}
+        if secure or tls:
+            from uam_sitl.orchestration import zenoh_security
+
+            files = zenoh_security.write(zenoh_security.generate(instance + 1, tls=tls), tmp / "zenoh")
+        def security(name: str) -> list:
+            return ["--zenoh-config", str(files[name])] if files else []
+        with _process([sys.executable, "-m", "uam_sitl.orchestration.router", "--listen", router, *security("router")],
+                      tmp / "router.log") as rp:
             _wait_for_line(tmp / "router.log", READY_LINE, rp, 20)
             with _process([sys.executable, "-m", "arm_controller.main", "--instance", str(instance),
-                           "--zenoh", router, "--log-level", "WARNING"], tmp / "arm.log") as ap:
-                session = open_session(router)
+                           "--zenoh", router, "--log-level", "WARNING", *security(f"arm-{instance + 1}")],
+                          tmp / "arm.log") as ap:
+                session = open_session(router, config_file=str(files[f"sim-{instance + 1}"]) if files else None)
                 try:
                     return _measure_rtt(session, ep, rounds, ap, ArmState, ArmTorque)
                 except RuntimeError as exc:

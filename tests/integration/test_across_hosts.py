@@ -4,8 +4,9 @@ Host A runs the router, the plant and the arm controller (``uam-sitl up --role r
 host B the autopilot (``--role autopilot``: plant and router on A, GCS and API streams to C), host C
 the ground station (``uam-gcs paper --case 1 --controller ismc`` against the running stack). The
 flight is deterministic, so its indices and recorded series must equal a single-host flight's
-(``uam-gcs paper --spawn``) byte for byte. The bus between hosts is plain TCP to the router (the
-processes are Zenoh clients of it, ``uam_sitl.contracts.bus.session_config``).
+(``uam-gcs paper --spawn``) byte for byte. The bus between hosts is TLS to the router (the processes
+are Zenoh clients of it, ``uam_sitl.contracts.bus.session_config``), with the credentials written once
+by ``uam-sitl zenoh-credentials DIR --tls --hosts <router address>`` and handed to both hosts.
 
 The hosts are namespaces this test creates (``uamh<pid>-a`` ...), each with one veth into a fourth
 namespace holding the bridge, addressed in 10.231.0.0/24: the test range exists only inside them.
@@ -171,8 +172,12 @@ def _gcs_paper(argv_prefix: list[str], out: Path, extra: list[str], env: dict) -
 
 def test_case_1_flown_across_three_hosts_gives_the_single_host_indices(hosts, tmp_path):
     env = _env()
+    credentials = tmp_path / "zenoh"
+    made = subprocess.run([sys.executable, "-m", "uam_sitl.orchestration.cli", "zenoh-credentials", str(credentials),
+                           "--tls", "--hosts", HOSTS["a"]], capture_output=True, text=True, env=env, timeout=60)
+    assert made.returncode == 0, made.stdout + made.stderr
     up = [sys.executable, "-m", "uam_sitl.orchestration.cli", "up", "--controller", "ismc", "--router", ROUTER,
-          "--host", HOSTS["a"]]
+          "--host", HOSTS["a"], "--zenoh-credentials", str(credentials), "--zenoh-tls"]
     procs = []
     try:
         host_a = Proc(hosts.command("a", [*up, "--role", "router,sim,arm", "--speed", "max",
@@ -195,6 +200,8 @@ def test_case_1_flown_across_three_hosts_gives_the_single_host_indices(hosts, tm
     assert not (tmp_path / "host-a" / "autopilot-1.log").exists()
     assert {p.name for p in (tmp_path / "host-b").glob("*.log")} & {"router.log", "sim-1.log", "arm-1.log"} == set()
     assert "plant tcp 10.231.0.1:4560" in (tmp_path / "host-b" / "autopilot-1.log").read_text()
+    assert f"listening on tls/{HOSTS['a']}:7447" in (tmp_path / "host-a" / "router.log").read_text()
+    assert "TLS (mutual)" in host_b.output(200), host_b.output()
 
     single = _gcs_paper([], tmp_path / "single", ["--spawn"], env)
     assert single.returncode == 0, f"single-host flight:\n{single.stdout[-3000:]}\n{single.stderr[-3000:]}"
