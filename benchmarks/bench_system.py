@@ -89,8 +89,8 @@ def zenoh_round_trip(rounds: int = ZENOH_ROUNDS, *, instance: int = 0, secure: b
                 session = open_session(router, config_file=str(files[f"sim-{instance + 1}"]) if files else None)
                 try:
                     return _measure_rtt(session, ep, rounds, ap, ArmState, ArmTorque)
-                except RuntimeError as exc:
-                    raise RuntimeError(f"{exc}; log tail: {(tmp / 'arm.log').read_text()[-600:]}") from None
+                except (RuntimeError, TimeoutError) as exc:
+                    raise RuntimeError(f"{exc}; log tail: {(tmp / 'arm.log').read_text()[-1500:]}") from None
                 finally:
                     session.close()
 

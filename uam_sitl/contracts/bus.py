@@ -61,7 +61,11 @@ def session_config_dict(router: str, *, mode: str = "peer", listen: list[str] | 
         # other hosts cannot reach, and their samples would not arrive; a client sends all through it
         mode = "client"
     out["mode"] = mode
-    out["scouting"] = {"multicast": {"enabled": False}, "gossip": {"enabled": True}}
+    # two peers that learn of each other open one link, from the one of smaller id: links opened
+    # from both sides at once were both refused now and then on an authenticated bus, leaving the
+    # two peers without a link and their samples undelivered
+    out["scouting"] = {"multicast": {"enabled": False},
+                       "gossip": {"enabled": True, "autoconnect_strategy": {"peer": {"to_peer": "greater-zid"}}}}
     proto = router.partition("/")[0]
     if mode == "router":
         out["listen"] = {"endpoints": [router] + list(listen or [])}
