@@ -110,8 +110,10 @@ def test_another_roles_credentials_cannot_put_the_arms_torque_or_its_token(sitl_
     as_autopilot = zenoh_security.write_role_client(creds, folder, "autopilot", folder / "ap.json")
     as_arm = zenoh_security.write_role_client(creds, folder, "arm", folder / "arm.json")
     observed = ArmStates()
+    tokens: list = []  # every uam/2/** liveliness token the bus accepted, as a tools session learns of it
     with zenoh_session_for(stack) as tools:
         tools.declare_subscriber(ep.key_arm_state, observed)
+        tools.liveliness().declare_subscriber("uam/2/**", lambda s: tokens.append(str(s.key_expr)), history=True)
         observed.wait_more(5)
         attackers = {
             "ground station (tools) at the router": zenoh_session_for(stack),
@@ -126,7 +128,6 @@ def test_another_roles_credentials_cannot_put_the_arms_torque_or_its_token(sitl_
                 sub = session.declare_subscriber(ep.key_arm_state, answer)
                 session.liveliness().declare_token(OTHER_ALIVE_ARM)  # uam/2/alive/arm
                 observed.wait_more(25)
-                tokens = [str(r.ok.key_expr) for r in tools.liveliness().get("uam/2/**", timeout=1.0) if r.ok]
                 sub.undeclare()
             assert tokens == [], f"{what}: its token uam/2/alive/arm was accepted"
             with observed.cond:
@@ -136,10 +137,9 @@ def test_another_roles_credentials_cannot_put_the_arms_torque_or_its_token(sitl_
         with zenoh_session_for(stack, role="arm") as arm:
             arm.liveliness().declare_token(OTHER_ALIVE_ARM)
             deadline = time.monotonic() + 10
-            tokens = []
             while not tokens and time.monotonic() < deadline:
-                tokens = [str(r.ok.key_expr) for r in tools.liveliness().get("uam/2/**", timeout=1.0) if r.ok]
-            assert tokens == ["uam/2/alive/arm"]
+                time.sleep(0.05)
+            assert tokens[:1] == [OTHER_ALIVE_ARM]
         observed.wait_more(10)
     assert stack.alive()
 
