@@ -108,7 +108,6 @@ def test_another_roles_credentials_cannot_put_the_arms_torque_or_its_token(sitl_
     folder.mkdir()
     plant_listener = _listen_endpoint(stack.children["sim-1"].pid, {ep.sim_port})
     as_autopilot = zenoh_security.write_role_client(creds, folder, "autopilot", folder / "ap.json")
-    as_arm = zenoh_security.write_role_client(creds, folder, "arm", folder / "arm.json")
     observed = ArmStates()
     tokens: list = []  # every uam/2/** liveliness token the bus accepted, as a tools session learns of it
     with zenoh_session_for(stack) as tools:

@@ -3,6 +3,7 @@ opened from a --zenoh-config file (uam_sitl.contracts.bus), on loopback with rea
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import stat
 import threading
@@ -199,3 +200,29 @@ def test_a_role_puts_its_keys_and_no_one_else_does(secured_router, tmp_path):
         assert {p for _, p in got["plant"]} == {b"arm"}, got["plant"]
         assert {p for _, p in got["tools"]} == {b"state"}, got["tools"]
     assert tokens == []
+
+
+def test_zenoh_credentials_writes_a_set_that_up_uses_on_every_host(tmp_path, capsys):
+    from uam_sitl.orchestration import cli, launcher
+
+    assert cli.main(["zenoh-credentials", str(tmp_path / "set"), "--instances", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "autopilot-2" in out and "usrpwd.txt" in out and "--zenoh-credentials" in out
+    parser = cli.build_parser()
+    args = parser.parse_args(["up", "--role", "autopilot", "--instances", "2", "--zenoh-credentials", str(tmp_path / "set"),
+                              "--run-dir", str(tmp_path / "run")])
+    opts, _ = launcher.options_from_args(args)
+    stack = Stack(opts)
+    stack._prepare_bus()
+    argv = stack.command("autopilot", 1)
+    assert argv[argv.index("--zenoh-config") + 1] == str(tmp_path / "set" / "autopilot-2.json")
+    assert stack.zenoh_config_file() == str(tmp_path / "set" / "tools.json")
+    assert not (tmp_path / "run" / "zenoh").exists()  # nothing fresh: the given set
+    # a set without TLS files given with --zenoh-tls, or one that lacks a file, is refused by name
+    tls = Stack(dataclasses.replace(opts, zenoh_tls=True))
+    with pytest.raises(launcher.StackError, match="--tls"):
+        tls._prepare_bus()
+    (tmp_path / "set" / "autopilot-2.json").unlink()
+    with pytest.raises(launcher.StackError, match="autopilot-2.json"):
+        Stack(opts)._prepare_bus()
+    assert launcher.options_from_args(parser.parse_args(["up", "--zenoh-open"]))[0].zenoh_auth is False

@@ -19,6 +19,9 @@ taken ends ``start()`` with :class:`AddressInUse` (one line: the address, whose 
 moves it; ``uam-sitl up`` exits 2) before anything starts. The vehicle processes start once their own
 router has said it listens, so no process joins another stack's bus. ``StackOptions`` may name only
 a part of a stack (``uam-sitl up --role``) and the addresses of the rest (INTERFACES.md, "Across hosts").
+The bus is authenticated by default: ``start()`` writes the run's credentials into
+``<run_dir>/zenoh/`` and gives each process its ``--zenoh-config`` (``zenoh_security``;
+:meth:`Stack.zenoh_config_file`).
 
 Stopping: SIGTERM to the vehicle processes, then to the router, SIGKILL to whatever is left after
 ``stop_timeout_s`` (5 s). On Linux each child also gets SIGTERM if the launcher dies
@@ -437,8 +440,8 @@ class Stack:
         if o.zenoh_credentials:
             folder = Path(o.zenoh_credentials)
             files = {n: zs.config_path(folder, n) for n in names}
-            wanted = [n for n in names if n == zs.TOOLS or zs.role_of(n) == zs.ROUTER and o.start_router
-                      or n.rsplit("-", 1)[0] in o.processes]
+            wanted = [n for n in names if n == zs.TOOLS or (n == zs.ROUTER and o.start_router)
+                      or n.rsplit("-", 1)[0] in o.processes]  # this host's part and the readiness check
             missing = [str(files[n]) for n in wanted if not files[n].is_file()]
             if missing:
                 raise StackError(f"--zenoh-credentials {folder}: no {', '.join(missing)} "
