@@ -51,7 +51,7 @@ def test_each_role_may_put_only_its_own_keys_and_everyone_declared_may_subscribe
         for role in ("plant", "autopilot", "arm"):
             assert _may(acl, f"zid-{role}", message, key) == (role == owner), (role, message, key)
     # the router forwards what the others put; every link may carry what this node sends
-    assert _may(acl, "user-router", "put", "uam/1/arm/torque") and _may(acl, "zid-router", "put", "uam/1/arm/torque")
+    assert _may(acl, "zid-router", "put", "uam/1/arm/torque") and not _may(acl, "user-router", "put", "uam/1/x")
     assert _may(acl, "anyone", "put", "uam/1/arm/state", flow="egress")
     assert not _may(acl, "anyone", "put", "uam/1/arm/state")
     # one Zenoh id per process, listed under its role only

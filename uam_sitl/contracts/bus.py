@@ -31,8 +31,9 @@ def session_config(router: str, *, mode: str = "peer", listen: list[str] | None 
     connected to by peers and clients, listened on by the router itself. A ``peer`` whose router is
     not on loopback (the stack spread over hosts, INTERFACES.md "Across hosts") is opened as a
     ``client``: all its traffic goes through the router. ``config_file``: the process's security
-    config (a JSON object, Zenoh's config schema: credentials, access control, TLS; ``uam_sitl.orchestration.zenoh_security``);
-    the topology above is put over it, except a ``mode`` the file names (a tool's ``client``).
+    config (a JSON object in Zenoh's config schema: credentials, access control, TLS;
+    ``uam_sitl.orchestration.zenoh_security``); the topology above is put over it, except a ``mode``
+    the file names (a tool's ``client``).
     """
     return zenoh.Config.from_json5(json.dumps(session_config_dict(router, mode=mode, listen=listen,
                                                                   security=load_security(config_file))))
@@ -114,16 +115,18 @@ def open_session(router: str, *, mode: str = "peer", config_file: str | None = N
     except zenoh.ZError as exc:
         user = security.get("transport", {}).get("auth", {}).get("usrpwd", {}).get("user")
         who = f"user {user!r}" if user else "no credentials"
+        why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise BusRefused(f"cannot join the Zenoh bus at {router} ({who}): wrong or missing credentials, "
-                         f"or no router there ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from None
+                         f"or no router there ({why})") from None
 
 
 class BusNode:
     """One process's endpoint on the onboard bus: its session and everything declared on it.
 
     ``open(declare)`` opens the session towards ``router`` (``session_factory(router)``, default
-    :func:`open_session` with the process's ``config_file``, its ``--zenoh-config``) and runs ``declare(self)``, in which the owner declares its publishers,
-    subscribers and liveliness with the methods below; if anything fails, everything opened so far
+    :func:`open_session` with the process's ``config_file``, its ``--zenoh-config``) and runs
+    ``declare(self)``, in which the owner declares its publishers, subscribers and liveliness with
+    the methods below; if anything fails, everything opened so far
     is closed and the exception goes on. Entities declared later (a liveliness token declared once
     its conditions hold) are closed with the rest. :meth:`close` undeclares in reverse order and
     closes the session; it never raises and may be called twice. The constructor does no I/O.

@@ -129,10 +129,9 @@ def access_control(creds: Credentials) -> dict:
         {"id": "forward", "permission": "allow", "flows": ["ingress"], "messages": list(_EVERY_MESSAGE),
          "key_exprs": everything},
     ]
-    subjects = [{"id": "anyone"}, {"id": "user-router", "usernames": [ROUTER]},
-                {"id": "user-tools", "usernames": [TOOLS]}]
+    # the router only accepts links, so it is known by its id alone, never by its user
+    subjects = [{"id": "anyone"}, {"id": "user-tools", "usernames": [TOOLS]}]
     policies = [{"id": "send", "rules": ["send"], "subjects": ["anyone"]},
-                {"id": "router", "rules": ["forward"], "subjects": ["user-router"]},
                 {"id": "tools", "rules": ["observe"], "subjects": ["user-tools"]}]
     router_zids = [z for p, z in creds.zids.items() if p == ROUTER]
     if router_zids:
