@@ -46,9 +46,10 @@ class ArmBus:
     with no step of the window: dropped), stale_torque (arrived after a newer one, put in its place),
     arm_appeared, arm_lost, arm_not_answering (times the plant stopped waiting for the arm)."""
 
-    def __init__(self, endpoints: Endpoints, *, session_factory=bus.open_session) -> None:
+    def __init__(self, endpoints: Endpoints, *, session_factory=None) -> None:
         self.endpoints = endpoints
-        self._bus = bus.BusNode(endpoints.zenoh_router, session_factory=session_factory)
+        self._bus = bus.BusNode(endpoints.zenoh_router, session_factory=session_factory,
+                                config_file=endpoints.zenoh_config)
         self._pub = None
         self._torques: StampedBuffer[codec.ArmTorque] = StampedBuffer(TORQUE_WINDOW)
         self._cond = self._torques.cond
