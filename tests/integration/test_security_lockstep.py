@@ -13,8 +13,9 @@ docs/SECURITY.md), played as an attacker on loopback against real processes.
 3. ``uam-sitl up`` stops the whole stack with exit code 1 when a process is killed (``--on-death keep``:
    tests/integration/test_launcher.py).
 
-The attacker opens its session with the tests' own helper (``uam_sitl.testing.zenoh_session_for``), so
-it passes whatever credentials a stack requires. Every test bounds its wall time and cleans up.
+The attacker opens its sessions with the tests' own helper (``uam_sitl.testing.zenoh_session_for``) and
+the credentials of the roles whose keys it forges (the arm's, the autopilot's): the bus's access control
+already turns away everyone else (tests/integration/test_security_zenoh.py). Every test bounds its wall time and cleans up.
 """
 
 from __future__ import annotations
@@ -65,9 +66,15 @@ class HostileBus:
 
     def __enter__(self) -> "HostileBus":
         ep = self.ep
-        session = self._stack.enter_context(zenoh_session_for(self.stack))
-        for key in (ep.key_arm_torque, ep.key_arm_setpoint, ep.key_vehicle_state):
-            self._pubs[key] = session.declare_publisher(key)
+        # the bus's access control lets only the arm role put torques and only the autopilot role
+        # setpoints and vehicle states: this attacker holds those roles' credentials (a member gone
+        # rogue), which is what the stamp checks must withstand
+        arm = self._stack.enter_context(zenoh_session_for(self.stack, role="arm"))
+        autopilot = self._stack.enter_context(zenoh_session_for(self.stack, role="autopilot"))
+        self._pubs[ep.key_arm_torque] = arm.declare_publisher(ep.key_arm_torque)
+        for key in (ep.key_arm_setpoint, ep.key_vehicle_state):
+            self._pubs[key] = autopilot.declare_publisher(key)
+        session = arm
         for i in range(64):
             self._put(ep.key_arm_setpoint, codec.ArmSetpoint(FAR_FUTURE - i, math.nan, math.nan).encode())
         session.declare_subscriber(ep.key_arm_state, self._on_arm_state)
@@ -182,7 +189,7 @@ def test_a_fake_alive_token_does_not_hide_a_killed_arm_controller(flying):
     ep = stack.endpoints(0)
     sim_log = stack.children["sim-1"].log_path
     sim_start = os.path.getsize(sim_log)
-    with zenoh_session_for(stack) as z:
+    with zenoh_session_for(stack, role="arm") as z:  # the arm role's credentials: ACL allows the token
         token = z.liveliness().declare_token(ep.key_alive("arm"))
         try:
             time.sleep(0.5)
