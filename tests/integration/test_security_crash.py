@@ -32,7 +32,7 @@ FORCE_DISARM = 21196.0  # COMPONENT_ARM_DISARM param2: disarm in the air too (PX
 def stack_link(tmp_path_factory):
     with running_stack(speed="1", run_dir=str(tmp_path_factory.mktemp("crash"))) as stack:
         ep = stack.endpoints(0)
-        with ZenohTap(stack.zenoh_endpoint, [ep.key_arm_state]) as ztap:
+        with ZenohTap(stack.zenoh_endpoint, [ep.key_arm_state], stack.zenoh_config_file()) as ztap:
             with vehicle_link(stack) as link:
                 link.wait_heartbeat()
                 link.wait_healthy()
