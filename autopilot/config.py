@@ -37,6 +37,10 @@ class AutopilotConfig:
         ``settled_speed_mps`` horizontally); also the approach radius of a mission NAV_LAND.
     cruise_speed_mps: speed at which AUTO.RTL flies home (the reference moves at this speed until
         ``cruise_capture_m`` from home, then a shaped step finishes the move).
+    signing_key_file: MAVLink 2 signing key file (``uam-sitl keygen``; "" = unsigned links): the GCS
+        and API links sign what they send and accept only frames signed with it (INTERFACES.md,
+        "MAVLink signing"); ``uam-autopilot --mavlink-key`` overrides it.
+    api_link_unsigned: with a key, leave the API link unsigned (for MAVSDK, which cannot sign).
     """
 
     home: Home = field(default_factory=lambda: DEFAULT_HOME)
@@ -58,6 +62,8 @@ class AutopilotConfig:
     settled_speed_mps: float = 0.2
     cruise_speed_mps: float = 1.0
     cruise_capture_m: float = 0.5
+    signing_key_file: str = ""
+    api_link_unsigned: bool = False
 
     def __post_init__(self) -> None:
         if not self.offboard_min_rate_hz > 0:

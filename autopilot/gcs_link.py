@@ -10,6 +10,12 @@ becomes a *peer* of that link: answers go to the sender, broadcasts (telemetry, 
 link's configured remote and to its live peers, so a client that sends first is served as well as one
 that only listens.
 
+Signing (``uam_sitl.contracts.signing``, INTERFACES.md "MAVLink signing"): a link given a key signs
+every frame it sends and accepts only frames signed with that key, newer than the last one of their
+(link id, system, component) stream; unsigned frames (but RADIO_STATUS), wrong signatures and replays
+are counted (``rx_unsigned``, ``rx_bad_signature``, ``rx_replay``), logged a few times, and dropped.
+:attr:`Received.authenticated` says a message came signed with the link's key.
+
 Robust parsing: every datagram is parsed on its own with a fresh parser state (a garbled datagram
 cannot spoil the next one). Bad CRCs, malformed frames, unknown message ids and random bytes are
 counted in :attr:`UdpLink.counters` and otherwise ignored. No I/O in the constructor: :meth:`open`.
@@ -23,36 +29,49 @@ import socket
 from dataclasses import dataclass
 
 from uam_sitl.contracts.instance import Endpoints
-from uam_sitl.contracts.mav import COMP_AUTOPILOT, mavlink, new_mavlink
+from uam_sitl.contracts.logutil import LimitedLog
+from uam_sitl.contracts.mav import COMP_AUTOPILOT, mavlink
+from uam_sitl.contracts.signing import SIGNATURE_REFUSED, SigningKey, new_signing_mavlink
 
 log = logging.getLogger("autopilot.gcs_link")
+_refusals = LimitedLog(log, first=5, every=1000)
 
 MAX_DATAGRAM = 65535
 MAX_PEERS = 8  # remembered senders per link (oldest forgotten first)
 PEER_TIMEOUT_WALL_S = 10.0  # a peer silent this long (wall time) no longer gets broadcasts
 MAX_DATAGRAMS_PER_READ = 256  # bound the work of one read so the plant step is never starved
+# ... and its bytes: one datagram may pack thousands of frames, each parsed (and its signature checked)
+MAX_BYTES_PER_READ = 65536
 # telemetry of one step goes out as few datagrams of whole messages, as PX4's mavlink module fills
 # its network buffer; below a 1500-byte Ethernet MTU so a datagram is never fragmented off loopback
 MAX_TX_DATAGRAM = 1400
+# the signing verdict of a refused frame -> the link's counter (a stale new stream is a replay too)
+REFUSAL_COUNTERS = {"unsigned": "rx_unsigned", "bad_signature": "rx_bad_signature", "replay": "rx_replay",
+                    "stale_stream": "rx_replay"}
+LINK_IDS = {"gcs": 0, "api": 1}  # the link id our signed frames carry on each link
 
 
 @dataclass(frozen=True)
 class Received:
-    """One valid MAVLink message and where it came from (``link`` name, sender ``addr``)."""
+    """One valid MAVLink message and where it came from (``link`` name, sender ``addr``);
+    ``authenticated``: it came signed with the link's key (always False on an unsigned link)."""
 
     msg: object
     link: "UdpLink"
     addr: tuple
+    authenticated: bool = False
 
 
 class UdpLink:
     """One UDP MAVLink link: a bound socket, a default remote and the peers that spoke to it.
 
-    ``local`` and ``remote`` are ``(host, port)``; ``sysid``/``compid`` are ours (component 1).
+    ``local`` and ``remote`` are ``(host, port)``; ``sysid``/``compid`` are ours (component 1);
+    ``signing_key``: sign and check every frame with it (None: an unsigned link).
     """
 
     def __init__(self, name: str, local: tuple, remote: tuple, sysid: int, compid: int = COMP_AUTOPILOT,
-                 *, max_peers: int = MAX_PEERS, peer_timeout_wall_s: float = PEER_TIMEOUT_WALL_S) -> None:
+                 *, max_peers: int = MAX_PEERS, peer_timeout_wall_s: float = PEER_TIMEOUT_WALL_S,
+                 signing_key: SigningKey | None = None) -> None:
         self.name = name
         self.local = (str(local[0]), int(local[1]))
         self.remote = (str(remote[0]), int(remote[1]))
@@ -61,12 +80,16 @@ class UdpLink:
         self.max_peers = max_peers
         self.peer_timeout_wall_s = peer_timeout_wall_s
         self._sock: socket.socket | None = None
-        self._tx = new_mavlink(sysid, compid)  # encoder: our ids and this link's sequence numbers
-        self._rx = new_mavlink(sysid, compid)  # parser, reset before every datagram
+        link_id = LINK_IDS.get(name, 0)
+        # encoder: our ids, this link's sequence numbers and signing clock
+        self._tx = new_signing_mavlink(sysid, compid, signing_key, link_id)
+        # parser (reset before every datagram) and signature check with its streams' timestamps
+        self._rx = new_signing_mavlink(sysid, compid, signing_key, link_id)
         self._peers: dict[tuple, float] = {}  # addr -> last wall time heard
         self.counters = {
             "rx_datagrams": 0, "rx_messages": 0, "rx_bad_crc": 0, "rx_bad_frame": 0, "rx_unknown_msg": 0,
-            "rx_errors": 0, "tx_messages": 0, "tx_datagrams": 0, "tx_errors": 0,
+            "rx_errors": 0, "rx_unsigned": 0, "rx_bad_signature": 0, "rx_replay": 0, "tx_messages": 0,
+            "tx_datagrams": 0, "tx_errors": 0,
         }
 
     # --- lifecycle ------------------------------------------------------------------------------
@@ -104,6 +127,16 @@ class UdpLink:
     def is_open(self) -> bool:
         return self._sock is not None
 
+    @property
+    def signed(self) -> bool:
+        """Whether this link signs what it sends and accepts only signed frames."""
+        return self._rx.signed
+
+    def set_signing_secret(self, secret: bytes, initial_timestamp: int = 0) -> None:
+        """Sign and check with ``secret`` (32 bytes) from now on (SETUP_SIGNING on a signed link)."""
+        for mav in (self._tx, self._rx):
+            mav.set_secret(bytes(secret), timestamp=int(initial_timestamp))
+
     # --- receive ----------------------------------------------------------------------------------
     def _reset_parser(self) -> None:
         rx = self._rx
@@ -125,6 +158,9 @@ class UdpLink:
         for m in msgs:
             if isinstance(m, mavlink.MAVLink_bad_data):
                 reason = str(getattr(m, "reason", ""))
+                if reason == SIGNATURE_REFUSED and self._rx.last_refusal in REFUSAL_COUNTERS:
+                    self._count_refusal(self._rx.last_refusal, bytes(m.data))
+                    continue
                 self.counters["rx_bad_crc" if "CRC" in reason else "rx_bad_frame"] += 1
                 log.debug("%s link: dropped bad frame: %s", self.name, reason)
             elif isinstance(m, mavlink.MAVLink_unknown):
@@ -133,12 +169,27 @@ class UdpLink:
                 out.append(m)
         return out
 
+    def _count_refusal(self, verdict: str, frame: bytes) -> None:
+        """A frame the signed link refused: counted, and logged a few times (never its content)."""
+        counter = REFUSAL_COUNTERS[verdict]
+        self.counters[counter] += 1
+        sysid, compid, msgid = (frame[5], frame[6], int.from_bytes(frame[7:10], "little")) if len(frame) >= 10 \
+            else (-1, -1, -1)
+        _refusals.so_far(self.counters[counter], "%s link: dropped a frame of %d/%d (message %d): %s", self.name,
+                         sysid, compid, msgid, verdict.replace("_", " "))
+
     def receive(self, wall_s: float) -> list[Received]:
-        """Read the pending datagrams (at most ``MAX_DATAGRAMS_PER_READ``) and return their messages."""
+        """Read the pending datagrams (at most ``MAX_DATAGRAMS_PER_READ`` and about ``MAX_BYTES_PER_READ``;
+        the rest waits in the socket for the next loop turn) and return their messages."""
         out: list[Received] = []
         if self._sock is None:
             return out
+        signed = self._rx.signed
+        self._rx.follow_clock()  # a stream first heard now may be at most a minute behind the wall clock
+        budget = MAX_BYTES_PER_READ
         for _ in range(MAX_DATAGRAMS_PER_READ):
+            if budget <= 0:
+                break
             try:
                 data, addr = self._sock.recvfrom(MAX_DATAGRAM)
             except (BlockingIOError, InterruptedError):
@@ -149,12 +200,13 @@ class UdpLink:
                     log.debug("%s link: recvfrom: %s", self.name, exc)
                 continue
             self.counters["rx_datagrams"] += 1
+            budget -= len(data)
             msgs = self.parse_datagram(data)
             if not msgs:
                 continue
             self.counters["rx_messages"] += len(msgs)
             self._note_peer(addr, wall_s)
-            out.extend(Received(m, self, addr) for m in msgs)
+            out.extend(Received(m, self, addr, signed and m.get_signed()) for m in msgs)
         return out
 
     def _note_peer(self, addr: tuple, wall_s: float) -> None:
@@ -177,6 +229,7 @@ class UdpLink:
     # --- send ---------------------------------------------------------------------------------------
     def pack(self, msg) -> bytes:
         """Encode ``msg`` as MAVLink 2 from our system/component with this link's sequence number."""
+        self._tx.follow_clock()
         buf = msg.pack(self._tx)
         self._tx.seq = (self._tx.seq + 1) % 256
         return buf
@@ -211,12 +264,14 @@ class UdpLink:
 
 
 class GcsLinks:
-    """The ``gcs`` and ``api`` links of one instance (see the module docstring)."""
+    """The ``gcs`` and ``api`` links of one instance (see the module docstring), each signed with its
+    key (``gcs_key``, ``api_key``; None: unsigned)."""
 
-    def __init__(self, ep: Endpoints, *, bind_host: str | None = None) -> None:
+    def __init__(self, ep: Endpoints, *, bind_host: str | None = None, gcs_key: SigningKey | None = None,
+                 api_key: SigningKey | None = None) -> None:
         local_host = bind_host or ep.udp_bind_host
-        self.gcs = UdpLink("gcs", (local_host, ep.gcs_local_port), ep.gcs_target, ep.sysid)
-        self.api = UdpLink("api", (local_host, ep.api_local_port), ep.api_target, ep.sysid)
+        self.gcs = UdpLink("gcs", (local_host, ep.gcs_local_port), ep.gcs_target, ep.sysid, signing_key=gcs_key)
+        self.api = UdpLink("api", (local_host, ep.api_local_port), ep.api_target, ep.sysid, signing_key=api_key)
         self.links = (self.gcs, self.api)
 
     def open(self) -> "GcsLinks":

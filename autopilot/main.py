@@ -10,7 +10,9 @@
 * the GCS and API UDP links (``autopilot.gcs_link``) are served in the same ``select`` loop: commands
   (``autopilot.command_handler``), parameters (``autopilot.param_protocol``), missions
   (``autopilot.mission_protocol``), MAVLink FTP (``autopilot.ftp``: no files, answered at once),
-  HEARTBEAT / TIMESYNC / REQUEST_DATA_STREAM (``autopilot.telemetry``);
+  HEARTBEAT / TIMESYNC / REQUEST_DATA_STREAM (``autopilot.telemetry``); every message first passes
+  the per-link rate limits (``autopilot.admission``); with a signing key (``--mavlink-key``) the links
+  sign and check frames (``autopilot.gcs_link``) and SETUP_SIGNING is obeyed only on a signed link;
 * wall-clock work every loop turn: HEARTBEAT at 1 Hz, ``Vehicle.check_links`` (GCS heartbeat loss),
   arm controller liveliness news, mission re-requests, paced parameter lists, vehicle events ->
   STATUSTEXT / MISSION_CURRENT / MISSION_ITEM_REACHED;
@@ -37,9 +39,12 @@ from uam_sitl.contracts import logutil
 from uam_sitl.contracts.config import ConfigError, load_config
 from uam_sitl.contracts.instance import Endpoints, add_endpoint_arguments, endpoints_from_args
 from uam_sitl.contracts.mav import COMP_AUTOPILOT, mavlink
+from uam_sitl.contracts.signing import (KeyFileError, SigningKey, is_disable_request, key_file_too_open,
+                                        read_key_file)
 
 from . import ftp
 from . import telemetry as tm
+from .admission import Admission
 from .arm_link import ArmLawReport, ArmLink, joint_law_params
 from .command_handler import CommandHandler, addressed_to_us
 from .config import AutopilotConfig, load_autopilot_config
@@ -56,6 +61,7 @@ from .vehicle import MissionCurrent, MissionItemReached, StatusText, Vehicle
 
 log = logging.getLogger("autopilot")
 _first_errors = logutil.LimitedLog(log, first=10, every=None)
+_limited = logutil.LimitedLog(log, first=5, every=1000)
 
 M = mavlink
 # The arm state of step t_k comes over Zenoh while HIL_SENSOR(t_k) comes over TCP: wait this long for
@@ -71,7 +77,8 @@ BAD_INPUT_REPORT_WALL_S = 10.0  # how often new bad-input counts are summarised 
 BAD_INPUT_COUNTERS = ("rx_bad_crc", "rx_bad_frame", "rx_unknown_msg", "rx_errors", "rx_bad", "bad_odometry",
                       "bad_arm_state", "setpoints_rejected", "param_refused", "param_unknown", "out_of_sequence",
                       "bad_requests", "unsupported", "command_errors", "step_errors", "bad_hil_state",
-                      "sensor_time_not_increasing")
+                      "sensor_time_not_increasing", "rx_unsigned", "rx_bad_signature", "rx_replay", "rate_limited",
+                      "setup_signing_refused", "gcs_heartbeat_ignored")
 STATE_SOURCES = ("odometry", "hil_state")
 GCS_TYPES = (M.MAV_TYPE_GCS, M.MAV_TYPE_ONBOARD_CONTROLLER)
 
@@ -83,12 +90,14 @@ class Autopilot:
     zenoh: use the arm bus (False: no arm state, no arm setpoints, no liveliness);
     state_source: ``odometry`` (full precision, default) or ``hil_state`` (HIL_STATE_QUATERNION);
     vehicle: inject a ready Vehicle (tests, benchmarks); controller_factory, control_config (the
-    ``[control]`` section): passed to the Vehicle.
+    ``[control]`` section): passed to the Vehicle; gcs_key, api_key: the MAVLink signing key of each
+    link (None: unsigned; :func:`signing_keys` reads them from the configuration).
     """
 
     def __init__(self, ep: Endpoints, config: AutopilotConfig, params: ParamStore, *, zenoh: bool = True,
                  state_source: str = "odometry", vehicle: Vehicle | None = None, controller_factory=None,
-                 control_config: ControlConfig | None = None) -> None:
+                 control_config: ControlConfig | None = None, gcs_key: SigningKey | None = None,
+                 api_key: SigningKey | None = None) -> None:
         if state_source not in STATE_SOURCES:
             raise ValueError(f"state_source must be one of {STATE_SOURCES}, got {state_source!r}")
         self.ep = ep
@@ -100,7 +109,8 @@ class Autopilot:
         # load the default controllers' compiled kernels in open(), not on the arming tick
         self.vehicle_controller_warmup = vehicle is None and controller_factory is None
         self.plant = PlantLink(ep.host, ep.sim_port, ep.sysid)
-        self.links = GcsLinks(ep)
+        self.links = GcsLinks(ep, gcs_key=gcs_key, api_key=api_key)
+        self.admission = Admission()
         self.arm_link = ArmLink(ep) if zenoh else None
         self.arm_law = ArmLawReport()
         self._arm_alive = False
@@ -128,7 +138,8 @@ class Autopilot:
             ep.sysid, extra={M.MAV_CMD_DO_SET_MISSION_CURRENT: self.mission_proto.set_current_command})
         self.counters = {"steps": 0, "slow_steps": 0, "steps_without_state": 0, "stale_state": 0, "bad_hil_state": 0,
                          "step_errors": 0, "rx_own_echo": 0, "rx_unhandled": 0, "timesync": 0,
-                         "statustexts": 0, "ftp_answers": 0}
+                         "statustexts": 0, "ftp_answers": 0, "gcs_heartbeat_ignored": 0, "setup_signing": 0,
+                         "setup_signing_refused": 0}
         # after the Vehicle's own listener (registered when it was built): it has the new law in force
         params.add_listener(self._on_param)
 
@@ -179,6 +190,8 @@ class Autopilot:
         log.info("autopilot sysid %d: plant tcp %s:%d, gcs udp %s:%d->%s:%d, api udp %s:%d->%s:%d, zenoh %s",
                  ep.sysid, ep.host, ep.sim_port, ep.udp_bind_host, ep.gcs_local_port, *ep.gcs_target,
                  ep.udp_bind_host, ep.api_local_port, *ep.api_target, ep.zenoh_router if self.arm_link else "off")
+        log.info("MAVLink signing: %s", ", ".join(f"{link.name} link {'signed' if link.signed else 'UNSIGNED'}"
+                                                   for link in self.links.links))
         return self
 
     def close(self) -> None:
@@ -190,6 +203,7 @@ class Autopilot:
     def all_counters(self) -> dict:
         out = {f"autopilot.{k}": v for k, v in self.counters.items()}
         for name, part in (("plant", self.plant), ("commands", self.commands), ("params", self.param_proto),
+                           ("admission", self.admission),
                            ("mission", self.mission_proto), ("telemetry", self.telemetry),
                            ("arm_link", self.arm_link), ("arm_law", self.arm_law), ("vehicle", self.vehicle),
                            ("param_store", self.params)):
@@ -377,10 +391,17 @@ class Autopilot:
         if msg.get_srcSystem() == self.ep.sysid and msg.get_srcComponent() == COMP_AUTOPILOT:
             self.counters["rx_own_echo"] += 1
             return
+        if not self.admission.admit(rec.link.name, msg, wall_s):
+            _limited.so_far(self.admission.counters["rate_limited"], "rate limit: dropped %s from %d/%d on the %s link",
+                            msg.get_type(), msg.get_srcSystem(), msg.get_srcComponent(), rec.link.name)
+            return
         t = msg.get_type()
         if t == "HEARTBEAT":
             if msg.type in GCS_TYPES:
-                self.vehicle.gcs_heartbeat(wall_s)
+                self._gcs_heartbeat(rec, wall_s)
+            return
+        if t == "SETUP_SIGNING":
+            self._setup_signing(rec)
             return
         if t == "TIMESYNC":
             answer = tm.timesync_reply(msg, self.time_us)
@@ -413,6 +434,40 @@ class Autopilot:
             self._unhandled_types.add(t)
             log.info("ignoring %s from %d/%d on the %s link (not handled)", t, msg.get_srcSystem(),
                      msg.get_srcComponent(), rec.link.name)
+
+    def _gcs_heartbeat(self, rec, wall_s: float) -> None:
+        """A GCS HEARTBEAT keeps the GCS link alive only from the ground station: signed with the key
+        when any link is signed (an unsigned API link's clients do not count), and from the system
+        that was heard first (``LinkFailsafes.gcs_heartbeat``)."""
+        signed_stack = any(link.signed for link in self.links.links)
+        if (signed_stack and not rec.authenticated) or not self.vehicle.gcs_heartbeat(wall_s, rec.msg.get_srcSystem()):
+            self.counters["gcs_heartbeat_ignored"] += 1
+            _limited.so_far(self.counters["gcs_heartbeat_ignored"], "GCS HEARTBEAT of %d/%d on the %s link not "
+                            "counted for the GCS link (%s)", rec.msg.get_srcSystem(), rec.msg.get_srcComponent(),
+                            rec.link.name, "not signed" if signed_stack and not rec.authenticated
+                            else "another system is the ground station")
+
+    def _setup_signing(self, rec) -> None:
+        """SETUP_SIGNING: a new key for the link it came on, only signed with that link's key. The key
+        lives until the process ends; turning signing off over MAVLink (all-zero key) is refused."""
+        msg, link = rec.msg, rec.link
+        if not addressed_to_us(msg, self.ep.sysid):
+            return
+        if not (link.signed and rec.authenticated):
+            self.counters["setup_signing_refused"] += 1
+            _limited.so_far(self.counters["setup_signing_refused"], "SETUP_SIGNING from %d/%d on the %s link "
+                            "ignored: the link is not signed", msg.get_srcSystem(), msg.get_srcComponent(), link.name)
+            return
+        if is_disable_request(msg.secret_key, msg.initial_timestamp):
+            self.counters["setup_signing_refused"] += 1
+            log.warning("SETUP_SIGNING on the %s link: turning signing off over MAVLink is refused", link.name)
+            self.statustext(M.MAV_SEVERITY_WARNING, "signing cannot be turned off over MAVLink")
+            return
+        link.set_signing_secret(bytes(msg.secret_key), int(msg.initial_timestamp))
+        self.counters["setup_signing"] += 1
+        log.warning("SETUP_SIGNING from %d/%d: the %s link signs with a new key (until restart)",
+                    msg.get_srcSystem(), msg.get_srcComponent(), link.name)
+        self.statustext(M.MAV_SEVERITY_NOTICE, f"signing key of the {link.name} link changed")
 
     # --- wall-clock work --------------------------------------------------------------------------------
     def housekeeping(self, wall_s: float) -> None:
@@ -489,9 +544,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--state-source", default="odometry", choices=STATE_SOURCES,
                    help="state estimate from ODOMETRY (full precision, default) or HIL_STATE_QUATERNION")
     p.add_argument("--no-zenoh", action="store_true", help="no arm bus (no arm state/setpoints/liveliness)")
+    p.add_argument("--mavlink-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing key file (uam-sitl keygen): sign the GCS and API links "
+                        "(default [autopilot] signing_key_file)")
+    p.add_argument("--api-link-unsigned", action="store_true",
+                   help="with a key, leave the API link unsigned (MAVSDK cannot sign)")
     p.add_argument("--log-file", default=None, help="also log to this file")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return p
+
+
+def signing_keys(config: AutopilotConfig, key_file: str | None = None,
+                 api_link_unsigned: bool = False) -> tuple[SigningKey | None, SigningKey | None]:
+    """(GCS link key, API link key) of ``--mavlink-key`` (else ``[autopilot] signing_key_file``):
+    both links signed, the API link unsigned with ``api_link_unsigned`` (or the config's); (None, None)
+    without a key file. KeyFileError for a file that cannot be used."""
+    path = key_file or config.signing_key_file
+    if not path:
+        return None, None
+    key = read_key_file(path)
+    if key_file_too_open(path):
+        log.warning("key file %s may be read by other users (chmod 600 it)", path)
+    return key, (None if api_link_unsigned or config.api_link_unsigned else key)
 
 
 def main(argv=None) -> int:
@@ -505,6 +579,12 @@ def main(argv=None) -> int:
         log.error("bad configuration: %s", exc)
         print(f"uam-autopilot: bad configuration: {exc}", file=sys.stderr)
         return 2
+    try:
+        gcs_key, api_key = signing_keys(config, args.mavlink_key, args.api_link_unsigned)
+    except KeyFileError as exc:
+        log.error("%s", exc)
+        print(f"uam-autopilot: {exc}", file=sys.stderr)
+        return 2
     params = ParamStore.for_instance(args.instance, args.state_dir)
     params.load()
     if args.controller is not None:
@@ -516,7 +596,7 @@ def main(argv=None) -> int:
     stop = logutil.StopFlag().install()
     try:
         ap = Autopilot(ep, config, params, zenoh=not args.no_zenoh, state_source=args.state_source,
-                       control_config=control_config)
+                       control_config=control_config, gcs_key=gcs_key, api_key=api_key)
     except (ConfigError, ValueError) as exc:
         log.error("bad configuration: %s", exc)
         return 2

@@ -113,9 +113,10 @@ class Vehicle:
             self.navigator.offboard.apply(t_us, sp)
         return True
 
-    def gcs_heartbeat(self, wall_s: float) -> None:
-        """A ground station HEARTBEAT arrived at wall time ``wall_s`` (s, monotonic)."""
-        self._failsafes.gcs_heartbeat(wall_s)
+    def gcs_heartbeat(self, wall_s: float, sysid: int | None = None) -> bool:
+        """A ground station HEARTBEAT from system ``sysid`` arrived at wall time ``wall_s`` (s,
+        monotonic); it counts only from the first system heard (``LinkFailsafes.gcs_heartbeat``)."""
+        return self._failsafes.gcs_heartbeat(wall_s, sysid)
 
     def check_links(self, wall_s: float) -> None:
         """Judge the GCS link at wall time ``wall_s``: lost for COM_DL_LOSS_T -> NAV_DLL_ACT (once)."""

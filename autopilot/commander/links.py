@@ -19,7 +19,8 @@ ARM_SETTLE_US = 500_000  # sim time the arm controller must have been alive befo
 @dataclass
 class LinkState:
     """Which links are up. ``arm_alive_since_us``: sim time the arm controller (last) came alive;
-    alive from the start counts as settled. ``gcs_last_wall``: wall time (s) of the last GCS heartbeat."""
+    alive from the start counts as settled. ``gcs_last_wall``: wall time (s) of the last GCS heartbeat;
+    ``gcs_sysid``: the system id of the ground station, the first one whose heartbeat counted."""
 
     plant_connected: bool = False
     arm_alive: bool = False
@@ -27,6 +28,7 @@ class LinkState:
     gcs_seen: bool = False
     gcs_last_wall: float | None = None
     gcs_lost: bool = False
+    gcs_sysid: int | None = None
 
     def arm_settled(self, time_us: int) -> bool:
         """The arm controller is alive and has been for ARM_SETTLE_US of sim time at ``time_us``. The
@@ -50,14 +52,24 @@ class LinkFailsafes:
         self._intake = intake
         self._events = events
 
-    def gcs_heartbeat(self, wall_s: float) -> None:
-        """A ground station HEARTBEAT arrived at wall time ``wall_s`` (s, monotonic)."""
+    def gcs_heartbeat(self, wall_s: float, sysid: int | None = None) -> bool:
+        """A ground station HEARTBEAT from system ``sysid`` arrived at wall time ``wall_s`` (s, monotonic).
+
+        The first system heard is the ground station; heartbeats of any other system do not keep the
+        GCS link alive (a second client must not mask its loss). ``sysid`` None: the caller has
+        decided it is the ground station's. Returns whether it counted."""
         links = self.links
+        if sysid is not None:
+            if links.gcs_sysid is None:
+                links.gcs_sysid = int(sysid)
+            elif int(sysid) != links.gcs_sysid:
+                return False
         links.gcs_seen = True
         links.gcs_last_wall = float(wall_s)
         if links.gcs_lost:
             links.gcs_lost = False
             self._events.text(SEV_INFO, "GCS link regained")
+        return True
 
     def check_links(self, wall_s: float) -> None:
         """Judge the GCS link at wall time ``wall_s``: lost for COM_DL_LOSS_T -> NAV_DLL_ACT (once)."""
