@@ -9,7 +9,9 @@ There is no sleep and no silent fallback. Every received message is handed to th
 recorder) and written to the ``.tlog`` before anyone looks at it.
 
 Bad input (undecodable bytes, messages of other systems) is dropped, counted in :attr:`counters`
-and logged; the link keeps going.
+and logged; the link keeps going. With a signing key (``uam-gcs paper --mavlink-key FILE``) every
+frame sent is signed and only frames signed with the key are accepted (``uam_sitl.contracts.signing``);
+the others count as ``bad_data``.
 """
 
 from __future__ import annotations
@@ -32,9 +34,9 @@ from uam_sitl.contracts.mav import (
     decode_param_value,
     encode_param_value,
     mavlink,
-    new_mavlink,
     px4_custom_mode,
 )
+from uam_sitl.contracts.signing import SigningKey, new_signing_mavlink
 
 log = logging.getLogger("gcs.link")
 _limited = LimitedLog(log, first=10, every=1000)
@@ -83,10 +85,13 @@ class VehicleLink:
 
     The constructor does no I/O; :meth:`open` binds the socket (or use it as a context manager).
     ``listeners`` are called with every accepted message of the vehicle, in arrival order.
+    ``signing_key``: sign what is sent and accept only frames signed with it (None: unsigned).
     """
 
-    def __init__(self, host: str, port: int, sysid: int, config, *, tlog_path=None) -> None:
+    def __init__(self, host: str, port: int, sysid: int, config, *, tlog_path=None,
+                 signing_key: SigningKey | None = None) -> None:
         self.host = host
+        self.signing_key = signing_key
         self.port = port
         self.sysid = sysid
         self.config = config
@@ -114,7 +119,7 @@ class VehicleLink:
             raise LinkError(f"cannot listen on udp {self.host}:{self.port}: {exc}") from exc
         sock.setblocking(False)
         self._sock = sock
-        self._mav = new_mavlink(GCS_SYSID, GCS_COMPID)
+        self._mav = new_signing_mavlink(GCS_SYSID, GCS_COMPID, self.signing_key)
         if self.tlog_path is not None:
             self._tlog = open(self.tlog_path, "wb")
         log.info("listening on udp %s:%d for system %d", self.host, self.port, self.sysid)
@@ -209,6 +214,7 @@ class VehicleLink:
     def send(self, msg) -> None:
         if self._peer is None:
             raise LinkError("no vehicle heard yet: wait for its HEARTBEAT before sending")
+        self._mav.follow_clock()
         buf = msg.pack(self._mav)
         self._sock.sendto(buf, self._peer)
         self.counters["tx"] += 1

@@ -38,6 +38,7 @@ from uam_sitl.control import registry
 from uam_sitl.contracts.config import ConfigError, default_run_dir, load_config
 from uam_sitl.contracts.instance import add_endpoint_arguments, endpoints_from_args
 from uam_sitl.contracts.logutil import flush_logs, setup_logging
+from uam_sitl.contracts.signing import KeyFileError, read_key_file
 from uam_sitl.contracts.speed import parse_speed
 from uam_sitl.plant.uncertainty import plant_flags
 from uam_sitl.scenario import cases
@@ -67,6 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--listen", default=None,
                    help="address the GCS UDP port is bound to (default 127.0.0.1 with --spawn, else 0.0.0.0)")
     p.add_argument("--config", default=None, help="TOML file ([gcs] section; also given to spawned stacks)")
+    p.add_argument("--mavlink-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing key file (uam-sitl keygen): sign every frame, accept only signed ones; "
+                        "with --spawn the stacks sign with it too")
     p.add_argument("--ready-timeout", type=float, default=60.0, help="with --spawn: wall s for a stack to come up")
     p.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -119,7 +123,8 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
     from .paper import fly_paper
 
     name = f"case{case}_{controller}"
-    info: dict = {"case": case, "controller": controller}
+    signing_key = read_key_file(args.mavlink_key) if args.mavlink_key else None
+    info: dict = {"case": case, "controller": controller, "signed": signing_key is not None}
     run_info["flights"][name] = info
     stack = None
     viewer = None  # the flight's ground_station.view.FlightLogger (--view/--record)
@@ -131,7 +136,8 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
             stack = stacks.start(StackRequest(controller=controller, plant_args=plant_args,
                                               speed=str(args.speed or "max"), config=args.config,
                                               run_dir=str(out / f"stack-case{case}-{controller}"),
-                                              ready_timeout_s=args.ready_timeout), spawner.run)
+                                              ready_timeout_s=args.ready_timeout, mavlink_key=args.mavlink_key),
+                                 spawner.run)
             ep = stack.endpoints(0)
             listen = args.listen or ep.host
         else:
@@ -141,7 +147,8 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
         info["gcs_niceness"] = lower_thread_priority(cfg.recording_niceness)
         progress = _Progress(f"case {case} {controller.upper()}", not args.no_progress)
         try:
-            with VehicleLink(listen, ep.gcs_port, ep.sysid, cfg, tlog_path=out / f"{name}.tlog") as link:
+            with VehicleLink(listen, ep.gcs_port, ep.sysid, cfg, tlog_path=out / f"{name}.tlog",
+                             signing_key=signing_key) as link:
                 if recording is not None:
                     from .view import FlightLogger
 
@@ -217,6 +224,12 @@ def _run_paper(args, spawner: Spawner, stacks: StackStarter | None, recording=No
             parse_speed(args.speed)
         except ValueError as exc:
             print(f"uam-gcs: --speed: {exc}", file=sys.stderr)
+            return 2
+    if args.mavlink_key:
+        try:
+            read_key_file(args.mavlink_key)
+        except KeyFileError as exc:
+            print(f"uam-gcs: {exc}", file=sys.stderr)
             return 2
     out = Path(args.out) if args.out else default_run_dir()
     out.mkdir(parents=True, exist_ok=True)

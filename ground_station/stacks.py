@@ -21,7 +21,7 @@ class StackRequest:
     (``uam_sitl.plant.uncertainty.plant_flags`` of ``uam_sitl.scenario.cases.plant_options``:
     disturbance, bias, payload, mismatch); speed: the plant's ``--speed`` text; config: TOML file given
     to every process (or None); run_dir: where its process logs go; ready_timeout_s: wall seconds for
-    it to come up.
+    it to come up; mavlink_key: the signing key file its autopilot signs both links with (or None).
     """
 
     controller: str
@@ -30,6 +30,7 @@ class StackRequest:
     config: str | None
     run_dir: str
     ready_timeout_s: float
+    mavlink_key: str | None = None
 
 
 class RunningStack(Protocol):

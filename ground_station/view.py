@@ -45,7 +45,8 @@ from pathlib import Path
 import numpy as np
 
 from uam_sitl.contracts import frames
-from uam_sitl.contracts.mav import GCS_SYSID, PWM_MAX_US, PWM_MIN_US, mavlink, new_mavlink
+from uam_sitl.contracts.mav import GCS_SYSID, PWM_MAX_US, PWM_MIN_US, mavlink
+from uam_sitl.contracts.signing import new_signing_mavlink
 from uam_sitl.control.shaping import min_jerk
 from uam_sitl.model.params import preset
 from uam_sitl.model.rotors import RotorConfig, rotor_positions
@@ -394,11 +395,13 @@ class TelemetryWatcher:
     binds its own UDP port (``bind``, default an OS-chosen port on 127.0.0.1), sends a HEARTBEAT (type
     GENERIC: it is not a GCS, so it does not keep the autopilot's GCS-loss failsafe quiet) every second,
     which makes it a peer that gets the link's telemetry, and reads UAM_SHAPE_T once. It never changes a
-    stream rate (those are per link and would change a user's GCS streams too). No I/O in the constructor."""
+    stream rate (those are per link and would change a user's GCS streams too). ``signing_key``: sign
+    with it (a signed stack ignores a watcher without the key). No I/O in the constructor."""
 
     def __init__(self, rec, vehicles: dict[int, tuple[str, int]], geometry: Geometry | None = None,
-                 bind: tuple[str, int] = ("127.0.0.1", 0)) -> None:
+                 bind: tuple[str, int] = ("127.0.0.1", 0), signing_key=None) -> None:
         self.rec = rec
+        self.signing_key = signing_key
         self.vehicles = dict(vehicles)
         self.bind = bind
         self.loggers = {s: FlightLogger(rec, f"uam_{s}", geometry) for s in self.vehicles}
@@ -414,7 +417,7 @@ class TelemetryWatcher:
         sock.bind(self.bind)
         sock.setblocking(False)
         self._sock = sock
-        self._mav = new_mavlink(GCS_SYSID, VIEW_COMPID)
+        self._mav = new_signing_mavlink(GCS_SYSID, VIEW_COMPID, self.signing_key)
         log.info("view: listening on udp %s:%d for systems %s", *sock.getsockname(), sorted(self.vehicles))
         return self
 
@@ -446,7 +449,9 @@ class TelemetryWatcher:
             except OSError:  # ICMP port unreachable of a vehicle not up yet
                 continue
             self.counters["datagrams"] += 1
-            parser = self._parsers.setdefault(addr, new_mavlink(GCS_SYSID, VIEW_COMPID))
+            parser = self._parsers.get(addr)
+            if parser is None:
+                parser = self._parsers[addr] = new_signing_mavlink(GCS_SYSID, VIEW_COMPID, self.signing_key)
             for msg in parser.parse_buffer(data) or []:
                 logger = self.loggers.get(msg.get_srcSystem())
                 if logger is None or msg.get_type() == "BAD_DATA":

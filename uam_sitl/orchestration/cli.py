@@ -9,6 +9,7 @@ Subcommands (each implemented in its own module, which provides ``add_arguments(
 - ``warmup``    compile and cache the numba kernels once (``uam_sitl.orchestration.warmup``)
 - ``controllers`` list the controllers (built-in and plug-ins), their UAM_CTRL index and parameters
   (``uam_sitl.orchestration.controllers``)
+- ``keygen``    write a MAVLink 2 signing key file (``uam_sitl.orchestration.keygen``)
 - ``campaign``  a Monte Carlo campaign of paired in-process flights on Dask (``uam_sitl.paper.campaign.cli``)
 """
 
@@ -25,6 +26,7 @@ SUBCOMMANDS = {
     "warmup": ("uam_sitl.orchestration.warmup", "compile and cache every numba kernel (done once per install)"),
     "controllers": ("uam_sitl.orchestration.controllers",
                     "list the controllers (built-in and plug-ins) with their UAM_CTRL index and parameters"),
+    "keygen": ("uam_sitl.orchestration.keygen", "write a MAVLink 2 signing key file (32 random bytes, hex, mode 0600)"),
     "campaign": ("uam_sitl.paper.campaign.cli",
                  "Monte Carlo campaign: N plant samples flown with every controller on Dask, paired statistics"),
 }

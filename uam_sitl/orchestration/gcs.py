@@ -63,7 +63,7 @@ class LauncherStarter:
         offset, zenoh_port = free_port_offset(1)  # port blocks reserved across processes
         stack = Stack(StackOptions(instances=1, controller=request.controller, plant_args=tuple(request.plant_args),
                                    speed=request.speed, config=request.config, run_dir=request.run_dir,
-                                   port_offset=offset, zenoh_port=zenoh_port))
+                                   port_offset=offset, zenoh_port=zenoh_port, mavlink_key=request.mavlink_key))
         try:
             run_in(stack.start)
             stack.wait_ready(request.ready_timeout_s)

@@ -47,6 +47,7 @@ from pathlib import Path
 from uam_sitl.control import registry
 from uam_sitl.orchestration import forkserver
 from uam_sitl.contracts.config import ConfigError, default_run_dir, load_config
+from uam_sitl.contracts.signing import read_key_file
 from uam_sitl.contracts.speed import parse_speed
 from uam_sitl.contracts.instance import LOOPBACK, Endpoints, endpoints, split_endpoint
 from uam_sitl.orchestration.ports import bind_error
@@ -102,6 +103,9 @@ class StackOptions:
     connects there); gcs_host, api_host: where the autopilot sends its GCS / offboard-API streams
     (default ``host``); udp_bind: local address of the autopilot's UDP sockets
     (``uam_sitl.contracts.instance.Endpoints``).
+
+    MAVLink signing: mavlink_key: key file (``uam-sitl keygen``) every autopilot signs its GCS and API
+    links with (``uam-autopilot --mavlink-key``); api_link_unsigned: leave the API link unsigned (MAVSDK).
     """
 
     instances: int = 1
@@ -127,6 +131,8 @@ class StackOptions:
     gcs_host: str | None = None
     api_host: str | None = None
     udp_bind: str | None = None
+    mavlink_key: str | None = None
+    api_link_unsigned: bool = False
 
     def __post_init__(self) -> None:
         if not 1 <= self.instances <= 254:
@@ -149,6 +155,16 @@ class StackOptions:
             raise ValueError(f"stop_timeout_s must be > 0, got {self.stop_timeout_s}")
         if self.router is not None:
             split_endpoint(self.router)
+        if self.api_link_unsigned and not self.mavlink_key:
+            raise ValueError("api_link_unsigned needs a key (--api-link-unsigned needs --mavlink-key)")
+
+    @property
+    def signing_summary(self) -> str:
+        """One line: which MAVLink links are signed (printed at start-up)."""
+        if not self.mavlink_key:
+            return "MAVLink signing: off (GCS and API links unsigned; --mavlink-key FILE signs them)"
+        api = "UNSIGNED (--api-link-unsigned)" if self.api_link_unsigned else "signed"
+        return f"MAVLink signing: key {self.mavlink_key}; GCS link signed, API link {api}"
 
     @property
     def router_listen(self) -> str:
@@ -304,6 +320,7 @@ class Stack:
         lines.append(f"zenoh router: {self.zenoh_endpoint}   here: {', '.join(started)}   logs: {self.run_dir}")
         lines.append("MAVLink: a GCS listens on udp GCS port (QGC/MAVProxy: udpin:0.0.0.0:PORT), "
                      "MAVSDK on the API port (udpin://0.0.0.0:PORT)")
+        lines.append(self.options.signing_summary)
         return "\n".join(lines)
 
     # --- command lines ---------------------------------------------------------------------------------
@@ -334,6 +351,8 @@ class Stack:
                 args += [f"--noise-seed={o.noise_seed}"] + (["--odometry-noise"] if o.odometry_noise else [])
         elif kind == "autopilot":
             args = common + ["--controller", o.controller, "--state-dir", str(self._state_dir(instance))]
+            if o.mavlink_key:
+                args += ["--mavlink-key", str(o.mavlink_key)] + (["--api-link-unsigned"] if o.api_link_unsigned else [])
         elif kind == "arm":
             args = common + ["--controller", o.controller]
         else:
@@ -637,6 +656,11 @@ def add_arguments(parser) -> None:
                        help="where the autopilot sends its offboard API stream, UDP 14540+I (default --host)")
     hosts.add_argument("--udp-bind", default=None, metavar="ADDR",
                        help="local address of the autopilot's UDP sockets (default --host if loopback, else 0.0.0.0)")
+    signing = parser.add_argument_group("MAVLink signing", "docs/SECURITY.md, 'MAVLink 2 signing'")
+    signing.add_argument("--mavlink-key", default=None, metavar="FILE",
+                         help="sign the autopilots' GCS and API links with this key file (uam-sitl keygen FILE)")
+    signing.add_argument("--api-link-unsigned", action="store_true",
+                         help="with --mavlink-key, leave the API link unsigned (MAVSDK cannot sign)")
     parser.add_argument("--view", action="store_true",
                         help="stream every vehicle's telemetry to a Rerun viewer (extra 'view'; ground_station.view)")
     parser.add_argument("--record", default=None, metavar="FILE.rrd",
@@ -669,9 +693,12 @@ def _start_view(recording, stack: "Stack"):
         return None
     from ground_station.view import TelemetryWatcher
 
+    from uam_sitl.contracts.signing import read_key_file
+
     vehicles = {ep.sysid: (ep.host, ep.gcs_local_port)
                 for ep in (stack.endpoints(i) for i in range(stack.options.instances))}
-    return TelemetryWatcher(recording, vehicles).start()
+    key = read_key_file(stack.options.mavlink_key) if stack.options.mavlink_key else None
+    return TelemetryWatcher(recording, vehicles, signing_key=key).start()
 
 
 def _stop_view(watcher, recording) -> None:
@@ -702,7 +729,11 @@ def options_from_args(args) -> tuple[StackOptions, LauncherConfig]:
                             router=getattr(args, "router", None), plant_args=plant_args_from_args(args),
                             noise_seed=getattr(args, "noise_seed", None),
                             odometry_noise=bool(getattr(args, "odometry_noise", False)),
+                            mavlink_key=getattr(args, "mavlink_key", None),
+                            api_link_unsigned=bool(getattr(args, "api_link_unsigned", False)),
                             **addresses)
+        if opts.mavlink_key:
+            read_key_file(opts.mavlink_key)  # a key file that cannot be used stops here, not in each autopilot
     except ValueError as exc:
         raise ConfigError(f"{args.config}:[launcher] or options: {exc}" if args.config else str(exc)) from exc
     return opts, cfg
@@ -760,6 +791,7 @@ def run(args) -> int:
         _stop_view(None, recording)
         flush_logs()
         return 1
+    log.info("%s", opts.signing_summary)
     print(stack.endpoint_table(), flush=True)
     print("READY: all processes up; Ctrl-C or SIGTERM stops them", flush=True)
     watcher = None
