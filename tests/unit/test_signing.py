@@ -236,3 +236,74 @@ def test_a_second_system_does_not_keep_the_gcs_link_alive():
     assert not fs.gcs_heartbeat(5.0, 42)  # another client's heartbeats do not count
     assert links.gcs_last_wall == 1.0
     assert fs.gcs_heartbeat(6.0, 255) and links.gcs_last_wall == 6.0
+
+
+# --- the ground station and the launcher ---------------------------------------------------------------------
+def test_the_ground_station_signs_and_accepts_only_the_vehicles_signed_frames(tmp_path):
+    import socket
+
+    from ground_station.config import GcsConfig
+    from ground_station.link import VehicleLink
+
+    cfg = GcsConfig(heartbeat_timeout_s=2.0, command_ack_timeout_s=0.2, retries=1)
+    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    vehicle.bind(("127.0.0.1", 0))
+    vehicle.settimeout(2.0)
+    with vehicle, VehicleLink("127.0.0.1", 0, 1, cfg, signing_key=KEY) as link:
+        gcs = ("127.0.0.1", link._sock.getsockname()[1])
+        hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0, 3, 3)
+        vehicle.sendto(hb.pack(new_signing_mavlink(1, 1, None)), gcs)  # unsigned: not the vehicle's word
+        vehicle.sendto(hb.pack(new_signing_mavlink(1, 1, OTHER)), gcs)
+        vehicle.sendto(hb.pack(new_signing_mavlink(1, 1, KEY)), gcs)
+        assert link.wait_heartbeat().get_signed()
+        assert link.counters["bad_data"] == 2
+        link.send(_arm())
+        sent = new_signing_mavlink(1, 1, KEY).parse_buffer(vehicle.recv(1024))
+        assert [m.get_type() for m in sent] == ["COMMAND_LONG"] and sent[0].get_signed()
+
+
+def _up(*argv: str):
+    import argparse
+
+    from uam_sitl.orchestration import launcher
+
+    parser = argparse.ArgumentParser()
+    launcher.add_arguments(parser)
+    return launcher.options_from_args(parser.parse_args(list(argv)))[0]
+
+
+def test_the_launcher_gives_the_key_to_every_autopilot_and_says_which_links_are_signed(tmp_path):
+    from uam_sitl.contracts.config import ConfigError
+    from uam_sitl.orchestration.launcher import Stack
+
+    path = tmp_path / "k"
+    write_key_file(path)
+    stack = Stack(_up("--mavlink-key", str(path), "--instances", "2", "--run-dir", str(tmp_path)))
+    for i in (0, 1):
+        argv = stack.command("autopilot", i)
+        assert argv[argv.index("--mavlink-key") + 1] == str(path) and "--api-link-unsigned" not in argv
+    assert "--mavlink-key" not in stack.command("sim", 0) + stack.command("arm", 0)
+    assert "GCS link signed, API link signed" in stack.endpoint_table()
+    open_api = Stack(_up("--mavlink-key", str(path), "--api-link-unsigned", "--run-dir", str(tmp_path)))
+    assert "--api-link-unsigned" in open_api.command("autopilot", 0)
+    assert "API link UNSIGNED (--api-link-unsigned)" in open_api.endpoint_table()
+    assert "MAVLink signing: off" in Stack(_up("--run-dir", str(tmp_path))).endpoint_table()
+    with pytest.raises(ConfigError, match="needs --mavlink-key"):
+        _up("--api-link-unsigned")
+    (tmp_path / "short").write_text("abc\n")
+    with pytest.raises(ConfigError, match="short: the passphrase has 3 characters"):
+        _up("--mavlink-key", str(tmp_path / "short"))
+
+
+def test_the_autopilot_reads_its_keys_from_the_option_or_the_config(tmp_path):
+    from autopilot.config import AutopilotConfig
+    from autopilot.main import signing_keys
+
+    path = tmp_path / "k"
+    key = write_key_file(path)
+    assert signing_keys(AutopilotConfig()) == (None, None)
+    assert signing_keys(AutopilotConfig(), str(path)) == (key, key)
+    assert signing_keys(AutopilotConfig(signing_key_file=str(path)), None, True) == (key, None)
+    assert signing_keys(AutopilotConfig(signing_key_file=str(path), api_link_unsigned=True)) == (key, None)
+    with pytest.raises(KeyFileError):
+        signing_keys(AutopilotConfig(signing_key_file=str(tmp_path / "none")))
