@@ -226,3 +226,50 @@ def test_a_flood_from_one_client_does_not_delay_the_heartbeats_to_another(tmp_pa
     c = _counters(st.log_text("autopilot"))
     assert c.get("admission.dropped_heartbeat", 0) > 0 and c.get("admission.dropped_request", 0) > 0, c
     assert c.get("admission.dropped_param_set", 0) > 0, c
+
+
+def test_uam_gcs_paper_flies_a_signed_stack_it_spawned(tmp_path, key):
+    """The ground station signs with the key and gives it to the stack it starts: the flight is the
+    same as the in-process reproduction's, and every frame of the vehicle in the tlog is signed."""
+    import json
+    import os
+    import signal
+
+    from pymavlink import mavutil
+
+    from uam_sitl.paper.inprocess import run
+    from uam_sitl.paper.reproduce import build_spec
+    from uam_sitl.scenario.indices import INDEX_NAMES, compute_indices
+
+    from .test_gcs_paper import ABS_FLOOR, REL_TOL, RUN_TIMEOUT_S
+
+    path, _ = key
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "uam_sitl.orchestration.gcs", "paper", "--spawn", "--case", "1", "--controller",
+           "ismc", "--out", str(out), "--no-progress", "--mavlink-key", str(path)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    try:
+        stdout, stderr = proc.communicate(timeout=RUN_TIMEOUT_S)
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)  # the GCS stops its stack on SIGTERM
+            try:
+                proc.communicate(timeout=15)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.communicate()
+    assert proc.returncode == 0, f"{stdout[-2000:]}\n{stderr[-4000:]}"
+    log = (out / "stack-case1-ismc" / "autopilot-1.log").read_text()
+    assert "gcs link signed, api link signed" in log
+    flown = json.loads((out / "indices.json").read_text())["table2_case1_no_disturbance"]["ismc"]
+    ref = compute_indices(run(build_spec("quad", "ismc", 1)).series())
+    bad = {k: (flown[k], ref[k]) for k in INDEX_NAMES if abs(flown[k] - ref[k]) > max(REL_TOL * abs(ref[k]), ABS_FLOOR[k])}
+    assert not bad, f"signed flight vs in-process beyond 10 %: {bad}"
+    tlog = mavutil.mavlink_connection(str(out / "case1_ismc.tlog"), dialect="common")
+    frames = 0
+    while (m := tlog.recv_match()) is not None:
+        if m.get_type() != "BAD_DATA" and m.get_srcSystem() == 1:
+            frames += 1
+            assert m.get_msgbuf()[2] & M.MAVLINK_IFLAG_SIGNED, m.get_type()
+    assert frames > 1000
