@@ -307,3 +307,39 @@ def test_the_autopilot_reads_its_keys_from_the_option_or_the_config(tmp_path):
     assert signing_keys(AutopilotConfig(signing_key_file=str(path), api_link_unsigned=True)) == (key, None)
     with pytest.raises(KeyFileError):
         signing_keys(AutopilotConfig(signing_key_file=str(tmp_path / "none")))
+
+
+def _autopilot(gcs_key=None, api_key=None):
+    from autopilot.config import AutopilotConfig
+    from autopilot.main import Autopilot
+    from uam_sitl.contracts.instance import endpoints
+
+    return Autopilot(endpoints(0), AutopilotConfig(), ParamStore(), zenoh=False, gcs_key=gcs_key, api_key=api_key)
+
+
+def test_setup_signing_is_obeyed_only_signed_on_a_signed_link():
+    from autopilot.gcs_link import Received
+
+    ap = _autopilot(gcs_key=KEY)  # the API link unsigned
+    new = SigningKey.from_passphrase("the-new-key-" * 3)
+    setup = M.MAVLink_setup_signing_message(1, 1, list(new.secret), signing_timestamp())
+    ap.dispatch(Received(setup, ap.links.api, ("127.0.0.1", 1), False), 1.0)
+    assert not ap.links.api.signed and ap.counters["setup_signing_refused"] == 1
+    ap.dispatch(Received(setup, ap.links.gcs, ("127.0.0.1", 1), True), 1.0)
+    assert ap.counters["setup_signing"] == 1
+    assert ap.links.gcs.parse_datagram(_arm().pack(new_signing_mavlink(255, 190, KEY))) == []
+    assert len(ap.links.gcs.parse_datagram(_arm().pack(new_signing_mavlink(255, 190, new)))) == 1
+    off = M.MAVLink_setup_signing_message(1, 1, [0] * 32, 0)
+    ap.dispatch(Received(off, ap.links.gcs, ("127.0.0.1", 1), True), 1.0)
+    assert ap.links.gcs.signed and ap.counters["setup_signing_refused"] == 2
+
+
+def test_on_a_signed_stack_only_signed_heartbeats_keep_the_gcs_link_alive():
+    from autopilot.gcs_link import Received
+
+    ap = _autopilot(gcs_key=KEY)
+    links = ap.vehicle.links
+    ap.dispatch(Received(_hb(), ap.links.api, ("127.0.0.1", 1), False), 1.0)  # the open API link
+    assert not links.gcs_seen and ap.counters["gcs_heartbeat_ignored"] == 1
+    ap.dispatch(Received(_hb(), ap.links.gcs, ("127.0.0.1", 1), True), 2.0)
+    assert links.gcs_seen and links.gcs_last_wall == 2.0
