@@ -39,7 +39,7 @@ class AutopilotConfig:
         ``cruise_capture_m`` from home, then a shaped step finishes the move).
     signing_key_file: MAVLink 2 signing key file (``uam-sitl keygen``; "" = unsigned links): the GCS
         and API links sign what they send and accept only frames signed with it (INTERFACES.md,
-        "MAVLink signing"); ``uam-autopilot --mavlink-key`` overrides it.
+        "MAVLink signing and rate limits"); ``uam-autopilot --mavlink-key`` overrides it.
     api_link_unsigned: with a key, leave the API link unsigned (for MAVSDK, which cannot sign).
     """
 

@@ -10,7 +10,7 @@ becomes a *peer* of that link: answers go to the sender, broadcasts (telemetry, 
 link's configured remote and to its live peers, so a client that sends first is served as well as one
 that only listens.
 
-Signing (``uam_sitl.contracts.signing``, INTERFACES.md "MAVLink signing"): a link given a key signs
+Signing (``uam_sitl.contracts.signing``, INTERFACES.md "MAVLink signing and rate limits"): a link given a key signs
 every frame it sends and accepts only frames signed with that key, newer than the last one of their
 (link id, system, component) stream; unsigned frames (but RADIO_STATUS), wrong signatures and replays
 are counted (``rx_unsigned``, ``rx_bad_signature``, ``rx_replay``), logged a few times, and dropped.

@@ -78,7 +78,7 @@ BAD_INPUT_COUNTERS = ("rx_bad_crc", "rx_bad_frame", "rx_unknown_msg", "rx_errors
                       "bad_arm_state", "setpoints_rejected", "param_refused", "param_unknown", "out_of_sequence",
                       "bad_requests", "unsupported", "command_errors", "step_errors", "bad_hil_state",
                       "sensor_time_not_increasing", "rx_unsigned", "rx_bad_signature", "rx_replay", "rate_limited",
-                      "setup_signing_refused", "gcs_heartbeat_ignored")
+                      "setup_signing_refused")
 STATE_SOURCES = ("odometry", "hil_state")
 GCS_TYPES = (M.MAV_TYPE_GCS, M.MAV_TYPE_ONBOARD_CONTROLLER)
 

@@ -1,5 +1,5 @@
 """MAVLink 2 message signing: the key file, the 48-bit timestamp and a checking parser (INTERFACES.md,
-"MAVLink signing").
+"MAVLink signing and rate limits").
 
 The key file holds one passphrase on one line: ``uam-sitl keygen`` writes 32 random bytes as 64 hex
 characters, mode 0600. The 32-byte signing secret is SHA-256 of the passphrase's ASCII text, as

@@ -2,8 +2,8 @@
 
 Give the file to ``uam-sitl up --mavlink-key FILE`` (or ``[autopilot] signing_key_file``) and to the
 ground station (``uam-gcs paper --mavlink-key FILE``); MAVProxy signs with ``signing key $(cat FILE)``
-(``uam_sitl.contracts.signing``; docs/CLIENTS.md, "Signing"). An existing file is kept unless
-``--force``.
+(``uam_sitl.contracts.signing``; docs/CLIENTS.md, "MAVLink signing: who can sign"). An existing file
+is kept unless ``--force``.
 """
 
 from __future__ import annotations
