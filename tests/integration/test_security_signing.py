@@ -210,7 +210,8 @@ def test_a_flood_from_one_client_does_not_delay_the_heartbeats_to_another(tmp_pa
         flooder = subprocess.Popen([sys.executable, "-c", FLOODER, str(st.ep.gcs_local_port), str(flood_s)],
                                    stdout=subprocess.PIPE, text=True)
         try:
-            beats = listener.collect(flood_s, "HEARTBEAT", lambda h: h.get_srcSystem() == 1 and h.get_srcComponent() == 1)
+            beats = listener.collect(flood_s, "HEARTBEAT",
+                                     lambda h: h.get_srcSystem() == 1 and h.get_srcComponent() == 1)
             # the listener's own request on its link is answered during the flood
             ack = listener.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
             sent = int(flooder.communicate(timeout=30)[0])
@@ -264,7 +265,8 @@ def test_uam_gcs_paper_flies_a_signed_stack_it_spawned(tmp_path, key):
     assert "gcs link signed, api link signed" in log
     flown = json.loads((out / "indices.json").read_text())["table2_case1_no_disturbance"]["ismc"]
     ref = compute_indices(run(build_spec("quad", "ismc", 1)).series())
-    bad = {k: (flown[k], ref[k]) for k in INDEX_NAMES if abs(flown[k] - ref[k]) > max(REL_TOL * abs(ref[k]), ABS_FLOOR[k])}
+    bad = {k: (flown[k], ref[k]) for k in INDEX_NAMES
+           if abs(flown[k] - ref[k]) > max(REL_TOL * abs(ref[k]), ABS_FLOOR[k])}
     assert not bad, f"signed flight vs in-process beyond 10 %: {bad}"
     tlog = mavutil.mavlink_connection(str(out / "case1_ismc.tlog"), dialect="common")
     frames = 0

@@ -55,8 +55,9 @@ def test_the_secret_is_sha256_of_the_passphrase_as_mavproxy_derives_it():
     assert len(KEY.secret) == 32 and "0123" not in repr(KEY)
 
 
-@pytest.mark.parametrize("content, why", [(b"", "at least"), (b"short\n", "at least"), (b"two words here ok!!\n", "one word"),
-                                          (b"\xff" * 40, "ASCII"), (b"a" * 5000, "bytes")])
+@pytest.mark.parametrize("content, why", [(b"", "at least"), (b"short\n", "at least"),
+                                          (b"two words here ok!!\n", "one word"), (b"\xff" * 40, "ASCII"),
+                                          (b"a" * 5000, "bytes")])
 def test_an_unusable_key_file_is_refused_with_the_reason(tmp_path, content, why):
     path = tmp_path / "bad.key"
     path.write_bytes(content)
