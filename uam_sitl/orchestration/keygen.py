@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import sys
 
-from uam_sitl.contracts.signing import write_key_file
-
 
 def add_arguments(parser) -> None:
     parser.add_argument("file", metavar="FILE", help="the key file to write")
@@ -19,6 +17,8 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
+    from uam_sitl.contracts.signing import write_key_file  # loads pymavlink: not on every uam-sitl command
+
     try:
         write_key_file(args.file, force=args.force)
     except FileExistsError:

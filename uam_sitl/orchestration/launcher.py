@@ -47,7 +47,6 @@ from pathlib import Path
 from uam_sitl.control import registry
 from uam_sitl.orchestration import forkserver
 from uam_sitl.contracts.config import ConfigError, default_run_dir, load_config
-from uam_sitl.contracts.signing import read_key_file
 from uam_sitl.contracts.speed import parse_speed
 from uam_sitl.contracts.instance import LOOPBACK, Endpoints, endpoints, split_endpoint
 from uam_sitl.orchestration.ports import bind_error
@@ -733,6 +732,9 @@ def options_from_args(args) -> tuple[StackOptions, LauncherConfig]:
                             api_link_unsigned=bool(getattr(args, "api_link_unsigned", False)),
                             **addresses)
         if opts.mavlink_key:
+            # imported here: it loads pymavlink (~0.5 s), which `uam-sitl up` needs only with a key
+            from uam_sitl.contracts.signing import read_key_file
+
             read_key_file(opts.mavlink_key)  # a key file that cannot be used stops here, not in each autopilot
     except ValueError as exc:
         raise ConfigError(f"{args.config}:[launcher] or options: {exc}" if args.config else str(exc)) from exc
