@@ -46,7 +46,7 @@ class Limit:
 DEFAULT_LIMITS = {
     "heartbeat": Limit(20.0, 40.0),
     "request": Limit(50.0, 200.0),  # REQUEST_MESSAGE, SET_MESSAGE_INTERVAL, REQUEST_DATA_STREAM, ...
-    "param_set": Limit(20.0, 50.0),  # each one is stored: a burst of them must not hold the loop
+    "param_set": Limit(10.0, 20.0),  # each one is stored (a file written and synced): few at once
     "param_read": Limit(1000.0, 2000.0),
     "command": Limit(100.0, 200.0),
     "setpoint": Limit(500.0, 1000.0),

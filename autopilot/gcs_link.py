@@ -41,7 +41,7 @@ MAX_PEERS = 8  # remembered senders per link (oldest forgotten first)
 PEER_TIMEOUT_WALL_S = 10.0  # a peer silent this long (wall time) no longer gets broadcasts
 MAX_DATAGRAMS_PER_READ = 256  # bound the work of one read so the plant step is never starved
 # ... and its bytes: one datagram may pack thousands of frames, each parsed (and its signature checked)
-MAX_BYTES_PER_READ = 65536
+MAX_BYTES_PER_READ = 16384
 # telemetry of one step goes out as few datagrams of whole messages, as PX4's mavlink module fills
 # its network buffer; below a 1500-byte Ethernet MTU so a datagram is never fragmented off loopback
 MAX_TX_DATAGRAM = 1400

@@ -478,19 +478,23 @@ class Autopilot:
         if wall_s >= self._next_check_wall:
             self._next_check_wall = wall_s + CHECK_LINKS_WALL_S
             self.vehicle.check_links(wall_s)
-        if self.telemetry.heartbeat_due(wall_s):
-            status = self.vehicle.status
-            self.broadcast(tm.heartbeat(status))
-            if wall_s - self._last_step_wall > PLANT_STALE_WALL_S:  # no sim time: keep health visible
-                snap = self.snapshot()
-                for m in tm.sys_status(snap) + tm.extended_sys_state(snap):
-                    self.broadcast(m)
+        self.heartbeat_if_due(wall_s)
         self.mission_proto.poll(wall_s)
         self.param_proto.poll(wall_s)
         self._forward_events()
         if wall_s >= self._next_bad_report_wall:
             self._next_bad_report_wall = wall_s + BAD_INPUT_REPORT_WALL_S
             self.report_bad_input()
+
+    def heartbeat_if_due(self, wall_s: float) -> None:
+        """The 1 Hz HEARTBEAT (wall time), with SYS_STATUS while the plant is silent."""
+        if not self.telemetry.heartbeat_due(wall_s):
+            return
+        self.broadcast(tm.heartbeat(self.vehicle.status))
+        if wall_s - self._last_step_wall > PLANT_STALE_WALL_S:  # no sim time: keep health visible
+            snap = self.snapshot()
+            for m in tm.sys_status(snap) + tm.extended_sys_state(snap):
+                self.broadcast(m)
 
     def report_bad_input(self) -> dict:
         """Log (WARNING) the bad-input counters that grew since the last report; returns the growth."""
@@ -524,6 +528,9 @@ class Autopilot:
             if link in readable:
                 for rec in link.receive(wall):
                     self.dispatch(rec, wall)
+                    # between two messages too: a burst of costly ones (each PARAM_SET is stored)
+                    # must not hold the heartbeat back
+                    self.heartbeat_if_due(time.monotonic())
         self.housekeeping(time.monotonic())
 
     def run(self, stop_flag) -> None:
