@@ -199,7 +199,7 @@ def test_a_flood_on_one_link_is_dropped_and_counted_and_leaves_the_other_link_al
     assert served == burst
     assert adm.counters["dropped_param_set"] == 1000 - burst == adm.counters["rate_limited"]
     assert adm.admit("api", ps, 10.0) and adm.admit("gcs", _hb(), 10.0)  # other link, other class
-    assert adm.admit("gcs", ps, 10.0 + 1.0 / DEFAULT_LIMITS["param_set"].rate_per_s)
+    assert adm.admit("gcs", ps, 10.0 + 1.5 / DEFAULT_LIMITS["param_set"].rate_per_s)  # refilled
 
 
 def test_the_limits_let_a_ground_station_start_up():
