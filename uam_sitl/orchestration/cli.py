@@ -11,6 +11,7 @@ Subcommands (each implemented in its own module, which provides ``add_arguments(
   (``uam_sitl.orchestration.controllers``)
 - ``zenoh-credentials`` write a stack's bus credentials once, for a stack spread over hosts
   (``uam_sitl.orchestration.zenoh_security``)
+- ``keygen``    write a MAVLink 2 signing key file (``uam_sitl.orchestration.keygen``)
 - ``campaign``  a Monte Carlo campaign of paired in-process flights on Dask (``uam_sitl.paper.campaign.cli``)
 """
 
@@ -29,6 +30,7 @@ SUBCOMMANDS = {
                     "list the controllers (built-in and plug-ins) with their UAM_CTRL index and parameters"),
     "zenoh-credentials": ("uam_sitl.orchestration.zenoh_security",
                           "write one stack's Zenoh bus credentials (and TLS files) for uam-sitl up --zenoh-credentials"),
+    "keygen": ("uam_sitl.orchestration.keygen", "write a MAVLink 2 signing key file (32 random bytes, hex, mode 0600)"),
     "campaign": ("uam_sitl.paper.campaign.cli",
                  "Monte Carlo campaign: N plant samples flown with every controller on Dask, paired statistics"),
 }

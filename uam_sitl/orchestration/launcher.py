@@ -111,6 +111,9 @@ class StackOptions:
     open bus, ``--zenoh-open``); zenoh_tls: the links are TLS (mutual, a per-run CA; endpoints
     ``tls/ADDR:PORT``); zenoh_credentials: a folder written by ``uam-sitl zenoh-credentials`` to use
     instead of fresh credentials (every host of a stack spread over hosts holds the same set).
+
+    MAVLink signing: mavlink_key: key file (``uam-sitl keygen``) every autopilot signs its GCS and API
+    links with (``uam-autopilot --mavlink-key``); api_link_unsigned: leave the API link unsigned (MAVSDK).
     """
 
     instances: int = 1
@@ -139,6 +142,8 @@ class StackOptions:
     zenoh_auth: bool = True
     zenoh_tls: bool = False
     zenoh_credentials: str | None = None
+    mavlink_key: str | None = None
+    api_link_unsigned: bool = False
 
     def __post_init__(self) -> None:
         if not 1 <= self.instances <= 254:
@@ -163,6 +168,16 @@ class StackOptions:
             split_endpoint(self.router)
         if (self.zenoh_tls or self.zenoh_credentials) and not self.zenoh_auth:
             raise ValueError("zenoh_tls and zenoh_credentials need zenoh_auth (--zenoh-open turns them off)")
+        if self.api_link_unsigned and not self.mavlink_key:
+            raise ValueError("api_link_unsigned needs a key (--api-link-unsigned needs --mavlink-key)")
+
+    @property
+    def signing_summary(self) -> str:
+        """One line: which MAVLink links are signed (printed at start-up)."""
+        if not self.mavlink_key:
+            return "MAVLink signing: off (GCS and API links unsigned; --mavlink-key FILE signs them)"
+        api = "UNSIGNED (--api-link-unsigned)" if self.api_link_unsigned else "signed"
+        return f"MAVLink signing: key {self.mavlink_key}; GCS link signed, API link {api}"
 
     @property
     def router_listen(self) -> str:
@@ -332,6 +347,7 @@ class Stack:
         lines.append(self.bus_summary())
         lines.append("MAVLink: a GCS listens on udp GCS port (QGC/MAVProxy: udpin:0.0.0.0:PORT), "
                      "MAVSDK on the API port (udpin://0.0.0.0:PORT)")
+        lines.append(self.options.signing_summary)
         return "\n".join(lines)
 
     # --- command lines ---------------------------------------------------------------------------------
@@ -364,6 +380,8 @@ class Stack:
                 args += [f"--noise-seed={o.noise_seed}"] + (["--odometry-noise"] if o.odometry_noise else [])
         elif kind == "autopilot":
             args = common + ["--controller", o.controller, "--state-dir", str(self._state_dir(instance))]
+            if o.mavlink_key:
+                args += ["--mavlink-key", str(o.mavlink_key)] + (["--api-link-unsigned"] if o.api_link_unsigned else [])
         elif kind == "arm":
             args = common + ["--controller", o.controller]
         else:
@@ -736,6 +754,11 @@ def add_arguments(parser) -> None:
                        help="where the autopilot sends its offboard API stream, UDP 14540+I (default --host)")
     hosts.add_argument("--udp-bind", default=None, metavar="ADDR",
                        help="local address of the autopilot's UDP sockets (default --host if loopback, else 0.0.0.0)")
+    signing = parser.add_argument_group("MAVLink signing", "docs/SECURITY.md, 'MAVLink 2 signing'")
+    signing.add_argument("--mavlink-key", default=None, metavar="FILE",
+                         help="sign the autopilots' GCS and API links with this key file (uam-sitl keygen FILE)")
+    signing.add_argument("--api-link-unsigned", action="store_true",
+                         help="with --mavlink-key, leave the API link unsigned (MAVSDK cannot sign)")
     parser.add_argument("--view", action="store_true",
                         help="stream every vehicle's telemetry to a Rerun viewer (extra 'view'; ground_station.view)")
     parser.add_argument("--record", default=None, metavar="FILE.rrd",
@@ -780,9 +803,12 @@ def _start_view(recording, stack: "Stack"):
         return None
     from ground_station.view import TelemetryWatcher
 
+    from uam_sitl.contracts.signing import read_key_file
+
     vehicles = {ep.sysid: (ep.host, ep.gcs_local_port)
                 for ep in (stack.endpoints(i) for i in range(stack.options.instances))}
-    return TelemetryWatcher(recording, vehicles).start()
+    key = read_key_file(stack.options.mavlink_key) if stack.options.mavlink_key else None
+    return TelemetryWatcher(recording, vehicles, signing_key=key).start()
 
 
 def _stop_view(watcher, recording) -> None:
@@ -816,7 +842,14 @@ def options_from_args(args) -> tuple[StackOptions, LauncherConfig]:
                             zenoh_auth=cfg.zenoh_auth and not getattr(args, "zenoh_open", None),
                             zenoh_tls=bool(getattr(args, "zenoh_tls", False)),
                             zenoh_credentials=getattr(args, "zenoh_credentials", None),
+                            mavlink_key=getattr(args, "mavlink_key", None),
+                            api_link_unsigned=bool(getattr(args, "api_link_unsigned", False)),
                             **addresses)
+        if opts.mavlink_key:
+            # imported here: it loads pymavlink (~0.5 s), which `uam-sitl up` needs only with a key
+            from uam_sitl.contracts.signing import read_key_file
+
+            read_key_file(opts.mavlink_key)  # a key file that cannot be used stops here, not in each autopilot
     except ValueError as exc:
         raise ConfigError(f"{args.config}:[launcher] or options: {exc}" if args.config else str(exc)) from exc
     return opts, cfg
@@ -877,6 +910,7 @@ def run(args) -> int:
         _stop_view(None, recording)
         flush_logs()
         return 1
+    log.info("%s", opts.signing_summary)
     print(stack.endpoint_table(), flush=True)
     print("READY: all processes up; Ctrl-C or SIGTERM stops them", flush=True)
     watcher = None
