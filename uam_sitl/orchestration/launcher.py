@@ -513,7 +513,7 @@ class Stack:
         o = self.options
         if not o.zenoh_auth:
             return "zenoh bus: OPEN (--zenoh-open): any process that reaches the router or a peer may join and publish"
-        folder = Path(self.zenoh_config_file()).parent
+        folder = o.zenoh_credentials or self.run_dir / "zenoh"  # where _prepare_bus finds or writes them
         return (f"zenoh bus: authenticated users, access control (default deny)"
                 f"{', TLS (mutual)' if o.zenoh_tls else ''}; credentials in {folder}")
 
