@@ -1,4 +1,4 @@
-"""A small MAVLink 2 client of one vehicle over UDP (pymavlink encoder/decoder, plain socket).
+"""A small MAVLink 2 client of one vehicle over UDP (pymavlink encoder, ``frames`` decoder, plain socket).
 
 The ground station listens (``udpin``) on the GCS port; the autopilot sends there and answers on the
 socket a packet came in on, so the client replies to the address the vehicle's HEARTBEAT came from.
@@ -35,6 +35,8 @@ from uam_sitl.contracts.mav import (
     new_mavlink,
     px4_custom_mode,
 )
+
+from .frames import decode_datagram
 
 log = logging.getLogger("gcs.link")
 _limited = LimitedLog(log, first=10, every=1000)
@@ -137,8 +139,8 @@ class VehicleLink:
     # --- receive -----------------------------------------------------------------------------
     def _accept(self, data: bytes, addr) -> list:
         out = []
-        msgs = self._mav.parse_buffer(data) or []
-        for msg in msgs:
+        wall_us = time.time_ns() // 1000  # one datagram: its messages arrived together
+        for msg in decode_datagram(self._mav, data):
             if msg.get_type() == "BAD_DATA":
                 self.counters["bad_data"] += 1
                 _limited(self.counters["bad_data"], "dropped undecodable bytes from %s (%d so far)", addr,
@@ -151,7 +153,7 @@ class VehicleLink:
                 continue
             self.counters["rx"] += 1
             if self._tlog is not None:
-                self._tlog.write(tlog_record(time.time_ns() // 1000, msg.get_msgbuf()))
+                self._tlog.write(tlog_record(wall_us, msg.get_msgbuf()))
             if msg.get_srcComponent() == COMP_AUTOPILOT:
                 if self._peer is None:
                     log.info("vehicle %d talks from %s:%d", self.sysid, *addr)

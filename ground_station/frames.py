@@ -1,0 +1,124 @@
+"""The MAVLink frames of one UDP datagram, decoded in fewer Python steps than pymavlink's parser.
+
+pymavlink's ``MAVLink.parse_buffer`` feeds a datagram through a byte-stream state machine (a dozen
+method calls and buffer copies per frame, ~35 us); at the step rate the ground station receives
+about nine frames per 10 ms step, so that parser was most of its CPU, taken from the two cores the
+lockstep chain (plant, autopilot, arm controller) runs on.
+
+:func:`decode_datagram` walks the frames of a datagram by their length fields and decodes every
+well-formed, unsigned MAVLink 2 frame of a message without array fields itself: CRC-16/MCRF4XX with
+the message's CRC extra (``fastcrc``, as pymavlink uses it), the zero-extended payload unpacked with
+the message's own ``struct``, fields in declaration order, strings cut at their first NUL. The
+result is the same pymavlink message object (fields, header, ``get_msgbuf()``, CRC) that
+``parse_buffer`` builds. Everything else (MAVLink 1, signed frames, array fields, unknown ids, a
+bad CRC, bytes that are not a frame, a truncated frame) goes, from that frame to the end of the
+datagram, through ``parse_buffer`` itself, so errors are reported and counted exactly as before.
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import NamedTuple
+
+import fastcrc
+
+from uam_sitl.contracts.mav import mavlink
+
+_MAGIC_V2 = mavlink.PROTOCOL_MARKER_V2
+_HEADER_V2 = mavlink.HEADER_LEN_V2  # magic, len, incompat, compat, seq, sysid, compid, msgid (3 bytes)
+_CRC = struct.Struct("<H")
+_HEADER = struct.Struct("<BBBBBBBHB")  # the MAVLink 2 header, msgid as low 16 bits + high 8 bits
+_crc16 = fastcrc.crc16.mcrf4xx
+_Header = mavlink.MAVLink_header
+
+
+class _Plan(NamedTuple):
+    """How to decode one message type: its class, CRC extra (one byte), payload struct, the field
+    order (None when it is the wire order) and the indices of its string fields."""
+
+    cls: type
+    crc_extra: bytes
+    unpacker: struct.Struct
+    orders: tuple[int, ...] | None
+    strings: tuple[int, ...]
+
+
+def _plans() -> dict[int, _Plan]:
+    """Decoding plans (by id) of the message types without array fields, whose unpacked tuple maps
+    1:1 onto the fields (a ``char[]`` is one ``bytes`` field)."""
+    plans = {}
+    for msg_id, cls in mavlink.mavlink_map.items():
+        if sum(cls.lengths) != len(cls.lengths):
+            continue
+        orders = tuple(cls.orders)
+        kinds = _wire_kinds(cls.unpacker.format)
+        strings = tuple(i for i, o in enumerate(orders) if kinds[o] == "s")
+        plans[msg_id] = _Plan(cls, bytes((cls.crc_extra,)), cls.unpacker,
+                              None if orders == tuple(range(len(orders))) else orders, strings)
+    return plans
+
+
+def _wire_kinds(fmt: str) -> list[str]:
+    """The struct code of each wire field of ``fmt`` ("<If10s" -> ["I", "f", "s"])."""
+    kinds, digits = [], ""
+    for ch in fmt.lstrip("<"):
+        if ch.isdigit():
+            digits += ch
+        else:
+            kinds.extend([ch] if ch == "s" else [ch] * int(digits or 1))
+            digits = ""
+    return kinds
+
+
+_PLANS = _plans()
+
+
+def _decode_v2(frame: bytes, msg_id: int, plan: _Plan, mlen: int, compat: int, seq: int, sysid: int,
+               compid: int):
+    """The message of one unsigned MAVLink 2 frame of a planned type, or None if its CRC is wrong."""
+    crc = _CRC.unpack_from(frame, _HEADER_V2 + mlen)[0]
+    if _crc16(plan.crc_extra, _crc16(frame[1:_HEADER_V2 + mlen], 0xFFFF)) != crc:
+        return None
+    unpacker = plan.unpacker
+    payload = frame[_HEADER_V2:_HEADER_V2 + mlen]
+    if mlen < unpacker.size:
+        payload += bytes(unpacker.size - mlen)  # MAVLink 2 truncates trailing zero bytes
+    fields = unpacker.unpack_from(payload)
+    if plan.orders is not None:
+        fields = [fields[o] for o in plan.orders]
+    if plan.strings:
+        fields = list(fields)
+        for i in plan.strings:
+            fields[i] = fields[i].rstrip(b"\x00")
+    msg = plan.cls(*fields)
+    msg._signed = False
+    msg._msgbuf = bytearray(frame)
+    msg._payload = msg._msgbuf[6:-2]  # as pymavlink slices it
+    msg._crc = crc
+    msg._header = _Header(msg_id, 0, compat, mlen, seq, sysid, compid)
+    return msg
+
+
+def decode_datagram(mav, data: bytes) -> list:
+    """Every message in ``data`` (one datagram), in order, as ``mav.parse_buffer(data)`` returns
+    them (``BAD_DATA`` included); ``mav`` is the link's ``MAVLink`` decoder (its signing, if any,
+    and any bytes it still holds from an earlier datagram, are honoured by handing over to it)."""
+    if mav.signing.secret_key is not None or mav.buf_len() > 0:
+        return mav.parse_buffer(data) or []
+    out = []
+    i, n = 0, len(data)
+    while n - i >= _HEADER_V2 + 2:
+        magic, mlen, incompat, compat, seq, sysid, compid, id_low, id_high = _HEADER.unpack_from(data, i)
+        end = i + _HEADER_V2 + mlen + 2
+        msg_id = id_low | id_high << 16
+        plan = _PLANS.get(msg_id)
+        if magic != _MAGIC_V2 or incompat != 0 or end > n or plan is None:
+            break
+        msg = _decode_v2(data[i:end], msg_id, plan, mlen, compat, seq, sysid, compid)
+        if msg is None:
+            break
+        out.append(msg)
+        i = end
+    if i < n:
+        out.extend(mav.parse_buffer(data[i:]) or [])
+    return out
