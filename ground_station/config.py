@@ -32,6 +32,8 @@ class GcsConfig:
     # Niceness of the ground station's flying thread (0 = as started, up to 19): it only reads
     # telemetry, so the lockstep processes it records go first on a busy machine (priority.py).
     recording_niceness: int = 10
+    # Processes that draw the figures (plots.FigurePool; 0 = one per CPU, 1 = in the ground station).
+    figure_workers: int = 0
 
     def __post_init__(self) -> None:
         for name in ("heartbeat_timeout_s", "health_timeout_s", "command_ack_timeout_s",
@@ -45,5 +47,7 @@ class GcsConfig:
             raise ValueError(f"arm_not_before_s must be >= 0, got {self.arm_not_before_s}")
         if not 0 <= self.recording_niceness <= 19:
             raise ValueError(f"recording_niceness must be in 0..19, got {self.recording_niceness}")
+        if self.figure_workers < 0:
+            raise ValueError(f"figure_workers must be >= 0, got {self.figure_workers}")
         if self.telemetry_interval_us <= 0:
             raise ValueError(f"telemetry_interval_us must be > 0, got {self.telemetry_interval_us}")

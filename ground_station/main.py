@@ -201,7 +201,7 @@ def run_paper(args, stacks: StackStarter | None = None) -> int:
 def _run_paper(args, spawner: Spawner, stacks: StackStarter | None, recording=None) -> int:
     if args.spawn:
         spawner.run(stacks.prestart)  # the stacks' template process loads while this one imports
-    from .plots import plot_case
+    from .plots import FigurePool
     from .report import flight_indices, format_table, write_indices_json, write_series_csv
 
     try:
@@ -231,25 +231,28 @@ def _run_paper(args, spawner: Spawner, stacks: StackStarter | None, recording=No
     t_all = time.monotonic()
     results: dict = {}
     failures = []
-    for case in cases:
-        flights = {}
-        for ctrl in controllers:
-            try:
-                rec = fly_one(args, cfg, out, case, ctrl, run_info, spawner, stacks, recording)
-            except Exception as exc:  # noqa: BLE001 - one failed flight is reported, the others still fly
-                log.error("case %d %s failed: %s", case, ctrl, exc, exc_info=log.isEnabledFor(logging.DEBUG))
-                print(f"uam-gcs: case {case} {ctrl}: FAILED: {exc}", file=sys.stderr)
-                run_info["flights"][f"case{case}_{ctrl}"]["error"] = str(exc)
-                failures.append((case, ctrl))
-                continue
-            write_series_csv(out / f"case{case}_{ctrl}.csv", rec["series"])
-            results[(case, ctrl)] = flight_indices(rec["series"])
-            flights[ctrl] = rec["series"]
-        if flights:
-            plot_case(out, case, flights)
-    if results:
-        write_indices_json(out / "indices.json", results)
-        print(format_table(results))
+    with FigurePool(cfg.figure_workers or os.cpu_count() or 1) as figures:
+        for case in cases:
+            flights = {}
+            for ctrl in controllers:
+                try:
+                    rec = fly_one(args, cfg, out, case, ctrl, run_info, spawner, stacks, recording)
+                except Exception as exc:  # noqa: BLE001 - one failed flight is reported, the others still fly
+                    log.error("case %d %s failed: %s", case, ctrl, exc, exc_info=log.isEnabledFor(logging.DEBUG))
+                    print(f"uam-gcs: case {case} {ctrl}: FAILED: {exc}", file=sys.stderr)
+                    run_info["flights"][f"case{case}_{ctrl}"]["error"] = str(exc)
+                    failures.append((case, ctrl))
+                    continue
+                figures.submit(write_series_csv, (out / f"case{case}_{ctrl}.csv", rec["series"]))
+                results[(case, ctrl)] = flight_indices(rec["series"])
+                flights[ctrl] = rec["series"]
+            if flights:
+                figures.submit_case(out, case, flights, {c: results[(case, c)] for c in flights})
+        if results:
+            write_indices_json(out / "indices.json", results)
+            print(format_table(results))
+        t_figures = time.monotonic()
+    run_info["figures_wait_s"] = time.monotonic() - t_figures  # figures still being drawn after the table
     run_info["total_wall_s"] = time.monotonic() - t_all
     run_info["gcs_peak_rss_mb"] = peak_rss_mb(os.getpid())
     times = os.times()

@@ -220,18 +220,88 @@ def _save(fig, path) -> Path:
     return path
 
 
-def plot_case(out_dir, case: int, flights: dict, results: dict | None = None) -> list[Path]:
-    """All figures of one case into ``out_dir``; returns the files written. ``results``: {controller:
-    indices} for ``plot_indices`` (default: ``report.flight_indices`` of each flight)."""
+def figure_jobs(out_dir, case: int, flights: dict, results: dict | None = None) -> list[tuple]:
+    """The figures of one case as (function, args, kwargs), each drawing one file into ``out_dir``.
+    ``results``: {controller: indices} for ``plot_indices`` (default: ``report.flight_indices`` of
+    each flight)."""
     from .report import flight_indices
 
     out_dir = Path(out_dir)
     results = results if results is not None else {c: flight_indices(s) for c, s in flights.items()}
-    files = [plot_trajectory(out_dir / f"fig_case{case}_trajectory3d.png", case, flights),
-             plot_pose(out_dir / f"fig_case{case}_pose.png", case, flights),
-             plot_joints(out_dir / f"fig_case{case}_joints.png", case, flights),
-             plot_tracking_error(out_dir / f"fig_case{case}_tracking_error.png", case, flights),
-             plot_indices(out_dir / f"fig_case{case}_indices.png", case, results)]
+    jobs = [(plot_trajectory, (out_dir / f"fig_case{case}_trajectory3d.png", case, flights)),
+            (plot_pose, (out_dir / f"fig_case{case}_pose.png", case, flights)),
+            (plot_joints, (out_dir / f"fig_case{case}_joints.png", case, flights)),
+            (plot_tracking_error, (out_dir / f"fig_case{case}_tracking_error.png", case, flights)),
+            (plot_indices, (out_dir / f"fig_case{case}_indices.png", case, results))]
     if cases.case(case).disturbance != "none":
-        files.append(plot_disturbance(out_dir / f"fig_case{case}_disturbance.png", case=case))
-    return files
+        jobs.append((plot_disturbance, (out_dir / f"fig_case{case}_disturbance.png",), {"case": case}))
+    return [job if len(job) == 3 else (*job, {}) for job in jobs]
+
+
+def _run(job):
+    fn, args, kwargs = job
+    return fn(*args, **kwargs)
+
+
+def plot_case(out_dir, case: int, flights: dict, results: dict | None = None) -> list[Path]:
+    """All figures of one case into ``out_dir``, drawn here one after the other; returns the files
+    written. ``results`` as for :func:`figure_jobs`."""
+    return [_run(job) for job in figure_jobs(out_dir, case, flights, results)]
+
+
+class FigurePool:
+    """Draws the figures of :func:`figure_jobs` (and writes other outputs: :meth:`submit`) in
+    ``workers`` forked processes, each figure a job.
+
+    A figure costs 0.1-0.5 s of CPU (most of it Agg rendering and the layout pass, all under the
+    GIL), and the figures of a case are independent, so on a machine with several cores they are
+    drawn side by side, and the ground station goes on (the next flight, the indices) meanwhile.
+    The workers are forks of this process: matplotlib and the series are there already, nothing is
+    imported again; they inherit the calling thread's niceness (``priority.py``), so figures drawn
+    while a later flight runs yield to its lockstep chain. ``workers <= 1`` draws in this process
+    when a job is submitted. :meth:`wait` (also on leaving the ``with``) returns the results in
+    submission order and raises the first job's error, if any."""
+
+    def __init__(self, workers: int) -> None:
+        self.workers = max(1, int(workers))
+        self._pool = None
+        self._pending: list = []
+
+    def __enter__(self) -> "FigurePool":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        try:
+            if exc[0] is None:
+                self.wait()
+        finally:
+            if self._pool is not None:
+                self._pool.shutdown(wait=True, cancel_futures=True)
+                self._pool = None
+
+    def submit_case(self, out_dir, case: int, flights: dict, results: dict | None = None) -> None:
+        """The figures of one case (:func:`figure_jobs`)."""
+        for job in figure_jobs(out_dir, case, flights, results):
+            self.submit(*job)
+
+    def submit(self, fn, args: tuple, kwargs: dict | None = None) -> None:
+        """``fn(*args, **kwargs)`` in a worker (any module-level function writing a file, e.g.
+        ``report.write_series_csv``); its return value is one of :meth:`wait`'s results."""
+        job = (fn, args, kwargs or {})
+        if self.workers <= 1:
+            self._pending.append(_run(job))
+            return
+        if self._pool is None:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("fork"))
+        self._pending.append(self._pool.submit(_run, job))
+
+    def wait(self) -> list:
+        """The results of every job submitted so far (waiting for those still running)."""
+        from concurrent.futures import Future
+
+        done = [p.result() if isinstance(p, Future) else p for p in self._pending]
+        self._pending = list(done)
+        return done

@@ -171,3 +171,33 @@ def test_spawned_case3_stack_gets_the_case_s_plant_flags(tmp_path):
                           "--no-progress"], stacks=Refusing())
     assert code == 1 and len(requests) == 1
     assert parse_plant_flags(requests[0].plant_args) == cases.plant_options(3)
+
+
+def _boom(path):
+    raise RuntimeError(f"cannot draw {path}")
+
+
+def test_figure_pool_draws_the_same_files_in_worker_processes(tmp_path):
+    flights = {"ismc": synthetic_series(0.2), "pid": synthetic_series(0.8)}
+    (tmp_path / "serial").mkdir()
+    (tmp_path / "pool").mkdir()
+    serial = plots.plot_case(tmp_path / "serial", 2, flights)
+    with plots.FigurePool(2) as pool:
+        pool.submit(report.write_series_csv, (tmp_path / "pool" / "case2_ismc.csv", flights["ismc"]))
+        pool.submit_case(tmp_path / "pool", 2, flights)
+        assert pool._pool is not None  # drawn by forked workers, not here
+    files = pool.wait()
+    assert files[0] is None and [f.name for f in files[1:]] == [f.name for f in serial]
+    for a, b in zip(serial, files[1:]):
+        assert b.read_bytes().startswith(PNG_MAGIC) and abs(len(a.read_bytes()) - len(b.read_bytes())) < 0.05 * len(
+            a.read_bytes())
+    back = report.read_series_csv(tmp_path / "pool" / "case2_ismc.csv")
+    assert np.array_equal(back["x"], flights["ismc"]["x"])
+
+
+def test_figure_pool_raises_a_jobs_error(tmp_path):
+    with pytest.raises(RuntimeError, match="cannot draw"):
+        with plots.FigurePool(2) as pool:
+            pool.submit(_boom, (tmp_path / "x.png",))
+    with pytest.raises(RuntimeError, match="cannot draw"):
+        plots.FigurePool(1).submit(_boom, (tmp_path / "y.png",))
