@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 from uam_sitl.contracts.instance import Endpoints
 from uam_sitl.contracts.mav import COMP_AUTOPILOT, mavlink, new_mavlink
+from uam_sitl.contracts.mavframe import encode
 
 log = logging.getLogger("autopilot.gcs_link")
 
@@ -177,7 +178,7 @@ class UdpLink:
     # --- send ---------------------------------------------------------------------------------------
     def pack(self, msg) -> bytes:
         """Encode ``msg`` as MAVLink 2 from our system/component with this link's sequence number."""
-        buf = msg.pack(self._tx)
+        buf = encode(msg, self._tx)
         self._tx.seq = (self._tx.seq + 1) % 256
         return buf
 

@@ -29,6 +29,7 @@ import numpy as np
 from uam_sitl.contracts import geo
 from uam_sitl.contracts.logutil import LimitedLog
 from uam_sitl.contracts.mav import COMP_AUTOPILOT, mavlink, new_mavlink
+from uam_sitl.contracts.mavframe import encode
 from uam_sitl.plant.sensors import Odometry
 
 log = logging.getLogger("autopilot.plant_link")
@@ -358,7 +359,7 @@ class PlantLink:
             return False
         if not armed:
             motors = (0.0,) * N_MOTORS
-        buf = self.actuator_message(time_us, motors, armed).pack(self._mav)
+        buf = encode(self.actuator_message(time_us, motors, armed), self._mav)
         self._mav.seq = (self._mav.seq + 1) % 256
         if len(self._tx) > TX_QUEUE_MAX:
             self.counters["tx_dropped"] += 1

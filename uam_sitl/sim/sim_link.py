@@ -30,6 +30,7 @@ import numpy as np
 from uam_sitl.contracts import frames, geo
 from uam_sitl.plant import sensors
 from uam_sitl.contracts.mav import COMP_SIM, mavlink, new_mavlink
+from uam_sitl.contracts.mavframe import encode
 from uam_sitl.plant.sensors import Odometry
 from uam_sitl.plant.state import PlantState
 from uam_sitl.contracts.linalg import matvec
@@ -77,7 +78,7 @@ class SensorSetup:
 def _packed(mav, msg) -> bytes:
     """``msg`` packed by ``mav``, counted as sent: the sequence number advances as ``MAVLink.send`` does
     (``pack`` alone leaves it, and the receiver would see every frame with the same seq)."""
-    buf = msg.pack(mav)
+    buf = encode(msg, mav)
     mav.seq = (mav.seq + 1) % 256
     mav.total_packets_sent += 1
     mav.total_bytes_sent += len(buf)
