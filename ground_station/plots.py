@@ -249,6 +249,12 @@ def plot_case(out_dir, case: int, flights: dict, results: dict | None = None) ->
     return [_run(job) for job in figure_jobs(out_dir, case, flights, results)]
 
 
+# The figures by their drawing cost, highest first (CPU s of one flight's figure, load ~7: tracking
+# error 0.74, pose 0.41, indices 0.35, joints 0.19, trajectory 0.13; the disturbance is between).
+_COST_RANK = {name: rank for rank, name in enumerate(
+    ("plot_tracking_error", "plot_pose", "plot_indices", "plot_disturbance", "plot_joints", "plot_trajectory"))}
+
+
 class FigurePool:
     """Draws the figures of :func:`figure_jobs` (and writes other outputs: :meth:`submit`) in
     ``workers`` forked processes, each figure a job.
@@ -280,9 +286,15 @@ class FigurePool:
                 self._pool = None
 
     def submit_case(self, out_dir, case: int, flights: dict, results: dict | None = None) -> None:
-        """The figures of one case (:func:`figure_jobs`)."""
-        for job in figure_jobs(out_dir, case, flights, results):
-            self.submit(*job)
+        """The figures of one case (:func:`figure_jobs`), the costliest handed out first so that the
+        workers finish together; :meth:`wait` still returns them in :func:`figure_jobs`' order."""
+        jobs = figure_jobs(out_dir, case, flights, results)
+        first = len(self._pending)
+        slots: list = [None] * len(jobs)
+        for i in sorted(range(len(jobs)), key=lambda k: _COST_RANK.get(jobs[k][0].__name__, len(_COST_RANK))):
+            self.submit(*jobs[i])
+            slots[i] = self._pending.pop()
+        self._pending[first:] = slots
 
     def submit(self, fn, args: tuple, kwargs: dict | None = None) -> None:
         """``fn(*args, **kwargs)`` in a worker (any module-level function writing a file, e.g.
