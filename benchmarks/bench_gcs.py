@@ -9,7 +9,8 @@ Figures (targets in ``benchmarks.common.TARGETS``):
   start-up and shutdown included (target <= 5 s);
 - ``paper_six_wall_s``: ``uam-gcs paper --spawn`` (both cases, three controllers; target <= 40 s),
   not run with ``quick``;
-- ``gcs_cpu_s``: CPU seconds the ground station itself used for the one-flight command;
+- ``gcs_cpu_s``: CPU seconds the ground station itself used for the one-flight command
+  (``paper_one_cpu_s.gcs_workers``: those of its figure-drawing worker processes);
 - ``peak_rss_mb.<process>``: peak resident memory (VmHWM) of each spawned process, read just before
   its stack stops, and of the ground station itself (target <= 200 MB each).
 
@@ -61,6 +62,8 @@ def run(quick: bool = False) -> dict:
         rss = _rss(one)
         cpu = {name.rsplit("-", 1)[0]: s for name, s in (flight.get("cpu_s") or {}).items()}
         cpu["gcs"] = one.get("gcs_cpu_s")
+        if one.get("gcs_workers_cpu_s") is not None:  # the figures drawn by its worker processes
+            cpu["gcs_workers"] = one["gcs_workers_cpu_s"]
         total_cpu = sum(v for v in cpu.values() if v is not None)
         result = {
             "flight_wall_s": flight["flight_wall_s"],

@@ -257,6 +257,8 @@ def _run_paper(args, spawner: Spawner, stacks: StackStarter | None, recording=No
     run_info["gcs_peak_rss_mb"] = peak_rss_mb(os.getpid())
     times = os.times()
     run_info["gcs_cpu_s"] = times.user + times.system  # this process only (children excluded)
+    # its figure workers (FigurePool's forked processes, waited for above; the stacks are not children)
+    run_info["gcs_workers_cpu_s"] = times.children_user + times.children_system
     (out / "run.json").write_text(json.dumps(run_info, indent=2, sort_keys=True, default=str) + "\n")
     print(f"outputs in {out}")
     flush_logs()
