@@ -32,6 +32,7 @@ from uam_sitl.contracts.instance import Endpoints
 from uam_sitl.contracts.logutil import LimitedLog
 from uam_sitl.contracts.mav import COMP_AUTOPILOT, mavlink
 from uam_sitl.contracts.signing import SIGNATURE_REFUSED, SigningKey, new_signing_mavlink
+from uam_sitl.contracts.mavframe import encode
 
 log = logging.getLogger("autopilot.gcs_link")
 _refusals = LimitedLog(log, first=5, every=1000)
@@ -230,7 +231,7 @@ class UdpLink:
     def pack(self, msg) -> bytes:
         """Encode ``msg`` as MAVLink 2 from our system/component with this link's sequence number."""
         self._tx.follow_clock()
-        buf = msg.pack(self._tx)
+        buf = encode(msg, self._tx)  # pymavlink's pack when the link signs
         self._tx.seq = (self._tx.seq + 1) % 256
         return buf
 
