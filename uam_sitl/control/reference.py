@@ -94,6 +94,14 @@ class SetpointPath:
         _qj, _dqj, ddqj = self.joints.sample(t_us)
         return FlightReference(p[0:3], v[0:3], a[0:3], float(p[3]), float(v[3]), float(a[3]), ddqj)
 
+    def references(self, t_us: int) -> tuple[FlightReference, codec.ArmSetpoint]:
+        """``flight_reference(t_us)`` and ``arm_setpoint(t_us)`` of one tick, each shaper sampled once."""
+        p, v, a = self.vehicle.sample(t_us)
+        q, dq, ddq = self.joints.sample(t_us)
+        return (FlightReference(p[0:3], v[0:3], a[0:3], float(p[3]), float(v[3]), float(a[3]), ddq),
+                codec.ArmSetpoint(t_us, float(q[0]), float(q[1]), float(dq[0]), float(dq[1]),
+                                  float(ddq[0]), float(ddq[1])))
+
     def arm_setpoint(self, t_us: int) -> codec.ArmSetpoint:
         """The joints' shaped reference at ``t_us`` as published on ``uam/S/arm/setpoint``."""
         q, dq, ddq = self.joints.sample(t_us)

@@ -38,6 +38,7 @@ Recorded series are in the frame the ground station sees (NED metres, NED yaw, j
 
 from __future__ import annotations
 
+import _thread
 import collections
 import dataclasses
 import math
@@ -194,8 +195,8 @@ class _Recorder:
 
 def _runaway(q: np.ndarray) -> bool:
     """Non-finite state, 50 m away, or roll/pitch beyond 1.5 rad: the run has diverged."""
-    x, y, z, phi, theta = float(q[0]), float(q[1]), float(q[2]), float(q[3]), float(q[4])
-    if not (math.isfinite(x + y + z + phi + theta + float(q[5]) + float(q[6]) + float(q[7]))):
+    x, y, z, phi, theta, psi, q1, q2 = q.tolist()  # Python floats: one call, not eight indexings
+    if not math.isfinite(x + y + z + phi + theta + psi + q1 + q2):
         return True
     return abs(x) > 50.0 or abs(y) > 50.0 or abs(z) > 50.0 or abs(phi) > 1.5 or abs(theta) > 1.5
 
@@ -295,12 +296,20 @@ class ScenarioAutopilot:
         self._switch_targets(t_us)
         path, intake = self.path, self.intake
         intake.take(t_us, estimate, arm_state)
-        ref = path.flight_reference(t_us)
-        arm_sp = path.arm_setpoint(t_us)
+        ref, arm_sp = path.references(t_us)
         motors, vs = self.control.step(t_us, intake.estimate, intake.joints, ref, idle=not intake.ok)
         out = self.control.last_output
         return AutopilotStep(motors, vs, arm_sp, ref, out.attitude_target if out is not None else np.zeros(3),
                              self.raw)
+
+
+class _UncontendedLock(_thread.RLock):
+    """The lock of an ``InputPolicy`` only one thread ever calls: re-entrant like the
+    ``threading.Condition`` it stands for, with a ``notify_all`` that has nobody to wake (in-process
+    nothing waits). The condition's Python-level enter, exit and notify cost about 2 us a step."""
+
+    def notify_all(self) -> None:
+        pass
 
 
 class ArmSide:
@@ -316,7 +325,7 @@ class ArmSide:
     def __init__(self, law, arm: ArmConfig, joints=(0.0, 0.0)):
         self.law = law
         self.counters = collections.Counter()
-        self.policy = InputPolicy(arm, self.counters)
+        self.policy = InputPolicy(arm, self.counters, _UncontendedLock())
         self.policy.targets = JointTargets(float(joints[0]), float(joints[1]))
         self.policy.set_autopilot_alive(True)
 
