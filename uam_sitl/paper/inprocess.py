@@ -46,6 +46,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 from arm_controller.config import ArmConfig
 from arm_controller.inputs import InputPolicy
@@ -217,14 +218,22 @@ def make_plant(spec: RunSpec):
     return Plant(spec.quad_plant_config())
 
 
+@njit(cache=True)
+def _exact_estimate_kernel(q, dq):
+    """(pose, rates) of the exact ODOMETRY of q, dq: ``estimator.estimate_kernel`` of
+    ``sensors.odometry_kernel``, one compiled call (the float32 ODOMETRY in between kept)."""
+    return estimate_kernel(odometry_kernel(q, dq))
+
+
 def estimate_source(noise_seed: int | None):
     """state -> the autopilot's estimate of the odometry it receives: exact (``sensors.odometry_kernel``
     and ``estimator.estimate_kernel``, the compiled halves of ``sensors.odometry_from_state`` and
-    ``estimator.estimate_from_odometry``, without the Odometry in between), or with ``noise_seed``
-    seeded white noise on that odometry (``sensors.noisy_odometry``, ``SensorNoise`` defaults)."""
+    ``estimator.estimate_from_odometry``, in one call without the Odometry in between), or with
+    ``noise_seed`` seeded white noise on that odometry (``sensors.noisy_odometry``, ``SensorNoise``
+    defaults)."""
     if noise_seed is None:
         def exact(state):
-            pose, rates = estimate_kernel(odometry_kernel(state.q, state.dq))
+            pose, rates = _exact_estimate_kernel(state.q, state.dq)
             return Estimate(state.time_us, pose, rates)
 
         return exact

@@ -39,8 +39,9 @@ def arm_state_from_state(state: PlantState) -> codec.ArmState:
     """The joints at ``state.time_us``: angles (rad), rates (rad/s) and the torques applied over the
     step that ended there (N m)."""
     q, dq, tau = state.q, state.dq, state.joint_torque
-    return codec.ArmState(state.time_us, float(q[6]), float(q[7]), float(dq[6]), float(dq[7]),
-                          float(tau[0]), float(tau[1]))
+    q, dq = q.tolist(), dq.tolist()  # Python floats: one call each, not an indexing and float() a value
+    tau1, tau2 = tau.tolist()
+    return codec.ArmState(state.time_us, q[6], q[7], dq[6], dq[7], tau1, tau2)
 
 
 ODOMETRY_FIELDS = 13  # packed float32 ODOMETRY: position_ned (3), q_ned_frd (4), velocity_ned (3), rates_frd (3)

@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 
-@dataclass(frozen=True)
-class PlantState:
+class PlantState(NamedTuple):
     """The vehicle at sim time ``time_us`` (model frame: world NWU z-up, body FLU; see frames.py).
+
+    A NamedTuple (immutable like a frozen dataclass): the plant builds one every step, and a frozen
+    dataclass of ten fields takes about 1 us more.
 
     q:   generalised coordinates [x, y, z, phi, theta, psi, q1, q2]   (m, rad)
     dq:  their time derivatives                                        (m/s, rad/s; Euler rates)
