@@ -66,7 +66,7 @@ def test_body_rate_matrix_matches_rotation_derivative():
 ])
 def test_codec_round_trip(msg):
     back = type(msg).decode(msg.encode())
-    for f in msg.__dataclass_fields__:
+    for f in msg._fields:
         a, b = getattr(msg, f), getattr(back, f)
         if isinstance(a, float) and math.isnan(a):
             assert math.isnan(b)

@@ -6,6 +6,10 @@ and logs it). Times are sim time in integer microseconds. Angles in radians, SI 
 
 Frames: ``VehicleState`` is in the model frame (world NWU z-up, ZYX Euler angles, see
 ``uam_sitl.contracts.frames``), i.e. the first six generalised coordinates and their time derivatives.
+
+The payloads of every step (``ArmState``, ``ArmTorque``, ``ArmSetpoint``, ``VehicleState``) are
+NamedTuples, immutable and built at about a third of a frozen dataclass's cost; being tuples, they
+compare by their values (compare payloads of one kind).
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass
+from typing import NamedTuple
 
 SCHEMA_VERSION = 1
 _MAGIC = b"UA"
@@ -49,8 +54,7 @@ def _finite(name: str, values) -> None:
 _ARM_STATE = struct.Struct("<Q6d")
 
 
-@dataclass(frozen=True)
-class ArmState:
+class ArmState(NamedTuple):
     """Joint state at sim time ``time_us``: angles (rad), rates (rad/s), torques applied (N m)."""
 
     time_us: int
@@ -78,8 +82,7 @@ class ArmState:
 _ARM_TORQUE = struct.Struct("<Q2d")
 
 
-@dataclass(frozen=True)
-class ArmTorque:
+class ArmTorque(NamedTuple):
     """Joint motor torques (N m) answering the arm state of sim time ``time_us``."""
 
     time_us: int
@@ -102,8 +105,7 @@ class ArmTorque:
 _ARM_SETPOINT = struct.Struct("<Q6d")
 
 
-@dataclass(frozen=True)
-class ArmSetpoint:
+class ArmSetpoint(NamedTuple):
     """Joint references at sim time ``time_us``: angle (rad), rate (rad/s), acceleration (rad/s^2).
 
     NaN in ``q1``/``q2`` means "leave that joint's target as it is"; rates and accelerations are the
@@ -138,8 +140,7 @@ class ArmSetpoint:
 _VEHICLE_STATE = struct.Struct("<Q18d")
 
 
-@dataclass(frozen=True)
-class VehicleState:
+class VehicleState(NamedTuple):
     """The UAV's pose, velocities and commanded accelerations at sim time ``time_us``, model frame.
 
     ``pose`` = [x, y, z, phi, theta, psi] (m, rad; world NWU z-up, ZYX Euler), ``rates`` its time
