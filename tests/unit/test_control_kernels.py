@@ -114,7 +114,7 @@ def test_a_plug_in_law_takes_the_python_path():
     fc._compiled_cfg()
     assert fc._kcfg is None
     est, joints, ref = _random_tick(np.random.default_rng(0), 1)
-    ref = dataclasses.replace(ref, pos=est.pose[0:3] + 0.01)  # small error: no limit hides the doubling
+    ref = ref._replace(pos=est.pose[0:3] + 0.01)  # small error: no limit hides the doubling
     out = fc.update(0, est, joints, ref)
     plain = FlightController(ControlConfig(), MODEL).update(0, est, joints, ref)
     assert not np.allclose(out.expected_accel[0:3], plain.expected_accel[0:3])

@@ -7,7 +7,7 @@ the conversion from NED/FRD happens here and in ``uam_sitl.contracts.frames`` on
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -15,10 +15,9 @@ from numba import njit
 from uam_sitl.plant.sensors import Odometry
 
 
-@dataclass(frozen=True)
-class Estimate:
+class Estimate(NamedTuple):
     """Vehicle estimate at ``time_us``: pose [x, y, z, phi, theta, psi] and its time derivative
-    (Euler-angle rates), model frame, float64."""
+    (Euler-angle rates), model frame, float64 (a NamedTuple: one is built every step)."""
 
     time_us: int
     pose: np.ndarray

@@ -14,7 +14,7 @@ that went through a mission arrives with exactly the float32 rounding it has in 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -23,9 +23,9 @@ from uam_sitl.contracts import codec, frames
 from uam_sitl.control.shaping import Shaper
 
 
-@dataclass(frozen=True)
-class FlightReference:
-    """What the flight controller tracks at one tick, model frame (world NWU z-up).
+class FlightReference(NamedTuple):
+    """What the flight controller tracks at one tick, model frame (world NWU z-up); a NamedTuple (one
+    is built every tick, at a third of a frozen dataclass's cost).
 
     pos, vel, acc: (3,) m, m/s, m/s^2. yaw, yaw_rate, yaw_acc: rad, rad/s, rad/s^2 (ZYX psi, NWU).
     joint_acc: (2,) expected joint accelerations (rad/s^2), the coupling feed-forward of the position
