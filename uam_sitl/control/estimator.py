@@ -12,7 +12,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from uam_sitl.plant.sensors import Odometry
+from uam_sitl.plant.sensors import Odometry, odometry_kernel
 
 
 class Estimate(NamedTuple):
@@ -54,6 +54,14 @@ def estimate_kernel(odo):
     rates[4] = q * cf - r * sf
     rates[5] = a / math.cos(theta)
     return pose, rates
+
+
+@njit(cache=True)
+def exact_estimate_kernel(q, dq):
+    """(pose, rates) of the exact ODOMETRY of model-frame q, dq (8,): ``estimate_kernel`` of
+    ``sensors.odometry_kernel`` (the float32 ODOMETRY between them kept), one compiled call for the
+    in-process loop."""
+    return estimate_kernel(odometry_kernel(q, dq))
 
 
 def estimate_from_odometry(odo: Odometry) -> Estimate:

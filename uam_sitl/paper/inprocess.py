@@ -46,7 +46,6 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
 from arm_controller.config import ArmConfig
 from arm_controller.inputs import InputPolicy
@@ -57,15 +56,14 @@ from uam_sitl.control.cascade import FlightController, FullyActuatedController
 from uam_sitl.control.config import ControlConfig
 from uam_sitl.control.joint import JointController
 from uam_sitl.control.reference import SetpointPath, denormalise_joint, normalise_joint
-from uam_sitl.control.estimator import Estimate, estimate_from_odometry, estimate_kernel
+from uam_sitl.control.estimator import Estimate, estimate_from_odometry, exact_estimate_kernel
 
 from uam_sitl.contracts import codec, frames, lockstep
 from uam_sitl.scenario import cases, sequence as scenario
 from uam_sitl.model.dynamics import RobotModel
 from uam_sitl.plant import loop as plant_loop
 from uam_sitl.plant.plant import PlantConfig
-from uam_sitl.plant.sensors import (SensorNoise, arm_state_from_state, noisy_odometry, odometry_from_state,
-                                    odometry_kernel)
+from uam_sitl.plant.sensors import SensorNoise, arm_state_from_state, noisy_odometry, odometry_from_state
 
 CHANNEL_NAMES = tuple(name for name, _attr, _kind in scenario.CHANNELS)  # x, y, z, yaw, q1, q2
 
@@ -218,22 +216,15 @@ def make_plant(spec: RunSpec):
     return Plant(spec.quad_plant_config())
 
 
-@njit(cache=True)
-def _exact_estimate_kernel(q, dq):
-    """(pose, rates) of the exact ODOMETRY of q, dq: ``estimator.estimate_kernel`` of
-    ``sensors.odometry_kernel``, one compiled call (the float32 ODOMETRY in between kept)."""
-    return estimate_kernel(odometry_kernel(q, dq))
-
-
 def estimate_source(noise_seed: int | None):
-    """state -> the autopilot's estimate of the odometry it receives: exact (``sensors.odometry_kernel``
-    and ``estimator.estimate_kernel``, the compiled halves of ``sensors.odometry_from_state`` and
-    ``estimator.estimate_from_odometry``, in one call without the Odometry in between), or with
+    """state -> the autopilot's estimate of the odometry it receives: exact
+    (``estimator.exact_estimate_kernel``: the compiled halves of ``sensors.odometry_from_state`` and
+    ``estimator.estimate_from_odometry`` in one call, without the Odometry in between), or with
     ``noise_seed`` seeded white noise on that odometry (``sensors.noisy_odometry``, ``SensorNoise``
     defaults)."""
     if noise_seed is None:
         def exact(state):
-            pose, rates = _exact_estimate_kernel(state.q, state.dq)
+            pose, rates = exact_estimate_kernel(state.q, state.dq)
             return Estimate(state.time_us, pose, rates)
 
         return exact
