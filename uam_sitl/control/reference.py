@@ -14,7 +14,7 @@ that went through a mission arrives with exactly the float32 rounding it has in 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -23,9 +23,9 @@ from uam_sitl.contracts import codec, frames
 from uam_sitl.control.shaping import Shaper
 
 
-@dataclass(frozen=True)
-class FlightReference:
-    """What the flight controller tracks at one tick, model frame (world NWU z-up).
+class FlightReference(NamedTuple):
+    """What the flight controller tracks at one tick, model frame (world NWU z-up); a NamedTuple (one
+    is built every tick, at a third of a frozen dataclass's cost).
 
     pos, vel, acc: (3,) m, m/s, m/s^2. yaw, yaw_rate, yaw_acc: rad, rad/s, rad/s^2 (ZYX psi, NWU).
     joint_acc: (2,) expected joint accelerations (rad/s^2), the coupling feed-forward of the position
@@ -93,6 +93,14 @@ class SetpointPath:
         p, v, a = self.vehicle.sample(t_us)
         _qj, _dqj, ddqj = self.joints.sample(t_us)
         return FlightReference(p[0:3], v[0:3], a[0:3], float(p[3]), float(v[3]), float(a[3]), ddqj)
+
+    def references(self, t_us: int) -> tuple[FlightReference, codec.ArmSetpoint]:
+        """``flight_reference(t_us)`` and ``arm_setpoint(t_us)`` of one tick, each shaper sampled once."""
+        p, v, a = self.vehicle.sample(t_us)
+        q, dq, ddq = self.joints.sample(t_us)
+        return (FlightReference(p[0:3], v[0:3], a[0:3], float(p[3]), float(v[3]), float(a[3]), ddq),
+                codec.ArmSetpoint(t_us, float(q[0]), float(q[1]), float(dq[0]), float(dq[1]),
+                                  float(ddq[0]), float(ddq[1])))
 
     def arm_setpoint(self, t_us: int) -> codec.ArmSetpoint:
         """The joints' shaped reference at ``t_us`` as published on ``uam/S/arm/setpoint``."""

@@ -14,7 +14,6 @@ A state within the limits passes unchanged (bit for bit).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -59,8 +58,8 @@ def bounded_state(state: PlantState) -> tuple[PlantState, int]:
     if sum(map(abs, values)) <= RATE_LIMIT or all(-lim <= v <= lim for v, lim in zip(values, STATE_LIMITS)):
         return state, 0
     out, n = _bounded(values)
-    return dataclasses.replace(state, q=np.array(out[0:8]), dq=np.array(out[8:16]), ddq=np.array(out[16:24]),
-                               joint_torque=np.array(out[24:26])), n
+    return state._replace(q=np.array(out[0:8]), dq=np.array(out[8:16]), ddq=np.array(out[16:24]),
+                          joint_torque=np.array(out[24:26])), n
 
 
 @dataclass(frozen=True)
@@ -84,8 +83,9 @@ def arm_state_from_state(state: PlantState, torque_time_us: int = 0) -> codec.Ar
     step that ended there (N m), which answered the arm state stamped ``torque_time_us`` (us; 0: none)."""
     state, _ = bounded_state(state)
     q, dq, tau = state.q, state.dq, state.joint_torque
-    return codec.ArmState(state.time_us, float(q[6]), float(q[7]), float(dq[6]), float(dq[7]),
-                          float(tau[0]), float(tau[1]), int(torque_time_us))
+    q, dq = q.tolist(), dq.tolist()  # Python floats: one call each, not an indexing and float() a value
+    tau1, tau2 = tau.tolist()
+    return codec.ArmState(state.time_us, q[6], q[7], dq[6], dq[7], tau1, tau2, int(torque_time_us))
 
 
 ODOMETRY_FIELDS = 13  # packed float32 ODOMETRY: position_ned (3), q_ned_frd (4), velocity_ned (3), rates_frd (3)
