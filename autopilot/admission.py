@@ -46,7 +46,9 @@ class Limit:
 DEFAULT_LIMITS = {
     "heartbeat": Limit(20.0, 40.0),
     "request": Limit(50.0, 200.0),  # REQUEST_MESSAGE, SET_MESSAGE_INTERVAL, REQUEST_DATA_STREAM, ...
-    "param_set": Limit(10.0, 20.0),  # each one is stored (a file written and synced): few at once
+    # a parameter file loaded at once (MAVProxy's `param load`) is a few hundred; each one is checked,
+    # answered on both links and handed to the writer thread (the disk is never on this loop)
+    "param_set": Limit(200.0, 400.0),
     "param_read": Limit(1000.0, 2000.0),
     "command": Limit(100.0, 200.0),
     "setpoint": Limit(500.0, 1000.0),

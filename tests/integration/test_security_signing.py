@@ -188,10 +188,8 @@ def test_a_signed_mavproxy_flies_and_an_unsigned_one_gets_nothing(tmp_path, key)
     assert c.get("gcs.rx_unsigned", 0) >= 1 and c.get("autopilot.setup_signing", 0) == 1, c
 
 
-# The flood's PARAM_SETs all ask for the same value: each one served is checked and answered
-# (PARAM_VALUE) but stored once. A flood of *changing* values costs a synced file write per PARAM_SET
-# served in the loop (seen: heartbeats 1.2-1.3 s apart at 10 a second); taking persistence off the
-# loop is the parameters part of issue 13 (docs/SECURITY.md, "Parameters"), tested there.
+# The flood's PARAM_SETs change the value every time: each one admitted is checked, answered on both
+# links and handed to the parameter writer thread (docs/SECURITY.md, "Parameters"), never the disk.
 FLOODER = r"""
 import socket, sys, time
 from uam_sitl.contracts.mav import mavlink as M, new_mavlink
@@ -201,7 +199,8 @@ frames = []
 for i in range(20):
     frames.append(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, 8, 0, 0, 0, 3).pack(mav))
     frames.append(M.MAVLink_command_long_message(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, 0, 0, 0, 0, 0, 0, 0).pack(mav))
-    frames.append(M.MAVLink_param_set_message(1, 1, b"COM_DL_LOSS_T", 10.0, M.MAV_PARAM_TYPE_REAL32).pack(mav))
+    frames.append(M.MAVLink_param_set_message(1, 1, b"COM_DL_LOSS_T", 10.0 + 0.25 * i,
+                                              M.MAV_PARAM_TYPE_REAL32).pack(mav))
 one = b"".join(frames)
 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 sent = 0
