@@ -113,7 +113,9 @@ AUTOPILOT_PARAMETERS: tuple[ParamDef, ...] = (
     _real("FD_FAIL_P", 60.0, 0.0, 180.0, "Pitch beyond this (deg) for FD_FAIL_P_TTRI is a crash; 0 check off"),
     _real("FD_FAIL_R_TTRI", 0.3, 0.02, 5.0, "Roll failure trigger time (s, sim time)"),
     _real("FD_FAIL_P_TTRI", 0.3, 0.02, 5.0, "Pitch failure trigger time (s, sim time)"),
-    _real("UAM_FD_IMP_SPD", 3.0, 0.0, 50.0, "Velocity lost within one step (m/s) that is an impact (crash); 0 off"),
+    # 6 m/s: what the plant itself counts as a crash (PlantConfig.crash_impact_speed_mps); a harder
+    # touchdown the vehicle survives is not reported as one
+    _real("UAM_FD_IMP_SPD", 6.0, 0.0, 50.0, "Velocity lost within one step (m/s) that is an impact (crash); 0 off"),
 )
 
 

@@ -7,8 +7,9 @@ crashed; the :class:`~autopilot.commander.commander.Commander` then reports "cra
 * attitude, as PX4's: |roll| beyond FD_FAIL_R for FD_FAIL_R_TTRI, or |pitch| beyond FD_FAIL_P for
   FD_FAIL_P_TTRI (roll, pitch: NED Euler angles, ZYX; a flip or a tumble);
 * impact (this autopilot's UAM_FD_IMP_SPD): the velocity changed by more than that (m/s) between two
-  consecutive samples at most ``IMPACT_SAMPLE_US`` apart. 3 m/s in one 10 ms step is 30 g: no flight
-  manoeuvre, only the ground stops a vehicle like that (a landing touches down at < 1 m/s).
+  consecutive samples at most ``IMPACT_SAMPLE_US`` apart. 6 m/s in one 10 ms step is 60 g: no flight
+  manoeuvre, only the ground stops a vehicle like that; slower touchdowns are survived (the plant's
+  own crash limit is the same 6 m/s).
 
 Times are sim time in integer microseconds; angles in radians, PX4's parameters in degrees and s.
 """
@@ -30,7 +31,7 @@ class FailureLimits:
     pitch_rad: float = math.radians(60.0)
     roll_time_us: int = 300_000
     pitch_time_us: int = 300_000
-    impact_speed_mps: float = 3.0
+    impact_speed_mps: float = 6.0
 
     @classmethod
     def from_params(cls, params) -> "FailureLimits":

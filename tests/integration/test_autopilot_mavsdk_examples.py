@@ -22,7 +22,9 @@ import pytest
 
 from uam_sitl.contracts import geo
 
-from .autopilot_support import AutopilotStack, until_async
+from uam_sitl.testing import running_stack
+
+from .autopilot_support import until_async
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(400)]
 
@@ -131,16 +133,15 @@ async def _examples_v4(api_port: int) -> dict:
 
 
 def assert_landed_at_the_rally_point(north_east) -> None:
-    """Landed by the rally point (3 m north), not at home; the arm, without its controller in these
-    stacks, swings the vehicle a little during the descent."""
+    """Landed by the rally point (3 m north), not at home."""
     assert math.hypot(north_east[0] - 3.0, north_east[1]) < 0.8
     assert math.hypot(*north_east) > 2.2
 
 
 def test_mavsdk4_examples_mission_rtl_goto_orbit_geofence_rally(tmp_path):
     pytest.importorskip("mavsdk")
-    with AutopilotStack(tmp_path, speed=SPEED) as st:
-        seen = asyncio.run(asyncio.wait_for(_examples_v4(st.ep.api_port), 360))
+    with running_stack(speed=SPEED, run_dir=str(tmp_path)) as st:
+        seen = asyncio.run(asyncio.wait_for(_examples_v4(st.endpoints(0).api_port), 360))
     assert math.hypot(*seen["after_mission"]) < 0.3  # returned and landed at home
     assert seen["goto"][0] == pytest.approx(2.0, abs=0.2)
     assert seen["orbit_radius"] == pytest.approx(1.5, abs=0.3)
@@ -170,12 +171,12 @@ def _mavsdk3_python() -> Path:
 
 def test_mavsdk3_examples_in_their_own_venv(tmp_path):
     py = _mavsdk3_python()
-    with AutopilotStack(tmp_path, speed=SPEED) as st:
+    with running_stack(speed=SPEED, run_dir=str(tmp_path / "run")) as st:
         lat, lon, _ = geo.geodetic_from_ned(HOME, 0.0, 0.0, 0.0)
-        res = subprocess.run([str(py), str(MAVSDK3_SCRIPT), str(st.ep.api_port), repr(lat), repr(lon)],
+        res = subprocess.run([str(py), str(MAVSDK3_SCRIPT), str(st.endpoints(0).api_port), repr(lat), repr(lon)],
                              capture_output=True, text=True, timeout=300, cwd=tmp_path)
-        assert res.returncode == 0, (f"MAVSDK 3 client failed:\n{res.stdout[-2000:]}\n{res.stderr[-2000:]}\n"
-                                     f"autopilot:\n{st.log_text('autopilot')[-3000:]}\nsim:\n{st.log_text('sim')[-2000:]}")
+        logs = {name: child.log_path.read_text(errors="replace")[-3000:] for name, child in st.children.items()}
+        assert res.returncode == 0, f"MAVSDK 3 client failed:\n{res.stdout[-2000:]}\n{res.stderr[-2000:]}\n{logs}"
     seen = json.loads(res.stdout.strip().splitlines()[-1])
     assert seen["version"].startswith("3.")
     assert seen["rtl_seen"] and math.hypot(*seen["after_mission"]) < 0.3

@@ -297,12 +297,14 @@ def test_failure_detector_attitude_beyond_the_limit_for_the_trigger_time():
 
 def test_failure_detector_impact_and_what_is_not_one():
     fd = FailureDetector()
-    assert fd.update(0, 0.0, 0.0, (0.0, 0.0, 4.0), LIMITS) is None
-    why = fd.update(10_000, 0.0, 0.0, STILL, LIMITS)  # 4 m/s down to rest within 10 ms
-    assert why is not None and why.startswith("crash detected: impact, 4.0 m/s")
+    assert fd.update(0, 0.0, 0.0, (0.0, 0.0, 7.0), LIMITS) is None
+    why = fd.update(10_000, 0.0, 0.0, STILL, LIMITS)  # 7 m/s down to rest within 10 ms
+    assert why is not None and why.startswith("crash detected: impact, 7.0 m/s")
     fd.reset()
     assert fd.update(0, 0.0, 0.0, (0.0, 0.0, 0.7), LIMITS) is None
     assert fd.update(10_000, 0.0, 0.0, STILL, LIMITS) is None  # a landing
+    assert fd.update(20_000, 0.0, 0.0, (0.0, 0.0, 5.0), LIMITS) is None
+    assert fd.update(30_000, 0.0, 0.0, STILL, LIMITS) is None  # a hard touchdown the plant survives too
     assert fd.update(20_000, 0.0, 0.0, (5.0, 0.0, 0.0), FailureLimits(impact_speed_mps=10.0)) is None
     assert fd.update(200_000, 0.0, 0.0, STILL, LIMITS) is None  # samples 180 ms apart: not compared
 
