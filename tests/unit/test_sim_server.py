@@ -1,6 +1,7 @@
 """SimServer's lockstep loop in a thread, with a stand-in plant and a scripted pymavlink autopilot on
 loopback TCP (no Zenoh). The subprocess tests with the real plant are tests/integration/test_sim_*.py."""
 
+import contextlib
 import math
 import socket
 import threading
@@ -107,11 +108,13 @@ class Autopilot:
         self.sock.close()
 
 
-@pytest.fixture
-def server():
+@contextlib.contextmanager
+def running_server(**config):
+    """(SimServer on a free port serving a StandInPlant from its own thread, the plant), stopped on
+    exit; ``config``: SimConfig fields beyond the short lockstep bound (0.2 s) used here."""
     plant = StandInPlant()
-    ep = instance.endpoints(0, sim_port=0)
-    srv = SimServer(SimConfig(speed="max", lockstep_timeout_s=0.2, free_run_speed=5.0), ep, plant)
+    srv = SimServer(SimConfig(**{"speed": "max", "lockstep_timeout_s": 0.2, "free_run_speed": 5.0, **config}),
+                    instance.endpoints(0, sim_port=0), plant)
     srv.open()
     stop = threading.Event()
     th = threading.Thread(target=srv.run, args=(stop,), daemon=True)
@@ -123,6 +126,12 @@ def server():
         th.join(5)
         srv.close()
         assert not th.is_alive()
+
+
+@pytest.fixture
+def server():
+    with running_server() as pair:
+        yield pair
 
 
 def test_lockstep_one_step_per_reply(server):

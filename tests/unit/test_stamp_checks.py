@@ -20,7 +20,7 @@ from uam_sitl.contracts.stamped import StampedBuffer
 from uam_sitl.sim import arm_bus as arm_bus_mod
 from uam_sitl.sim.arm_bus import GIVE_UP_STEPS, TORQUE_WINDOW, ArmBus, torque_refusal
 from uam_sitl.sim.main import SimConfig, SimServer
-from tests.unit.test_sim_server import STEP_US, Autopilot, StandInPlant
+from tests.unit.test_sim_server import STEP_US, Autopilot, StandInPlant, running_server
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -274,20 +274,8 @@ def test_a_token_alone_does_not_keep_the_arm_controller_alive():
 @pytest.fixture
 def patient_server():
     """A plant with a short lockstep bound (0.2 s) and the motors stopped after 0.5 s of silence."""
-    plant = StandInPlant()
-    srv = SimServer(SimConfig(speed="max", lockstep_timeout_s=0.2, free_run_speed=5.0, motor_stop_after_s=0.5),
-                    instance.endpoints(0, sim_port=0), plant)
-    srv.open()
-    stop = threading.Event()
-    th = threading.Thread(target=srv.run, args=(stop,), daemon=True)
-    th.start()
-    try:
-        yield srv, plant
-    finally:
-        stop.set()
-        th.join(5)
-        srv.close()
-        assert not th.is_alive()
+    with running_server(motor_stop_after_s=0.5) as pair:
+        yield pair
 
 
 def test_a_peer_that_answers_once_and_goes_silent_ends_with_the_motors_off(patient_server, caplog):
