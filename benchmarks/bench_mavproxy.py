@@ -16,9 +16,7 @@
 
 from __future__ import annotations
 
-import contextlib
 import os
-import signal
 import statistics
 import subprocess
 import sys
@@ -26,6 +24,8 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+
+from uam_sitl.testing import stop_process_group
 
 MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
 CONNECT_TIMEOUT_S = 60.0
@@ -67,14 +67,7 @@ def one_start(gcs_port: int, workdir: Path, n_params: int) -> tuple[float, bool]
         t_params, line = _first(lines, f"Received {n_params} parameters", PARAMS_TIMEOUT_S, proc)
         return t_params - t_connect, line.endswith("(ftp)")
     finally:
-        for sig in (signal.SIGTERM, signal.SIGKILL):
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(proc.pid, sig)
-            try:
-                proc.wait(5)
-                break
-            except subprocess.TimeoutExpired:
-                continue
+        stop_process_group(proc)
 
 
 def ftp_transfer_ms(api_port: int, transfers: int) -> list[float]:

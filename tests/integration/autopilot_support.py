@@ -257,6 +257,15 @@ HEALTH_BITS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCE
 PREARM_BIT = M.MAV_SYS_STATUS_PREARM_CHECK
 
 
+@contextlib.contextmanager
+def healthy_client(stack: "AutopilotStack", link: str = "api"):
+    """``stack.client(link)`` once it has heard the vehicle's HEARTBEAT and seen its sensors healthy."""
+    with stack.client(link) as c:
+        assert c.wait_heartbeat(30) is not None, stack.log_text("autopilot")
+        assert c.wait_sensors_healthy(HEALTH_BITS, 30) is not None, "plant never made the sensors healthy"
+        yield c
+
+
 def raw_udp(port_to: int, payload: bytes, bind_port: int = 0) -> socket.socket:
     """Send ``payload`` from a fresh UDP socket; the socket is returned (caller closes it)."""
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

@@ -8,14 +8,14 @@ SIGTERM, then SIGKILL to its process group), also when the test fails.
 from __future__ import annotations
 
 import contextlib
-import os
-import signal
 import subprocess
 import threading
 import time
 from pathlib import Path
 
 import pytest
+
+from uam_sitl.testing import stop_process_group
 
 from .autopilot_support import BIN
 
@@ -80,14 +80,7 @@ class MavproxySession:
         try:
             p.wait(10)
         except subprocess.TimeoutExpired:
-            for sig in (signal.SIGTERM, signal.SIGKILL):
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(p.pid, sig)
-                try:
-                    p.wait(5)
-                    break
-                except subprocess.TimeoutExpired:
-                    continue
+            stop_process_group(p)
         self.proc = None
 
     def __exit__(self, *exc) -> None:

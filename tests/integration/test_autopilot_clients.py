@@ -11,7 +11,7 @@ import pytest
 
 from uam_sitl.contracts.geo import DEFAULT_HOME, geodetic_from_ned, to_e7
 
-from .autopilot_support import HEALTH_BITS, AutopilotStack, M
+from .autopilot_support import AutopilotStack, M, healthy_client
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 FENCE, RALLY, MISSION = M.MAV_MISSION_TYPE_FENCE, M.MAV_MISSION_TYPE_RALLY, M.MAV_MISSION_TYPE_MISSION
@@ -25,9 +25,7 @@ def stack(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def api(stack):
-    with stack.client("api") as c:
-        assert c.wait_heartbeat(30) is not None, stack.log_text("autopilot")
-        assert c.wait_sensors_healthy(HEALTH_BITS, 30) is not None, "plant never made the sensors healthy"
+    with healthy_client(stack) as c:
         yield c
 
 

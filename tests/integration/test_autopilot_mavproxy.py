@@ -6,15 +6,13 @@ MAVProxy runs in its own process group, killed at the end even when the test fai
 
 from __future__ import annotations
 
-import contextlib
-import os
-import signal
 import subprocess
 import time
 
 import pytest
 
 from autopilot.params import ParamStore
+from uam_sitl.testing import stop_process_group
 
 from .autopilot_support import BIN, AutopilotStack
 from .mavproxy_session import MavproxySession
@@ -62,14 +60,7 @@ def test_mavproxy_connects_and_downloads_the_parameter_list(tmp_path):
                         break
                 time.sleep(0.5)
         finally:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(p.pid, signal.SIGTERM)
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(p.pid, signal.SIGKILL)
-                p.wait(5)
+            stop_process_group(p, term_wait_s=10.0)
             out.close()
         log = (workdir / "out.txt").read_text()
         assert "Detected vehicle 1:1" in log, log

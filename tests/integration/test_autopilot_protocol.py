@@ -16,7 +16,7 @@ from uam_sitl.contracts.mav import decode_param_value as decode_value, encode_pa
 from autopilot.telemetry import CAPABILITIES
 from uam_sitl.contracts.geo import DEFAULT_HOME, to_e7
 
-from .autopilot_support import HEALTH_BITS, PREARM_BIT, AutopilotStack, M, raw_udp
+from .autopilot_support import HEALTH_BITS, PREARM_BIT, AutopilotStack, M, healthy_client, raw_udp
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 
@@ -29,9 +29,7 @@ def stack(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def api(stack):
-    with stack.client("api") as c:
-        assert c.wait_heartbeat(30) is not None, stack.log_text("autopilot")
-        assert c.wait_sensors_healthy(HEALTH_BITS, 30) is not None, "plant never made the sensors healthy"
+    with healthy_client(stack) as c:
         yield c
 
 

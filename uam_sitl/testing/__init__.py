@@ -26,6 +26,9 @@ block under ``$TMPDIR/uam-sitl-ports``), so tests run beside each other.
 from __future__ import annotations
 
 import contextlib
+import os
+import signal
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -118,6 +121,19 @@ def open_bus_session(stack_or_endpoint, role: str = "tools"):
         config = str(zenoh_security.write_role_client(stack.zenoh_credentials, folder, role,
                                                       folder / f"as-{role}.json"))
     return open_session(stack.zenoh_endpoint, config_file=config)
+
+
+def stop_process_group(proc: subprocess.Popen, term_wait_s: float = 5.0, kill_wait_s: float = 5.0) -> None:
+    """Stop ``proc`` and its children (started with ``start_new_session=True``): SIGTERM to its process
+    group, and SIGKILL if it has not exited within ``term_wait_s``; returns once it has been reaped."""
+    for sig, wait_s in ((signal.SIGTERM, term_wait_s), (signal.SIGKILL, kill_wait_s)):
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, sig)
+        try:
+            proc.wait(wait_s)
+            return
+        except subprocess.TimeoutExpired:
+            continue
 
 
 @contextlib.contextmanager
