@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -81,7 +82,12 @@ class Odometry:
 def arm_state_from_state(state: PlantState, torque_time_us: int = 0) -> codec.ArmState:
     """The joints at ``state.time_us``: angles (rad), rates (rad/s) and the torques applied over the
     step that ended there (N m), which answered the arm state stamped ``torque_time_us`` (us; 0: none)."""
-    state, _ = bounded_state(state)
+    return arm_state_from_bounded(bounded_state(state)[0], torque_time_us)
+
+
+def arm_state_from_bounded(state: PlantState, torque_time_us: int = 0) -> codec.ArmState:
+    """:func:`arm_state_from_state` of a state already passed through :func:`bounded_state` (the plant
+    process bounds each step's state once for all its messages)."""
     q, dq, tau = state.q, state.dq, state.joint_torque
     q, dq = q.tolist(), dq.tolist()  # Python floats: one call each, not an indexing and float() a value
     tau1, tau2 = tau.tolist()
@@ -361,15 +367,15 @@ def ground_truth_from_state(state: PlantState, *, home: geo.Home = geo.DEFAULT_H
     )
 
 
-@dataclass(frozen=True)
-class HilFrame:
+class HilFrame(NamedTuple):
     """Everything one step's MAVLink messages carry, computed once per step (the plant's hot path).
 
     The same values as the single functions above (tests check it), as tuples of Python floats
     (MAVLink NED/FRD): pos_ned (m), q_ned_frd [w, x, y, z], vel_frd (m/s, body FRD: ODOMETRY's twist),
     rates_frd (rad/s, exact), accel_frd / gyro_frd (the IMU's reading, m/s^2 and rad/s, noisy if
     asked), mag_frd (gauss), baro, gps (None when not asked for), and the ground truth in
-    HIL_STATE_QUATERNION's integers: lat_e7, lon_e7, alt_mm, vel_ned_cms, accel_frd_mg."""
+    HIL_STATE_QUATERNION's integers: lat_e7, lon_e7, alt_mm, vel_ned_cms, accel_frd_mg. A NamedTuple:
+    one is built every step."""
 
     time_us: int
     pos_ned: tuple
@@ -402,7 +408,19 @@ def hil_frame_from_state(state: PlantState, *, home: geo.Home = geo.DEFAULT_HOME
     ~50 us). The formulas are those of ``frames`` (rotation_zyx, quaternion_from_euler, the NWU/NED
     flip, euler_rates_to_body_rates_matrix) written out; the unit tests hold them equal. Any state:
     it is bounded first (:func:`bounded_state`)."""
-    state, _ = bounded_state(state)
+    return hil_frame_from_bounded(bounded_state(state)[0], home=home, g=g, with_gps=with_gps, field_ned=field_ned,
+                                  noise=noise, rng=rng)
+
+
+def _mg(a: float) -> int:
+    """Specific force (m/s^2) -> milli-g, rounded and clamped to int16 (HIL_STATE_QUATERNION)."""
+    return max(-32767, min(32767, int(round(a * (1000.0 / G0)))))
+
+
+def hil_frame_from_bounded(state: PlantState, *, home: geo.Home = geo.DEFAULT_HOME, g: float = G0,
+                           with_gps: bool = True, field_ned=EARTH_FIELD_NED_GAUSS,
+                           noise: SensorNoise | None = None, rng: np.random.Generator | None = None) -> HilFrame:
+    """:func:`hil_frame_from_state` of a state already passed through :func:`bounded_state`."""
     x, y, z, phi, theta, psi = state.q[0:6].tolist()
     dx, dy, dz, dphi, dtheta, dpsi = state.dq[0:6].tolist()
     ax, ay, az = state.ddq[0:3].tolist()
@@ -426,7 +444,7 @@ def hil_frame_from_state(state: PlantState, *, home: geo.Home = geo.DEFAULT_HOME
     acc = _rt_mul(r, (ax, -ay, -az - g))
     mag = _rt_mul(r, field_ned)
     lat, lon, alt = geo.geodetic_from_ned(home, pos[0], pos[1], pos[2])
-    acc_mg = tuple(max(-32767, min(32767, int(round(a * (1000.0 / G0))))) for a in acc)
+    acc_mg = (_mg(acc[0]), _mg(acc[1]), _mg(acc[2]))
     acc_m, gyro_m = acc, rates
     if _use_noise(noise, rng):
         acc_m = tuple(_noisy(np.array(acc), noise.accel_mps2, rng).tolist())

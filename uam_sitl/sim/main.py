@@ -338,9 +338,9 @@ class SimServer(plant_loop.Backend):
                 with_gps = t_k >= self._next_gps_us
                 if with_gps:
                     self._next_gps_us = t_k + self.config.gps_period_us
-                self.link.send(encode_step(self.link.mav, state, self.setup, with_gps=with_gps))
+                self.link.send(encode_step(self.link.mav, state, self.setup, with_gps=with_gps, bounded=True))
             if self.arm_bus is not None:
-                self.arm_bus.publish_state(sensors.arm_state_from_state(state, self.torque_time_us))
+                self.arm_bus.publish_state(sensors.arm_state_from_bounded(state, self.torque_time_us))
         except Exception:  # noqa: BLE001 - no state may stop the plant
             n = self._count("publish_errors")
             _limited(n, "publishing the state at t=%d us failed (%d so far)", t_k, n, level=logging.ERROR,
@@ -452,8 +452,10 @@ class SimServer(plant_loop.Backend):
         clock = self._clock
         while True:
             latest = self.arm_bus.latest_torque()
-            if latest is not None and latest.time_us > t_k:
-                return None  # a newer answer is there already: the one for t_k will not come
+            if latest is not None and latest.time_us >= t_k:
+                # here already (the usual case: before the autopilot's reply), or a newer answer is,
+                # and the one for t_k will not come
+                return latest if latest.time_us == t_k else None
             end = min(deadline, clock() + WAIT_SLICE_S)
             torque = self.arm_bus.wait_torque(t_k, end)
             if torque is not None or end >= deadline or stop.is_set() or not self.arm_bus.expects_torque:

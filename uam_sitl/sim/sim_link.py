@@ -23,14 +23,16 @@ import logging
 import math
 import select
 import socket
+import struct
 from dataclasses import dataclass
+from typing import NamedTuple
 
+import fastcrc
 import numpy as np
 
 from uam_sitl.contracts import frames, geo
 from uam_sitl.plant import sensors
 from uam_sitl.contracts.mav import COMP_SIM, mavlink, new_mavlink
-from uam_sitl.contracts.mavframe import encode
 from uam_sitl.plant.sensors import Odometry
 from uam_sitl.plant.state import PlantState
 from uam_sitl.contracts.linalg import matvec
@@ -75,25 +77,74 @@ class SensorSetup:
     odometry_rng: np.random.Generator | None = None
 
 
-def _packed(mav, msg) -> bytes:
-    """``msg`` packed by ``mav``, counted as sent: the sequence number advances as ``MAVLink.send`` does
-    (``pack`` alone leaves it, and the receiver would see every frame with the same seq)."""
-    buf = encode(msg, mav)
+class _Frame(NamedTuple):
+    """How one message type of the step goes on the wire: its payload ``struct`` (pymavlink's, fields
+    in wire order), id (low 16 bits, high 8 bits) and CRC extra (one byte)."""
+
+    packer: struct.Struct
+    id_low: int
+    id_high: int
+    crc_extra: bytes
+
+
+def _frame(cls, wire_order: tuple) -> _Frame:
+    """The :class:`_Frame` of pymavlink message class ``cls``, whose fields in wire order must be
+    ``wire_order`` (the order :func:`encode_step` passes its values in)."""
+    if tuple(cls.ordered_fieldnames) != wire_order:
+        raise RuntimeError(f"{cls.msgname}: pymavlink's wire order {cls.ordered_fieldnames} is not {wire_order}")
+    return _Frame(cls.unpacker, cls.id & 0xFFFF, cls.id >> 16, bytes((cls.crc_extra,)))
+
+
+_ODOMETRY = _frame(mavlink.MAVLink_odometry_message, (
+    "time_usec", "x", "y", "z", "q", "vx", "vy", "vz", "rollspeed", "pitchspeed", "yawspeed", "pose_covariance",
+    "velocity_covariance", "frame_id", "child_frame_id", "reset_counter", "estimator_type", "quality"))
+_HIL_STATE_QUATERNION = _frame(mavlink.MAVLink_hil_state_quaternion_message, (
+    "time_usec", "attitude_quaternion", "rollspeed", "pitchspeed", "yawspeed", "lat", "lon", "alt", "vx", "vy",
+    "vz", "ind_airspeed", "true_airspeed", "xacc", "yacc", "zacc"))
+_HIL_GPS = _frame(mavlink.MAVLink_hil_gps_message, (
+    "time_usec", "lat", "lon", "alt", "eph", "epv", "vel", "vn", "ve", "vd", "cog", "fix_type",
+    "satellites_visible", "id", "yaw"))
+_HIL_SENSOR = _frame(mavlink.MAVLink_hil_sensor_message, (
+    "time_usec", "xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro", "xmag", "ymag", "zmag", "abs_pressure",
+    "diff_pressure", "pressure_alt", "temperature", "fields_updated", "id"))
+# ODOMETRY's fields after the twist: both covariances unknown, the frames, reset counter, estimator, quality
+_ODOMETRY_TAIL = tuple(_UNKNOWN_COV) * 2 + (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, 0,
+                                            _ESTIMATOR_MOCAP, 100)
+_V2_HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid low 16 + high 8
+_CRC = struct.Struct("<H")
+_crc16 = fastcrc.crc16.mcrf4xx
+
+
+def _append_frame(out: bytearray, mav, frame: _Frame, *values) -> None:
+    """Append to ``out`` the unsigned MAVLink 2 frame of ``values`` (wire order) as pymavlink's
+    ``msg.pack(mav)`` builds it (payload's trailing zero bytes stripped, at least one kept; CRC-16/
+    MCRF4XX with the CRC extra), and count it sent as ``MAVLink.send`` does: the sequence number
+    advances (``pack`` alone leaves it, and the receiver would see every frame with the same seq)."""
+    payload = frame.packer.pack(*values).rstrip(b"\x00") or b"\x00"
+    header = _V2_HEADER.pack(mavlink.PROTOCOL_MARKER_V2, len(payload), 0, 0, mav.seq, mav.srcSystem,
+                             mav.srcComponent, frame.id_low, frame.id_high)
+    body = header[1:] + payload
+    n = len(out)
+    out += header[:1]
+    out += body
+    out += _CRC.pack(_crc16(frame.crc_extra, _crc16(body, 0xFFFF)))
     mav.seq = (mav.seq + 1) % 256
     mav.total_packets_sent += 1
-    mav.total_bytes_sent += len(buf)
-    return buf
+    mav.total_bytes_sent += len(out) - n
 
 
-def encode_step(mav, state: PlantState, setup: SensorSetup, *, with_gps: bool) -> bytes:
+def encode_step(mav, state: PlantState, setup: SensorSetup, *, with_gps: bool, bounded: bool = False) -> bytes:
     """The bytes of one step's messages, all stamped ``state.time_us``: ODOMETRY, HIL_STATE_QUATERNION,
-    HIL_GPS (when ``with_gps``), HIL_SENSOR last. ``mav`` packs (sequence numbers, ids).
+    HIL_GPS (when ``with_gps``), HIL_SENSOR last. ``mav`` gives the ids and sequence numbers (and counts
+    the frames sent); the frames are those pymavlink's encoders pack (unsigned MAVLink 2; the unit tests
+    compare them byte for byte), packed here with pymavlink's payload structs straight from the values.
+    ``bounded``: ``state`` has been through ``sensors.bounded_state`` already.
 
     ODOMETRY's float32 fields round the float64 values exactly as ``sensors.odometry_from_state`` does."""
     t = state.time_us
-    f = sensors.hil_frame_from_state(state, home=setup.home, g=setup.g, with_gps=with_gps, noise=setup.noise,
-                                     rng=setup.rng)
-    p, q, v, w = f.pos_ned, list(f.q_ned_frd), f.vel_frd, f.rates_frd
+    frame_of = sensors.hil_frame_from_bounded if bounded else sensors.hil_frame_from_state
+    f = frame_of(state, home=setup.home, g=setup.g, with_gps=with_gps, noise=setup.noise, rng=setup.rng)
+    p, q, v, w = f.pos_ned, f.q_ned_frd, f.vel_frd, f.rates_frd
     if setup.noise is not None and setup.odometry_rng is not None:
         # the in-process loop's odometry noise (white, isotropic, so the same on the body-frame velocity)
         odo = sensors.noisy_odometry(sensors.Odometry(t, np.asarray(p, np.float32), np.asarray(q, np.float32),
@@ -102,20 +153,16 @@ def encode_step(mav, state: PlantState, setup: SensorSetup, *, with_gps: bool) -
         p, q, v, w = (odo.position_ned.tolist(), odo.q_ned_frd.tolist(), odo.velocity_ned.tolist(),
                       odo.rates_frd.tolist())
     out = bytearray()
-    out += _packed(mav, mav.odometry_encode(
-        t, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, p[0], p[1], p[2], q, v[0], v[1], v[2],
-        w[0], w[1], w[2], _UNKNOWN_COV, _UNKNOWN_COV, 0, _ESTIMATOR_MOCAP, 100))
-    out += _packed(mav, mav.hil_state_quaternion_encode(
-        t, q, w[0], w[1], w[2], f.lat_e7, f.lon_e7, f.alt_mm, *f.vel_ned_cms, 0, 0, *f.accel_frd_mg))
+    _append_frame(out, mav, _ODOMETRY, t, *p, *q, *v, *w, *_ODOMETRY_TAIL)
+    _append_frame(out, mav, _HIL_STATE_QUATERNION, t, *q, *w, f.lat_e7, f.lon_e7, f.alt_mm, *f.vel_ned_cms, 0, 0,
+                  *f.accel_frd_mg)
     fix = f.gps
     if fix is not None:
-        out += _packed(mav, mav.hil_gps_encode(
-            t, fix.fix_type, fix.lat_e7, fix.lon_e7, fix.alt_mm, fix.eph, fix.epv, fix.vel_cms,
-            fix.vn_cms, fix.ve_cms, fix.vd_cms, fix.cog_cdeg, fix.satellites, 0, 0))
+        _append_frame(out, mav, _HIL_GPS, t, fix.lat_e7, fix.lon_e7, fix.alt_mm, fix.eph, fix.epv, fix.vel_cms,
+                      fix.vn_cms, fix.ve_cms, fix.vd_cms, fix.cog_cdeg, fix.fix_type, fix.satellites, 0, 0)
     acc, gyro, mag, baro = f.accel_frd, f.gyro_frd, f.mag_frd, f.baro
-    out += _packed(mav, mav.hil_sensor_encode(
-        t, acc[0], acc[1], acc[2], gyro[0], gyro[1], gyro[2], mag[0], mag[1], mag[2],
-        baro.pressure_hpa, 0.0, baro.altitude_m, baro.temperature_c, HIL_SENSOR_FIELDS, 0))
+    _append_frame(out, mav, _HIL_SENSOR, t, *acc, *gyro, *mag, baro.pressure_hpa, 0.0, baro.altitude_m,
+                  baro.temperature_c, HIL_SENSOR_FIELDS, 0)
     return bytes(out)
 
 
@@ -161,12 +208,46 @@ class ActuatorCommand:
 def actuator_command_from_message(msg) -> ActuatorCommand:
     """Validate a HIL_ACTUATOR_CONTROLS: non-finite motor values raise :class:`BadActuatorError`
     (the whole message is rejected), values outside 0..1 are clamped (``clamped`` is set)."""
-    raw = msg.controls[:N_MOTORS]
+    return actuator_command(msg.time_usec, msg.controls[:N_MOTORS], msg.flags)
+
+
+def actuator_command(time_usec: int, controls, flags: int) -> ActuatorCommand:
+    """:func:`actuator_command_from_message` of the fields ``time_usec``, ``controls[:N_MOTORS]``, ``flags``."""
+    raw = controls
     if not all(math.isfinite(v) for v in raw):
-        raise BadActuatorError(f"non-finite motor command {list(raw)!r} at time_usec {msg.time_usec}")
+        raise BadActuatorError(f"non-finite motor command {list(raw)!r} at time_usec {time_usec}")
     motors = tuple(min(1.0, max(0.0, float(v))) for v in raw)
     clamped = any(m != v for m, v in zip(motors, raw))
-    return ActuatorCommand(int(msg.time_usec), motors, bool(msg.flags & LOCKSTEP_FLAG), clamped)
+    return ActuatorCommand(int(time_usec), motors, bool(flags & LOCKSTEP_FLAG), clamped)
+
+
+_ACTUATOR = mavlink.MAVLink_hil_actuator_controls_message
+_ACTUATOR_PAYLOAD = _ACTUATOR.unpacker  # time_usec, flags, controls[16], mode (wire order)
+_ACTUATOR_CRC_EXTRA = bytes((_ACTUATOR.crc_extra,))
+_V2_FRAME_OVERHEAD = 12  # MAVLink 2 header (10 bytes) and CRC (2), unsigned
+
+
+def leading_actuator_frames(data: bytes) -> tuple[list, int]:
+    """The unsigned MAVLink 2 HIL_ACTUATOR_CONTROLS frames with a valid CRC at the start of ``data``, as
+    (time_usec, controls[:N_MOTORS], flags) tuples (the values pymavlink decodes), and the number of
+    bytes they take. It stops at the first byte that does not start such a frame (another message, a
+    signed or partial frame, garbage): those bytes are the MAVLink parser's. The autopilot's reply of
+    a step is one such frame, decoded here in a few struct calls instead of pymavlink's parser."""
+    out, i, n = [], 0, len(data)
+    size = _ACTUATOR_PAYLOAD.size
+    while n - i >= _V2_FRAME_OVERHEAD and data[i] == mavlink.PROTOCOL_MARKER_V2 and data[i + 2] == 0:
+        length = data[i + 1]
+        end = i + _V2_FRAME_OVERHEAD + length
+        if (end > n or length > size or data[i + 7] != _ACTUATOR.id & 0xFF or data[i + 8] != (_ACTUATOR.id >> 8) & 0xFF
+                or data[i + 9] != _ACTUATOR.id >> 16):
+            break
+        body = data[i + 1:end - 2]
+        if _crc16(_ACTUATOR_CRC_EXTRA, _crc16(body, 0xFFFF)) != _CRC.unpack_from(data, end - 2)[0]:
+            break
+        fields = _ACTUATOR_PAYLOAD.unpack(body[9:] + bytes(size - length))  # MAVLink 2: trailing zeros cut
+        out.append((fields[0], fields[2:2 + N_MOTORS], fields[1]))
+        i = end
+    return out, i
 
 
 @dataclass(frozen=True)
@@ -333,29 +414,27 @@ class SimLink:
         return self._decode(data)
 
     def _decode(self, data: bytes) -> list:
+        """The commands in ``data``: the whole actuator frames at its start directly (when the parser
+        holds no partial frame), the rest through pymavlink's parser (ids, garbage, partial frames)."""
+        out = []
+        if self._parser.buf_len() == 0:
+            frames_, used = leading_actuator_frames(data)
+            for time_usec, controls, flags in frames_:
+                self._take_actuator(out, time_usec, controls, flags)
+            if used == len(data):
+                return out
+            data = data[used:]
         try:
             msgs = self._parser.parse_buffer(data) or []
         except Exception as exc:  # noqa: BLE001 - a parser error must never stop the plant
             self.counters["bad_frames"] += 1
             _limited.so_far(self.counters["bad_frames"], "MAVLink parser error, bytes dropped: %s", exc)
             self._parser = new_mavlink(self.sysid, COMP_SIM)
-            return []
-        out = []
+            return out
         for m in msgs:
             mid = m.get_msgId()
             if mid == mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
-                try:
-                    cmd = actuator_command_from_message(m)
-                except BadActuatorError as exc:
-                    self.counters["bad_actuator"] += 1
-                    _limited.so_far(self.counters["bad_actuator"], "HIL_ACTUATOR_CONTROLS rejected: %s", exc)
-                    out.append(RejectedCommand(int(m.time_usec), str(exc)))
-                    continue
-                if cmd.clamped:
-                    self.counters["clamped_actuator"] += 1
-                    _limited.so_far(self.counters["clamped_actuator"],
-                                    "HIL_ACTUATOR_CONTROLS out of 0..1 clamped: %s", list(m.controls[:N_MOTORS]))
-                out.append(cmd)
+                self._take_actuator(out, m.time_usec, m.controls[:N_MOTORS], m.flags)
             elif mid < 0 or m.get_type() == "BAD_DATA":
                 self.counters["bad_frames"] += 1
                 _limited.so_far(self.counters["bad_frames"], "garbled MAVLink dropped: %s",
@@ -363,3 +442,18 @@ class SimLink:
             else:
                 self.counters["ignored_messages"] += 1  # e.g. HEARTBEAT: valid, nothing to do
         return out
+
+    def _take_actuator(self, out: list, time_usec: int, controls, flags: int) -> None:
+        """Validate one HIL_ACTUATOR_CONTROLS and append its command (or its rejection) to ``out``."""
+        try:
+            cmd = actuator_command(time_usec, controls, flags)
+        except BadActuatorError as exc:
+            self.counters["bad_actuator"] += 1
+            _limited.so_far(self.counters["bad_actuator"], "HIL_ACTUATOR_CONTROLS rejected: %s", exc)
+            out.append(RejectedCommand(int(time_usec), str(exc)))
+            return
+        if cmd.clamped:
+            self.counters["clamped_actuator"] += 1
+            _limited.so_far(self.counters["clamped_actuator"], "HIL_ACTUATOR_CONTROLS out of 0..1 clamped: %s",
+                            list(controls))
+        out.append(cmd)
