@@ -14,8 +14,9 @@ Keys (``uam_sitl.contracts.instance.Endpoints``), payloads (``uam_sitl.contracts
   the token is there, so the token must not come before the plant's samples reach this node (a put
   right after a subscriber is declared is lost; seen: one step of the plant waiting out its bound).
 
-Every callback runs on the Zenoh thread that received the sample: it decodes, stores and hands
-over, or answers at once when nothing has to wait (``arm_controller.worker``). A payload that does
+Every callback runs on the Zenoh thread that received the sample: it decodes, stores, and answers
+the arm states whose inputs are all here, the new one or one that waited for this input; an arm
+state still missing its inputs waits for them (``arm_controller.worker``). A payload that does
 not decode is dropped, counted (``garbled_<input>``) and logged.
 """
 
@@ -70,7 +71,7 @@ COUNTERS = (
     "time_reset",          # sim time went back (plant restarted): history cleared
     "law_errors",          # the law raised or returned a non-finite torque (zero torque sent)
     "worker_errors",       # an unexpected exception in handling one input (logged; the worker goes on)
-    "deferred",            # arm states answered by the worker (inputs not yet here), not inline
+    "deferred",            # arm states whose inputs were not here on arrival (answered when they come, or late)
     "older_vehicle_state",  # answered with a vehicle state older than t_{k-1} (lockstep broken or late)
     "reordered_inputs",    # a vehicle state or setpoint that arrived after a newer one (put back in order)
     "future_inputs",       # ... stamped beyond the step after the newest arm state: refused, never kept
@@ -237,6 +238,7 @@ class ArmNode:
         with self._cond:
             self.inputs.push_vehicle_state(vs)
             self._cond.notify_all()
+        self._answerer.answer_deferred()  # an arm state that waited for it is answered on this thread
 
     def push_setpoint(self, sp: ArmSetpoint) -> None:
         with self._cond:
@@ -258,6 +260,7 @@ class ArmNode:
         if changed:
             log.log(logging.INFO if alive else logging.WARNING, "autopilot %s",
                     "alive" if alive else "gone: holding the joints")
+        self._answerer.answer_deferred()  # gone: nothing to wait for any more
 
     # --- answers -----------------------------------------------------------------------------------------
     def answer(self, st: ArmState) -> ArmTorque:

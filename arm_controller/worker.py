@@ -1,11 +1,15 @@
-"""The threads that answer arm states: inline on the Zenoh thread when nothing has to wait, else on
-one worker thread; answers go out in arm-state order either way.
+"""The threads that answer arm states: the Zenoh thread that brings the last input an answer needs,
+and one worker thread for the answers whose inputs are late; answers go out in arm-state order.
 
 When the inputs are already here and nothing is queued, :meth:`Answerer.submit` answers on the
-calling (Zenoh receive) thread: the common case, no hand-over latency. Otherwise it hands the state
-to the worker thread, which waits for the inputs (``arm_controller.inputs``, under the wall-clock
-bound ``ArmConfig.input_timeout_s``), so a Zenoh callback never blocks the receive thread that
-delivers the inputs it would wait for. The worker also runs the node's jobs that must not run on a
+calling (Zenoh receive) thread: the common case, no hand-over latency. Otherwise the arm state is
+deferred, and answered as soon as its inputs are here by the thread that brought them
+(:meth:`Answerer.answer_deferred`, called after each vehicle state and liveliness change): no
+thread wakes up for it on the lockstep path. The worker thread only answers a deferred state whose
+vehicle state did not come within ``ArmConfig.input_timeout_s`` (wall clock), with the inputs there
+are (``arm_controller.inputs``); it waits on a condition of its own (the inputs' lock, its own
+notifications), which the inputs arriving every step do not wake. A Zenoh callback never waits for
+anything a Zenoh thread delivers. The worker also runs the node's jobs that must not run on a
 Zenoh thread (:meth:`Answerer.call_soon`: declaring the liveliness token).
 
 One answer: the configurations of the joint law due at this step boundary go in force
@@ -16,9 +20,9 @@ get an answer every step).
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
-import queue
 import threading
 import time
 from typing import Callable
@@ -29,8 +33,6 @@ from .inputs import InputPolicy, limited
 from .law import LawInForce
 
 log = logging.getLogger("arm_controller.node")
-
-_STOP = None  # worker-queue item: look at the stop flag
 
 
 class Answerer:
@@ -48,11 +50,14 @@ class Answerer:
         self.publish = publish
         self.counters = counters
         self.cond = policy.cond
-        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        # the worker's own condition on the inputs' lock: notified for a deferred state, a job, the
+        # stop, not for every input (the inputs' ``cond`` is notified on each)
+        self._wake = threading.Condition(self.cond)
+        self._deferred: collections.deque = collections.deque()  # (arm state, wall-clock deadline), oldest first
+        self._jobs: collections.deque = collections.deque()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
-        self._busy = False   # an answer is being computed (inline or by the worker)
-        self._pending = 0    # arm states handed to the worker, not yet answered
+        self._busy = False   # an answer is being computed (on whichever thread)
 
     # --- life cycle ------------------------------------------------------------------------------------
     def start(self) -> None:
@@ -62,8 +67,8 @@ class Answerer:
 
     def stop(self, timeout_s: float = 2.0) -> None:
         self._stop.set()
-        self._queue.put(_STOP)
         with self.cond:
+            self._wake.notify_all()
             self.cond.notify_all()
         if self._thread is not None:
             self._thread.join(timeout=timeout_s)
@@ -75,64 +80,105 @@ class Answerer:
 
     def call_soon(self, job: Callable[[], None]) -> None:
         """Run ``job()`` on the worker thread (never on a Zenoh callback's)."""
-        self._queue.put(job)
+        with self.cond:
+            self._jobs.append(job)
+            self._wake.notify()
 
     # --- answering --------------------------------------------------------------------------------------
     def submit(self, st: ArmState) -> None:
-        """Answer ``st``: here if nothing has to wait, else on the worker thread."""
+        """Answer ``st``: here if nothing has to wait, else once its inputs are here (deferred)."""
         with self.cond:
-            inline = self._pending == 0 and not self._busy and self.policy.ready_now(st)
+            inline = not self._deferred and not self._busy and self.policy.ready_now(st)
             if inline:
                 self._busy = True
             else:
-                self._pending += 1
-                self.counters["deferred"] += 1
+                self._defer(st, time.monotonic() + self.policy.config.input_timeout_s)
         if not inline:
-            self._queue.put(st)
             return
         try:
             self._answer_and_publish(st)
         finally:
             with self.cond:
                 self._busy = False
-                self.cond.notify_all()
+        self.answer_deferred()
+
+    def _defer(self, st: ArmState, deadline: float) -> None:
+        """Under ``cond``: queue ``st`` until its inputs are here, or the wall clock reaches ``deadline``."""
+        self._deferred.append((st, deadline))
+        self.counters["deferred"] += 1
+        self._wake.notify()
+
+    def answer_deferred(self) -> None:
+        """Answer, on this thread, the deferred arm states whose inputs are here now, oldest first
+        (an input or the autopilot's liveliness has just changed, or an answer has just gone out).
+        Never waits: a state still missing its inputs stays for them, or for the worker at its bound."""
+        while self._deferred:
+            with self.cond:
+                if self._busy or not self._deferred:
+                    return
+                st, deadline = self._deferred[0]
+                if not self.policy.ready_now(st):
+                    self._wake.notify()  # the worker waits for this one's deadline now
+                    return
+                self._deferred.popleft()
+                self._busy = True
+            self._answer_deferred(st, deadline)
+
+    def _answer_deferred(self, st: ArmState, deadline: float) -> None:
+        """Answer a deferred ``st`` (``_busy`` set) with the inputs there are at ``deadline`` at the
+        latest; an unexpected exception is counted, not raised."""
+        try:
+            self._answer_and_publish(st, deadline)
+        except Exception as exc:  # noqa: BLE001 - one arm state that fails must not stop the answers
+            self._job_failed(exc)
+        finally:
+            with self.cond:
+                self._busy = False
+
+    def _next_for_worker(self):
+        """Wait (under the lock) for the worker's next item: a job, or the oldest deferred state once it
+        is its turn and its inputs are here or its deadline has passed (then ``_busy`` is set). None
+        when stopping. A state comes as (state, deadline)."""
+        with self.cond:
+            while not self._stop.is_set():
+                if self._jobs:
+                    return self._jobs.popleft()
+                if self._deferred and not self._busy:
+                    st, deadline = self._deferred[0]
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0 or self.policy.ready_now(st):
+                        self._busy = True
+                        return self._deferred.popleft()
+                    self._wake.wait(remaining)
+                else:
+                    self._wake.wait()
+            return None
 
     def _run(self) -> None:
         while not self._stop.is_set():
-            item = self._queue.get()
-            if item is _STOP:
+            item = self._next_for_worker()
+            if item is None:
                 continue
-            if callable(item):
+            if not isinstance(item, tuple):  # a job
                 try:
                     item()
                 except Exception as exc:  # noqa: BLE001 - no job may stop the answers
                     self._job_failed(exc)
                 continue
-            with self.cond:
-                while self._busy:  # an inline answer of an earlier state is still going
-                    self.cond.wait()
-                self._busy = True
-            try:
-                self._answer_and_publish(item)
-            except Exception as exc:  # noqa: BLE001 - one arm state that fails must not stop the worker
-                self._job_failed(exc)
-            finally:
-                with self.cond:
-                    self._busy = False
-                    self._pending -= 1
-                    self.cond.notify_all()
+            self._answer_deferred(*item)  # its deadline has passed: the inputs there are answer it
+            self.answer_deferred()
 
     def _job_failed(self, exc: Exception) -> None:
         """An unexpected exception in handling one input: counted (``worker_errors``), logged
-        (rate-limited, with the traceback); the worker goes on with the next one."""
+        (rate-limited, with the traceback); the answers go on with the next one."""
         with self.cond:
             self.counters["worker_errors"] += 1
             n = self.counters["worker_errors"]
         limited(n, "arm controller worker: handling an input failed (%s); %d so far", exc, n, level=logging.ERROR,
                 exc_info=True)
 
-    def _answer_and_publish(self, st: ArmState) -> None:
-        torque, acks = self.answer_with_acks(st)
+    def _answer_and_publish(self, st: ArmState, deadline: float | None = None) -> None:
+        torque, acks = self.answer_with_acks(st, deadline)
         self.publish(torque, acks)
 
     def answer(self, st: ArmState) -> ArmTorque:
@@ -143,7 +189,9 @@ class Answerer:
             self.publish(None, acks)
         return torque
 
-    def answer_with_acks(self, st: ArmState) -> tuple[ArmTorque, list[ArmControlAck]]:
+    def answer_with_acks(self, st: ArmState, deadline: float | None = None) -> tuple[ArmTorque, list[ArmControlAck]]:
+        """The torque answering ``st`` and the acks of the configurations that came in force with it;
+        late inputs are waited for until ``deadline`` (wall clock; None: ``input_timeout_s`` from now)."""
         policy = self.policy
         with self.cond:
             resets = self.counters["time_reset"]
@@ -153,7 +201,7 @@ class Answerer:
             else:
                 acks = []
             if may_wait:
-                self._wait_inputs()
+                self._wait_inputs(deadline)
                 acks += self.law.due(policy.prev_time, st.time_us)
             chosen = policy.select(st)
             law = self.law.law
@@ -171,12 +219,14 @@ class Answerer:
             tau1 = tau2 = 0.0
         return ArmTorque(st.time_us, tau1, tau2), acks
 
-    def _wait_inputs(self) -> None:
-        """Under ``cond``: wait for the vehicle state of t_{k-1} while it is worth it (bounded)."""
+    def _wait_inputs(self, deadline: float | None) -> None:
+        """Under ``cond``: wait for the vehicle state of t_{k-1} while it is worth it, until ``deadline``
+        (None: ``input_timeout_s`` from now)."""
         policy = self.policy
         if self._stop.is_set() or not policy.autopilot_alive or not policy.vs_needed():
             return
-        deadline = time.monotonic() + policy.config.input_timeout_s
+        if deadline is None:
+            deadline = time.monotonic() + policy.config.input_timeout_s
         arrived = policy.vehicle_states.wait_until(
             lambda: self._stop.is_set() or not policy.autopilot_alive or not policy.vs_needed(), deadline)
         if not arrived:

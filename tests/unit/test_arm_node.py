@@ -221,6 +221,55 @@ def test_the_vehicle_state_of_the_previous_step_is_waited_for_and_brings_its_set
     assert node.counters["late_vehicle_state"] == 0 and node.counters["deferred"] == 0
 
 
+def _published(node):
+    """Record each torque ``node`` publishes with the name of the thread that published it."""
+    out = []
+    node._answerer.publish = lambda torque, acks: out.append((torque.time_us, threading.current_thread().name))
+    return out
+
+
+def _in_lockstep_before_step_2(node):
+    """Arm states t_0 and t_1 answered at once (their inputs here), the vehicle state of t_1 not yet."""
+    node.set_autopilot_alive(True)
+    node.push_vehicle_state(vehicle(0))
+    node._answerer.submit(arm(0))
+    node._answerer.submit(arm(STEP))
+
+
+def test_an_arm_state_early_for_its_inputs_is_answered_by_the_thread_that_brings_them():
+    node, law = make_node(input_timeout_s=10.0)  # the worker is not even started: no thread wakes for it
+    published = _published(node)
+    _in_lockstep_before_step_2(node)
+    node._answerer.submit(arm(2 * STEP))  # the vehicle state of t_1 is not here yet
+    assert [t for t, _ in published] == [0, STEP] and node.counters["deferred"] == 1
+    pusher = threading.Thread(target=node.push_vehicle_state, args=(vehicle(STEP, x=1.0),), name="vs-rx")
+    pusher.start()
+    pusher.join(5.0)
+    assert published[-1] == (2 * STEP, "vs-rx")
+    assert law.calls[-1][2].time_us == STEP and law.calls[-1][2].pose[0] == 1.0
+    node._answerer.submit(arm(3 * STEP))  # the next one, its inputs late again, then the autopilot goes
+    node.set_autopilot_alive(False)
+    assert published[-1][0] == 3 * STEP and node.counters["late_vehicle_state"] == 0
+
+
+def test_an_arm_state_whose_inputs_do_not_come_is_answered_by_the_worker_at_its_bound():
+    node, law = make_node(input_timeout_s=0.05)
+    published = _published(node)
+    node._answerer.start()
+    try:
+        _in_lockstep_before_step_2(node)
+        node._answerer.submit(arm(2 * STEP))
+        deadline = time.monotonic() + 5.0
+        while len(published) < 3 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        node._answerer.submit(arm(3 * STEP))  # stalled: not waited for again, answered at once
+    finally:
+        node._answerer.stop()
+    assert published[2] == (2 * STEP, "arm-worker") and published[3] == (3 * STEP, threading.current_thread().name)
+    assert law.calls[2][2].time_us == 0  # the newest there was
+    assert node.counters["late_vehicle_state"] == 1 and node.counters["deferred"] == 1
+
+
 def test_sim_time_going_back_resets_history():
     node, law = make_node()
     node.push_vehicle_state(vehicle(5 * STEP))

@@ -439,10 +439,9 @@ def test_the_arm_worker_counts_a_failing_answer_and_goes_on():
     node.start()
     try:
         node.call_soon(lambda: 1 / 0)
-        for k in range(3):
-            node._queue.put(codec.ArmState(k * 10_000, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        for k in range(3):  # deferred past their deadline: the worker answers them
             with node.cond:
-                node._pending += 1
+                node._defer(codec.ArmState(k * 10_000, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), time.monotonic())
         deadline = time.monotonic() + 5.0
         while len(published) < 3 and time.monotonic() < deadline:
             time.sleep(0.01)

@@ -45,7 +45,9 @@ def _check(payload: bytes, kind: int, body: struct.Struct, name: str) -> tuple:
 
 
 def _finite(name: str, values) -> None:
-    for v in values:
+    if math.isfinite(sum(values)):
+        return  # a finite sum has finite terms (one sum instead of a test per field: every payload, every step)
+    for v in values:  # a NaN or infinity, or finite values whose sum overflows
         if not math.isfinite(v):
             raise CodecError(f"{name}: non-finite field {v!r}")
 
