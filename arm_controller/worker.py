@@ -8,7 +8,8 @@ deferred, and answered as soon as its inputs are here by the thread that brought
 thread wakes up for it on the lockstep path. The worker thread only answers a deferred state whose
 vehicle state did not come within ``ArmConfig.input_timeout_s`` (wall clock), with the inputs there
 are (``arm_controller.inputs``); it waits on a condition of its own (the inputs' lock, its own
-notifications), which the inputs arriving every step do not wake. A Zenoh callback never waits for
+notifications), which the inputs arriving every step do not wake, until the deadline of the oldest
+deferred state (a deferral wakes it only when it has none). A Zenoh callback never waits for
 anything a Zenoh thread delivers. The worker also runs the node's jobs that must not run on a
 Zenoh thread (:meth:`Answerer.call_soon`: declaring the liveliness token).
 
@@ -58,6 +59,9 @@ class Answerer:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._busy = False   # an answer is being computed (on whichever thread)
+        # the worker waits without a deadline (nothing deferred it could answer): a new deferred state
+        # must wake it. Otherwise it wakes at the deadline of the oldest, before any later one's.
+        self._worker_idle = False
 
     # --- life cycle ------------------------------------------------------------------------------------
     def start(self) -> None:
@@ -100,13 +104,14 @@ class Answerer:
         finally:
             with self.cond:
                 self._busy = False
-        self.answer_deferred()
+            self.answer_deferred()  # those that came meanwhile, now their turn
 
     def _defer(self, st: ArmState, deadline: float) -> None:
         """Under ``cond``: queue ``st`` until its inputs are here, or the wall clock reaches ``deadline``."""
         self._deferred.append((st, deadline))
         self.counters["deferred"] += 1
-        self._wake.notify()
+        if self._worker_idle:
+            self._wake.notify()
 
     def answer_deferred(self) -> None:
         """Answer, on this thread, the deferred arm states whose inputs are here now, oldest first
@@ -118,7 +123,8 @@ class Answerer:
                     return
                 st, deadline = self._deferred[0]
                 if not self.policy.ready_now(st):
-                    self._wake.notify()  # the worker waits for this one's deadline now
+                    if self._worker_idle:
+                        self._wake.notify()  # the worker waits for this one's deadline now
                     return
                 self._deferred.popleft()
                 self._busy = True
@@ -151,7 +157,9 @@ class Answerer:
                         return self._deferred.popleft()
                     self._wake.wait(remaining)
                 else:
+                    self._worker_idle = True
                     self._wake.wait()
+                    self._worker_idle = False
             return None
 
     def _run(self) -> None:
