@@ -14,6 +14,7 @@ controller as grouped bars, values and ratios to ISMC on log axes (``plot_indice
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable
 
 import matplotlib
 
@@ -36,6 +37,21 @@ ERROR_STYLE = {"ismc": {"ls": "-", "marker": "o", "lw": 1.4, "zorder": 4},
                "pid-matched": {"ls": ":", "marker": "D", "lw": 1.0, "zorder": 5}}
 ERROR_FLOOR = 1e-6  # m / rad: |error| below this is drawn at it (log axis)
 ERROR_ENVELOPE_S = 0.2  # the curves are the running max of |error| over this window: levels, not zero crossings
+# Fixed margins of each figure, so drawing it needs one layout pass (the savefig), not tight_layout's
+# second (about 40 % of a figure's CPU): (left, right, bottom, top) in inches around the axes (room for
+# the tick labels, axis labels and titles of these figures at their font sizes) and the gaps between
+# panels as fractions of a panel (matplotlib's wspace / hspace).
+LAYOUT = {
+    "traj": ((0.15, 0.15, 0.17, 0.36), 0.2, 0.2),
+    "pose": ((0.85, 0.15, 0.6, 0.7), 0.26, 0.16),
+    "joints": ((0.8, 0.15, 0.6, 0.7), 0.15, 0.2),
+    "tracking_error": ((0.9, 0.15, 0.6, 0.48), 0.16, 0.1),
+    "indices": ((1.1, 0.15, 2.1, 0.48), 0.2, 0.07),
+    "disturbance": ((0.9, 0.15, 0.6, 0.7), 0.2, 0.12),
+}
+# zlib level of the PNG files: the same pixels as the default 6 in about a quarter of the encoding
+# CPU (~0.03 s a figure), for files ~15 % larger
+PNG_COMPRESS_LEVEL = 1
 ERROR_PANELS = (("x", "x north (m)"), ("y", "y east (m)"), ("z", "z down (m)"),
                 ("yaw", "yaw (rad)"), ("q1", "joint q1 (rad)"), ("q2", "joint q2 (rad)"))
 
@@ -70,6 +86,7 @@ def plot_trajectory(path, case: int, flights: dict) -> Path:
     ax.set_zlabel("up -z (m)")
     ax.set_title(_case_title(case, "traj").format("3-D trajectory"))
     ax.legend()
+    _fixed_layout(fig, "traj")
     return _save(fig, path)
 
 
@@ -93,6 +110,7 @@ def plot_pose(path, case: int, flights: dict) -> Path:
         ax.set_xlabel("sim time since sequence start (s)")
     axes.flat[0].legend()
     fig.suptitle(_case_title(case, "pose").format("position and attitude"))
+    _fixed_layout(fig, "pose")
     return _save(fig, path)
 
 
@@ -112,6 +130,7 @@ def plot_joints(path, case: int, flights: dict) -> Path:
         ax.grid(True, alpha=0.3)
     axes[0].legend()
     fig.suptitle(_case_title(case, "joints").format("joint angles"))
+    _fixed_layout(fig, "joints")
     return _save(fig, path)
 
 
@@ -125,6 +144,7 @@ def plot_disturbance(path, duration_s: float = 50.0, case: int = 2) -> Path:
     draw(fig, definition.disturbance, t_end_s=duration_s, bias=definition.bias)
     fig.suptitle("Case 2: external disturbance (paper Fig. 8)" if case == 2
                  else f"Case {case} ({definition.title}): external disturbance")
+    _fixed_layout(fig, "disturbance")
     return _save(fig, path)
 
 
@@ -149,6 +169,7 @@ def plot_tracking_error(path, case: int, flights: dict) -> Path:
     axes[0, 0].legend()
     fig.suptitle(f"Case {case}: tracking error against the shaped reference, per controller "
                  f"(running max over {ERROR_ENVELOPE_S:g} s, log scale)")
+    _fixed_layout(fig, "tracking_error")
     return _save(fig, path)
 
 
@@ -209,13 +230,21 @@ def plot_indices(path, case: int, results: dict) -> Path:
     bottom.set_xticks(x)
     bottom.set_xticklabels([f"{n} ({UNITS[n]})" for n in names], rotation=60, ha="right", fontsize=8)
     fig.suptitle(f"Case {case}: indices per controller (definitions: uam_sitl/scenario/indices.py)")
+    _fixed_layout(fig, "indices")
     return _save(fig, path)
+
+
+def _fixed_layout(fig, figure: str) -> None:
+    """Place the axes of ``fig`` by ``LAYOUT[figure]`` (margins in inches, whatever the figure's size)."""
+    (left, right, bottom, top), wspace, hspace = LAYOUT[figure]
+    width, height = fig.get_size_inches()
+    fig.subplots_adjust(left=left / width, right=1.0 - right / width, bottom=bottom / height,
+                        top=1.0 - top / height, wspace=wspace, hspace=hspace)
 
 
 def _save(fig, path) -> Path:
     path = Path(path)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
     plt.close(fig)
     return path
 
@@ -238,7 +267,13 @@ def figure_jobs(out_dir, case: int, flights: dict, results: dict | None = None) 
     return [job if len(job) == 3 else (*job, {}) for job in jobs]
 
 
-def _run(job):
+def _run(job, niceness: int = 0):
+    """One job; in a worker process first raised to ``niceness`` (``priority.lower_thread_priority``:
+    the worker's only thread, so the whole worker; a niceness is never lowered again)."""
+    if niceness:
+        from .priority import lower_thread_priority
+
+        lower_thread_priority(niceness)
     fn, args, kwargs = job
     return fn(*args, **kwargs)
 
@@ -259,17 +294,20 @@ class FigurePool:
     """Draws the figures of :func:`figure_jobs` (and writes other outputs: :meth:`submit`) in
     ``workers`` forked processes, each figure a job.
 
-    A figure costs 0.1-0.5 s of CPU (most of it Agg rendering and the layout pass, all under the
-    GIL), and the figures of a case are independent, so on a machine with several cores they are
-    drawn side by side, and the ground station goes on (the next flight, the indices) meanwhile.
-    The workers are forks of this process: matplotlib and the series are there already, nothing is
-    imported again; they inherit the calling thread's niceness (``priority.py``), so figures drawn
-    while a later flight runs yield to its lockstep chain. ``workers <= 1`` draws in this process
-    when a job is submitted. :meth:`wait` (also on leaving the ``with``) returns the results in
-    submission order and raises the first job's error, if any."""
+    A figure costs 0.1-0.5 s of CPU (most of it Agg rendering, all under the GIL), and the figures
+    of a case are independent, so on a machine with several cores they are drawn side by side, and
+    the ground station goes on (the next flight, the indices) meanwhile. The workers are forks of
+    this process: matplotlib and the series are there already, nothing is imported again. They are
+    forked by ``start_in(fn)`` (the ground station's ``priority.Spawner``: a thread at the original
+    priority, not the lowered one of the flying thread), and a job submitted with ``niceness`` first
+    raises its worker's, so that figures drawn while a later flight runs yield to its lockstep chain,
+    while those of the last flight use the cores at once. ``workers <= 1`` draws in this process when a
+    job is submitted. :meth:`wait` (also on leaving the ``with``) returns the results in submission
+    order and raises the first job's error, if any."""
 
-    def __init__(self, workers: int) -> None:
+    def __init__(self, workers: int, start_in: Callable | None = None) -> None:
         self.workers = max(1, int(workers))
+        self._start_in = start_in
         self._pool = None
         self._pending: list = []
 
@@ -285,20 +323,22 @@ class FigurePool:
                 self._pool.shutdown(wait=True, cancel_futures=True)
                 self._pool = None
 
-    def submit_case(self, out_dir, case: int, flights: dict, results: dict | None = None) -> None:
+    def submit_case(self, out_dir, case: int, flights: dict, results: dict | None = None, *,
+                    niceness: int = 0) -> None:
         """The figures of one case (:func:`figure_jobs`), the costliest handed out first so that the
         workers finish together; :meth:`wait` still returns them in :func:`figure_jobs`' order."""
         jobs = figure_jobs(out_dir, case, flights, results)
         first = len(self._pending)
         slots: list = [None] * len(jobs)
         for i in sorted(range(len(jobs)), key=lambda k: _COST_RANK.get(jobs[k][0].__name__, len(_COST_RANK))):
-            self.submit(*jobs[i])
+            self.submit(*jobs[i], niceness=niceness)
             slots[i] = self._pending.pop()
         self._pending[first:] = slots
 
-    def submit(self, fn, args: tuple, kwargs: dict | None = None) -> None:
+    def submit(self, fn, args: tuple, kwargs: dict | None = None, *, niceness: int = 0) -> None:
         """``fn(*args, **kwargs)`` in a worker (any module-level function writing a file, e.g.
-        ``report.write_series_csv``); its return value is one of :meth:`wait`'s results."""
+        ``report.write_series_csv``) at ``niceness`` or above; its return value is one of
+        :meth:`wait`'s results."""
         job = (fn, args, kwargs or {})
         if self.workers <= 1:
             self._pending.append(_run(job))
@@ -308,7 +348,9 @@ class FigurePool:
             from concurrent.futures import ProcessPoolExecutor
 
             self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("fork"))
-        self._pending.append(self._pool.submit(_run, job))
+        # the first submit forks every worker (fork context), from the thread that submits
+        start_in = self._start_in or (lambda fn_: fn_())
+        self._pending.append(start_in(lambda: self._pool.submit(_run, job, niceness)))
 
     def wait(self) -> list:
         """The results of every job submitted so far (waiting for those still running)."""
