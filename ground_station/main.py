@@ -26,11 +26,14 @@ writes the same to a file (``ground_station.view``; entities named ``case<C>_<ct
 from __future__ import annotations
 
 import argparse
+import contextlib
+import importlib
 import json
 import logging
 import os
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -163,8 +166,10 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
         info["flight_wall_s"] = flight.wall_s["flight"]  # arm -> mission complete
         info["setup_wall_s"] = flight.wall_s["setup"]
         info["land_wall_s"] = flight.wall_s["land"]
-        if stack is not None:
+        if stack is not None:  # stopped before the series is made: at --speed max it would go on stepping
             info["peak_rss_mb"] = stack.peak_rss_mb()
+            _stop_stack(stack, info)
+            stack = None
         info["counters"] = flight.counters
         info["t0_us"] = flight.t0_us
         info["shaping_s"] = flight.shaping_s
@@ -174,11 +179,31 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
         return {"series": series, "shaping_s": flight.shaping_s}
     finally:
         if stack is not None:
-            info["cpu_s"] = stack.cpu_seconds()  # per process, start-up to landing (benchmarks/bench_gcs)
-            codes = stack.stop()
-            info["exit_codes"] = codes
+            _stop_stack(stack, info)
         info["total_wall_s"] = time.monotonic() - started
         info["gcs_rss_mb_after"] = peak_rss_mb(os.getpid(), "VmRSS")
+
+
+def import_in_background(module: str, niceness: int) -> threading.Thread:
+    """Import ``module`` on a daemon thread at ``niceness`` (``priority.lower_thread_priority``), so
+    that its CPU (matplotlib's ~0.5 s for the figures) is spent beside the stack's start-up and the
+    flight, giving way to them, instead of before them. An ``import`` of it elsewhere waits for this
+    one to finish (the module's import lock) and raises its error, if any."""
+    def load() -> None:
+        lower_thread_priority(niceness)
+        try:
+            importlib.import_module(module)
+        except BaseException:  # noqa: BLE001 - raised again by the import that needs the module
+            log.debug("background import of %s failed", module, exc_info=True)
+
+    thread = threading.Thread(target=load, name=f"gcs-import-{module}", daemon=True)
+    thread.start()
+    return thread
+
+
+def _stop_stack(stack, info: dict) -> None:
+    info["cpu_s"] = stack.cpu_seconds()  # per process, start-up to landing (benchmarks/bench_gcs)
+    info["exit_codes"] = stack.stop()
 
 
 def run_paper(args, stacks: StackStarter | None = None) -> int:
@@ -208,7 +233,6 @@ def run_paper(args, stacks: StackStarter | None = None) -> int:
 def _run_paper(args, spawner: Spawner, stacks: StackStarter | None, recording=None) -> int:
     if args.spawn:
         spawner.run(stacks.prestart)  # the stacks' template process loads while this one imports
-    from .plots import FigurePool
     from .report import flight_indices, format_table, write_indices_json, write_series_csv
 
     try:
@@ -216,6 +240,7 @@ def _run_paper(args, spawner: Spawner, stacks: StackStarter | None, recording=No
     except ConfigError as exc:
         print(f"uam-gcs: {exc}", file=sys.stderr)
         return 2
+    import_in_background("ground_station.plots", cfg.recording_niceness)  # matplotlib, for the figures
     if args.speed is not None and not args.spawn:
         print("uam-gcs: --speed needs --spawn (the running stack's plant sets its own speed)", file=sys.stderr)
         return 2
@@ -244,10 +269,25 @@ def _run_paper(args, spawner: Spawner, stacks: StackStarter | None, recording=No
     t_all = time.monotonic()
     results: dict = {}
     failures = []
-    with FigurePool(cfg.figure_workers or os.cpu_count() or 1) as figures:
+    remaining = len(cases) * len(controllers)  # flights still to fly
+    with contextlib.ExitStack() as outputs:
+        pool: list = []
+
+        def figures():  # the pool, made once the first outputs are ready (plots imports matplotlib)
+            if not pool:
+                from .plots import FigurePool
+
+                pool.append(outputs.enter_context(FigurePool(cfg.figure_workers or os.cpu_count() or 1,
+                                                             start_in=spawner.run)))
+            return pool[0]
+
         for case in cases:
             flights = {}
+            drawn = False  # the case's figures submitted
             for ctrl in controllers:
+                remaining -= 1
+                # outputs drawn while another flight follows give way to its lockstep chain
+                niceness = cfg.recording_niceness if remaining else 0
                 try:
                     rec = fly_one(args, cfg, out, case, ctrl, run_info, spawner, stacks, recording)
                 except Exception as exc:  # noqa: BLE001 - one failed flight is reported, the others still fly
@@ -256,11 +296,17 @@ def _run_paper(args, spawner: Spawner, stacks: StackStarter | None, recording=No
                     run_info["flights"][f"case{case}_{ctrl}"]["error"] = str(exc)
                     failures.append((case, ctrl))
                     continue
-                figures.submit(write_series_csv, (out / f"case{case}_{ctrl}.csv", rec["series"]))
                 results[(case, ctrl)] = flight_indices(rec["series"])
                 flights[ctrl] = rec["series"]
-            if flights:
-                figures.submit_case(out, case, flights, {c: results[(case, c)] for c in flights})
+                if ctrl == controllers[-1]:  # the case is complete: its figures first, the longer jobs
+                    figures().submit_case(out, case, flights, {c: results[(case, c)] for c in flights},
+                                          niceness=niceness)
+                    drawn = True
+                figures().submit(write_series_csv, (out / f"case{case}_{ctrl}.csv", rec["series"]),
+                                 niceness=niceness)
+            if flights and not drawn:
+                figures().submit_case(out, case, flights, {c: results[(case, c)] for c in flights},
+                                      niceness=niceness)
         if results:
             write_indices_json(out / "indices.json", results)
             print(format_table(results))

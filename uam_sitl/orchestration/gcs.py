@@ -2,20 +2,22 @@
 
 The ground station itself (``ground_station``) is a MAVLink client and imports no process code;
 this module is the one place that joins it to :class:`uam_sitl.orchestration.launcher.Stack`.
+
+``uam-gcs paper --spawn`` starts the fork server's template (``forkserver.prestart``) before
+anything else, so its ~1 s of loading runs beside the ground station's own imports (this module
+imports the standard library and ``forkserver`` only, the rest where it is used).
 """
 
 from __future__ import annotations
 
 import sys
 import time
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
-from ground_station import main as gcs_main
-from ground_station.main import build_parser, peak_rss_mb  # noqa: F401 - build_parser: the command line of uam-gcs
-from ground_station.stacks import StackRequest
 from uam_sitl.orchestration import forkserver
-from uam_sitl.orchestration.launcher import Stack, StackOptions
-from uam_sitl.orchestration.ports import free_port_offset
+
+if TYPE_CHECKING:
+    from uam_sitl.orchestration.launcher import Stack
 
 WATCHDOG_PERIOD_WALL_S = 0.1  # the flight loop turns once per datagram: look at the children less often
 
@@ -40,6 +42,8 @@ class LaunchedStack:
             raise RuntimeError(self._stack.describe_death(dead[0], "a stack process died during the flight"))
 
     def peak_rss_mb(self) -> dict:
+        from ground_station.main import peak_rss_mb
+
         out = {c.name: peak_rss_mb(c.pid) for c in self._stack.children.values() if c.running()}
         template = forkserver.server_pid() if self._stack.options.fork_server else None
         if template is not None:  # the process every one of the stack's was forked from
@@ -59,7 +63,11 @@ class LauncherStarter:
     def prestart(self) -> None:
         forkserver.prestart()
 
-    def start(self, request: StackRequest, run_in: Callable) -> LaunchedStack:
+    def start(self, request, run_in: Callable) -> LaunchedStack:
+        """``request``: a ``ground_station.stacks.StackRequest``."""
+        from uam_sitl.orchestration.launcher import Stack, StackOptions
+        from uam_sitl.orchestration.ports import free_port_offset
+
         offset, zenoh_port = free_port_offset(1)  # port blocks reserved across processes
         stack = Stack(StackOptions(instances=1, controller=request.controller, plant_args=tuple(request.plant_args),
                                    speed=request.speed, config=request.config, run_dir=request.run_dir,
@@ -73,7 +81,24 @@ class LauncherStarter:
         return LaunchedStack(stack)
 
 
+def build_parser():
+    """The command line of ``uam-gcs`` (``ground_station.main.build_parser``)."""
+    from ground_station.main import build_parser as gcs_parser
+
+    return gcs_parser()
+
+
+def _spawns_stacks(argv: list[str]) -> bool:
+    """Whether ``argv`` asks for ``paper --spawn`` (a look before the parser: a wrong guess only
+    starts the template early or late)."""
+    return "paper" in argv and "--spawn" in argv and not {"-h", "--help"} & set(argv)
+
+
 def main(argv=None) -> int:
+    if _spawns_stacks(sys.argv[1:] if argv is None else list(argv)):
+        forkserver.prestart()  # this thread still has the priority the stack processes should have
+    from ground_station import main as gcs_main
+
     return gcs_main.main(argv, stacks=LauncherStarter())
 
 
