@@ -10,7 +10,9 @@ well-formed, unsigned MAVLink 2 frame of a message without array fields itself: 
 the message's CRC extra (``fastcrc``, as pymavlink uses it), the zero-extended payload unpacked with
 the message's own ``struct``, fields in declaration order, strings cut at their first NUL. The
 result is the same pymavlink message object (fields, header, ``get_msgbuf()``, CRC) that
-``parse_buffer`` builds. Everything else (MAVLink 1, signed frames, array fields, unknown ids, a
+``parse_buffer`` builds. Given the ids that are ``wanted``, a well-formed frame of any other known
+message (CRC checked) becomes a :class:`SkippedFrame`: its header and bytes, no fields (the ground
+station records about half of the ids it receives, see ``VehicleLink.decoding_only``). Everything else (MAVLink 1, signed frames, array fields, unknown ids, a
 bad CRC, bytes that are not a frame, a truncated frame) goes, from that frame to the end of the
 datagram, through ``parse_buffer`` itself, so errors are reported and counted exactly as before.
 """
@@ -71,6 +73,29 @@ def _wire_kinds(fmt: str) -> list[str]:
 
 
 _PLANS = _plans()
+_CRC_EXTRAS = {msg_id: bytes((cls.crc_extra,)) for msg_id, cls in mavlink.mavlink_map.items()}
+
+
+class SkippedFrame:
+    """A well-formed, unsigned MAVLink 2 frame of a message that was not to be decoded: who sent
+    it and its bytes (``get_msgbuf()``, for the .tlog), as a message object gives them."""
+
+    __slots__ = ("msg_id", "_sysid", "_compid", "_frame")
+
+    def __init__(self, msg_id: int, sysid: int, compid: int, frame: bytes) -> None:
+        self.msg_id = msg_id
+        self._sysid = sysid
+        self._compid = compid
+        self._frame = frame
+
+    def get_srcSystem(self) -> int:  # noqa: N802 - pymavlink's name
+        return self._sysid
+
+    def get_srcComponent(self) -> int:  # noqa: N802
+        return self._compid
+
+    def get_msgbuf(self) -> bytes:
+        return self._frame
 
 
 def _decode_v2(frame: bytes, msg_id: int, plan: _Plan, mlen: int, compat: int, seq: int, sysid: int,
@@ -99,10 +124,22 @@ def _decode_v2(frame: bytes, msg_id: int, plan: _Plan, mlen: int, compat: int, s
     return msg
 
 
-def decode_datagram(mav, data: bytes) -> list:
+def _skipped(frame: bytes, msg_id: int, mlen: int, sysid: int, compid: int) -> SkippedFrame | None:
+    """The :class:`SkippedFrame` of one unsigned MAVLink 2 frame of a known id, or None if its CRC
+    is wrong (or the id unknown)."""
+    crc_extra = _CRC_EXTRAS.get(msg_id)
+    if crc_extra is None or _crc16(crc_extra, _crc16(frame[1:_HEADER_V2 + mlen], 0xFFFF)) \
+            != _CRC.unpack_from(frame, _HEADER_V2 + mlen)[0]:
+        return None
+    return SkippedFrame(msg_id, sysid, compid, frame)
+
+
+def decode_datagram(mav, data: bytes, wanted: frozenset | None = None) -> list:
     """Every message in ``data`` (one datagram), in order, as ``mav.parse_buffer(data)`` returns
     them (``BAD_DATA`` included); ``mav`` is the link's ``MAVLink`` decoder (its signing, if any,
-    and any bytes it still holds from an earlier datagram, are honoured by handing over to it)."""
+    and any bytes it still holds from an earlier datagram, are honoured by handing over to it).
+    ``wanted``: the message ids to decode (None: all); a frame of another id is a
+    :class:`SkippedFrame` where it would have been a message."""
     if mav.signing.secret_key is not None or mav.buf_len() > 0:
         return mav.parse_buffer(data) or []
     out = []
@@ -111,8 +148,17 @@ def decode_datagram(mav, data: bytes) -> list:
         magic, mlen, incompat, compat, seq, sysid, compid, id_low, id_high = _HEADER.unpack_from(data, i)
         end = i + _HEADER_V2 + mlen + 2
         msg_id = id_low | id_high << 16
+        if magic != _MAGIC_V2 or incompat != 0 or end > n:
+            break
+        if wanted is not None and msg_id not in wanted:
+            msg = _skipped(data[i:end], msg_id, mlen, sysid, compid)
+            if msg is None:
+                break
+            out.append(msg)
+            i = end
+            continue
         plan = _PLANS.get(msg_id)
-        if magic != _MAGIC_V2 or incompat != 0 or end > n or plan is None:
+        if plan is None:
             break
         msg = _decode_v2(data[i:end], msg_id, plan, mlen, compat, seq, sysid, compid)
         if msg is None:

@@ -17,6 +17,7 @@ the others count as ``bad_data``.
 from __future__ import annotations
 
 import collections
+import contextlib
 import logging
 import math
 import select
@@ -38,7 +39,7 @@ from uam_sitl.contracts.mav import (
 )
 from uam_sitl.contracts.signing import SigningKey, new_signing_mavlink
 
-from .frames import decode_datagram
+from .frames import SkippedFrame, decode_datagram
 
 log = logging.getLogger("gcs.link")
 _limited = LimitedLog(log, first=10, every=1000)
@@ -108,6 +109,7 @@ class VehicleLink:
         self._tlog = None
         self._mav = None
         self._backlog: list = []  # received but not yet looked at by a wait (see wait_for)
+        self._wanted: frozenset | None = None  # message ids decoded (None: all; see decoding_only)
 
     # --- life cycle --------------------------------------------------------------------------
     def open(self) -> "VehicleLink":
@@ -142,19 +144,48 @@ class VehicleLink:
         self.close()
 
     # --- receive -----------------------------------------------------------------------------
+    @contextlib.contextmanager
+    def decoding_only(self, msg_ids: Iterable[int]):
+        """Within the ``with``, decode only the messages of ``msg_ids``, those the link itself reads
+        (HEARTBEAT, STATUSTEXT) and those every listener declares it takes (a ``message_ids``
+        attribute; a listener without one takes every message, and then all are decoded). Every
+        other frame is still checked (CRC, sender), counted and written to the .tlog, but neither
+        decoded nor handed to the listeners or returned: the recorded flight's telemetry carries
+        about as many frames the ground station does not look at as it records."""
+        wanted = set(msg_ids) | {mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_STATUSTEXT}
+        for listener in self.listeners:
+            ids = getattr(listener, "message_ids", None)
+            if ids is None:
+                wanted = None
+                break
+            wanted |= set(ids)
+        self._wanted = None if wanted is None else frozenset(wanted)
+        try:
+            yield self
+        finally:
+            self._wanted = None
+
     def _accept(self, data: bytes, addr) -> list:
         out = []
         wall_us = time.time_ns() // 1000  # one datagram: its messages arrived together
-        for msg in decode_datagram(self._mav, data):
+        for msg in decode_datagram(self._mav, data, self._wanted):
+            if type(msg) is SkippedFrame:
+                if msg.get_srcSystem() == self.sysid:
+                    self.counters["rx"] += 1
+                    if self._tlog is not None:
+                        self._tlog.write(tlog_record(wall_us, msg.get_msgbuf()))
+                    if msg.get_srcComponent() == COMP_AUTOPILOT:
+                        self._peer = addr
+                else:
+                    self._other_system(msg)
+                continue
             if msg.get_type() == "BAD_DATA":
                 self.counters["bad_data"] += 1
                 _limited(self.counters["bad_data"], "dropped undecodable bytes from %s (%d so far)", addr,
                          self.counters["bad_data"])
                 continue
             if msg.get_srcSystem() != self.sysid:
-                self.counters["other_system"] += 1
-                if self.counters["other_system"] == 1:
-                    log.warning("ignoring messages of system %d (expecting %d)", msg.get_srcSystem(), self.sysid)
+                self._other_system(msg)
                 continue
             self.counters["rx"] += 1
             if self._tlog is not None:
@@ -172,6 +203,11 @@ class VehicleLink:
                 listener(msg)
             out.append(msg)
         return out
+
+    def _other_system(self, msg) -> None:
+        self.counters["other_system"] += 1
+        if self.counters["other_system"] == 1:
+            log.warning("ignoring messages of system %d (expecting %d)", msg.get_srcSystem(), self.sysid)
 
     def poll(self, timeout_s: float) -> list:
         """Messages received within ``timeout_s`` (wall): waits for the first datagram, then drains."""

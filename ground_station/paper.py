@@ -188,7 +188,8 @@ def fly_paper(link, case: int, controller: str, config, *, progress=None, watchd
         t_arm = time.monotonic()
         t0 = _arm_and_start(link, recorder, config)
         log.info("case %d %s: armed, sequence starts at sim t ~ %.3f s", case, controller, t0 / 1e6)
-        _record_sequence(link, recorder, hb_clock, t0, config, progress, watchdog)
+        with link.decoding_only(RECORDED_MESSAGES):
+            _record_sequence(link, recorder, hb_clock, t0, config, progress, watchdog)
         t_done = time.monotonic()
         counters = {}
         exact = recorder.find_sequence_start(t0, config.telemetry_interval_us)
@@ -276,6 +277,8 @@ class _HeartbeatClock:
     showed the current arming state and mode (a HEARTBEAT carries no time itself), so an error can
     say when the vehicle changed state."""
 
+    message_ids = frozenset((mavlink.MAVLINK_MSG_ID_HEARTBEAT,))
+
     def __init__(self, recorder: Recorder) -> None:
         self.recorder = recorder
         self.sim_us: int | None = None
@@ -293,20 +296,29 @@ def _check_flying(link, recorder: Recorder, t0_us: int, hb_clock: _HeartbeatCloc
     """Raise if the vehicle is not flying the mission: a HEARTBEAT after arming shows it disarmed or
     in another mode, the mission paused, or it has not started 1 s (sim) after arming."""
     sim_us = (recorder.latest_time_us or t0_us) - t0_us
-    texts = "; ".join(link.statustexts) or "none"
-    where = f"at sequence t = {sim_us / 1e6:.2f} s (vehicle messages: {texts})"
     hb = link.last_heartbeat
-    hb_where = f"at sequence t ~ {((hb_clock.sim_us or t0_us) - t0_us) / 1e6:.2f} s (vehicle messages: {texts})"
-    if hb is not None and not link.armed():
-        raise RuntimeError(f"vehicle disarmed during the mission {hb_where}")
     state = recorder.mission_current[1] if recorder.mission_current else None
+    if hb is not None and not link.armed():
+        raise RuntimeError(f"vehicle disarmed during the mission {_heartbeat_where(link, hb_clock, t0_us)}")
     if state == mavlink.MISSION_STATE_PAUSED:
-        raise RuntimeError(f"mission paused by the vehicle {where}")
+        raise RuntimeError(f"mission paused by the vehicle {_where(link, sim_us)}")
     if state != mavlink.MISSION_STATE_COMPLETE and hb is not None \
             and hb.custom_mode != px4_custom_mode(*PX4_MODES["AUTO.MISSION"]):
-        raise RuntimeError(f"vehicle left AUTO.MISSION (now {mode_name(hb.custom_mode)}) {hb_where}")
+        raise RuntimeError(f"vehicle left AUTO.MISSION (now {mode_name(hb.custom_mode)}) "
+                           f"{_heartbeat_where(link, hb_clock, t0_us)}")
     if sim_us > START_GRACE_US and state not in (mavlink.MISSION_STATE_ACTIVE, mavlink.MISSION_STATE_COMPLETE):
-        raise RuntimeError(f"mission not running 1 s after arming (mission_state {state}) {where}")
+        raise RuntimeError(f"mission not running 1 s after arming (mission_state {state}) {_where(link, sim_us)}")
+
+
+def _where(link, sim_us: int) -> str:
+    """Where in the sequence an error happened, with the vehicle's latest operator messages."""
+    return f"at sequence t = {sim_us / 1e6:.2f} s (vehicle messages: {'; '.join(link.statustexts) or 'none'})"
+
+
+def _heartbeat_where(link, hb_clock: _HeartbeatClock, t0_us: int) -> str:
+    """As :func:`_where`, at the telemetry time before the HEARTBEAT that showed the state."""
+    return (f"at sequence t ~ {((hb_clock.sim_us or t0_us) - t0_us) / 1e6:.2f} s "
+            f"(vehicle messages: {'; '.join(link.statustexts) or 'none'})")
 
 
 def _next_stamp(link, config) -> int | None:

@@ -27,6 +27,7 @@ import math
 
 import numpy as np
 
+from uam_sitl.contracts.mav import mavlink
 from uam_sitl.control.shaping import min_jerk
 from uam_sitl.scenario.sequence import DURATION_US, paper_targets, target_at
 
@@ -51,7 +52,12 @@ def _name(raw) -> str:
 
 
 class Recorder:
-    """Collects the recorded streams of one vehicle; constructor does no I/O."""
+    """Collects the recorded streams of one vehicle; constructor does no I/O. ``message_ids``: the
+    messages it takes (``VehicleLink.decoding_only``)."""
+
+    message_ids = frozenset((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE,
+                             mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+                             mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT, mavlink.MAVLINK_MSG_ID_MISSION_CURRENT))
 
     def __init__(self) -> None:
         self.position: dict[int, tuple] = {}  # time_us -> (x, y, z, vx, vy, vz)
@@ -100,8 +106,6 @@ class Recorder:
                 self._put(self.joints[column], msg.time_boot_ms * 1000, msg.value)
 
     def mission_complete(self) -> bool:
-        from uam_sitl.contracts.mav import mavlink
-
         return self.mission_current is not None and self.mission_current[1] == mavlink.MISSION_STATE_COMPLETE
 
     def series(self, t0_us: int, shaping_s: float = 0.0, duration_us: int = DURATION_US,

@@ -98,3 +98,27 @@ def test_plain_frames_are_decoded_without_pymavlinks_parser():
     assert len(got) == 7 and mav.total_packets_received == 0
     decode_datagram(mav, _packed(_telemetry()[7:]))
     assert mav.total_packets_received == 2  # ATTITUDE_QUATERNION (arrays) and what follows it
+
+
+def test_frames_not_wanted_are_checked_and_kept_as_bytes_only():
+    from ground_station.frames import SkippedFrame
+
+    msgs = _telemetry()
+    data = _packed(msgs)
+    wanted = frozenset((M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_MISSION_CURRENT))
+    mav = new_mavlink(255, 190)
+    got = decode_datagram(mav, data, wanted)
+    full = decode_datagram(new_mavlink(255, 190), data)
+    assert len(got) == len(full) == len(msgs) and mav.total_packets_received == 0  # arrays skipped too
+    for a, b in zip(got, full):
+        if b.get_msgId() in wanted:
+            _same(a, b)
+        else:
+            assert isinstance(a, SkippedFrame) and a.msg_id == b.get_msgId()
+            assert bytes(a.get_msgbuf()) == bytes(b.get_msgbuf())
+            assert (a.get_srcSystem(), a.get_srcComponent()) == (b.get_srcSystem(), b.get_srcComponent())
+    corrupt = bytearray(data)
+    corrupt[12] ^= 0xFF  # the first frame (not wanted) fails its CRC: pymavlink reports it, as without `wanted`
+    kinds = [getattr(m, "get_type", lambda: "skipped")() for m in decode_datagram(new_mavlink(255, 190),
+                                                                                 bytes(corrupt), wanted)]
+    assert kinds[0] == "BAD_DATA"

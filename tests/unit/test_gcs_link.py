@@ -211,3 +211,39 @@ def test_tlog_reads_back_with_pymavlink(pair, tmp_path):
         kinds.append((m.get_type(), m.get_srcSystem()))
     log.close()
     assert ("HEARTBEAT", 1) in kinds and ("PARAM_SET", 255) in kinds and ("PARAM_VALUE", 1) in kinds
+
+
+def test_decoding_only_keeps_the_counters_and_tlog_and_hands_on_only_what_is_taken(pair, tmp_path):
+    link, fake = connected(pair)
+    seen, every = [], []
+
+    class Taker:
+        message_ids = frozenset((M.MAVLINK_MSG_ID_ATTITUDE,))
+
+        def __call__(self, msg):
+            seen.append(msg.get_type())
+
+    link.listeners.append(Taker())
+    att = M.MAVLink_attitude_message(1000, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)
+    pos = M.MAVLink_local_position_ned_message(1000, 1.0, 2.0, 3.0, 0.0, 0.0, 0.0)
+    with link.decoding_only(()):
+        rx = link.counters["rx"]
+        fake.sock.sendto(att.pack(fake.mav) + pos.pack(fake.mav), fake.gcs)
+        fake.statustext = M.MAVLink_statustext_message(M.MAV_SEVERITY_INFO, b"hello", 0, 0)
+        fake.send(fake.statustext)
+        got = link.wait_for(lambda m: m.get_type() == "STATUSTEXT", 2.0, "STATUSTEXT")
+        # LOCAL_POSITION_NED was taken by no one: not decoded; the link's own STATUSTEXT is
+        assert got.text == "hello" and seen == ["ATTITUDE", "STATUSTEXT"]
+        assert link.counters["rx"] == rx + 3
+    link.listeners.append(lambda m: every.append(m.get_type()))  # no message_ids: takes everything
+    with link.decoding_only(()):
+        fake.send(pos)
+        link.wait_for(lambda m: m.get_type() == "LOCAL_POSITION_NED", 2.0, "LOCAL_POSITION_NED")
+    assert every == ["LOCAL_POSITION_NED"]
+    link.close()
+    log = mavutil.mavlink_connection(str(tmp_path / "t.tlog"))
+    kinds = []
+    while (m := log.recv_match()) is not None:
+        kinds.append(m.get_type())
+    log.close()
+    assert kinds.count("LOCAL_POSITION_NED") == 2 and "ATTITUDE" in kinds  # skipped frames are in the tlog
