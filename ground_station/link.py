@@ -5,8 +5,10 @@ socket a packet came in on, so the client replies to the address the vehicle's H
 
 Every wait here is *on the message stream*: :meth:`VehicleLink.wait_for` reads messages until one
 matches, bounded by a wall-clock deadline, and raises :class:`LinkTimeout` naming what it waited for.
-There is no sleep and no silent fallback. Every received message is handed to the listeners (the
-recorder) and written to the ``.tlog`` before anyone looks at it.
+There is no sleep and no silent fallback. Every received message is written to the ``.tlog`` and
+handed to the listeners (the recorder) before anyone looks at it; within
+:meth:`VehicleLink.decoding_only` (the recorded sequence) only the messages someone takes are
+decoded and handed on, the others are still checked, counted and written to the ``.tlog``.
 
 Bad input (undecodable bytes, messages of other systems) is dropped, counted in :attr:`counters`
 and logged; the link keeps going. With a signing key (``uam-gcs paper --mavlink-key FILE``) every

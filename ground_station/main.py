@@ -118,10 +118,12 @@ class _Progress:
 
 
 def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_info: dict,
-            spawner: Spawner, stacks: StackStarter | None, recording=None) -> dict:
+            spawner: Spawner, stacks: StackStarter | None, recording=None, stops: list | None = None) -> dict:
     """One flight (starting its own stack with --spawn, from ``spawner``'s thread); returns its
     recorded series. The calling thread flies at ``cfg.recording_niceness`` (priority.py).
-    ``recording``: a Rerun recording stream the flight's telemetry is logged to (``--view``/``--record``)."""
+    ``recording``: a Rerun recording stream the flight's telemetry is logged to (``--view``/``--record``).
+    ``stops``: after a flight that succeeded, its stack is stopped on a thread appended here (the
+    caller joins it; the outputs are made meanwhile); without, or after a failure, here."""
     from .link import VehicleLink
     from .paper import fly_paper
 
@@ -168,7 +170,11 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
         info["land_wall_s"] = flight.wall_s["land"]
         if stack is not None:  # stopped before the series is made: at --speed max it would go on stepping
             info["peak_rss_mb"] = stack.peak_rss_mb()
-            _stop_stack(stack, info)
+            if stops is None:
+                _stop_stack(stack, info)
+            else:
+                stops.append(threading.Thread(target=_stop_stack, args=(stack, info), name="gcs-stack-stop"))
+                stops[-1].start()
             stack = None
         info["counters"] = flight.counters
         info["t0_us"] = flight.t0_us
@@ -184,13 +190,13 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
         info["gcs_rss_mb_after"] = peak_rss_mb(os.getpid(), "VmRSS")
 
 
-def import_in_background(module: str, niceness: int) -> threading.Thread:
-    """Import ``module`` on a daemon thread at ``niceness`` (``priority.lower_thread_priority``), so
-    that its CPU (matplotlib's ~0.5 s for the figures) is spent beside the stack's start-up and the
-    flight, giving way to them, instead of before them. An ``import`` of it elsewhere waits for this
-    one to finish (the module's import lock) and raises its error, if any."""
+def import_in_background(module: str) -> threading.Thread:
+    """Import ``module`` on a daemon thread, so that its CPU (matplotlib's ~0.5 s for the figures) is
+    spent beside the stack's start-up (mostly waiting for the fork server's template) instead of
+    before it. An ``import`` of it elsewhere waits for this one to finish (the module's import lock)
+    and raises its error, if any. The thread keeps the caller's priority: at a lower one it would,
+    on a busy machine, hold the GIL while descheduled and stall the caller (seen: 3 s)."""
     def load() -> None:
-        lower_thread_priority(niceness)
         try:
             importlib.import_module(module)
         except BaseException:  # noqa: BLE001 - raised again by the import that needs the module
@@ -240,7 +246,7 @@ def _run_paper(args, spawner: Spawner, stacks: StackStarter | None, recording=No
     except ConfigError as exc:
         print(f"uam-gcs: {exc}", file=sys.stderr)
         return 2
-    import_in_background("ground_station.plots", cfg.recording_niceness)  # matplotlib, for the figures
+    import_in_background("ground_station.plots")  # matplotlib, for the figures
     if args.speed is not None and not args.spawn:
         print("uam-gcs: --speed needs --spawn (the running stack's plant sets its own speed)", file=sys.stderr)
         return 2
@@ -270,7 +276,9 @@ def _run_paper(args, spawner: Spawner, stacks: StackStarter | None, recording=No
     results: dict = {}
     failures = []
     remaining = len(cases) * len(controllers)  # flights still to fly
+    stops: list = []  # threads stopping the stacks of the flights that succeeded
     with contextlib.ExitStack() as outputs:
+        outputs.callback(lambda: [t.join() for t in stops])  # joined last: their exit codes go in run.json
         pool: list = []
 
         def figures():  # the pool, made once the first outputs are ready (plots imports matplotlib)
@@ -289,7 +297,7 @@ def _run_paper(args, spawner: Spawner, stacks: StackStarter | None, recording=No
                 # outputs drawn while another flight follows give way to its lockstep chain
                 niceness = cfg.recording_niceness if remaining else 0
                 try:
-                    rec = fly_one(args, cfg, out, case, ctrl, run_info, spawner, stacks, recording)
+                    rec = fly_one(args, cfg, out, case, ctrl, run_info, spawner, stacks, recording, stops)
                 except Exception as exc:  # noqa: BLE001 - one failed flight is reported, the others still fly
                     log.error("case %d %s failed: %s", case, ctrl, exc, exc_info=log.isEnabledFor(logging.DEBUG))
                     print(f"uam-gcs: case {case} {ctrl}: FAILED: {exc}", file=sys.stderr)
@@ -316,7 +324,8 @@ def _run_paper(args, spawner: Spawner, stacks: StackStarter | None, recording=No
     run_info["gcs_peak_rss_mb"] = peak_rss_mb(os.getpid())
     times = os.times()
     run_info["gcs_cpu_s"] = times.user + times.system  # this process only (children excluded)
-    # its figure workers (FigurePool's forked processes, waited for above; the stacks are not children)
+    # its figure workers (FigurePool's forked processes, waited for above) and the stack processes that
+    # are its own children: exec'd ones (the Zenoh routers; all without the fork server), not the forks
     run_info["gcs_workers_cpu_s"] = times.children_user + times.children_system
     (out / "run.json").write_text(json.dumps(run_info, indent=2, sort_keys=True, default=str) + "\n")
     print(f"outputs in {out}")

@@ -93,3 +93,28 @@ def test_recording_niceness_is_validated():
     assert GcsConfig().recording_niceness == 10
     with pytest.raises(ValueError, match="recording_niceness"):
         GcsConfig(recording_niceness=25)
+
+
+def _own_niceness() -> int:
+    return os.getpriority(os.PRIO_PROCESS, 0)
+
+
+@linux_only
+def test_figure_workers_are_forked_by_the_spawner_and_raise_their_niceness_per_job():
+    from ground_station.plots import FigurePool
+
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    if base >= 17:
+        pytest.skip("too close to the lowest priority")
+
+    def fly():
+        with Spawner() as spawner:
+            lower_thread_priority(base + 2)  # the flying thread
+            with FigurePool(2, start_in=spawner.run) as pool:
+                pool.submit(_own_niceness, ())
+                pool.submit(_own_niceness, (), niceness=base + 1)
+                return pool.wait()
+
+    plain, niced = _in_thread(fly)
+    assert plain == base          # forked by the spawner: not the flying thread's niceness
+    assert niced == base + 1      # raised by the job itself

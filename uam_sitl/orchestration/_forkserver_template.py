@@ -1,5 +1,7 @@
 """Imported once by the fork server's template process (``uam_sitl.orchestration.forkserver``): the programs a
-stack runs, and their compiled kernels loaded, so that a forked child starts without either.
+stack runs, and their compiled kernels loaded, so that a forked child starts without either. (The
+Zenoh router is not among them: it starts as a fresh interpreter beside the template's loading,
+``launcher.Stack._spawn``.)
 
 Opens nothing (no Zenoh session, socket or file): the template is forked for every process.
 """
@@ -8,7 +10,6 @@ from __future__ import annotations
 
 import arm_controller.main  # noqa: F401 - imported for the children
 import autopilot.main  # noqa: F401
-import uam_sitl.orchestration.router  # noqa: F401
 import uam_sitl.sim.main  # noqa: F401
 from arm_controller.main import build_joint_law, warm_up
 from uam_sitl.control.config import ControlConfig

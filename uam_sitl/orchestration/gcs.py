@@ -103,4 +103,8 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from uam_sitl.contracts.logutil import exit_process
+
+    # without interpreter finalisation (~0.1 s here): every stack is stopped, every file closed and
+    # the logs flushed by now; the fork server's template ends when this process does
+    exit_process(main())

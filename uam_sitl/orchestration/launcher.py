@@ -272,14 +272,16 @@ def log_tail(path, lines: int = TAIL_LINES) -> str:
     return "\n".join(data.splitlines()[-lines:])
 
 
-def _guarded_argv(module: str, args: list, parent_pid: int) -> list:
+def _guarded_argv(module: str, args: list, parent_pid: int, title: str | None = None) -> list:
     """``python -c`` that sets PR_SET_PDEATHSIG = SIGTERM, exits if the parent is already gone, then
     runs ``module`` as ``__main__`` with ``args`` (one interpreter, no extra exec). SIGUSR1 makes the
-    child dump every thread's Python stack into its log (``kill -USR1 PID`` on a hung process)."""
+    child dump every thread's Python stack into its log (``kill -USR1 PID`` on a hung process).
+    ``title``: the process's name (PR_SET_NAME, as a forked child is named; ``ps``, ``pgrep``)."""
     code = (
         "import ctypes, faulthandler, os, runpy, signal, sys\n"
         f"ctypes.CDLL(None, use_errno=True).prctl(1, {int(signal.SIGTERM)}, 0, 0, 0)\n"
-        "faulthandler.register(signal.SIGUSR1, all_threads=True)\n"
+        + (f"ctypes.CDLL(None).prctl(15, {title.encode()[:15]!r}, 0, 0, 0)\n" if title else "")
+        + "faulthandler.register(signal.SIGUSR1, all_threads=True)\n"
         f"os.getppid() == {parent_pid} or sys.exit(3)\n"
         f"sys.argv = [{module!r}] + sys.argv[1:]\n"
         f"runpy.run_module({module!r}, run_name='__main__', alter_sys=True)\n"
@@ -523,12 +525,15 @@ class Stack:
         log_path = self.run_dir / f"{name}.log"
         log_start = log_path.stat().st_size if log_path.exists() else 0
         env = dict(os.environ, PYTHONUNBUFFERED="1", MAVLINK20="1")
-        if self.options.fork_server and forkserver.available():
+        # The router is a fresh interpreter even with the fork server: it needs none of the template's
+        # programs or kernels, and so it listens before the template has loaded, which the vehicle
+        # processes then start from at once.
+        if self.options.fork_server and forkserver.available() and kind != "router":
             popen = forkserver.ForkedProcess(module, args, log_path, env, title=f"uam-{name}")
             argv = popen.args
         else:
             if self.options.orphan_guard and sys.platform.startswith("linux"):
-                argv = _guarded_argv(module, args, os.getpid())
+                argv = _guarded_argv(module, args, os.getpid(), title=f"uam-{name}")
             else:
                 argv = [sys.executable, "-m", module, *args]
             with open(log_path, "ab") as fh:
