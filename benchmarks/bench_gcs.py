@@ -6,7 +6,11 @@ Figures (targets in ``benchmarks.common.TARGETS``):
   arm command to MISSION_CURRENT COMPLETE (``run.json`` -> ``flight_wall_s``; target <= 2.5 s, i.e.
   >= 20x real time) and ``flight_realtime_ratio`` = 50 s / that;
 - ``paper_one_wall_s``: the whole ``uam-gcs paper --spawn --case 1 --controller ismc`` command,
-  start-up and shutdown included (target <= 5 s);
+  start-up and shutdown included (target <= 5 s), and its parts: ``paper_one_startup_s`` (to the
+  stack ready), ``paper_one_setup_s`` (to the arming), the flight (``flight_wall_s``),
+  ``paper_one_land_s`` (to the disarm), ``paper_one_figures_after_table_s`` (figures still being
+  drawn once the table is printed) and ``paper_one_rest_s`` (the wall time outside the four timed
+  phases: imports before the stack, series, outputs, exit);
 - ``paper_six_wall_s``: ``uam-gcs paper --spawn`` (both cases, three controllers; target <= 40 s),
   not run with ``quick``;
 - ``gcs_cpu_s``: CPU seconds the ground station itself used for the one-flight command
@@ -70,6 +74,11 @@ def run(quick: bool = False) -> dict:
             "flight_realtime_ratio": SEQUENCE_S / flight["flight_wall_s"],
             "paper_one_wall_s": one_wall,
             "paper_one_startup_s": flight.get("startup_wall_s"),
+            "paper_one_setup_s": flight.get("setup_wall_s"),
+            "paper_one_land_s": flight.get("land_wall_s"),
+            "paper_one_figures_after_table_s": one.get("figures_wait_s"),
+            "paper_one_rest_s": one_wall - sum(flight.get(k) or 0.0 for k in (
+                "startup_wall_s", "setup_wall_s", "flight_wall_s", "land_wall_s")),
             "gcs_cpu_s": one.get("gcs_cpu_s"),
             # CPU of every process of the one-flight command (start-up, flight, landing, outputs) and
             # the cores it kept busy on average: what the wall-time figures above are made of
@@ -86,11 +95,13 @@ def run(quick: bool = False) -> dict:
                 rss[k] = max(rss.get(k, 0.0), v)
         result["peak_rss_mb"] = rss
         result["peak_rss_mb_max"] = max(rss.values()) if rss else None
-        result["targets"] = {"paper_one_startup_s": "", "gcs_cpu_s": "", "peak_rss_mb_max": "<= 200",
+        parts = ("paper_one_startup_s", "paper_one_setup_s", "paper_one_land_s", "paper_one_figures_after_table_s",
+                 "paper_one_rest_s")
+        result["targets"] = {**{k: "" for k in parts}, "gcs_cpu_s": "", "peak_rss_mb_max": "<= 200",
                              "paper_one_cpu_total_s": "", "paper_one_cores_busy": "",
                              **{f"paper_one_cpu_s.{k}": "" for k in cpu},
                              **{f"peak_rss_mb.{k}": "<= 200" for k in rss}}
-        result["units"] = {"paper_one_startup_s": "s", "gcs_cpu_s": "s", "peak_rss_mb_max": "MB",
+        result["units"] = {**{k: "s" for k in parts}, "gcs_cpu_s": "s", "peak_rss_mb_max": "MB",
                            "paper_one_cpu_total_s": "s", "paper_one_cores_busy": "cores",
                            **{f"paper_one_cpu_s.{k}": "s" for k in cpu},
                            **{f"peak_rss_mb.{k}": "MB" for k in rss}}
