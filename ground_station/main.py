@@ -36,6 +36,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Callable
 
 from uam_sitl.control import registry
 from uam_sitl.contracts.config import ConfigError, default_run_dir, load_config
@@ -118,12 +119,15 @@ class _Progress:
 
 
 def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_info: dict,
-            spawner: Spawner, stacks: StackStarter | None, recording=None, stops: list | None = None) -> dict:
+            spawner: Spawner, stacks: StackStarter | None, recording=None, stops: list | None = None,
+            before_flight: Callable[[], None] | None = None) -> dict:
     """One flight (starting its own stack with --spawn, from ``spawner``'s thread); returns its
     recorded series. The calling thread flies at ``cfg.recording_niceness`` (priority.py).
     ``recording``: a Rerun recording stream the flight's telemetry is logged to (``--view``/``--record``).
-    ``stops``: after a flight that succeeded, its stack is stopped on a thread appended here (the
-    caller joins it; the outputs are made meanwhile); without, or after a failure, here."""
+    ``stops``: after a flight that succeeded, its stack is stopped on a thread appended to this list
+    (the caller joins it; the outputs are made meanwhile). Without ``stops``, or when the flight
+    failed, the stack is stopped before this returns. ``before_flight()`` is called once the stack is
+    ready, before the first message to the vehicle."""
     from .link import VehicleLink
     from .paper import fly_paper
 
@@ -149,6 +153,8 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
             ep = endpoints_from_args(args)
             listen = args.listen or "0.0.0.0"
         info["startup_wall_s"] = time.monotonic() - started
+        if before_flight is not None:
+            before_flight()
         info["gcs_niceness"] = lower_thread_priority(cfg.recording_niceness)
         progress = _Progress(f"case {case} {controller.upper()}", not args.no_progress)
         try:
@@ -193,9 +199,10 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
 def import_in_background(module: str) -> threading.Thread:
     """Import ``module`` on a daemon thread, so that its CPU (matplotlib's ~0.5 s for the figures) is
     spent beside the stack's start-up (mostly waiting for the fork server's template) instead of
-    before it. An ``import`` of it elsewhere waits for this one to finish (the module's import lock)
-    and raises its error, if any. The thread keeps the caller's priority: at a lower one it would,
-    on a busy machine, hold the GIL while descheduled and stall the caller (seen: 3 s)."""
+    before it; ``join()`` the thread returned before work that must not share the GIL with it. An
+    ``import`` of it elsewhere waits for this one to finish (the module's import lock) and raises its
+    error, if any. The thread keeps the caller's priority: at a lower one it would, on a busy
+    machine, hold the GIL while descheduled and stall the caller (seen: 3 s)."""
     def load() -> None:
         try:
             importlib.import_module(module)
@@ -238,7 +245,7 @@ def run_paper(args, stacks: StackStarter | None = None) -> int:
 
 def _run_paper(args, spawner: Spawner, stacks: StackStarter | None, recording=None) -> int:
     if args.spawn:
-        spawner.run(stacks.prestart)  # the stacks' template process loads while this one imports
+        spawner.run(stacks.prestart)  # the stacks' template loads meanwhile (uam-gcs asked for it first)
     from .report import flight_indices, format_table, write_indices_json, write_series_csv
 
     try:
@@ -246,7 +253,9 @@ def _run_paper(args, spawner: Spawner, stacks: StackStarter | None, recording=No
     except ConfigError as exc:
         print(f"uam-gcs: {exc}", file=sys.stderr)
         return 2
-    import_in_background("ground_station.plots")  # matplotlib, for the figures
+    # matplotlib, for the figures, beside the start-up; done before a flight's exchanges with the
+    # vehicle start, so that it never holds the GIL the link waits for (on a busy machine: seconds)
+    plots_import = import_in_background("ground_station.plots")
     if args.speed is not None and not args.spawn:
         print("uam-gcs: --speed needs --spawn (the running stack's plant sets its own speed)", file=sys.stderr)
         return 2
@@ -297,7 +306,8 @@ def _run_paper(args, spawner: Spawner, stacks: StackStarter | None, recording=No
                 # outputs drawn while another flight follows give way to its lockstep chain
                 niceness = cfg.recording_niceness if remaining else 0
                 try:
-                    rec = fly_one(args, cfg, out, case, ctrl, run_info, spawner, stacks, recording, stops)
+                    rec = fly_one(args, cfg, out, case, ctrl, run_info, spawner, stacks, recording, stops,
+                                  before_flight=plots_import.join)
                 except Exception as exc:  # noqa: BLE001 - one failed flight is reported, the others still fly
                     log.error("case %d %s failed: %s", case, ctrl, exc, exc_info=log.isEnabledFor(logging.DEBUG))
                     print(f"uam-gcs: case {case} {ctrl}: FAILED: {exc}", file=sys.stderr)
