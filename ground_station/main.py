@@ -26,13 +26,17 @@ writes the same to a file (``ground_station.view``; entities named ``case<C>_<ct
 from __future__ import annotations
 
 import argparse
+import contextlib
+import importlib
 import json
 import logging
 import os
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
+from typing import Callable
 
 from uam_sitl.control import registry
 from uam_sitl.contracts.config import ConfigError, default_run_dir, load_config
@@ -115,10 +119,15 @@ class _Progress:
 
 
 def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_info: dict,
-            spawner: Spawner, stacks: StackStarter | None, recording=None) -> dict:
+            spawner: Spawner, stacks: StackStarter | None, recording=None, stops: list | None = None,
+            before_flight: Callable[[], None] | None = None) -> dict:
     """One flight (starting its own stack with --spawn, from ``spawner``'s thread); returns its
     recorded series. The calling thread flies at ``cfg.recording_niceness`` (priority.py).
-    ``recording``: a Rerun recording stream the flight's telemetry is logged to (``--view``/``--record``)."""
+    ``recording``: a Rerun recording stream the flight's telemetry is logged to (``--view``/``--record``).
+    ``stops``: after a flight that succeeded, its stack is stopped on a thread appended to this list
+    (the caller joins it; the outputs are made meanwhile). Without ``stops``, or when the flight
+    failed, the stack is stopped before this returns. ``before_flight()`` is called once the stack is
+    ready, before the first message to the vehicle."""
     from .link import VehicleLink
     from .paper import fly_paper
 
@@ -144,6 +153,8 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
             ep = endpoints_from_args(args)
             listen = args.listen or "0.0.0.0"
         info["startup_wall_s"] = time.monotonic() - started
+        if before_flight is not None:
+            before_flight()
         info["gcs_niceness"] = lower_thread_priority(cfg.recording_niceness)
         progress = _Progress(f"case {case} {controller.upper()}", not args.no_progress)
         try:
@@ -163,8 +174,14 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
         info["flight_wall_s"] = flight.wall_s["flight"]  # arm -> mission complete
         info["setup_wall_s"] = flight.wall_s["setup"]
         info["land_wall_s"] = flight.wall_s["land"]
-        if stack is not None:
+        if stack is not None:  # stopped before the series is made: at --speed max it would go on stepping
             info["peak_rss_mb"] = stack.peak_rss_mb()
+            if stops is None:
+                _stop_stack(stack, info)
+            else:
+                stops.append(threading.Thread(target=_stop_stack, args=(stack, info), name="gcs-stack-stop"))
+                stops[-1].start()
+            stack = None
         info["counters"] = flight.counters
         info["t0_us"] = flight.t0_us
         info["shaping_s"] = flight.shaping_s
@@ -174,11 +191,32 @@ def fly_one(args, cfg: GcsConfig, out: Path, case: int, controller: str, run_inf
         return {"series": series, "shaping_s": flight.shaping_s}
     finally:
         if stack is not None:
-            info["cpu_s"] = stack.cpu_seconds()  # per process, start-up to landing (benchmarks/bench_gcs)
-            codes = stack.stop()
-            info["exit_codes"] = codes
+            _stop_stack(stack, info)
         info["total_wall_s"] = time.monotonic() - started
         info["gcs_rss_mb_after"] = peak_rss_mb(os.getpid(), "VmRSS")
+
+
+def import_in_background(module: str) -> threading.Thread:
+    """Import ``module`` on a daemon thread, so that its CPU (matplotlib's ~0.5 s for the figures) is
+    spent beside the stack's start-up (mostly waiting for the fork server's template) instead of
+    before it; ``join()`` the thread returned before work that must not share the GIL with it. An
+    ``import`` of it elsewhere waits for this one to finish (the module's import lock) and raises its
+    error, if any. The thread keeps the caller's priority: at a lower one it would, on a busy
+    machine, hold the GIL while descheduled and stall the caller (seen: 3 s)."""
+    def load() -> None:
+        try:
+            importlib.import_module(module)
+        except BaseException:  # noqa: BLE001 - raised again by the import that needs the module
+            log.debug("background import of %s failed", module, exc_info=True)
+
+    thread = threading.Thread(target=load, name=f"gcs-import-{module}", daemon=True)
+    thread.start()
+    return thread
+
+
+def _stop_stack(stack, info: dict) -> None:
+    info["cpu_s"] = stack.cpu_seconds()  # per process, start-up to landing (benchmarks/bench_gcs)
+    info["exit_codes"] = stack.stop()
 
 
 def run_paper(args, stacks: StackStarter | None = None) -> int:
@@ -207,8 +245,7 @@ def run_paper(args, stacks: StackStarter | None = None) -> int:
 
 def _run_paper(args, spawner: Spawner, stacks: StackStarter | None, recording=None) -> int:
     if args.spawn:
-        spawner.run(stacks.prestart)  # the stacks' template process loads while this one imports
-    from .plots import FigurePool
+        spawner.run(stacks.prestart)  # the stacks' template loads meanwhile (uam-gcs asked for it first)
     from .report import flight_indices, format_table, write_indices_json, write_series_csv
 
     try:
@@ -216,6 +253,9 @@ def _run_paper(args, spawner: Spawner, stacks: StackStarter | None, recording=No
     except ConfigError as exc:
         print(f"uam-gcs: {exc}", file=sys.stderr)
         return 2
+    # matplotlib, for the figures, beside the start-up; done before a flight's exchanges with the
+    # vehicle start, so that it never holds the GIL the link waits for (on a busy machine: seconds)
+    plots_import = import_in_background("ground_station.plots")
     if args.speed is not None and not args.spawn:
         print("uam-gcs: --speed needs --spawn (the running stack's plant sets its own speed)", file=sys.stderr)
         return 2
@@ -244,23 +284,47 @@ def _run_paper(args, spawner: Spawner, stacks: StackStarter | None, recording=No
     t_all = time.monotonic()
     results: dict = {}
     failures = []
-    with FigurePool(cfg.figure_workers or os.cpu_count() or 1) as figures:
+    remaining = len(cases) * len(controllers)  # flights still to fly
+    stops: list = []  # threads stopping the stacks of the flights that succeeded
+    with contextlib.ExitStack() as outputs:
+        outputs.callback(lambda: [t.join() for t in stops])  # joined last: their exit codes go in run.json
+        pool: list = []
+
+        def figures():  # the pool, made once the first outputs are ready (plots imports matplotlib)
+            if not pool:
+                from .plots import FigurePool
+
+                pool.append(outputs.enter_context(FigurePool(cfg.figure_workers or os.cpu_count() or 1,
+                                                             start_in=spawner.run)))
+            return pool[0]
+
         for case in cases:
             flights = {}
+            drawn = False  # the case's figures submitted
             for ctrl in controllers:
+                remaining -= 1
+                # outputs drawn while another flight follows give way to its lockstep chain
+                niceness = cfg.recording_niceness if remaining else 0
                 try:
-                    rec = fly_one(args, cfg, out, case, ctrl, run_info, spawner, stacks, recording)
+                    rec = fly_one(args, cfg, out, case, ctrl, run_info, spawner, stacks, recording, stops,
+                                  before_flight=plots_import.join)
                 except Exception as exc:  # noqa: BLE001 - one failed flight is reported, the others still fly
                     log.error("case %d %s failed: %s", case, ctrl, exc, exc_info=log.isEnabledFor(logging.DEBUG))
                     print(f"uam-gcs: case {case} {ctrl}: FAILED: {exc}", file=sys.stderr)
                     run_info["flights"][f"case{case}_{ctrl}"]["error"] = str(exc)
                     failures.append((case, ctrl))
                     continue
-                figures.submit(write_series_csv, (out / f"case{case}_{ctrl}.csv", rec["series"]))
                 results[(case, ctrl)] = flight_indices(rec["series"])
                 flights[ctrl] = rec["series"]
-            if flights:
-                figures.submit_case(out, case, flights, {c: results[(case, c)] for c in flights})
+                if ctrl == controllers[-1]:  # the case is complete: its figures first, the longer jobs
+                    figures().submit_case(out, case, flights, {c: results[(case, c)] for c in flights},
+                                          niceness=niceness)
+                    drawn = True
+                figures().submit(write_series_csv, (out / f"case{case}_{ctrl}.csv", rec["series"]),
+                                 niceness=niceness)
+            if flights and not drawn:
+                figures().submit_case(out, case, flights, {c: results[(case, c)] for c in flights},
+                                      niceness=niceness)
         if results:
             write_indices_json(out / "indices.json", results)
             print(format_table(results))
@@ -270,7 +334,8 @@ def _run_paper(args, spawner: Spawner, stacks: StackStarter | None, recording=No
     run_info["gcs_peak_rss_mb"] = peak_rss_mb(os.getpid())
     times = os.times()
     run_info["gcs_cpu_s"] = times.user + times.system  # this process only (children excluded)
-    # its figure workers (FigurePool's forked processes, waited for above; the stacks are not children)
+    # its figure workers (FigurePool's forked processes, waited for above) and the stack processes that
+    # are its own children: exec'd ones (the Zenoh routers; all without the fork server), not the forks
     run_info["gcs_workers_cpu_s"] = times.children_user + times.children_system
     (out / "run.json").write_text(json.dumps(run_info, indent=2, sort_keys=True, default=str) + "\n")
     print(f"outputs in {out}")
