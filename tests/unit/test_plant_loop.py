@@ -4,6 +4,7 @@ backend's seams (uam_sitl.paper.inprocess)."""
 from __future__ import annotations
 
 import dataclasses
+import math
 import threading
 
 import numpy as np
@@ -133,9 +134,13 @@ class RecordingLaw:
         return 0.0, 0.0
 
 
-def test_arm_side_answers_t_k_with_the_inputs_of_t_k_minus_1():
+ARM_SIDES = [inprocess.ArmSide, inprocess.LockstepArmSide]
+
+
+@pytest.mark.parametrize("arm_side", ARM_SIDES)
+def test_arm_side_answers_t_k_with_the_inputs_of_t_k_minus_1(arm_side):
     law = RecordingLaw()
-    arm = inprocess.ArmSide(law, inprocess.ArmConfig())
+    arm = arm_side(law, inprocess.ArmConfig())
     for k in range(3):
         t = k * 10_000
         arm.answer(codec.ArmState(t, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
@@ -147,21 +152,24 @@ def test_arm_side_answers_t_k_with_the_inputs_of_t_k_minus_1():
     assert law.calls[-1][3] == pytest.approx(inprocess.ArmConfig().q1_max)
 
 
-def test_arm_side_answers_as_the_arm_controller_process_does():
+@pytest.mark.parametrize("arm_side", ARM_SIDES)
+def test_arm_side_answers_as_the_arm_controller_process_does(arm_side):
     """The same inputs in the same order: ArmSide's law calls are the arm controller's (its
-    ``Answerer`` with its ``InputPolicy`` and ``LawInForce``), clamped and too old inputs included."""
+    ``Answerer`` with its ``InputPolicy`` and ``LawInForce``), clamped, NaN and too old inputs
+    included; LockstepArmSide's too."""
     from arm_controller.law import LawInForce
     from arm_controller.node import COUNTERS
     from arm_controller.worker import Answerer
 
     cfg = inprocess.ArmConfig(max_vehicle_state_age_us=25_000)
     ours, theirs = RecordingLaw(), RecordingLaw()
-    arm = inprocess.ArmSide(ours, cfg)
+    arm = arm_side(ours, cfg)
     counters = {name: 0 for name in COUNTERS}
     policy = InputPolicy(cfg, counters)
     policy.set_autopilot_alive(True)
     node = Answerer(policy, LawInForce(theirs, None), lambda torque, acks: None, counters)
-    pushes = {0: 0.1, 10_000: 9.0, 20_000: 0.3, 60_000: -0.2}  # 9 rad: clamped; nothing for 30..50 ms
+    pushes = {0: 0.1, 10_000: 9.0, 20_000: 0.3, 60_000: -0.2, 70_000: math.nan}  # 9 rad: clamped; NaN: kept
+    # (nothing pushed for 30..50 ms: the vehicle state goes too old)
     for k in range(9):
         t = k * 10_000
         st = codec.ArmState(t, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -174,8 +182,55 @@ def test_arm_side_answers_as_the_arm_controller_process_does():
             policy.push_vehicle_state(_vs(t))
     assert ours.calls == theirs.calls
     assert any(vs is None for _t, _a, vs, _q in ours.calls[4:7])  # the vehicle state went too old: held
-    for name in ("clamped_targets", "no_vehicle_state", "arm_states", "setpoints", "vehicle_states"):
+    for name in ("clamped_targets", "nan_targets", "no_vehicle_state", "arm_states", "setpoints",
+                 "vehicle_states"):
         assert arm.counters[name] == counters[name] > 0
+    own = ("torques", "acks", "late_vehicle_state")  # the process's: it publishes, and waits for inputs
+    assert {k: v for k, v in arm.counters.items() if v} == {k: v for k, v in counters.items() if v and k not in own}
+
+
+def test_lockstep_arm_side_refuses_inputs_out_of_lockstep():
+    arm = inprocess.LockstepArmSide(RecordingLaw(), inprocess.ArmConfig())
+    st = lambda t: codec.ArmState(t, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # noqa: E731
+    with pytest.raises(ValueError, match="out of lockstep"):
+        arm.push(_vs(0), None)  # before any arm state
+    arm.answer(st(10_000))
+    with pytest.raises(ValueError, match="out of lockstep"):
+        arm.push(_vs(20_000), None)  # the step is not known yet: at most the arm state's stamp
+    arm.push(_vs(10_000), None)
+    with pytest.raises(ValueError, match="out of lockstep"):
+        arm.push(_vs(10_000), None)  # not after the newest
+    arm.answer(st(20_000))
+    with pytest.raises(ValueError, match="out of lockstep"):
+        arm.push(_vs(40_000), None)  # beyond the next step
+    with pytest.raises(ValueError, match="out of lockstep"):
+        arm.push(_vs(30_000), codec.ArmSetpoint(40_000, 0.0, 0.0))
+    arm.push(_vs(30_000), None)  # the next step's: allowed, but it cannot answer that step
+    with pytest.raises(ValueError, match="not before"):
+        arm.answer(st(30_000))
+    with pytest.raises(ValueError, match="not after"):
+        arm.answer(st(20_000))
+
+
+@pytest.mark.parametrize("controller,case", [("ismc", 2), ("pid", 1)])
+def test_lockstep_arm_side_flies_as_the_input_policy_does(controller, case):
+    """A whole flight with the arm controller's ``InputPolicy`` (ArmSide) and with LockstepArmSide
+    (the default of run_quad): the same series, bit for bit, and the same counters of the rule."""
+    spec = dataclasses.replace(inprocess.quad_spec(controller, case), duration_us=20_000_000)
+    plant = inprocess.make_plant(spec)
+    control, law = inprocess.make_controllers(spec)
+    arm = inprocess.ArmSide(law, spec.arm, (plant.state.q[6], plant.state.q[7]))
+    backend = inprocess.QuadBackend(spec, plant.state,
+                                    autopilot=inprocess.ScenarioAutopilot(spec, control, plant.state), arm=arm)
+    loop.run(plant, backend, steps=spec.duration_us // spec.step_us, diverged=inprocess._diverged)
+    ref = inprocess.QuadBackend(spec, inprocess.make_plant(spec).state)
+    assert isinstance(ref.arm, inprocess.LockstepArmSide)
+    ref_plant = inprocess.make_plant(spec)
+    loop.run(ref_plant, ref, steps=spec.duration_us // spec.step_us, diverged=inprocess._diverged)
+    for name in ("q", "motor", "torque", "shaped", "att_target"):
+        np.testing.assert_array_equal(getattr(backend.rec, name), getattr(ref.rec, name))
+    assert arm.counters["setpoints"] > 10 and arm.counters["no_vehicle_state"] == 1
+    assert {k: v for k, v in arm.counters.items() if v} == {k: v for k, v in ref.arm.counters.items() if v}
 
 
 class RecordingAutopilot:

@@ -49,7 +49,7 @@ import numpy as np
 
 from arm_controller.config import ArmConfig
 from arm_controller.inputs import InputPolicy
-from arm_controller.targets import JointTargets
+from arm_controller.targets import JointTargets, apply_setpoint
 from autopilot.arm_link import setpoint_due
 from autopilot.control_step import ControlStep, StateIntake
 from uam_sitl.control.cascade import FlightController, FullyActuatedController
@@ -344,17 +344,90 @@ class ArmSide:
         return self.law.update(arm_state.time_us, arm_state, chosen.vehicle_state, chosen.setpoint)
 
 
+class LockstepArmSide:
+    """:class:`ArmSide` for inputs that come in lockstep, without the stamp machinery around the rule.
+
+    The same ``push`` / ``answer`` / ``counters``, the same law calls: the rule is the contract's
+    (``lockstep.setpoints_due``, ``lockstep.joint_control_vehicle_state``) and the targets the arm
+    controller's (``arm_controller.targets.apply_setpoint``), applied to what the in-process loop
+    hands over. What it leaves out, ``InputPolicy``'s time-ordered buffers, its refusal of stamps
+    from beyond the next step and its reset on a clock that goes back, has nothing to do when the
+    inputs come as the loop hands them over: each arm state newer than the last, each input pushed
+    after an arm state, in time order, stamped at most one step after it (at it while the step is
+    not known yet), and the newest vehicle state stamped before the arm state it answers (so it is
+    the one the rule picks). Anything else raises ValueError. ``tests/unit/test_plant_loop.py``
+    compares the two: law calls and counters.
+    """
+
+    def __init__(self, law, arm: ArmConfig, joints=(0.0, 0.0)):
+        self.law = law
+        self.config = arm
+        self.counters = collections.Counter()
+        self.targets = JointTargets(float(joints[0]), float(joints[1]))
+        self._max_age_us = arm.max_vehicle_state_age_us
+        self._vehicle_states: tuple = ()  # the newest vehicle state pushed (in a 1-tuple), or none
+        self._setpoints: list = []  # pushed, not yet applied, oldest first
+        self._prev_us: int | None = None  # the last arm state answered (t_{k-1})
+        self._limit_us: int | None = None  # the latest stamp an input may have
+
+    def _check(self, sample, newest) -> None:
+        if self._limit_us is None or sample.time_us > self._limit_us or (
+                newest is not None and sample.time_us <= newest.time_us):
+            raise ValueError(f"input stamped {sample.time_us} us out of lockstep (last arm state "
+                             f"{self._prev_us} us, newest input {None if newest is None else newest.time_us})")
+
+    def push(self, vehicle_state: codec.VehicleState, setpoint: codec.ArmSetpoint | None) -> None:
+        """As :meth:`ArmSide.push`, for inputs in lockstep (class docstring)."""
+        if setpoint is not None:
+            self._check(setpoint, self._setpoints[-1] if self._setpoints else None)
+            self.counters["setpoints"] += 1
+            self._setpoints.append(setpoint)
+        self._check(vehicle_state, self._vehicle_states[0] if self._vehicle_states else None)
+        self.counters["vehicle_states"] += 1
+        self._vehicle_states = (vehicle_state,)
+
+    def answer(self, arm_state: codec.ArmState):
+        """The joint torques (N m) answering the plant's arm state of t_k (newer than the last one)."""
+        t = arm_state.time_us
+        prev = self._prev_us
+        if prev is not None and t <= prev:
+            raise ValueError(f"arm state of {t} us not after the last one answered ({prev} us)")
+        states = self._vehicle_states
+        if states and states[0].time_us >= t:
+            raise ValueError(f"the newest vehicle state ({states[0].time_us} us) is not before the arm state {t} us")
+        counters = self.counters
+        counters["arm_states"] += 1
+        if self._setpoints:
+            due = lockstep.setpoints_due(self._setpoints, t)
+            del self._setpoints[:len(due)]
+            for sp in due:
+                self.targets, clamped = apply_setpoint(self.targets, sp, self.config)
+                if math.isnan(sp.q1) or math.isnan(sp.q2):
+                    counters["nan_targets"] += math.isnan(sp.q1) + math.isnan(sp.q2)
+                if clamped:
+                    counters["clamped_targets"] += len(clamped)
+        vs = lockstep.joint_control_vehicle_state(states, t, self._max_age_us)
+        if vs is None:
+            counters["no_vehicle_state"] += 1
+        elif prev is not None and vs.time_us < prev:
+            counters["older_vehicle_state"] += 1
+        self._prev_us = t
+        self._limit_us = t if prev is None else 2 * t - prev  # one step on (InputPolicy's refusal bound)
+        return self.law.update(t, arm_state, vs, self.targets.as_setpoint(t))
+
+
 class QuadBackend(plant_loop.Backend):
     """The in-process backend of the quad (module docstring, steps 1-3), recording every step.
 
     ``autopilot`` (``step(t_us, estimate, arm_state) -> AutopilotStep``) and ``arm`` (``push``,
-    ``answer``) default to :class:`ScenarioAutopilot` and :class:`ArmSide` on ``make_controllers``."""
+    ``answer``) default to :class:`ScenarioAutopilot` and :class:`LockstepArmSide` (the rule of
+    :class:`ArmSide` without its buffers) on ``make_controllers``."""
 
     def __init__(self, spec: RunSpec, initial, *, autopilot=None, arm=None):
         if autopilot is None or arm is None:
             control, law = make_controllers(spec)
             autopilot = autopilot if autopilot is not None else ScenarioAutopilot(spec, control, initial)
-            arm = arm if arm is not None else ArmSide(law, spec.arm, (initial.q[6], initial.q[7]))
+            arm = arm if arm is not None else LockstepArmSide(law, spec.arm, (initial.q[6], initial.q[7]))
         self.autopilot = autopilot
         self.arm = arm
         self.t0 = initial.time_us
