@@ -195,3 +195,34 @@ def test_setpoint_path_converts_ned_targets_to_the_model_frame_and_shapes_them()
     path.set_joint_targets(0, 0.4, math.nan)
     sp = path.arm_setpoint(2_000_000)
     assert (sp.q1, sp.q2, sp.dq1) == (pytest.approx(0.4), 0.0, 0.0)
+
+
+def _same_references(a, b):
+    (ra, sa), (rb, sb) = a, b
+    for name in ("pos", "vel", "acc", "joint_acc"):
+        np.testing.assert_array_equal(getattr(ra, name), getattr(rb, name))
+    assert (ra.yaw, ra.yaw_rate, ra.yaw_acc) == (rb.yaw, rb.yaw_rate, rb.yaw_acc)
+    assert sa == sb
+
+
+def test_setpoint_path_references_are_the_shapers_samples_at_rest_and_in_transition():
+    """``references`` hands out its FlightReference at rest again; the values are always those of
+    the shapers sampled then (``flight_reference``, ``arm_setpoint``), across new targets and resets."""
+    from uam_sitl.control.reference import SetpointPath
+
+    path = SetpointPath(1.0, (0.0, 0.0, 0.0, 0.0), (0.1, 0.2))
+    events = {300_000: lambda t: path.set_vehicle_target_ned(t, 1.0, 0.0, -1.0, 0.2),
+              1_700_000: lambda t: path.set_joint_targets(t, 0.4, math.nan),
+              3_000_000: lambda t: path.reset((0.5, 0.0, 1.0, 0.0), (0.0, 0.0)),
+              3_500_000: lambda t: path.set_joint_targets(t, 0.0, 0.0),  # no change: still at rest
+              4_000_000: lambda t: path.vehicle.set_target(t, np.array([0.5, 0.0, 2.0, 0.0]))}
+    reused = 0
+    last = None
+    for t in range(0, 6_000_000, 100_000):
+        if t in events:
+            events[t](t)
+        got = path.references(t)
+        _same_references(got, (path.flight_reference(t), path.arm_setpoint(t)))
+        reused += last is not None and got[0] is last
+        last = got[0]
+    assert reused > 20  # the steps at rest reuse it

@@ -320,3 +320,22 @@ def test_ideal_run_stops_as_diverged_when_its_plant_fails():
     backend.ctrl = NanController()
     end = loop.run(plant, backend, steps=10, diverged=inprocess._diverged)
     assert end.diverged and end.steps == 0 and backend.rec.n == 1
+
+
+def test_arm_state_of_is_the_sensors_arm_state():
+    """The in-process loop's arm state is ``sensors.arm_state_from_state``'s, bounded values included."""
+    from uam_sitl.plant.sensors import arm_state_from_state
+
+    rng = np.random.default_rng(7)
+    specials = [math.nan, math.inf, -math.inf, 2.0e4, -3.0e6, 1.0e3, -0.0]
+    for k in range(400):
+        q, dq, tau = rng.normal(0.0, 1.0, 8), rng.normal(0.0, 1.0, 8), rng.normal(0.0, 0.1, 2)
+        if k % 2:  # some values out of their limits (one or many), elsewhere in the state too
+            for _ in range(1 + k % 5):
+                arr = (q, dq, tau)[rng.integers(3)]
+                arr[rng.integers(len(arr))] = specials[rng.integers(len(specials))]
+        st = PlantState(10_000 * k, q, dq, rng.normal(0.0, 1.0, 8), np.zeros(4), np.zeros(4), tau, np.zeros(8),
+                        False)
+        ours, theirs = inprocess.arm_state_of(st), arm_state_from_state(st)
+        assert ours == theirs  # bounded: never NaN
+        assert [math.copysign(1.0, v) for v in ours[1:7]] == [math.copysign(1.0, v) for v in theirs[1:7]]

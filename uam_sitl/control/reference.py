@@ -63,6 +63,9 @@ class SetpointPath:
     def __init__(self, shaping_s: float, initial=(0.0, 0.0, 0.0, 0.0), joints=(0.0, 0.0)):
         self.vehicle = Shaper(4, shaping_s, initial)
         self.joints = Shaper(2, shaping_s, joints)
+        # ``references`` at rest (no transition running): (key, FlightReference, the joints' setpoint
+        # values); the key is the shapers and their ``changes``, so a new target or a reset misses it
+        self._at_rest: tuple | None = None
 
     def set_duration(self, shaping_s: float) -> None:
         """Change the shaping time of the next transitions."""
@@ -95,12 +98,23 @@ class SetpointPath:
         return FlightReference(p[0:3], v[0:3], a[0:3], float(p[3]), float(v[3]), float(a[3]), ddqj)
 
     def references(self, t_us: int) -> tuple[FlightReference, codec.ArmSetpoint]:
-        """``flight_reference(t_us)`` and ``arm_setpoint(t_us)`` of one tick, each shaper sampled once."""
-        p, v, a = self.vehicle.sample(t_us)
-        q, dq, ddq = self.joints.sample(t_us)
-        return (FlightReference(p[0:3], v[0:3], a[0:3], float(p[3]), float(v[3]), float(a[3]), ddq),
-                codec.ArmSetpoint(t_us, float(q[0]), float(q[1]), float(dq[0]), float(dq[1]),
-                                  float(ddq[0]), float(ddq[1])))
+        """``flight_reference(t_us)`` and ``arm_setpoint(t_us)`` of one tick, each shaper sampled once.
+
+        While both shapers rest on their targets the samples do not change: the FlightReference of
+        the first tick at rest is handed out again (its arrays are read, never written, by its users)."""
+        veh, jts = self.vehicle, self.joints
+        at_rest = t_us >= veh.idle_from_us and t_us >= jts.idle_from_us
+        if at_rest:
+            cached = self._at_rest
+            if cached is not None and cached[0] == (veh, veh.changes, jts, jts.changes):
+                return cached[1], codec.ArmSetpoint(t_us, *cached[2])
+        p, v, a = veh.sample(t_us)
+        q, dq, ddq = jts.sample(t_us)
+        ref = FlightReference(p[0:3], v[0:3], a[0:3], float(p[3]), float(v[3]), float(a[3]), ddq)
+        joints = (float(q[0]), float(q[1]), float(dq[0]), float(dq[1]), float(ddq[0]), float(ddq[1]))
+        if at_rest:
+            self._at_rest = ((veh, veh.changes, jts, jts.changes), ref, joints)
+        return ref, codec.ArmSetpoint(t_us, *joints)
 
     def arm_setpoint(self, t_us: int) -> codec.ArmSetpoint:
         """The joints' shaped reference at ``t_us`` as published on ``uam/S/arm/setpoint``."""

@@ -56,10 +56,18 @@ class Shaper:
         self._coef = np.zeros((self.n, 6))
         self._coef[:, 0] = init
         self._idle_from_us = -(1 << 62)  # from this sim time on no transition is running
+        self.changes = 0  # counts the changes of targets and the resets: what a cache of samples keys on
+
+    @property
+    def idle_from_us(self) -> int:
+        """Sim time (us) from which no transition runs: ``sample`` gives the targets at rest."""
+        return self._idle_from_us
 
     def reset(self, position) -> None:
         """Rest at ``position`` (all channels), no transition running."""
+        changes = self.changes
         self.__init__(self.n, self.duration_s, position)
+        self.changes = changes + 1
 
     def set_duration(self, duration_s: float) -> None:
         """Change the transition time of the next transitions (running ones finish as started)."""
@@ -76,6 +84,7 @@ class Shaper:
         if not changed.any():
             return
         pos, vel, acc = self.sample(t_us)
+        self.changes += 1
         for i in np.flatnonzero(changed):
             self.target[i] = target[i]
             self._start_us[i] = t_us

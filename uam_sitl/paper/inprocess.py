@@ -6,7 +6,8 @@ step and ordering"). For step k at sim time t_k (integer microseconds), :class:`
 
 1. passes the plant's state at t_k through ``uam_sitl.plant.sensors.odometry_from_state`` (float32
    ODOMETRY) and ``uam_sitl.control.estimator.estimate_from_odometry``, exactly as the autopilot sees
-   it, and ``sensors.arm_state_from_state`` (the plant's ``uam/S/arm/state``);
+   it, and the arm state ``sensors.arm_state_from_state`` gives (:func:`arm_state_of`: the plant's
+   ``uam/S/arm/state``);
 2. :class:`ScenarioAutopilot`: the scenario driver, which stands in for the autopilot's mission and
    commander (it stays here: the autopilot has no scenario). The scenario's raw targets
    (``uam_sitl.scenario.sequence.paper_targets``, times from the start of the sequence = the arming
@@ -63,7 +64,8 @@ from uam_sitl.scenario import cases, sequence as scenario
 from uam_sitl.model.dynamics import RobotModel
 from uam_sitl.plant import loop as plant_loop
 from uam_sitl.plant.plant import PlantConfig
-from uam_sitl.plant.sensors import SensorNoise, arm_state_from_state, noisy_odometry, odometry_from_state
+from uam_sitl.plant.sensors import (ANGLE_LIMIT_RAD, RATE_LIMIT, TORQUE_LIMIT_NM, SensorNoise, noisy_odometry,
+                                    odometry_from_state)
 
 CHANNEL_NAMES = tuple(name for name, _attr, _kind in scenario.CHANNELS)  # x, y, z, yaw, q1, q2
 
@@ -231,6 +233,28 @@ def estimate_source(noise_seed: int | None):
     rng = np.random.default_rng(noise_seed)
     noise = SensorNoise()
     return lambda state: estimate_from_odometry(noisy_odometry(odometry_from_state(state), noise, rng))
+
+
+def _bound(v: float, lim: float) -> float:
+    """``v`` as ``sensors.bounded_state`` bounds one value: NaN -> 0, clamped to [-lim, lim]."""
+    if -lim <= v <= lim:
+        return v
+    return 0.0 if v != v else max(-lim, min(lim, v))
+
+
+def arm_state_of(state) -> codec.ArmState:
+    """``sensors.arm_state_from_state(state)`` (no torque stamp), the same values: bounding the
+    state bounds each value on its own, so only the six the arm state carries are looked at."""
+    _x, _y, _z, _phi, _theta, _psi, q1, q2 = state.q.tolist()
+    dq = state.dq.tolist()
+    tau1, tau2 = state.joint_torque.tolist()
+    dq1, dq2 = dq[6], dq[7]
+    a, r, m = ANGLE_LIMIT_RAD, RATE_LIMIT, TORQUE_LIMIT_NM
+    if not (-a <= q1 <= a and -a <= q2 <= a and -r <= dq1 <= r and -r <= dq2 <= r
+            and -m <= tau1 <= m and -m <= tau2 <= m):  # NaN fails here too
+        q1, q2, dq1, dq2 = _bound(q1, a), _bound(q2, a), _bound(dq1, r), _bound(dq2, r)
+        tau1, tau2 = _bound(tau1, m), _bound(tau2, m)
+    return codec.ArmState(state.time_us, q1, q2, dq1, dq2, tau1, tau2, 0)
 
 
 def make_controllers(spec: RunSpec):
@@ -439,7 +463,7 @@ class QuadBackend(plant_loop.Backend):
     def exchange(self, state):
         t = state.time_us
         est = self._estimate(state)
-        arm_state = arm_state_from_state(state)
+        arm_state = arm_state_of(state)
         used = lockstep.flight_control_arm_state(self._arm_states, t)
         if used is None:  # the run's first step: the one of t_k (at rest, the same state)
             used = arm_state
