@@ -339,3 +339,68 @@ def test_arm_state_of_is_the_sensors_arm_state():
         ours, theirs = inprocess.arm_state_of(st), arm_state_from_state(st)
         assert ours == theirs  # bounded: never NaN
         assert [math.copysign(1.0, v) for v in ours[1:7]] == [math.copysign(1.0, v) for v in theirs[1:7]]
+
+
+def _same_autopilot_step(a, b):
+    for name in ("motor_commands", "attitude_target", "raw"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert a.vehicle_state == b.vehicle_state and a.arm_setpoint == b.arm_setpoint
+    np.testing.assert_array_equal(a.reference.pos, b.reference.pos)
+
+
+def test_inline_autopilot_steps_as_the_autopilots_intake_and_control_step(monkeypatch):
+    """Step by step on the same inputs, bad ones included (non-finite estimates and arm states, no
+    arm state, a tick with a non-finite output): InlineAutopilot's outputs and counters are
+    ScenarioAutopilot's (the autopilot's StateIntake and ControlStep)."""
+    from uam_sitl.control import kernels
+    from uam_sitl.control.estimator import Estimate
+
+    spec = inprocess.quad_spec("ismc", 1)
+    initial = inprocess.make_plant(spec).state
+    (c1, _), (c2, _) = inprocess.make_controllers(spec), inprocess.make_controllers(spec)
+    theirs, ours = inprocess.ScenarioAutopilot(spec, c1, initial), inprocess.InlineAutopilot(spec, c2, initial)
+    real = kernels.flight_kernel
+    poisoned = {60_000, 61_000}  # the kernel's output at these ticks: NaN motor commands
+
+    def kernel(*args):
+        out = real(*args)
+        if times[-1] in poisoned:
+            out[0:2] = np.nan
+        return out
+
+    monkeypatch.setattr(kernels, "flight_kernel", kernel)
+    rng = np.random.default_rng(11)
+    times = []
+    for k in range(120):
+        t = k * 1_000
+        times.append(t)
+        pose = np.array([0.0, 0.0, 0.001 * k, 0.0, 0.0, 0.0]) + rng.normal(0.0, 0.01, 6)
+        rates = rng.normal(0.0, 0.1, 6)
+        if k in (20, 21, 45):
+            pose[k % 6] = (math.nan, math.inf)[k % 2]
+        est = None if k == 2 else Estimate(t, pose, rates)
+        arm = None if k == 0 else codec.ArmState(t - 1_000, 0.01 * k, -0.01 * k, 0.1, 0.0, 0.0, 0.0)
+        if k in (30, 70):
+            arm = arm._replace(dq1=math.nan)
+        _same_autopilot_step(ours.step(t, est, arm), theirs.step(t, est, arm))
+    assert ours.counters == theirs.intake.counters
+    assert ours.counters["bad_estimates"] == 4 and ours.counters["bad_arm_states"] == 2
+    assert c2.counters == c1.counters and c1.counters["controller_nonfinite"] == 2
+
+
+@pytest.mark.parametrize("controller,case,noise_seed", [("ismc", 2, None), ("smc", 3, 5)])
+def test_inline_autopilot_flies_as_the_scenario_autopilot(controller, case, noise_seed):
+    """A flight with ScenarioAutopilot (the autopilot's StateIntake and ControlStep) and one with
+    InlineAutopilot (the default of run_quad): the same series, bit for bit, and the same counters."""
+    spec = dataclasses.replace(inprocess.quad_spec(controller, case), duration_us=20_000_000, noise_seed=noise_seed)
+    plant = inprocess.make_plant(spec)
+    control, _law = inprocess.make_controllers(spec)
+    ap = inprocess.ScenarioAutopilot(spec, control, plant.state)
+    backend = inprocess.QuadBackend(spec, plant.state, autopilot=ap)
+    loop.run(plant, backend, steps=spec.duration_us // spec.step_us, diverged=inprocess._diverged)
+    ref = inprocess.QuadBackend(spec, inprocess.make_plant(spec).state)
+    assert isinstance(ref.autopilot, inprocess.InlineAutopilot)
+    loop.run(inprocess.make_plant(spec), ref, steps=spec.duration_us // spec.step_us, diverged=inprocess._diverged)
+    for name in ("q", "motor", "torque", "shaped", "raw", "att_target"):
+        np.testing.assert_array_equal(getattr(backend.rec, name), getattr(ref.rec, name))
+    assert ref.autopilot.counters == ap.intake.counters and ap.intake.counters["steps"] == 2000

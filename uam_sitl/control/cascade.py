@@ -129,7 +129,12 @@ class FlightController:
             c.limits.max_tilt_rad, float(c.attitude_feedforward), float(c.motor_lag_compensation),
             0.0 if c.joint_feedforward == "full" else 1.0, c.rotors.kf, c.rotors.tau_motor,
             c.rotors.omega_max, self.allocator.f_max])
-        self._kref = np.zeros(kernels.FLIGHT_REF)
+        self._zeros2 = np.zeros(2)
+
+    @property
+    def compiled(self) -> bool:
+        """The tick runs compiled (built-in laws and model): :meth:`tick` is there."""
+        return self._kcfg is not None
 
     def reset(self) -> None:
         """Zero the integrals and the memory of the last tick."""
@@ -180,24 +185,22 @@ class FlightController:
         """
         if self._kcfg is None:
             return self.update_python(t_us, estimate, joints, ref)
+        out = self.tick(t_us, estimate.pose, estimate.rates, joints, ref)
+        return FlightOutput(out[0:4], float(out[4]), out[5:8], out[8:11], out[11:17], out[17:21] != 0.0)
+
+    def tick(self, t_us: int, pose, rates, joints, ref: FlightReference) -> np.ndarray:
+        """``update``'s compiled tick (``compiled`` only) on the estimate's pose and rates (6,): its
+        output as ``kernels.flight_kernel`` packs it (``kernels.FLIGHT_OUT``), a new array."""
         dt = self._dt(t_us)
-        r = self._kref
-        r[0:3] = ref.pos
-        r[3:6] = ref.vel
-        r[6:9] = ref.acc
-        r[9], r[10], r[11] = ref.yaw, ref.yaw_rate, ref.yaw_acc
-        if ref.joint_acc is None:
-            r[12] = r[13] = 0.0
-        else:
-            r[12:14] = ref.joint_acc
         pl, al = self.pos_law, self.att_law
         out = kernels.flight_kernel(
             self.model.id, self.model.p, pl.KIND, pl._g, pl.integral, pl._last_v, pl.last_clipped, pl.last_s,
             pl.integral_limit, self._accel_limit, al.KIND, al._g, al.integral, al._last_v, al.last_clipped,
             al.last_s, al.integral_limit, self._mem, self._kcfg, self.allocator.B, self.allocator.A, dt,
-            estimate.pose, estimate.rates, np.asarray(joints, dtype=np.float64), r)
+            pose, rates, np.asarray(joints, dtype=np.float64), ref.pos, ref.vel, ref.acc, float(ref.yaw),
+            float(ref.yaw_rate), float(ref.yaw_acc), self._zeros2 if ref.joint_acc is None else ref.joint_acc)
         self._alpha = out[14:17]
-        return FlightOutput(out[0:4], float(out[4]), out[5:8], out[8:11], out[11:17], out[17:21] != 0.0)
+        return out
 
     def update_python(self, t_us: int, estimate, joints, ref: FlightReference) -> FlightOutput:
         """``update`` in plain Python and numpy, for any ``ControlLaw`` (the reference of the compiled tick)."""

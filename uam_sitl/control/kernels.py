@@ -19,9 +19,6 @@ allocation's saturation flags of [T, tau_x, tau_y, tau_z] (0/1).
 Schur-complement attitude inertia (0/1: the joint controller does not cancel alpha), kf (N s^2),
 tau_motor (s), omega_max (rad/s), largest rotor thrust (N)].
 
-``FLIGHT_REF`` (model frame, world NWU z-up): [pos (3) m, vel (3) m/s, acc (3) m/s^2, yaw rad,
-yaw rate rad/s, yaw acc rad/s^2, joint acc (2) rad/s^2].
-
 ``FLIGHT_OUT``: [motor commands (4) 0..1, thrust N, moments (3) N m body FLU, attitude target (3)
 rad, expected accel (6) of x, y, z, phi, theta, psi, saturated (4) 0/1].
 """
@@ -40,7 +37,6 @@ from uam_sitl.model.dynamics import mass_and_bias
 
 FLIGHT_MEM = 15
 FLIGHT_CFG = 8
-FLIGHT_REF = 14
 FLIGHT_OUT = 21
 TWO_PI = 2.0 * math.pi
 
@@ -121,14 +117,17 @@ def attitude_from_force(fx_w, fy_w, fz_w, yaw, max_tilt):
 @njit(cache=True)
 def flight_kernel(mid, p, pos_kind, pos_g, pos_int, pos_last_v, pos_clip, pos_s, pos_ilim, acc_lim,
                   att_kind, att_g, att_int, att_last_v, att_clip, att_s, att_ilim,
-                  mem, cfg, B, A, dt, pose, rates, joints, ref):
+                  mem, cfg, B, A, dt, pose, rates, joints, ref_pos, ref_vel, ref_acc, ref_yaw, ref_yaw_rate,
+                  ref_yaw_acc, ref_joint_acc):
     """One tick of the cascade (module docstring; ``cascade`` gives the maths): a new ``FLIGHT_OUT`` array.
 
     mid, p: the internal model (``RobotModel.id``, ``.p``). pos_* / att_*: the position and
     attitude laws' kind, gains and state (``laws._Law``: integral, last output, clipped flags,
     sliding variable; updated in place) and integral bounds; acc_lim (3,): |a| bound (m/s^2).
-    mem, cfg, ref: the layouts of the module docstring. B, A: the allocation's inverse and
-    wrench matrices. dt: s since the last tick. pose, rates (6,), joints [q1, q2, dq1, dq2].
+    mem, cfg: the layouts of the module docstring. B, A: the allocation's inverse and wrench
+    matrices. dt: s since the last tick. pose, rates (6,), joints [q1, q2, dq1, dq2]. ref_*: the
+    fields of the ``FlightReference`` (model frame, world NWU z-up): pos, vel, acc (3,) m, m/s,
+    m/s^2; yaw rad, yaw rate rad/s, yaw acc rad/s^2; joint acc (2,) rad/s^2.
     """
     q = np.empty(8)
     dq = np.empty(8)
@@ -137,7 +136,7 @@ def flight_kernel(mid, p, pos_kind, pos_g, pos_int, pos_last_v, pos_clip, pos_s,
         dq[i] = rates[i]
     q[6], q[7], dq[6], dq[7] = joints[0], joints[1], joints[2], joints[3]
     D, h = mass_and_bias(mid, q, dq, p)
-    ddq_j = ref[12:14].copy()
+    ddq_j = ref_joint_acc.copy()
     M = D[0:6, 0:6]
     hv = h[0:6] + matvec(D[0:6, 6:8], ddq_j)
     if cfg[3] == 0.0:
@@ -158,14 +157,14 @@ def flight_kernel(mid, p, pos_kind, pos_g, pos_int, pos_last_v, pos_clip, pos_s,
     freeze_p[0] = tilt
     freeze_p[1] = tilt
     freeze_p[2] = mem[11] != 0.0
-    e_p = ref[0:3] - q[0:3]
-    de_p = ref[3:6] - dq[0:3]
-    a = law_kernel(pos_kind, pos_g, e_p, de_p, ref[6:9].copy(), pos_int, pos_last_v, pos_clip, freeze_p,
+    e_p = ref_pos - q[0:3]
+    de_p = ref_vel - dq[0:3]
+    a = law_kernel(pos_kind, pos_g, e_p, de_p, ref_acc.copy(), pos_int, pos_last_v, pos_clip, freeze_p,
                    acc_lim, dt, pos_ilim, pos_s)
     F = matvec(M[0:3, 0:3], a) + hv[0:3]
 
     # 2. attitude target and thrust
-    yaw = ref[9]
+    yaw = ref_yaw
     phi_d, theta_d, clipped = attitude_from_force(F[0], F[1], F[2], yaw, cfg[0])
     mem[0] = 1.0 if clipped else 0.0
     cf, sf = math.cos(q[3]), math.sin(q[3])
@@ -194,9 +193,9 @@ def flight_kernel(mid, p, pos_kind, pos_g, pos_int, pos_last_v, pos_clip, pos_s,
     de_a = np.empty(3)
     de_a[0] = rate0 - dq[3]
     de_a[1] = rate1 - dq[4]
-    de_a[2] = ref[10] - dq[5]
+    de_a[2] = ref_yaw_rate - dq[5]
     dd_a = np.empty(3)
-    dd_a[0], dd_a[1], dd_a[2] = acc0, acc1, ref[11]
+    dd_a[0], dd_a[1], dd_a[2] = acc0, acc1, ref_yaw_acc
     freeze_a = np.empty(3, dtype=np.bool_)
     for i in range(3):
         freeze_a[i] = mem[12 + i] != 0.0

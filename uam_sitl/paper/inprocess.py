@@ -52,6 +52,7 @@ from arm_controller.config import ArmConfig
 from arm_controller.inputs import InputPolicy
 from arm_controller.targets import JointTargets, apply_setpoint
 from autopilot.arm_link import setpoint_due
+from autopilot import control_step
 from autopilot.control_step import ControlStep, StateIntake
 from uam_sitl.control.cascade import FlightController, FullyActuatedController
 from uam_sitl.control.config import ControlConfig
@@ -327,6 +328,76 @@ class ScenarioAutopilot:
                              self.raw)
 
 
+class InlineAutopilot(ScenarioAutopilot):
+    """:class:`ScenarioAutopilot` with the autopilot's ``StateIntake`` and ``ControlStep`` written
+    out around the compiled tick (``FlightController.tick``), for a controller that has one.
+
+    The same step, the same results: the estimate taken when finite (else the last finite one, and
+    the step idle: motors off, the controller reset), the joints of the last finite arm state, the
+    motor commands clamped to 0..1 when the tick's output is finite (else counted in
+    ``control.counters``, logged, the controller reset, NaN made 0), the vehicle state with the
+    expected acceleration. ``counters``: ``StateIntake``'s. ``tests/unit/test_plant_loop.py``
+    compares the two, step by step and over flights.
+    """
+
+    def __init__(self, spec: RunSpec, control: ControlStep, initial):
+        super().__init__(spec, control, initial)
+        self.controller = control.controller
+        if not self.controller.compiled:
+            raise ValueError("InlineAutopilot needs a flight controller with a compiled tick")
+        self.counters = {"steps": 0, "bad_estimates": 0, "bad_arm_states": 0}
+        self.estimate = None  # the last finite estimate
+        self.joints = np.zeros(4)  # q1, q2, dq1, dq2 of the last finite arm state
+
+    def step(self, t_us: int, estimate, arm_state: codec.ArmState) -> AutopilotStep:
+        """As :meth:`ScenarioAutopilot.step`."""
+        fc = self.controller
+        if t_us == self.t0:
+            fc.reset()
+        if self._next < len(self.targets):
+            self._switch_targets(t_us)
+        counters = self.counters
+        counters["steps"] += 1
+        isfinite = math.isfinite
+        ok = estimate is not None and isfinite(sum(estimate.pose.tolist()) + sum(estimate.rates.tolist()))
+        if ok:
+            self.estimate = estimate
+        else:
+            counters["bad_estimates"] += 1
+        if arm_state is not None:
+            a = arm_state
+            if isfinite(a.q1) and isfinite(a.q2) and isfinite(a.dq1) and isfinite(a.dq2):
+                self.joints = np.array([a.q1, a.q2, a.dq1, a.dq2], dtype=float)
+            else:
+                counters["bad_arm_states"] += 1
+        ref, arm_sp = self.path.references(t_us)
+        est = self.estimate
+        if not ok:
+            motors = np.zeros(4)
+            fc.reset()
+            accel = (0.0,) * 6
+            attitude = np.zeros(3)
+        else:
+            out = fc.tick(t_us, est.pose, est.rates, self.joints, ref)
+            raw = out[0:4]
+            accel_list = out[11:17].tolist()
+            if isfinite(sum(raw.tolist()) + sum(accel_list)):
+                motors = np.minimum(np.maximum(raw, 0.0), 1.0)
+                accel = tuple(accel_list)
+            else:
+                self.control.counters["controller_nonfinite"] += 1
+                control_step.log.error("flight controller gave non-finite output at %d us: %s", t_us, raw)
+                fc.reset()
+                motors = np.clip(np.nan_to_num(raw, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
+                accel = tuple(np.nan_to_num(out[11:17], nan=0.0, posinf=0.0, neginf=0.0).tolist())
+            attitude = out[8:11]
+        if est is not None:
+            pose, rates = tuple(est.pose.tolist()), tuple(est.rates.tolist())
+        else:
+            pose, rates = (0.0,) * 6, (0.0,) * 6
+        return AutopilotStep(motors, codec.VehicleState(t_us, pose, rates, accel), arm_sp, ref, attitude, self.raw)
+
+
 class _UncontendedLock(_thread.RLock):
     """The lock of an ``InputPolicy`` only one thread ever calls: re-entrant like the
     ``threading.Condition`` it stands for, with a ``notify_all`` that has nobody to wake (in-process
@@ -444,13 +515,16 @@ class QuadBackend(plant_loop.Backend):
     """The in-process backend of the quad (module docstring, steps 1-3), recording every step.
 
     ``autopilot`` (``step(t_us, estimate, arm_state) -> AutopilotStep``) and ``arm`` (``push``,
-    ``answer``) default to :class:`ScenarioAutopilot` and :class:`LockstepArmSide` (the rule of
-    :class:`ArmSide` without its buffers) on ``make_controllers``."""
+    ``answer``) default to :class:`InlineAutopilot` (:class:`ScenarioAutopilot` for a flight
+    controller without a compiled tick) and :class:`LockstepArmSide` (the rule of :class:`ArmSide`
+    without its buffers) on ``make_controllers``."""
 
     def __init__(self, spec: RunSpec, initial, *, autopilot=None, arm=None):
         if autopilot is None or arm is None:
             control, law = make_controllers(spec)
-            autopilot = autopilot if autopilot is not None else ScenarioAutopilot(spec, control, initial)
+            if autopilot is None:
+                inline = control.controller.compiled
+                autopilot = (InlineAutopilot if inline else ScenarioAutopilot)(spec, control, initial)
             arm = arm if arm is not None else LockstepArmSide(law, spec.arm, (initial.q[6], initial.q[7]))
         self.autopilot = autopilot
         self.arm = arm
