@@ -119,3 +119,32 @@ def test_a_plug_in_law_takes_the_python_path():
     plain = FlightController(ControlConfig(), MODEL).update(0, est, joints, ref)
     assert not np.allclose(out.expected_accel[0:3], plain.expected_accel[0:3])
     np.testing.assert_allclose(out.expected_accel[0:3], 2.0 * plain.expected_accel[0:3], rtol=1e-12)
+
+
+def test_checked_commands_are_control_steps_clamp_and_finiteness_test():
+    """``kernels.checked_commands``: the motor commands as ControlStep clamps them
+    (np.minimum(np.maximum(c, 0), 1), signed zeros included) and its finiteness test (Python's sum)."""
+    rng = np.random.default_rng(5)
+    specials = [-0.0, 0.0, -1e-300, 1.0, 1.0 + 1e-16, 2.5, -3.0, math.nan, math.inf, -math.inf, 1e308]
+    for k in range(2000):
+        out = rng.normal(0.5, 0.6, kernels.FLIGHT_OUT)
+        for _ in range(k % 4):
+            out[rng.choice([0, 1, 2, 3, 11, 12, 13, 14, 15, 16])] = specials[rng.integers(len(specials))]
+        motors, finite = kernels.checked_commands(out)
+        raw, accel = out[0:4], out[11:17]
+        assert finite == math.isfinite(sum(raw.tolist()) + sum(accel.tolist()))
+        if finite:
+            expected = np.minimum(np.maximum(raw, 0.0), 1.0)
+            assert motors.tobytes() == expected.tobytes()  # bit for bit, the sign of a zero too
+
+
+def test_commanded_tick_is_the_tick_and_its_check():
+    fc = FlightController(ControlConfig(), MODEL)
+    twin = FlightController(ControlConfig(), MODEL)
+    rng = np.random.default_rng(9)
+    for k in range(50):
+        est, joints, ref = _random_tick(rng, k)
+        out, motors, finite = fc.commanded_tick(k * 10_000, est.pose, est.rates, joints, ref)
+        expected = twin.tick(k * 10_000, est.pose, est.rates, joints, ref)
+        assert out.tobytes() == expected.tobytes() and finite
+        assert motors.tobytes() == np.minimum(np.maximum(expected[0:4], 0.0), 1.0).tobytes()

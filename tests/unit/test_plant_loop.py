@@ -348,32 +348,19 @@ def _same_autopilot_step(a, b):
     np.testing.assert_array_equal(a.reference.pos, b.reference.pos)
 
 
-def test_inline_autopilot_steps_as_the_autopilots_intake_and_control_step(monkeypatch):
+def test_inline_autopilot_steps_as_the_autopilots_intake_and_control_step():
     """Step by step on the same inputs, bad ones included (non-finite estimates and arm states, no
-    arm state, a tick with a non-finite output): InlineAutopilot's outputs and counters are
-    ScenarioAutopilot's (the autopilot's StateIntake and ControlStep)."""
-    from uam_sitl.control import kernels
+    arm state, a controller whose output goes non-finite): InlineAutopilot's outputs and counters
+    are ScenarioAutopilot's (the autopilot's StateIntake and ControlStep)."""
     from uam_sitl.control.estimator import Estimate
 
     spec = inprocess.quad_spec("ismc", 1)
     initial = inprocess.make_plant(spec).state
     (c1, _), (c2, _) = inprocess.make_controllers(spec), inprocess.make_controllers(spec)
     theirs, ours = inprocess.ScenarioAutopilot(spec, c1, initial), inprocess.InlineAutopilot(spec, c2, initial)
-    real = kernels.flight_kernel
-    poisoned = {60_000, 61_000}  # the kernel's output at these ticks: NaN motor commands
-
-    def kernel(*args):
-        out = real(*args)
-        if times[-1] in poisoned:
-            out[0:2] = np.nan
-        return out
-
-    monkeypatch.setattr(kernels, "flight_kernel", kernel)
     rng = np.random.default_rng(11)
-    times = []
     for k in range(120):
         t = k * 1_000
-        times.append(t)
         pose = np.array([0.0, 0.0, 0.001 * k, 0.0, 0.0, 0.0]) + rng.normal(0.0, 0.01, 6)
         rates = rng.normal(0.0, 0.1, 6)
         if k in (20, 21, 45):
@@ -382,6 +369,9 @@ def test_inline_autopilot_steps_as_the_autopilots_intake_and_control_step(monkey
         arm = None if k == 0 else codec.ArmState(t - 1_000, 0.01 * k, -0.01 * k, 0.1, 0.0, 0.0, 0.0)
         if k in (30, 70):
             arm = arm._replace(dq1=math.nan)
+        if k in (60, 90):  # a non-finite state inside the position law: non-finite commands
+            for c in (c1, c2):
+                c.controller.pos_law.integral[k % 3] = math.nan
         _same_autopilot_step(ours.step(t, est, arm), theirs.step(t, est, arm))
     assert ours.counters == theirs.intake.counters
     assert ours.counters["bad_estimates"] == 4 and ours.counters["bad_arm_states"] == 2

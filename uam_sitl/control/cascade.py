@@ -191,16 +191,26 @@ class FlightController:
     def tick(self, t_us: int, pose, rates, joints, ref: FlightReference) -> np.ndarray:
         """``update``'s compiled tick (``compiled`` only) on the estimate's pose and rates (6,): its
         output as ``kernels.flight_kernel`` packs it (``kernels.FLIGHT_OUT``), a new array."""
-        dt = self._dt(t_us)
-        pl, al = self.pos_law, self.att_law
-        out = kernels.flight_kernel(
-            self.model.id, self.model.p, pl.KIND, pl._g, pl.integral, pl._last_v, pl.last_clipped, pl.last_s,
-            pl.integral_limit, self._accel_limit, al.KIND, al._g, al.integral, al._last_v, al.last_clipped,
-            al.last_s, al.integral_limit, self._mem, self._kcfg, self.allocator.B, self.allocator.A, dt,
-            pose, rates, np.asarray(joints, dtype=np.float64), ref.pos, ref.vel, ref.acc, float(ref.yaw),
-            float(ref.yaw_rate), float(ref.yaw_acc), self._zeros2 if ref.joint_acc is None else ref.joint_acc)
+        out = kernels.flight_kernel(*self._kernel_args(t_us, pose, rates, joints, ref))
         self._alpha = out[14:17]
         return out
+
+    def commanded_tick(self, t_us: int, pose, rates, joints, ref: FlightReference) -> tuple:
+        """``tick`` and the autopilot's check of its output in one compiled call
+        (``kernels.commanded_flight_kernel``): (output, motor commands clamped to 0..1, finite)."""
+        out, motors, finite = kernels.commanded_flight_kernel(*self._kernel_args(t_us, pose, rates, joints, ref))
+        self._alpha = out[14:17]
+        return out, motors, finite
+
+    def _kernel_args(self, t_us: int, pose, rates, joints, ref: FlightReference) -> tuple:
+        """The arguments of ``kernels.flight_kernel`` for the tick at ``t_us`` (advances ``_dt``)."""
+        dt = self._dt(t_us)
+        pl, al = self.pos_law, self.att_law
+        return (self.model.id, self.model.p, pl.KIND, pl._g, pl.integral, pl._last_v, pl.last_clipped, pl.last_s,
+                pl.integral_limit, self._accel_limit, al.KIND, al._g, al.integral, al._last_v, al.last_clipped,
+                al.last_s, al.integral_limit, self._mem, self._kcfg, self.allocator.B, self.allocator.A, dt,
+                pose, rates, np.asarray(joints, dtype=np.float64), ref.pos, ref.vel, ref.acc, float(ref.yaw),
+                float(ref.yaw_rate), float(ref.yaw_acc), self._zeros2 if ref.joint_acc is None else ref.joint_acc)
 
     def update_python(self, t_us: int, estimate, joints, ref: FlightReference) -> FlightOutput:
         """``update`` in plain Python and numpy, for any ``ControlLaw`` (the reference of the compiled tick)."""

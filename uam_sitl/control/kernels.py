@@ -254,6 +254,46 @@ def flight_kernel(mid, p, pos_kind, pos_g, pos_int, pos_last_v, pos_clip, pos_s,
 
 
 @njit(cache=True)
+def commanded_flight_kernel(mid, p, pos_kind, pos_g, pos_int, pos_last_v, pos_clip, pos_s, pos_ilim, acc_lim,
+                            att_kind, att_g, att_int, att_last_v, att_clip, att_s, att_ilim,
+                            mem, cfg, B, A, dt, pose, rates, joints, ref_pos, ref_vel, ref_acc, ref_yaw,
+                            ref_yaw_rate, ref_yaw_acc, ref_joint_acc):
+    """``flight_kernel`` (the same arguments), then the autopilot's check of its output
+    (``autopilot.control_step.ControlStep.step``) in the same call: (``FLIGHT_OUT`` array, motor
+    commands clamped to 0..1 (4,), finite).
+
+    finite: the motor commands and the expected acceleration are finite, tested as ControlStep
+    tests them (their sum, added left to right from 0 as Python's ``sum`` of floats does). The
+    clamp is ``np.minimum(np.maximum(c, 0.0), 1.0)`` of each finite command, signed zeros as numpy
+    gives them; with finite False the caller does its own clean-up from the raw commands.
+    """
+    out = flight_kernel(mid, p, pos_kind, pos_g, pos_int, pos_last_v, pos_clip, pos_s, pos_ilim, acc_lim,
+                        att_kind, att_g, att_int, att_last_v, att_clip, att_s, att_ilim, mem, cfg, B, A, dt,
+                        pose, rates, joints, ref_pos, ref_vel, ref_acc, ref_yaw, ref_yaw_rate, ref_yaw_acc,
+                        ref_joint_acc)
+    motors, finite = checked_commands(out)
+    return out, motors, finite
+
+
+@njit(cache=True)
+def checked_commands(out):
+    """(motor commands (4,) of a ``FLIGHT_OUT`` array clamped to 0..1, finite): the check of
+    ``commanded_flight_kernel`` (its docstring)."""
+    s_motor = 0.0
+    for i in range(4):
+        s_motor += out[i]
+    s_accel = 0.0
+    for i in range(6):
+        s_accel += out[11 + i]
+    motors = np.empty(4)
+    for i in range(4):
+        v = out[i]
+        v = v if v > 0.0 else 0.0  # np.maximum(v, 0.0): the second when they compare equal (-0.0 -> 0.0)
+        motors[i] = v if v < 1.0 else 1.0  # np.minimum(v, 1.0)
+    return motors, math.isfinite(s_motor + s_accel)
+
+
+@njit(cache=True)
 def joint_kernel(mid, p, kind, g, integral, last_v, clip, s, ilim, dt, has_vehicle, ff, pose, rates,
                  accel, arm, sp, tmax, out):
     """One tick of ``joint.JointController`` with a built-in law; writes the torques (N m) to ``out`` (2,).

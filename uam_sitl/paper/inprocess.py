@@ -330,7 +330,8 @@ class ScenarioAutopilot:
 
 class InlineAutopilot(ScenarioAutopilot):
     """:class:`ScenarioAutopilot` with the autopilot's ``StateIntake`` and ``ControlStep`` written
-    out around the compiled tick (``FlightController.tick``), for a controller that has one.
+    out around the compiled tick (``FlightController.commanded_tick``: the tick and ControlStep's
+    check of its output in one call), for a controller that has one.
 
     The same step, the same results: the estimate taken when finite (else the last finite one, and
     the step idle: motors off, the controller reset), the joints of the last finite arm state, the
@@ -378,13 +379,11 @@ class InlineAutopilot(ScenarioAutopilot):
             accel = (0.0,) * 6
             attitude = np.zeros(3)
         else:
-            out = fc.tick(t_us, est.pose, est.rates, self.joints, ref)
-            raw = out[0:4]
-            accel_list = out[11:17].tolist()
-            if isfinite(sum(raw.tolist()) + sum(accel_list)):
-                motors = np.minimum(np.maximum(raw, 0.0), 1.0)
-                accel = tuple(accel_list)
+            out, motors, finite = fc.commanded_tick(t_us, est.pose, est.rates, self.joints, ref)
+            if finite:
+                accel = tuple(out[11:17].tolist())
             else:
+                raw = out[0:4]
                 self.control.counters["controller_nonfinite"] += 1
                 control_step.log.error("flight controller gave non-finite output at %d us: %s", t_us, raw)
                 fc.reset()
