@@ -144,7 +144,7 @@ def test_commanded_tick_is_the_tick_and_its_check():
     rng = np.random.default_rng(9)
     for k in range(50):
         est, joints, ref = _random_tick(rng, k)
-        out, motors, finite = fc.commanded_tick(k * 10_000, est.pose, est.rates, joints, ref)
+        out, finite = fc.commanded_tick(k * 10_000, est.pose, est.rates, joints, ref)
         expected = twin.tick(k * 10_000, est.pose, est.rates, joints, ref)
-        assert out.tobytes() == expected.tobytes() and finite
-        assert motors.tobytes() == np.minimum(np.maximum(expected[0:4], 0.0), 1.0).tobytes()
+        assert out[4:].tobytes() == expected[4:].tobytes() and finite
+        assert out[0:4].tobytes() == np.minimum(np.maximum(expected[0:4], 0.0), 1.0).tobytes()

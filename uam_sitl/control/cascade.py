@@ -197,10 +197,11 @@ class FlightController:
 
     def commanded_tick(self, t_us: int, pose, rates, joints, ref: FlightReference) -> tuple:
         """``tick`` and the autopilot's check of its output in one compiled call
-        (``kernels.commanded_flight_kernel``): (output, motor commands clamped to 0..1, finite)."""
-        out, motors, finite = kernels.commanded_flight_kernel(*self._kernel_args(t_us, pose, rates, joints, ref))
+        (``kernels.commanded_flight_kernel``): (output, finite), the motor commands in it clamped
+        to 0..1 when finite."""
+        out, finite = kernels.commanded_flight_kernel(*self._kernel_args(t_us, pose, rates, joints, ref))
         self._alpha = out[14:17]
-        return out, motors, finite
+        return out, finite
 
     def _kernel_args(self, t_us: int, pose, rates, joints, ref: FlightReference) -> tuple:
         """The arguments of ``kernels.flight_kernel`` for the tick at ``t_us`` (advances ``_dt``)."""

@@ -47,6 +47,12 @@ class JointController:
         self._arm = np.empty(4)
         self._sp = np.empty(6)
         self._out = np.empty(2)
+        self._kernel_config()
+
+    def _kernel_config(self) -> None:
+        """The compiled tick's constants of ``config``: feed-forward kind, torque limit (N m)."""
+        self._ff = _FEEDFORWARD[self.config.joint_feedforward]
+        self._tmax = self.config.limits.max_joint_torque
 
     def reset(self) -> None:
         self.law.reset()
@@ -60,6 +66,7 @@ class JointController:
             registry.retune(self.law, config, "joint")
             self.law.integral_limit = config.limits.integral_limit_joint
         self.config = config
+        self._kernel_config()
 
     def _dt(self, t_us: int) -> float:
         if self._last_t is None or t_us <= self._last_t:
@@ -94,10 +101,10 @@ class JointController:
             accel = np.asarray(vehicle_state.accel, dtype=np.float64)
         out = self._out
         kernels.joint_kernel(self.model.id, self.model.p, law.KIND, law._g, law.integral, law._last_v,
-                             law.last_clipped, law.last_s, law.integral_limit, dt, has,
-                             _FEEDFORWARD[self.config.joint_feedforward], pose, rates, accel, arm, sp,
-                             self.config.limits.max_joint_torque, out)
-        return float(out[0]), float(out[1])
+                             law.last_clipped, law.last_s, law.integral_limit, dt, has, self._ff, pose, rates,
+                             accel, arm, sp, self._tmax, out)
+        tau1, tau2 = out.tolist()
+        return tau1, tau2
 
     def update_python(self, t_us: int, arm_state, vehicle_state, arm_setpoint) -> tuple[float, float]:
         """``update`` in plain Python and numpy, for any ``ControlLaw`` (the reference of the compiled tick)."""

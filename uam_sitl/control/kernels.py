@@ -259,20 +259,23 @@ def commanded_flight_kernel(mid, p, pos_kind, pos_g, pos_int, pos_last_v, pos_cl
                             mem, cfg, B, A, dt, pose, rates, joints, ref_pos, ref_vel, ref_acc, ref_yaw,
                             ref_yaw_rate, ref_yaw_acc, ref_joint_acc):
     """``flight_kernel`` (the same arguments), then the autopilot's check of its output
-    (``autopilot.control_step.ControlStep.step``) in the same call: (``FLIGHT_OUT`` array, motor
-    commands clamped to 0..1 (4,), finite).
+    (``autopilot.control_step.ControlStep.step``) in the same call: (``FLIGHT_OUT`` array, finite),
+    the motor commands out[0:4] clamped to 0..1 when finite (else the raw ones, for the caller's
+    clean-up).
 
     finite: the motor commands and the expected acceleration are finite, tested as ControlStep
     tests them (their sum, added left to right from 0 as Python's ``sum`` of floats does). The
-    clamp is ``np.minimum(np.maximum(c, 0.0), 1.0)`` of each finite command, signed zeros as numpy
-    gives them; with finite False the caller does its own clean-up from the raw commands.
+    clamp is ``np.minimum(np.maximum(c, 0.0), 1.0)`` of each command, signed zeros as numpy gives
+    them (``checked_commands``).
     """
     out = flight_kernel(mid, p, pos_kind, pos_g, pos_int, pos_last_v, pos_clip, pos_s, pos_ilim, acc_lim,
                         att_kind, att_g, att_int, att_last_v, att_clip, att_s, att_ilim, mem, cfg, B, A, dt,
                         pose, rates, joints, ref_pos, ref_vel, ref_acc, ref_yaw, ref_yaw_rate, ref_yaw_acc,
                         ref_joint_acc)
     motors, finite = checked_commands(out)
-    return out, motors, finite
+    if finite:
+        out[0:4] = motors
+    return out, finite
 
 
 @njit(cache=True)

@@ -379,8 +379,9 @@ class InlineAutopilot(ScenarioAutopilot):
             accel = (0.0,) * 6
             attitude = np.zeros(3)
         else:
-            out, motors, finite = fc.commanded_tick(t_us, est.pose, est.rates, self.joints, ref)
+            out, finite = fc.commanded_tick(t_us, est.pose, est.rates, self.joints, ref)
             if finite:
+                motors = out[0:4]
                 accel = tuple(out[11:17].tolist())
             else:
                 raw = out[0:4]
