@@ -378,6 +378,27 @@ def test_inline_autopilot_steps_as_the_autopilots_intake_and_control_step():
     assert c2.counters == c1.counters and c1.counters["controller_nonfinite"] == 2
 
 
+def test_inline_autopilot_makes_the_exact_estimate_in_its_tick_as_the_loop_does():
+    """``step_state`` on plant states (non-finite ones included) is ``step`` on their exact
+    estimate (``estimate_source(None)``): the same outputs, counters and controller state."""
+    spec = inprocess.quad_spec("pid", 1)
+    initial = inprocess.make_plant(spec).state
+    (c1, _), (c2, _) = inprocess.make_controllers(spec), inprocess.make_controllers(spec)
+    theirs, ours = inprocess.ScenarioAutopilot(spec, c1, initial), inprocess.InlineAutopilot(spec, c2, initial)
+    exact = inprocess.estimate_source(None)
+    rng = np.random.default_rng(12)
+    for k in range(100):
+        q = np.concatenate([[0.0, 0.0, 0.002 * k], rng.normal(0.0, 0.05, 5)])
+        dq = rng.normal(0.0, 0.1, 8)
+        if k in (10, 11, 50):
+            (q, dq)[k % 2][3 + k % 3] = math.nan
+        st = initial._replace(time_us=k * 10_000, q=q, dq=dq)
+        arm = codec.ArmState(st.time_us, q[6], q[7], dq[6], dq[7], 0.0, 0.0)
+        _same_autopilot_step(ours.step_state(st.time_us, st, arm), theirs.step(st.time_us, exact(st), arm))
+        np.testing.assert_array_equal(c2.controller.pos_law.integral, c1.controller.pos_law.integral)
+    assert ours.counters == theirs.intake.counters and ours.counters["bad_estimates"] == 3
+
+
 @pytest.mark.parametrize("controller,case,noise_seed", [("ismc", 2, None), ("smc", 3, 5)])
 def test_inline_autopilot_flies_as_the_scenario_autopilot(controller, case, noise_seed):
     """A flight with ScenarioAutopilot (the autopilot's StateIntake and ControlStep) and one with

@@ -32,6 +32,7 @@ from numba import njit
 
 from uam_sitl.contracts.linalg import matmul, matvec
 from uam_sitl.control.allocation import _allocate_kernel
+from uam_sitl.control.estimator import exact_estimate_kernel
 from uam_sitl.control.laws import law_kernel
 from uam_sitl.model.dynamics import mass_and_bias
 
@@ -276,6 +277,32 @@ def commanded_flight_kernel(mid, p, pos_kind, pos_g, pos_int, pos_last_v, pos_cl
     if finite:
         out[0:4] = motors
     return out, finite
+
+
+@njit(cache=True)
+def exact_commanded_flight_kernel(mid, p, pos_kind, pos_g, pos_int, pos_last_v, pos_clip, pos_s, pos_ilim,
+                                  acc_lim, att_kind, att_g, att_int, att_last_v, att_clip, att_s, att_ilim,
+                                  mem, cfg, B, A, dt, q, dq, joints, ref_pos, ref_vel, ref_acc, ref_yaw,
+                                  ref_yaw_rate, ref_yaw_acc, ref_joint_acc):
+    """The estimate of the exact ODOMETRY of the plant's q, dq (8,) (``estimator.exact_estimate_kernel``),
+    the autopilot's test of it (``StateIntake``: the sum of pose and rates finite, added as Python's
+    ``sum``) and, when it passes, ``commanded_flight_kernel`` on it, in one call: (pose (6,), rates
+    (6,), estimate finite, ``FLIGHT_OUT`` array, finite). With the estimate not finite the cascade
+    does not run (its state untouched; the output zeros, finite False)."""
+    pose, rates = exact_estimate_kernel(q, dq)
+    s_pose = 0.0
+    for i in range(6):
+        s_pose += pose[i]
+    s_rates = 0.0
+    for i in range(6):
+        s_rates += rates[i]
+    if not math.isfinite(s_pose + s_rates):
+        return pose, rates, False, np.zeros(FLIGHT_OUT), False
+    out, finite = commanded_flight_kernel(mid, p, pos_kind, pos_g, pos_int, pos_last_v, pos_clip, pos_s,
+                                          pos_ilim, acc_lim, att_kind, att_g, att_int, att_last_v, att_clip,
+                                          att_s, att_ilim, mem, cfg, B, A, dt, pose, rates, joints, ref_pos,
+                                          ref_vel, ref_acc, ref_yaw, ref_yaw_rate, ref_yaw_acc, ref_joint_acc)
+    return pose, rates, True, out, finite
 
 
 @njit(cache=True)

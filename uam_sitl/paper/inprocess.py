@@ -352,34 +352,57 @@ class InlineAutopilot(ScenarioAutopilot):
 
     def step(self, t_us: int, estimate, arm_state: codec.ArmState) -> AutopilotStep:
         """As :meth:`ScenarioAutopilot.step`."""
-        fc = self.controller
-        if t_us == self.t0:
-            fc.reset()
-        if self._next < len(self.targets):
-            self._switch_targets(t_us)
-        counters = self.counters
-        counters["steps"] += 1
-        isfinite = math.isfinite
-        ok = estimate is not None and isfinite(sum(estimate.pose.tolist()) + sum(estimate.rates.tolist()))
+        self._begin(t_us, arm_state)
+        ok = estimate is not None and math.isfinite(sum(estimate.pose.tolist()) + sum(estimate.rates.tolist()))
         if ok:
             self.estimate = estimate
         else:
-            counters["bad_estimates"] += 1
+            self.counters["bad_estimates"] += 1
+        ref, arm_sp = self.path.references(t_us)
+        out = finite = None
+        if ok:
+            est = self.estimate
+            out, finite = self.controller.commanded_tick(t_us, est.pose, est.rates, self.joints, ref)
+        return self._finish(t_us, ok, out, finite, ref, arm_sp)
+
+    def step_state(self, t_us: int, state, arm_state: codec.ArmState) -> AutopilotStep:
+        """``step(t_us, estimate, arm_state)`` with the estimate of the exact ODOMETRY of the plant's
+        ``state`` (``estimate_source(None)``'s), made in the compiled tick's call
+        (``FlightController.exact_commanded_tick``)."""
+        self._begin(t_us, arm_state)
+        ref, arm_sp = self.path.references(t_us)
+        pose, rates, ok, out, finite = self.controller.exact_commanded_tick(t_us, state.q, state.dq, self.joints,
+                                                                            ref)
+        if ok:
+            self.estimate = Estimate(state.time_us, pose, rates)
+        else:
+            self.counters["bad_estimates"] += 1
+        return self._finish(t_us, ok, out, finite, ref, arm_sp)
+
+    def _begin(self, t_us: int, arm_state: codec.ArmState | None) -> None:
+        """The step's start: the controller reset on the arming tick, the targets due, the joints."""
+        if t_us == self.t0:
+            self.controller.reset()
+        if self._next < len(self.targets):
+            self._switch_targets(t_us)
+        self.counters["steps"] += 1
         if arm_state is not None:
             a = arm_state
+            isfinite = math.isfinite
             if isfinite(a.q1) and isfinite(a.q2) and isfinite(a.dq1) and isfinite(a.dq2):
                 self.joints = np.array([a.q1, a.q2, a.dq1, a.dq2], dtype=float)
             else:
-                counters["bad_arm_states"] += 1
-        ref, arm_sp = self.path.references(t_us)
-        est = self.estimate
+                self.counters["bad_arm_states"] += 1
+
+    def _finish(self, t_us: int, ok: bool, out, finite: bool, ref, arm_sp) -> AutopilotStep:
+        """The step's output from the tick's (``ok``: the estimate was usable, else the step idles)."""
+        fc = self.controller
         if not ok:
             motors = np.zeros(4)
             fc.reset()
             accel = (0.0,) * 6
             attitude = np.zeros(3)
         else:
-            out, finite = fc.commanded_tick(t_us, est.pose, est.rates, self.joints, ref)
             if finite:
                 motors = out[0:4]
                 accel = tuple(out[11:17].tolist())
@@ -391,6 +414,7 @@ class InlineAutopilot(ScenarioAutopilot):
                 motors = np.clip(np.nan_to_num(raw, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
                 accel = tuple(np.nan_to_num(out[11:17], nan=0.0, posinf=0.0, neginf=0.0).tolist())
             attitude = out[8:11]
+        est = self.estimate
         if est is not None:
             pose, rates = tuple(est.pose.tolist()), tuple(est.rates.tolist())
         else:
@@ -532,16 +556,20 @@ class QuadBackend(plant_loop.Backend):
         self.rec = _Recorder(spec.duration_us // spec.step_us)
         self._arm_states: tuple = ()  # the plant's arm states the autopilot has (the last one)
         self._estimate = estimate_source(spec.noise_seed)
+        # the exact estimate made in the autopilot's compiled tick (InlineAutopilot.step_state)
+        self._step_state = getattr(autopilot, "step_state", None) if spec.noise_seed is None else None
         self._published: codec.ArmSetpoint | None = None  # the last arm setpoint handed to the arm
 
     def exchange(self, state):
         t = state.time_us
-        est = self._estimate(state)
         arm_state = arm_state_of(state)
         used = lockstep.flight_control_arm_state(self._arm_states, t)
         if used is None:  # the run's first step: the one of t_k (at rest, the same state)
             used = arm_state
-        ap = self.autopilot.step(t, est, used)
+        if self._step_state is not None:
+            ap = self._step_state(t, state, used)
+        else:
+            ap = self.autopilot.step(t, self._estimate(state), used)
         self._arm_states = (arm_state,)
         tau = self.arm.answer(arm_state)
         sp = ap.arm_setpoint
