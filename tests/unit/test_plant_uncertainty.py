@@ -68,6 +68,23 @@ def test_body_torque_enters_through_the_euler_rate_map():
     np.testing.assert_allclose(g[3:6], W.T @ np.array(BIAS.torque_body_nm), atol=1e-15)
 
 
+@pytest.mark.parametrize("kind", ["bias", "step", "slow"])
+def test_the_plants_compiled_bias_is_the_disturbance_modules(kind):
+    """``plant.bias_disturbance`` (the plant's step) gives ``generalised_disturbance``'s numbers, bit
+    for bit, before and after lift-off and at any attitude."""
+    from uam_sitl.plant.plant import bias_disturbance
+    from uam_sitl.plant.uncertainty import bias_factor
+
+    rng = np.random.default_rng(4)
+    channels = np.array(BIAS.channels())
+    for k in range(300):
+        t_s = -0.5 + 0.05 * k if k % 7 else 0.0
+        q = rng.normal(0.0, 0.7, 8)
+        ours = bias_disturbance(t_s > 0.0, bias_factor(kind, BIAS, t_s), channels, float(q[3]), float(q[4]))
+        theirs = dist.generalised_disturbance(kind, t_s, q, BIAS)
+        assert ours.tobytes() == theirs.tobytes()
+
+
 def test_the_plant_applies_the_bias_only_after_lift_off():
     plant = Plant(PlantConfig(disturbance="bias", bias=BIAS))
     plant.step([0.3] * 4)  # below hover: still on the ground

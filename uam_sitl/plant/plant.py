@@ -52,7 +52,8 @@ from uam_sitl.model.dynamics import mass_and_bias, model_id, solve_spd
 from uam_sitl.model.params import preset, UAMParams
 from uam_sitl.model.rotors import RotorConfig, rotor_config_vector
 from uam_sitl.plant.state import PlantState
-from uam_sitl.plant.uncertainty import Bias, Uncertainty, plant_params, plant_rotors
+from uam_sitl.contracts.linalg import matvec
+from uam_sitl.plant.uncertainty import BIAS_KINDS, Bias, Uncertainty, bias_factor, plant_params, plant_rotors
 
 log = logging.getLogger(__name__)
 
@@ -281,6 +282,29 @@ def plant_step_kernel(mid, x0, on_ground, contact, w_cmd, tau_j, dist, p, rp, dt
     return x, on_ground, ddq, liftoff, n_lift, n_touch
 
 
+@njit(cache=True)
+def bias_disturbance(active, f, channels, phi, theta):
+    """``disturbance.generalised_disturbance`` of a bias kind (``uncertainty.BIAS_KINDS``) in one
+    call, the same arithmetic: the 8 channels (N, N m) times their factor ``f`` when ``active``
+    (airborne for a time t > 0; zeros before), mapped to the generalised force [F_world,
+    W(phi, theta)^T tau_body, tau_joint] (``frames.euler_rates_to_body_rates_matrix``, ``matvec``)."""
+    c = np.zeros(8)
+    if active:
+        for i in range(8):
+            c[i] = f * channels[i]
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    wt = np.empty((3, 3))  # W^T, W = [[1, 0, -st], [0, cf, sf ct], [0, -sf, cf ct]]
+    wt[0, 0], wt[0, 1], wt[0, 2] = 1.0, 0.0, 0.0
+    wt[1, 0], wt[1, 1], wt[1, 2] = 0.0, cf, -sf
+    wt[2, 0], wt[2, 1], wt[2, 2] = -st, sf * ct, cf * ct
+    out = np.zeros(8)
+    out[0:3] = c[0:3]
+    out[3:6] = matvec(wt, c[3:6].copy())
+    out[6:8] = c[6:8]
+    return out
+
+
 N_PACKED = 42  # [x (20), ddq (8), rotor thrust (4), joint torque (2), disturbance (8)]
 
 
@@ -378,6 +402,7 @@ class Plant:
         self._tau_lim = cfg.joint_torque_limit
         self._dist_kind = cfg.disturbance
         self._bias = cfg.bias
+        self._bias_channels = np.array(cfg.bias.channels(), dtype=float)
         self._crash_speed = cfg.crash_impact_speed_mps
         self._crash_cos_tilt = math.cos(cfg.crash_tilt_rad)
         self.counters: dict[str, int] = {k: 0 for k in self.COUNTER_NAMES}
@@ -468,7 +493,11 @@ class Plant:
             return self._step_crashed()
         if self._dist_kind != "none" and self._airborne_since_us is not None:
             t_s = (self._time_us - self._airborne_since_us) * 1e-6
-            self._dist = dist_mod.generalised_disturbance(self._dist_kind, t_s, self._x[0:8], self._bias)
+            if self._dist_kind in BIAS_KINDS:  # the campaigns' kinds: compiled, the same numbers
+                self._dist = bias_disturbance(t_s > 0.0, bias_factor(self._dist_kind, self._bias, t_s),
+                                              self._bias_channels, float(self._x[3]), float(self._x[4]))
+            else:
+                self._dist = dist_mod.generalised_disturbance(self._dist_kind, t_s, self._x[0:8], self._bias)
         out, self._motor, on_ground, liftoff, n_lift, n_touch, finite, counts, n_cleaned = _step_commanded(
             self._mid, self._x, self._on_ground, motor, self._motor, tau, self._tau, self._tau_lim,
             self._omega_max, self._dist, self._p, self._rp, self._dt, self._substeps)
