@@ -403,6 +403,8 @@ class Plant:
         self._dist_kind = cfg.disturbance
         self._bias = cfg.bias
         self._bias_channels = np.array(cfg.bias.channels(), dtype=float)
+        if self._dist_kind in BIAS_KINDS:  # its kernel loaded (or compiled) now, not on the first airborne step
+            bias_disturbance(False, 0.0, self._bias_channels, 0.0, 0.0)
         self._crash_speed = cfg.crash_impact_speed_mps
         self._crash_cos_tilt = math.cos(cfg.crash_tilt_rad)
         self.counters: dict[str, int] = {k: 0 for k in self.COUNTER_NAMES}
