@@ -205,14 +205,13 @@ class FlightController:
 
     def exact_commanded_tick(self, t_us: int, q, dq, joints, ref: FlightReference) -> tuple:
         """``commanded_tick`` on the estimate of the exact ODOMETRY of the plant's q, dq (8,), made
-        and tested in the same compiled call (``kernels.exact_commanded_flight_kernel``): (pose,
-        rates, estimate finite, output, finite). A non-finite estimate leaves the cascade as it was
-        (the caller resets it, as an idle step does)."""
-        pose, rates, ok, out, finite = kernels.exact_commanded_flight_kernel(
-            *self._kernel_args(t_us, q, dq, joints, ref))
+        and tested in the same compiled call (``kernels.exact_commanded_flight_kernel``): (output
+        with the estimate's pose and rates after it, ``kernels.EXACT_OUT``; estimate finite; finite).
+        A non-finite estimate leaves the cascade as it was (the caller resets it, as an idle step does)."""
+        out, ok, finite = kernels.exact_commanded_flight_kernel(*self._kernel_args(t_us, q, dq, joints, ref))
         if ok:
             self._alpha = out[14:17]
-        return pose, rates, ok, out, finite
+        return out, ok, finite
 
     def _kernel_args(self, t_us: int, pose, rates, joints, ref: FlightReference) -> tuple:
         """The arguments of ``kernels.flight_kernel`` for the tick at ``t_us`` (advances ``_dt``)."""

@@ -21,6 +21,8 @@ tau_motor (s), omega_max (rad/s), largest rotor thrust (N)].
 
 ``FLIGHT_OUT``: [motor commands (4) 0..1, thrust N, moments (3) N m body FLU, attitude target (3)
 rad, expected accel (6) of x, y, z, phi, theta, psi, saturated (4) 0/1].
+
+``EXACT_OUT``: ``FLIGHT_OUT``, then the estimate the tick ran on: pose (6), rates (6) (model frame).
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ from uam_sitl.model.dynamics import mass_and_bias
 FLIGHT_MEM = 15
 FLIGHT_CFG = 8
 FLIGHT_OUT = 21
+EXACT_OUT = FLIGHT_OUT + 12
 TWO_PI = 2.0 * math.pi
 
 
@@ -286,23 +289,27 @@ def exact_commanded_flight_kernel(mid, p, pos_kind, pos_g, pos_int, pos_last_v, 
                                   ref_yaw_rate, ref_yaw_acc, ref_joint_acc):
     """The estimate of the exact ODOMETRY of the plant's q, dq (8,) (``estimator.exact_estimate_kernel``),
     the autopilot's test of it (``StateIntake``: the sum of pose and rates finite, added as Python's
-    ``sum``) and, when it passes, ``commanded_flight_kernel`` on it, in one call: (pose (6,), rates
-    (6,), estimate finite, ``FLIGHT_OUT`` array, finite). With the estimate not finite the cascade
-    does not run (its state untouched; the output zeros, finite False)."""
+    ``sum``) and, when it passes, ``commanded_flight_kernel`` on it, in one call: (``EXACT_OUT``
+    array, estimate finite, finite). With the estimate not finite the cascade does not run (its
+    state untouched; the ``FLIGHT_OUT`` part zeros, finite False)."""
     pose, rates = exact_estimate_kernel(q, dq)
+    packed = np.zeros(EXACT_OUT)  # one array to hand back: each returned array costs ~0.5 us
     s_pose = 0.0
-    for i in range(6):
-        s_pose += pose[i]
     s_rates = 0.0
+    for i in range(6):
+        packed[FLIGHT_OUT + i] = pose[i]
+        packed[FLIGHT_OUT + 6 + i] = rates[i]
+        s_pose += pose[i]
     for i in range(6):
         s_rates += rates[i]
     if not math.isfinite(s_pose + s_rates):
-        return pose, rates, False, np.zeros(FLIGHT_OUT), False
+        return packed, False, False
     out, finite = commanded_flight_kernel(mid, p, pos_kind, pos_g, pos_int, pos_last_v, pos_clip, pos_s,
                                           pos_ilim, acc_lim, att_kind, att_g, att_int, att_last_v, att_clip,
                                           att_s, att_ilim, mem, cfg, B, A, dt, pose, rates, joints, ref_pos,
                                           ref_vel, ref_acc, ref_yaw, ref_yaw_rate, ref_yaw_acc, ref_joint_acc)
-    return pose, rates, True, out, finite
+    packed[0:FLIGHT_OUT] = out
+    return packed, True, finite
 
 
 @njit(cache=True)

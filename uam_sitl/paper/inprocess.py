@@ -54,6 +54,7 @@ from arm_controller.targets import JointTargets, apply_setpoint
 from autopilot.arm_link import setpoint_due
 from autopilot import control_step
 from autopilot.control_step import ControlStep, StateIntake
+from uam_sitl.control import kernels
 from uam_sitl.control.cascade import FlightController, FullyActuatedController
 from uam_sitl.control.config import ControlConfig
 from uam_sitl.control.joint import JointController
@@ -371,10 +372,10 @@ class InlineAutopilot(ScenarioAutopilot):
         (``FlightController.exact_commanded_tick``)."""
         self._begin(t_us, arm_state)
         ref, arm_sp = self.path.references(t_us)
-        pose, rates, ok, out, finite = self.controller.exact_commanded_tick(t_us, state.q, state.dq, self.joints,
-                                                                            ref)
+        out, ok, finite = self.controller.exact_commanded_tick(t_us, state.q, state.dq, self.joints, ref)
         if ok:
-            self.estimate = Estimate(state.time_us, pose, rates)
+            n = kernels.FLIGHT_OUT
+            self.estimate = Estimate(state.time_us, out[n:n + 6], out[n + 6:n + 12])
         else:
             self.counters["bad_estimates"] += 1
         return self._finish(t_us, ok, out, finite, ref, arm_sp)

@@ -363,16 +363,15 @@ def _step_commanded(mid, x0, on_ground, motor, last_motor, tau, last_tau, tau_li
     (+-tau_lim), then ``_step_packed`` with them. One call per step.
 
     Returns (packed (42,), clean motor commands (4,), on_ground, lift-off sub-step or -1, n lift-offs,
-    n touchdowns, finite, [motor non-finite, motor out of range, joint non-finite, joint clamped],
-    their sum).
+    n touchdowns, finite, (motor non-finite, motor out of range, joint non-finite, joint clamped),
+    their sum); the counts as numbers, not an array (each array handed back costs ~0.5 us).
     """
     m, m_bad, m_clip = _clean(motor, last_motor, 0.0, 1.0)
     t, t_bad, t_clip = _clean(tau, last_tau, -tau_lim, tau_lim)
     out, on_ground, liftoff, n_lift, n_touch, finite = _step_packed(
         mid, x0, on_ground, True, m * omega_max, t, dist, p, rp, dt, substeps)
-    counts = np.empty(4, dtype=np.int64)
-    counts[0], counts[1], counts[2], counts[3] = m_bad, m_clip, t_bad, t_clip
-    return out, m, on_ground, liftoff, n_lift, n_touch, finite, counts, m_bad + m_clip + t_bad + t_clip
+    return (out, m, on_ground, liftoff, n_lift, n_touch, finite, (m_bad, m_clip, t_bad, t_clip),
+            m_bad + m_clip + t_bad + t_clip)
 
 
 # ----------------------------------------------------------------------------- the plant
