@@ -100,7 +100,8 @@ class Shaper:
         """(position, velocity, acceleration) of every channel at sim time ``t_us``."""
         if t_us >= self._idle_from_us:  # every transition over: the targets at rest (fast path)
             return self.target.copy(), np.zeros(self.n), np.zeros(self.n)
-        return _compiled_sample_kernel()(self._coef, self._start_us, self._T, self.target, int(t_us))
+        pva = _compiled_sample_kernel()(self._coef, self._start_us, self._T, self.target, int(t_us))
+        return pva[0], pva[1], pva[2]
 
 
 _COMPILED_SAMPLE = None
@@ -118,11 +119,13 @@ def _compiled_sample_kernel():
 
 
 def _sample_kernel(coef, start_us, T, target, t_us):
-    """(pos, vel, acc) of the quintics ``coef`` started at ``start_us`` lasting ``T`` s, at ``t_us``."""
+    """[pos, vel, acc] (3, n) of the quintics ``coef`` started at ``start_us`` lasting ``T`` s, at
+    ``t_us`` (one array: each array a compiled call hands back costs ~0.5 us)."""
     n = target.shape[0]
-    pos = np.empty(n)
-    vel = np.empty(n)
-    acc = np.empty(n)
+    pva = np.empty((3, n))
+    pos = pva[0]
+    vel = pva[1]
+    acc = pva[2]
     for i in range(n):
         tau = (t_us - start_us[i]) * 1e-6
         if tau >= T[i]:
@@ -136,4 +139,4 @@ def _sample_kernel(coef, start_us, T, target, t_us):
         pos[i] = c[0] + tau * (c[1] + tau * (c[2] + tau * (c[3] + tau * (c[4] + tau * c[5]))))
         vel[i] = c[1] + tau * (2 * c[2] + tau * (3 * c[3] + tau * (4 * c[4] + tau * 5 * c[5])))
         acc[i] = 2 * c[2] + tau * (6 * c[3] + tau * (12 * c[4] + tau * 20 * c[5]))
-    return pos, vel, acc
+    return pva

@@ -362,15 +362,19 @@ def _step_commanded(mid, x0, on_ground, motor, last_motor, tau, last_tau, tau_li
     """One quad step from raw commands: ``_clean`` of the motor commands (0..1) and the joint torques
     (+-tau_lim), then ``_step_packed`` with them. One call per step.
 
-    Returns (packed (42,), clean motor commands (4,), on_ground, lift-off sub-step or -1, n lift-offs,
-    n touchdowns, finite, (motor non-finite, motor out of range, joint non-finite, joint clamped),
-    their sum); the counts as numbers, not an array (each array handed back costs ~0.5 us).
+    Returns (packed (N_PACKED + 4,): ``_step_packed``'s, then the clean motor commands (4); on_ground,
+    lift-off sub-step or -1, n lift-offs, n touchdowns, finite, (motor non-finite, motor out of
+    range, joint non-finite, joint clamped), their sum): one array, the counts as numbers (each
+    array handed back costs ~0.5 us).
     """
     m, m_bad, m_clip = _clean(motor, last_motor, 0.0, 1.0)
     t, t_bad, t_clip = _clean(tau, last_tau, -tau_lim, tau_lim)
     out, on_ground, liftoff, n_lift, n_touch, finite = _step_packed(
         mid, x0, on_ground, True, m * omega_max, t, dist, p, rp, dt, substeps)
-    return (out, m, on_ground, liftoff, n_lift, n_touch, finite, (m_bad, m_clip, t_bad, t_clip),
+    packed = np.empty(N_PACKED + 4)
+    packed[0:N_PACKED] = out
+    packed[N_PACKED:] = m
+    return (packed, on_ground, liftoff, n_lift, n_touch, finite, (m_bad, m_clip, t_bad, t_clip),
             m_bad + m_clip + t_bad + t_clip)
 
 
@@ -499,9 +503,10 @@ class Plant:
                                               self._bias_channels, float(self._x[3]), float(self._x[4]))
             else:
                 self._dist = dist_mod.generalised_disturbance(self._dist_kind, t_s, self._x[0:8], self._bias)
-        out, self._motor, on_ground, liftoff, n_lift, n_touch, finite, counts, n_cleaned = _step_commanded(
+        out, on_ground, liftoff, n_lift, n_touch, finite, counts, n_cleaned = _step_commanded(
             self._mid, self._x, self._on_ground, motor, self._motor, tau, self._tau, self._tau_lim,
             self._omega_max, self._dist, self._p, self._rp, self._dt, self._substeps)
+        self._motor = out[N_PACKED:N_PACKED + 4]
         self._tau = out[32:34].copy()
         if n_cleaned:
             self._count_cleaning(motor, tau, counts)
