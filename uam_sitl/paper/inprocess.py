@@ -17,11 +17,15 @@ step and ordering"). For step k at sim time t_k (integer microseconds), :class:`
    (``autopilot.control_step.StateIntake`` and ``ControlStep``) on the estimate of t_k and the arm
    state of t_{k-1} (``uam_sitl.contracts.lockstep.flight_control_arm_state``; on the first step,
    at rest, the one of t_k), giving the motor commands, the vehicle state (with the expected
-   acceleration) and the arm setpoint of t_k;
+   acceleration) and the arm setpoint of t_k. By default :class:`InlineAutopilot` does it: the same
+   step with ``StateIntake`` and ``ControlStep`` written out around one compiled call (with the
+   exact estimate, the estimate made in that call too);
 3. :class:`ArmSide`: the arm controller's own input rule (``arm_controller.inputs.InputPolicy``)
    picks the vehicle state and applies the arm setpoints of t_{k-1} (on the first step there is no
    vehicle state: the joints are held), and its joint law (``uam_sitl.control.joint.JointController``,
-   built as ``arm_controller.law.build_joint_law`` builds it) answers the arm state of t_k; the
+   built as ``arm_controller.law.build_joint_law`` builds it) answers the arm state of t_k (by
+   default :class:`LockstepArmSide`: the same rule on what the loop hands over, without
+   ``InputPolicy``'s buffers); the
    step's vehicle state, and its setpoint when the autopilot's ``ArmLink`` would publish it
    (``autopilot.arm_link.setpoint_due``: changed, or a second old), are handed to it afterwards,
    for the next step;
