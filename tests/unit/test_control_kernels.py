@@ -148,3 +148,19 @@ def test_commanded_tick_is_the_tick_and_its_check():
         expected = twin.tick(k * 10_000, est.pose, est.rates, joints, ref)
         assert out[4:].tobytes() == expected[4:].tobytes() and finite
         assert out[0:4].tobytes() == np.minimum(np.maximum(expected[0:4], 0.0), 1.0).tobytes()
+
+
+def test_joint_law_takes_the_vehicle_state_as_tuples_arrays_or_lists():
+    """The codec's tuples go to the compiled tick as they are; arrays and lists are taken too: the
+    same torques and law state, bit for bit."""
+    kinds = (lambda v: tuple(float(x) for x in v), tuple, np.array, list)
+    laws = [JointController(dataclasses.replace(ControlConfig(), joint_feedforward="full"), MODEL) for _ in kinds]
+    rng = np.random.default_rng(21)
+    for k in range(100):
+        arm = codec.ArmState(k * 10_000, *rng.uniform(-1.0, 1.0, 2), *rng.normal(0.0, 1.0, 2), 0.0, 0.0)
+        sp = codec.ArmSetpoint(k * 10_000, *rng.uniform(-1.0, 1.0, 2), *rng.normal(0.0, 1.0, 4))
+        pose, rates, accel = rng.normal(0.0, 0.3, 6), rng.normal(0.0, 0.5, 6), rng.normal(0.0, 3.0, 6)
+        taus = [law.update(k * 10_000, arm, codec.VehicleState(k * 10_000, kind(pose), kind(rates), kind(accel)), sp)
+                for kind, law in zip(kinds, laws)]
+        assert all(t == taus[0] for t in taus)
+        assert all(law.law.integral.tobytes() == laws[0].law.integral.tobytes() for law in laws)

@@ -43,7 +43,7 @@ class JointController:
         self.step_us = int(step_us)
         self.law = registry.make_law(config, "joint", 2, config.limits.integral_limit_joint)
         self._last_t = None
-        self._zeros6 = np.zeros(6)
+        self._zeros6 = (0.0,) * 6  # the vehicle state's pose, rates and accel without one
         self._arm = np.empty(4)
         self._sp = np.empty(6)
         self._out = np.empty(2)
@@ -95,10 +95,12 @@ class JointController:
         if vehicle_state is None:
             has, pose, rates, accel = False, z, z, z
         else:
+            # the payload's tuples as they are (a third of converting them to arrays); anything else
+            # (arrays, lists) as tuples of floats
             has = True
-            pose = np.asarray(vehicle_state.pose, dtype=np.float64)
-            rates = np.asarray(vehicle_state.rates, dtype=np.float64)
-            accel = np.asarray(vehicle_state.accel, dtype=np.float64)
+            pose, rates, accel = vehicle_state.pose, vehicle_state.rates, vehicle_state.accel
+            if not (type(pose) is tuple and type(rates) is tuple and type(accel) is tuple):
+                pose, rates, accel = (tuple(map(float, v)) for v in (pose, rates, accel))
         out = self._out
         kernels.joint_kernel(self.model.id, self.model.p, law.KIND, law._g, law.integral, law._last_v,
                              law.last_clipped, law.last_s, law.integral_limit, dt, has, self._ff, pose, rates,

@@ -336,23 +336,21 @@ def joint_kernel(mid, p, kind, g, integral, last_v, clip, s, ilim, dt, has_vehic
     """One tick of ``joint.JointController`` with a built-in law; writes the torques (N m) to ``out`` (2,).
 
     kind, g, integral, last_v, clip, s, ilim: the law (``laws._Law``; state updated in place).
-    has_vehicle: a vehicle state is given (pose, rates, accel (6,) model frame); ff: which of its
-    accelerations are compensated (0 none, 1 translational, 2 full). arm: [q1, q2, dq1, dq2];
+    has_vehicle: a vehicle state is given (pose, rates, accel: 6 numbers each, model frame; tuples
+    or arrays); ff: which of its accelerations are compensated (0 none, 1 translational, 2 full).
+    arm: [q1, q2, dq1, dq2];
     sp: the setpoint [q1, q2, dq1, dq2, ddq1, ddq2] (rad, rad/s, rad/s^2); tmax: torque limit (N m).
     """
     q = np.zeros(8)
     dq = np.zeros(8)
     a_v = np.zeros(6)
-    if has_vehicle:
-        for i in range(6):
-            q[i] = pose[i]
-            dq[i] = rates[i]
+    if has_vehicle:  # constant indices: a tuple of any numbers indexes so
+        q[0], q[1], q[2], q[3], q[4], q[5] = pose[0], pose[1], pose[2], pose[3], pose[4], pose[5]
+        dq[0], dq[1], dq[2], dq[3], dq[4], dq[5] = rates[0], rates[1], rates[2], rates[3], rates[4], rates[5]
+        if ff >= 1:
+            a_v[0], a_v[1], a_v[2] = accel[0], accel[1], accel[2]
         if ff == 2:
-            for i in range(6):
-                a_v[i] = accel[i]
-        elif ff == 1:
-            for i in range(3):
-                a_v[i] = accel[i]
+            a_v[3], a_v[4], a_v[5] = accel[3], accel[4], accel[5]
     q[6], q[7], dq[6], dq[7] = arm[0], arm[1], arm[2], arm[3]
     e = np.empty(2)
     e[0] = sp[0] - q[6]
