@@ -119,3 +119,48 @@ def test_a_plug_in_law_takes_the_python_path():
     plain = FlightController(ControlConfig(), MODEL).update(0, est, joints, ref)
     assert not np.allclose(out.expected_accel[0:3], plain.expected_accel[0:3])
     np.testing.assert_allclose(out.expected_accel[0:3], 2.0 * plain.expected_accel[0:3], rtol=1e-12)
+
+
+def test_checked_commands_are_control_steps_clamp_and_finiteness_test():
+    """``kernels.checked_commands``: the motor commands as ControlStep clamps them
+    (np.minimum(np.maximum(c, 0), 1), signed zeros included) and its finiteness test (Python's sum)."""
+    rng = np.random.default_rng(5)
+    specials = [-0.0, 0.0, -1e-300, 1.0, 1.0 + 1e-16, 2.5, -3.0, math.nan, math.inf, -math.inf, 1e308]
+    for k in range(2000):
+        out = rng.normal(0.5, 0.6, kernels.FLIGHT_OUT)
+        for _ in range(k % 4):
+            out[rng.choice([0, 1, 2, 3, 11, 12, 13, 14, 15, 16])] = specials[rng.integers(len(specials))]
+        motors, finite = kernels.checked_commands(out)
+        raw, accel = out[0:4], out[11:17]
+        assert finite == math.isfinite(sum(raw.tolist()) + sum(accel.tolist()))
+        if finite:
+            expected = np.minimum(np.maximum(raw, 0.0), 1.0)
+            assert motors.tobytes() == expected.tobytes()  # bit for bit, the sign of a zero too
+
+
+def test_commanded_tick_is_the_tick_and_its_check():
+    fc = FlightController(ControlConfig(), MODEL)
+    twin = FlightController(ControlConfig(), MODEL)
+    rng = np.random.default_rng(9)
+    for k in range(50):
+        est, joints, ref = _random_tick(rng, k)
+        out, finite = fc.commanded_tick(k * 10_000, est.pose, est.rates, joints, ref)
+        expected = twin.tick(k * 10_000, est.pose, est.rates, joints, ref)
+        assert out[4:].tobytes() == expected[4:].tobytes() and finite
+        assert out[0:4].tobytes() == np.minimum(np.maximum(expected[0:4], 0.0), 1.0).tobytes()
+
+
+def test_joint_law_takes_the_vehicle_state_as_tuples_arrays_or_lists():
+    """The codec's tuples go to the compiled tick as they are; arrays and lists are taken too: the
+    same torques and law state, bit for bit."""
+    kinds = (lambda v: tuple(float(x) for x in v), tuple, np.array, list)
+    laws = [JointController(dataclasses.replace(ControlConfig(), joint_feedforward="full"), MODEL) for _ in kinds]
+    rng = np.random.default_rng(21)
+    for k in range(100):
+        arm = codec.ArmState(k * 10_000, *rng.uniform(-1.0, 1.0, 2), *rng.normal(0.0, 1.0, 2), 0.0, 0.0)
+        sp = codec.ArmSetpoint(k * 10_000, *rng.uniform(-1.0, 1.0, 2), *rng.normal(0.0, 1.0, 4))
+        pose, rates, accel = rng.normal(0.0, 0.3, 6), rng.normal(0.0, 0.5, 6), rng.normal(0.0, 3.0, 6)
+        taus = [law.update(k * 10_000, arm, codec.VehicleState(k * 10_000, kind(pose), kind(rates), kind(accel)), sp)
+                for kind, law in zip(kinds, laws)]
+        assert all(t == taus[0] for t in taus)
+        assert all(law.law.integral.tobytes() == laws[0].law.integral.tobytes() for law in laws)

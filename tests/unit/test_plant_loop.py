@@ -4,6 +4,7 @@ backend's seams (uam_sitl.paper.inprocess)."""
 from __future__ import annotations
 
 import dataclasses
+import math
 import threading
 
 import numpy as np
@@ -133,9 +134,13 @@ class RecordingLaw:
         return 0.0, 0.0
 
 
-def test_arm_side_answers_t_k_with_the_inputs_of_t_k_minus_1():
+ARM_SIDES = [inprocess.ArmSide, inprocess.LockstepArmSide]
+
+
+@pytest.mark.parametrize("arm_side", ARM_SIDES)
+def test_arm_side_answers_t_k_with_the_inputs_of_t_k_minus_1(arm_side):
     law = RecordingLaw()
-    arm = inprocess.ArmSide(law, inprocess.ArmConfig())
+    arm = arm_side(law, inprocess.ArmConfig())
     for k in range(3):
         t = k * 10_000
         arm.answer(codec.ArmState(t, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
@@ -147,21 +152,24 @@ def test_arm_side_answers_t_k_with_the_inputs_of_t_k_minus_1():
     assert law.calls[-1][3] == pytest.approx(inprocess.ArmConfig().q1_max)
 
 
-def test_arm_side_answers_as_the_arm_controller_process_does():
+@pytest.mark.parametrize("arm_side", ARM_SIDES)
+def test_arm_side_answers_as_the_arm_controller_process_does(arm_side):
     """The same inputs in the same order: ArmSide's law calls are the arm controller's (its
-    ``Answerer`` with its ``InputPolicy`` and ``LawInForce``), clamped and too old inputs included."""
+    ``Answerer`` with its ``InputPolicy`` and ``LawInForce``), clamped, NaN and too old inputs
+    included; LockstepArmSide's too."""
     from arm_controller.law import LawInForce
     from arm_controller.node import COUNTERS
     from arm_controller.worker import Answerer
 
     cfg = inprocess.ArmConfig(max_vehicle_state_age_us=25_000)
     ours, theirs = RecordingLaw(), RecordingLaw()
-    arm = inprocess.ArmSide(ours, cfg)
+    arm = arm_side(ours, cfg)
     counters = {name: 0 for name in COUNTERS}
     policy = InputPolicy(cfg, counters)
     policy.set_autopilot_alive(True)
     node = Answerer(policy, LawInForce(theirs, None), lambda torque, acks: None, counters)
-    pushes = {0: 0.1, 10_000: 9.0, 20_000: 0.3, 60_000: -0.2}  # 9 rad: clamped; nothing for 30..50 ms
+    pushes = {0: 0.1, 10_000: 9.0, 20_000: 0.3, 60_000: -0.2, 70_000: math.nan}  # 9 rad: clamped; NaN: kept
+    # (nothing pushed for 30..50 ms: the vehicle state goes too old)
     for k in range(9):
         t = k * 10_000
         st = codec.ArmState(t, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -174,8 +182,55 @@ def test_arm_side_answers_as_the_arm_controller_process_does():
             policy.push_vehicle_state(_vs(t))
     assert ours.calls == theirs.calls
     assert any(vs is None for _t, _a, vs, _q in ours.calls[4:7])  # the vehicle state went too old: held
-    for name in ("clamped_targets", "no_vehicle_state", "arm_states", "setpoints", "vehicle_states"):
+    for name in ("clamped_targets", "nan_targets", "no_vehicle_state", "arm_states", "setpoints",
+                 "vehicle_states"):
         assert arm.counters[name] == counters[name] > 0
+    own = ("torques", "acks", "late_vehicle_state")  # the process's: it publishes, and waits for inputs
+    assert {k: v for k, v in arm.counters.items() if v} == {k: v for k, v in counters.items() if v and k not in own}
+
+
+def test_lockstep_arm_side_refuses_inputs_out_of_lockstep():
+    arm = inprocess.LockstepArmSide(RecordingLaw(), inprocess.ArmConfig())
+    st = lambda t: codec.ArmState(t, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # noqa: E731
+    with pytest.raises(ValueError, match="out of lockstep"):
+        arm.push(_vs(0), None)  # before any arm state
+    arm.answer(st(10_000))
+    with pytest.raises(ValueError, match="out of lockstep"):
+        arm.push(_vs(20_000), None)  # the step is not known yet: at most the arm state's stamp
+    arm.push(_vs(10_000), None)
+    with pytest.raises(ValueError, match="out of lockstep"):
+        arm.push(_vs(10_000), None)  # not after the newest
+    arm.answer(st(20_000))
+    with pytest.raises(ValueError, match="out of lockstep"):
+        arm.push(_vs(40_000), None)  # beyond the next step
+    with pytest.raises(ValueError, match="out of lockstep"):
+        arm.push(_vs(30_000), codec.ArmSetpoint(40_000, 0.0, 0.0))
+    arm.push(_vs(30_000), None)  # the next step's: allowed, but it cannot answer that step
+    with pytest.raises(ValueError, match="not before"):
+        arm.answer(st(30_000))
+    with pytest.raises(ValueError, match="not after"):
+        arm.answer(st(20_000))
+
+
+@pytest.mark.parametrize("controller,case", [("ismc", 2), ("pid", 1)])
+def test_lockstep_arm_side_flies_as_the_input_policy_does(controller, case):
+    """A whole flight with the arm controller's ``InputPolicy`` (ArmSide) and with LockstepArmSide
+    (the default of run_quad): the same series, bit for bit, and the same counters of the rule."""
+    spec = dataclasses.replace(inprocess.quad_spec(controller, case), duration_us=20_000_000)
+    plant = inprocess.make_plant(spec)
+    control, law = inprocess.make_controllers(spec)
+    arm = inprocess.ArmSide(law, spec.arm, (plant.state.q[6], plant.state.q[7]))
+    backend = inprocess.QuadBackend(spec, plant.state,
+                                    autopilot=inprocess.ScenarioAutopilot(spec, control, plant.state), arm=arm)
+    loop.run(plant, backend, steps=spec.duration_us // spec.step_us, diverged=inprocess._diverged)
+    ref = inprocess.QuadBackend(spec, inprocess.make_plant(spec).state)
+    assert isinstance(ref.arm, inprocess.LockstepArmSide)
+    ref_plant = inprocess.make_plant(spec)
+    loop.run(ref_plant, ref, steps=spec.duration_us // spec.step_us, diverged=inprocess._diverged)
+    for name in ("q", "motor", "torque", "shaped", "att_target"):
+        np.testing.assert_array_equal(getattr(backend.rec, name), getattr(ref.rec, name))
+    assert arm.counters["setpoints"] > 10 and arm.counters["no_vehicle_state"] == 1
+    assert {k: v for k, v in arm.counters.items() if v} == {k: v for k, v in ref.arm.counters.items() if v}
 
 
 class RecordingAutopilot:
@@ -265,3 +320,98 @@ def test_ideal_run_stops_as_diverged_when_its_plant_fails():
     backend.ctrl = NanController()
     end = loop.run(plant, backend, steps=10, diverged=inprocess._diverged)
     assert end.diverged and end.steps == 0 and backend.rec.n == 1
+
+
+def test_arm_state_of_is_the_sensors_arm_state():
+    """The in-process loop's arm state is ``sensors.arm_state_from_state``'s, bounded values included."""
+    from uam_sitl.plant.sensors import arm_state_from_state
+
+    rng = np.random.default_rng(7)
+    specials = [math.nan, math.inf, -math.inf, 2.0e4, -3.0e6, 1.0e3, -0.0]
+    for k in range(400):
+        q, dq, tau = rng.normal(0.0, 1.0, 8), rng.normal(0.0, 1.0, 8), rng.normal(0.0, 0.1, 2)
+        if k % 2:  # some values out of their limits (one or many), elsewhere in the state too
+            for _ in range(1 + k % 5):
+                arr = (q, dq, tau)[rng.integers(3)]
+                arr[rng.integers(len(arr))] = specials[rng.integers(len(specials))]
+        st = PlantState(10_000 * k, q, dq, rng.normal(0.0, 1.0, 8), np.zeros(4), np.zeros(4), tau, np.zeros(8),
+                        False)
+        ours, theirs = inprocess.arm_state_of(st), arm_state_from_state(st)
+        assert ours == theirs  # bounded: never NaN
+        assert [math.copysign(1.0, v) for v in ours[1:7]] == [math.copysign(1.0, v) for v in theirs[1:7]]
+
+
+def _same_autopilot_step(a, b):
+    for name in ("motor_commands", "attitude_target", "raw"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert a.vehicle_state == b.vehicle_state and a.arm_setpoint == b.arm_setpoint
+    np.testing.assert_array_equal(a.reference.pos, b.reference.pos)
+
+
+def test_inline_autopilot_steps_as_the_autopilots_intake_and_control_step():
+    """Step by step on the same inputs, bad ones included (non-finite estimates and arm states, no
+    arm state, a controller whose output goes non-finite): InlineAutopilot's outputs and counters
+    are ScenarioAutopilot's (the autopilot's StateIntake and ControlStep)."""
+    from uam_sitl.control.estimator import Estimate
+
+    spec = inprocess.quad_spec("ismc", 1)
+    initial = inprocess.make_plant(spec).state
+    (c1, _), (c2, _) = inprocess.make_controllers(spec), inprocess.make_controllers(spec)
+    theirs, ours = inprocess.ScenarioAutopilot(spec, c1, initial), inprocess.InlineAutopilot(spec, c2, initial)
+    rng = np.random.default_rng(11)
+    for k in range(120):
+        t = k * 1_000
+        pose = np.array([0.0, 0.0, 0.001 * k, 0.0, 0.0, 0.0]) + rng.normal(0.0, 0.01, 6)
+        rates = rng.normal(0.0, 0.1, 6)
+        if k in (20, 21, 45):
+            pose[k % 6] = (math.nan, math.inf)[k % 2]
+        est = None if k == 2 else Estimate(t, pose, rates)
+        arm = None if k == 0 else codec.ArmState(t - 1_000, 0.01 * k, -0.01 * k, 0.1, 0.0, 0.0, 0.0)
+        if k in (30, 70):
+            arm = arm._replace(dq1=math.nan)
+        if k in (60, 90):  # a non-finite state inside the position law: non-finite commands
+            for c in (c1, c2):
+                c.controller.pos_law.integral[k % 3] = math.nan
+        _same_autopilot_step(ours.step(t, est, arm), theirs.step(t, est, arm))
+    assert ours.counters == theirs.intake.counters
+    assert ours.counters["bad_estimates"] == 4 and ours.counters["bad_arm_states"] == 2
+    assert c2.counters == c1.counters and c1.counters["controller_nonfinite"] == 2
+
+
+def test_inline_autopilot_makes_the_exact_estimate_in_its_tick_as_the_loop_does():
+    """``step_state`` on plant states (non-finite ones included) is ``step`` on their exact
+    estimate (``estimate_source(None)``): the same outputs, counters and controller state."""
+    spec = inprocess.quad_spec("pid", 1)
+    initial = inprocess.make_plant(spec).state
+    (c1, _), (c2, _) = inprocess.make_controllers(spec), inprocess.make_controllers(spec)
+    theirs, ours = inprocess.ScenarioAutopilot(spec, c1, initial), inprocess.InlineAutopilot(spec, c2, initial)
+    exact = inprocess.estimate_source(None)
+    rng = np.random.default_rng(12)
+    for k in range(100):
+        q = np.concatenate([[0.0, 0.0, 0.002 * k], rng.normal(0.0, 0.05, 5)])
+        dq = rng.normal(0.0, 0.1, 8)
+        if k in (10, 11, 50):
+            (q, dq)[k % 2][3 + k % 3] = math.nan
+        st = initial._replace(time_us=k * 10_000, q=q, dq=dq)
+        arm = codec.ArmState(st.time_us, q[6], q[7], dq[6], dq[7], 0.0, 0.0)
+        _same_autopilot_step(ours.step_state(st.time_us, st, arm), theirs.step(st.time_us, exact(st), arm))
+        np.testing.assert_array_equal(c2.controller.pos_law.integral, c1.controller.pos_law.integral)
+    assert ours.counters == theirs.intake.counters and ours.counters["bad_estimates"] == 3
+
+
+@pytest.mark.parametrize("controller,case,noise_seed", [("ismc", 2, None), ("smc", 3, 5)])
+def test_inline_autopilot_flies_as_the_scenario_autopilot(controller, case, noise_seed):
+    """A flight with ScenarioAutopilot (the autopilot's StateIntake and ControlStep) and one with
+    InlineAutopilot (the default of run_quad): the same series, bit for bit, and the same counters."""
+    spec = dataclasses.replace(inprocess.quad_spec(controller, case), duration_us=20_000_000, noise_seed=noise_seed)
+    plant = inprocess.make_plant(spec)
+    control, _law = inprocess.make_controllers(spec)
+    ap = inprocess.ScenarioAutopilot(spec, control, plant.state)
+    backend = inprocess.QuadBackend(spec, plant.state, autopilot=ap)
+    loop.run(plant, backend, steps=spec.duration_us // spec.step_us, diverged=inprocess._diverged)
+    ref = inprocess.QuadBackend(spec, inprocess.make_plant(spec).state)
+    assert isinstance(ref.autopilot, inprocess.InlineAutopilot)
+    loop.run(inprocess.make_plant(spec), ref, steps=spec.duration_us // spec.step_us, diverged=inprocess._diverged)
+    for name in ("q", "motor", "torque", "shaped", "raw", "att_target"):
+        np.testing.assert_array_equal(getattr(backend.rec, name), getattr(ref.rec, name))
+    assert ref.autopilot.counters == ap.intake.counters and ap.intake.counters["steps"] == 2000

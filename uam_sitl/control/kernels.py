@@ -19,11 +19,10 @@ allocation's saturation flags of [T, tau_x, tau_y, tau_z] (0/1).
 Schur-complement attitude inertia (0/1: the joint controller does not cancel alpha), kf (N s^2),
 tau_motor (s), omega_max (rad/s), largest rotor thrust (N)].
 
-``FLIGHT_REF`` (model frame, world NWU z-up): [pos (3) m, vel (3) m/s, acc (3) m/s^2, yaw rad,
-yaw rate rad/s, yaw acc rad/s^2, joint acc (2) rad/s^2].
-
 ``FLIGHT_OUT``: [motor commands (4) 0..1, thrust N, moments (3) N m body FLU, attitude target (3)
 rad, expected accel (6) of x, y, z, phi, theta, psi, saturated (4) 0/1].
+
+``EXACT_OUT``: ``FLIGHT_OUT``, then the estimate the tick ran on: pose (6), rates (6) (model frame).
 """
 
 from __future__ import annotations
@@ -35,13 +34,14 @@ from numba import njit
 
 from uam_sitl.contracts.linalg import matmul, matvec
 from uam_sitl.control.allocation import _allocate_kernel
+from uam_sitl.control.estimator import exact_estimate_kernel
 from uam_sitl.control.laws import law_kernel
 from uam_sitl.model.dynamics import mass_and_bias
 
 FLIGHT_MEM = 15
 FLIGHT_CFG = 8
-FLIGHT_REF = 14
 FLIGHT_OUT = 21
+EXACT_OUT = FLIGHT_OUT + 12
 TWO_PI = 2.0 * math.pi
 
 
@@ -121,14 +121,17 @@ def attitude_from_force(fx_w, fy_w, fz_w, yaw, max_tilt):
 @njit(cache=True)
 def flight_kernel(mid, p, pos_kind, pos_g, pos_int, pos_last_v, pos_clip, pos_s, pos_ilim, acc_lim,
                   att_kind, att_g, att_int, att_last_v, att_clip, att_s, att_ilim,
-                  mem, cfg, B, A, dt, pose, rates, joints, ref):
+                  mem, cfg, B, A, dt, pose, rates, joints, ref_pos, ref_vel, ref_acc, ref_yaw, ref_yaw_rate,
+                  ref_yaw_acc, ref_joint_acc):
     """One tick of the cascade (module docstring; ``cascade`` gives the maths): a new ``FLIGHT_OUT`` array.
 
     mid, p: the internal model (``RobotModel.id``, ``.p``). pos_* / att_*: the position and
     attitude laws' kind, gains and state (``laws._Law``: integral, last output, clipped flags,
     sliding variable; updated in place) and integral bounds; acc_lim (3,): |a| bound (m/s^2).
-    mem, cfg, ref: the layouts of the module docstring. B, A: the allocation's inverse and
-    wrench matrices. dt: s since the last tick. pose, rates (6,), joints [q1, q2, dq1, dq2].
+    mem, cfg: the layouts of the module docstring. B, A: the allocation's inverse and wrench
+    matrices. dt: s since the last tick. pose, rates (6,), joints [q1, q2, dq1, dq2]. ref_*: the
+    fields of the ``FlightReference`` (model frame, world NWU z-up): pos, vel, acc (3,) m, m/s,
+    m/s^2; yaw rad, yaw rate rad/s, yaw acc rad/s^2; joint acc (2,) rad/s^2.
     """
     q = np.empty(8)
     dq = np.empty(8)
@@ -137,7 +140,7 @@ def flight_kernel(mid, p, pos_kind, pos_g, pos_int, pos_last_v, pos_clip, pos_s,
         dq[i] = rates[i]
     q[6], q[7], dq[6], dq[7] = joints[0], joints[1], joints[2], joints[3]
     D, h = mass_and_bias(mid, q, dq, p)
-    ddq_j = ref[12:14].copy()
+    ddq_j = ref_joint_acc.copy()
     M = D[0:6, 0:6]
     hv = h[0:6] + matvec(D[0:6, 6:8], ddq_j)
     if cfg[3] == 0.0:
@@ -158,14 +161,14 @@ def flight_kernel(mid, p, pos_kind, pos_g, pos_int, pos_last_v, pos_clip, pos_s,
     freeze_p[0] = tilt
     freeze_p[1] = tilt
     freeze_p[2] = mem[11] != 0.0
-    e_p = ref[0:3] - q[0:3]
-    de_p = ref[3:6] - dq[0:3]
-    a = law_kernel(pos_kind, pos_g, e_p, de_p, ref[6:9].copy(), pos_int, pos_last_v, pos_clip, freeze_p,
+    e_p = ref_pos - q[0:3]
+    de_p = ref_vel - dq[0:3]
+    a = law_kernel(pos_kind, pos_g, e_p, de_p, ref_acc.copy(), pos_int, pos_last_v, pos_clip, freeze_p,
                    acc_lim, dt, pos_ilim, pos_s)
     F = matvec(M[0:3, 0:3], a) + hv[0:3]
 
     # 2. attitude target and thrust
-    yaw = ref[9]
+    yaw = ref_yaw
     phi_d, theta_d, clipped = attitude_from_force(F[0], F[1], F[2], yaw, cfg[0])
     mem[0] = 1.0 if clipped else 0.0
     cf, sf = math.cos(q[3]), math.sin(q[3])
@@ -194,9 +197,9 @@ def flight_kernel(mid, p, pos_kind, pos_g, pos_int, pos_last_v, pos_clip, pos_s,
     de_a = np.empty(3)
     de_a[0] = rate0 - dq[3]
     de_a[1] = rate1 - dq[4]
-    de_a[2] = ref[10] - dq[5]
+    de_a[2] = ref_yaw_rate - dq[5]
     dd_a = np.empty(3)
-    dd_a[0], dd_a[1], dd_a[2] = acc0, acc1, ref[11]
+    dd_a[0], dd_a[1], dd_a[2] = acc0, acc1, ref_yaw_acc
     freeze_a = np.empty(3, dtype=np.bool_)
     for i in range(3):
         freeze_a[i] = mem[12 + i] != 0.0
@@ -255,28 +258,99 @@ def flight_kernel(mid, p, pos_kind, pos_g, pos_int, pos_last_v, pos_clip, pos_s,
 
 
 @njit(cache=True)
+def commanded_flight_kernel(mid, p, pos_kind, pos_g, pos_int, pos_last_v, pos_clip, pos_s, pos_ilim, acc_lim,
+                            att_kind, att_g, att_int, att_last_v, att_clip, att_s, att_ilim,
+                            mem, cfg, B, A, dt, pose, rates, joints, ref_pos, ref_vel, ref_acc, ref_yaw,
+                            ref_yaw_rate, ref_yaw_acc, ref_joint_acc):
+    """``flight_kernel`` (the same arguments), then the autopilot's check of its output
+    (``autopilot.control_step.ControlStep.step``) in the same call: (``FLIGHT_OUT`` array, finite),
+    the motor commands out[0:4] clamped to 0..1 when finite (else the raw ones, for the caller's
+    clean-up).
+
+    finite: the motor commands and the expected acceleration are finite, tested as ControlStep
+    tests them (their sum, added left to right from 0 as Python's ``sum`` of floats does). The
+    clamp is ``np.minimum(np.maximum(c, 0.0), 1.0)`` of each command, signed zeros as numpy gives
+    them (``checked_commands``).
+    """
+    out = flight_kernel(mid, p, pos_kind, pos_g, pos_int, pos_last_v, pos_clip, pos_s, pos_ilim, acc_lim,
+                        att_kind, att_g, att_int, att_last_v, att_clip, att_s, att_ilim, mem, cfg, B, A, dt,
+                        pose, rates, joints, ref_pos, ref_vel, ref_acc, ref_yaw, ref_yaw_rate, ref_yaw_acc,
+                        ref_joint_acc)
+    motors, finite = checked_commands(out)
+    if finite:
+        out[0:4] = motors
+    return out, finite
+
+
+@njit(cache=True)
+def exact_commanded_flight_kernel(mid, p, pos_kind, pos_g, pos_int, pos_last_v, pos_clip, pos_s, pos_ilim,
+                                  acc_lim, att_kind, att_g, att_int, att_last_v, att_clip, att_s, att_ilim,
+                                  mem, cfg, B, A, dt, q, dq, joints, ref_pos, ref_vel, ref_acc, ref_yaw,
+                                  ref_yaw_rate, ref_yaw_acc, ref_joint_acc):
+    """The estimate of the exact ODOMETRY of the plant's q, dq (8,) (``estimator.exact_estimate_kernel``),
+    the autopilot's test of it (``StateIntake``: the sum of pose and rates finite, added as Python's
+    ``sum``) and, when it passes, ``commanded_flight_kernel`` on it, in one call: (``EXACT_OUT``
+    array, estimate finite, finite). With the estimate not finite the cascade does not run (its
+    state untouched; the ``FLIGHT_OUT`` part zeros, finite False)."""
+    pose, rates = exact_estimate_kernel(q, dq)
+    packed = np.zeros(EXACT_OUT)  # one array to hand back: each returned array costs ~0.5 us
+    s_pose = 0.0
+    s_rates = 0.0
+    for i in range(6):
+        packed[FLIGHT_OUT + i] = pose[i]
+        packed[FLIGHT_OUT + 6 + i] = rates[i]
+        s_pose += pose[i]
+    for i in range(6):
+        s_rates += rates[i]
+    if not math.isfinite(s_pose + s_rates):
+        return packed, False, False
+    out, finite = commanded_flight_kernel(mid, p, pos_kind, pos_g, pos_int, pos_last_v, pos_clip, pos_s,
+                                          pos_ilim, acc_lim, att_kind, att_g, att_int, att_last_v, att_clip,
+                                          att_s, att_ilim, mem, cfg, B, A, dt, pose, rates, joints, ref_pos,
+                                          ref_vel, ref_acc, ref_yaw, ref_yaw_rate, ref_yaw_acc, ref_joint_acc)
+    packed[0:FLIGHT_OUT] = out
+    return packed, True, finite
+
+
+@njit(cache=True)
+def checked_commands(out):
+    """(motor commands (4,) of a ``FLIGHT_OUT`` array clamped to 0..1, finite): the check of
+    ``commanded_flight_kernel`` (its docstring)."""
+    s_motor = 0.0
+    for i in range(4):
+        s_motor += out[i]
+    s_accel = 0.0
+    for i in range(6):
+        s_accel += out[11 + i]
+    motors = np.empty(4)
+    for i in range(4):
+        v = out[i]
+        v = v if v > 0.0 else 0.0  # np.maximum(v, 0.0): the second when they compare equal (-0.0 -> 0.0)
+        motors[i] = v if v < 1.0 else 1.0  # np.minimum(v, 1.0)
+    return motors, math.isfinite(s_motor + s_accel)
+
+
+@njit(cache=True)
 def joint_kernel(mid, p, kind, g, integral, last_v, clip, s, ilim, dt, has_vehicle, ff, pose, rates,
                  accel, arm, sp, tmax, out):
     """One tick of ``joint.JointController`` with a built-in law; writes the torques (N m) to ``out`` (2,).
 
     kind, g, integral, last_v, clip, s, ilim: the law (``laws._Law``; state updated in place).
-    has_vehicle: a vehicle state is given (pose, rates, accel (6,) model frame); ff: which of its
-    accelerations are compensated (0 none, 1 translational, 2 full). arm: [q1, q2, dq1, dq2];
+    has_vehicle: a vehicle state is given (pose, rates, accel: 6 numbers each, model frame; tuples
+    or arrays); ff: which of its accelerations are compensated (0 none, 1 translational, 2 full).
+    arm: [q1, q2, dq1, dq2];
     sp: the setpoint [q1, q2, dq1, dq2, ddq1, ddq2] (rad, rad/s, rad/s^2); tmax: torque limit (N m).
     """
     q = np.zeros(8)
     dq = np.zeros(8)
     a_v = np.zeros(6)
-    if has_vehicle:
-        for i in range(6):
-            q[i] = pose[i]
-            dq[i] = rates[i]
+    if has_vehicle:  # constant indices: a tuple of any numbers indexes so
+        q[0], q[1], q[2], q[3], q[4], q[5] = pose[0], pose[1], pose[2], pose[3], pose[4], pose[5]
+        dq[0], dq[1], dq[2], dq[3], dq[4], dq[5] = rates[0], rates[1], rates[2], rates[3], rates[4], rates[5]
+        if ff >= 1:
+            a_v[0], a_v[1], a_v[2] = accel[0], accel[1], accel[2]
         if ff == 2:
-            for i in range(6):
-                a_v[i] = accel[i]
-        elif ff == 1:
-            for i in range(3):
-                a_v[i] = accel[i]
+            a_v[3], a_v[4], a_v[5] = accel[3], accel[4], accel[5]
     q[6], q[7], dq[6], dq[7] = arm[0], arm[1], arm[2], arm[3]
     e = np.empty(2)
     e[0] = sp[0] - q[6]

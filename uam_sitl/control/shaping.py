@@ -56,10 +56,18 @@ class Shaper:
         self._coef = np.zeros((self.n, 6))
         self._coef[:, 0] = init
         self._idle_from_us = -(1 << 62)  # from this sim time on no transition is running
+        self.changes = 0  # counts the changes of targets and the resets: what a cache of samples keys on
+
+    @property
+    def idle_from_us(self) -> int:
+        """Sim time (us) from which no transition runs: ``sample`` gives the targets at rest."""
+        return self._idle_from_us
 
     def reset(self, position) -> None:
         """Rest at ``position`` (all channels), no transition running."""
+        changes = self.changes
         self.__init__(self.n, self.duration_s, position)
+        self.changes = changes + 1
 
     def set_duration(self, duration_s: float) -> None:
         """Change the transition time of the next transitions (running ones finish as started)."""
@@ -76,6 +84,7 @@ class Shaper:
         if not changed.any():
             return
         pos, vel, acc = self.sample(t_us)
+        self.changes += 1
         for i in np.flatnonzero(changed):
             self.target[i] = target[i]
             self._start_us[i] = t_us
@@ -91,7 +100,8 @@ class Shaper:
         """(position, velocity, acceleration) of every channel at sim time ``t_us``."""
         if t_us >= self._idle_from_us:  # every transition over: the targets at rest (fast path)
             return self.target.copy(), np.zeros(self.n), np.zeros(self.n)
-        return _compiled_sample_kernel()(self._coef, self._start_us, self._T, self.target, int(t_us))
+        pva = _compiled_sample_kernel()(self._coef, self._start_us, self._T, self.target, int(t_us))
+        return pva[0], pva[1], pva[2]
 
 
 _COMPILED_SAMPLE = None
@@ -109,11 +119,13 @@ def _compiled_sample_kernel():
 
 
 def _sample_kernel(coef, start_us, T, target, t_us):
-    """(pos, vel, acc) of the quintics ``coef`` started at ``start_us`` lasting ``T`` s, at ``t_us``."""
+    """[pos, vel, acc] (3, n) of the quintics ``coef`` started at ``start_us`` lasting ``T`` s, at
+    ``t_us`` (one array: each array a compiled call hands back costs ~0.5 us)."""
     n = target.shape[0]
-    pos = np.empty(n)
-    vel = np.empty(n)
-    acc = np.empty(n)
+    pva = np.empty((3, n))
+    pos = pva[0]
+    vel = pva[1]
+    acc = pva[2]
     for i in range(n):
         tau = (t_us - start_us[i]) * 1e-6
         if tau >= T[i]:
@@ -127,4 +139,4 @@ def _sample_kernel(coef, start_us, T, target, t_us):
         pos[i] = c[0] + tau * (c[1] + tau * (c[2] + tau * (c[3] + tau * (c[4] + tau * c[5]))))
         vel[i] = c[1] + tau * (2 * c[2] + tau * (3 * c[3] + tau * (4 * c[4] + tau * 5 * c[5])))
         acc[i] = 2 * c[2] + tau * (6 * c[3] + tau * (12 * c[4] + tau * 20 * c[5]))
-    return pos, vel, acc
+    return pva

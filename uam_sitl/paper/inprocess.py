@@ -6,7 +6,8 @@ step and ordering"). For step k at sim time t_k (integer microseconds), :class:`
 
 1. passes the plant's state at t_k through ``uam_sitl.plant.sensors.odometry_from_state`` (float32
    ODOMETRY) and ``uam_sitl.control.estimator.estimate_from_odometry``, exactly as the autopilot sees
-   it, and ``sensors.arm_state_from_state`` (the plant's ``uam/S/arm/state``);
+   it, and the arm state ``sensors.arm_state_from_state`` gives (:func:`arm_state_of`: the plant's
+   ``uam/S/arm/state``);
 2. :class:`ScenarioAutopilot`: the scenario driver, which stands in for the autopilot's mission and
    commander (it stays here: the autopilot has no scenario). The scenario's raw targets
    (``uam_sitl.scenario.sequence.paper_targets``, times from the start of the sequence = the arming
@@ -16,11 +17,15 @@ step and ordering"). For step k at sim time t_k (integer microseconds), :class:`
    (``autopilot.control_step.StateIntake`` and ``ControlStep``) on the estimate of t_k and the arm
    state of t_{k-1} (``uam_sitl.contracts.lockstep.flight_control_arm_state``; on the first step,
    at rest, the one of t_k), giving the motor commands, the vehicle state (with the expected
-   acceleration) and the arm setpoint of t_k;
+   acceleration) and the arm setpoint of t_k. By default :class:`InlineAutopilot` does it: the same
+   step with ``StateIntake`` and ``ControlStep`` written out around one compiled call (with the
+   exact estimate, the estimate made in that call too);
 3. :class:`ArmSide`: the arm controller's own input rule (``arm_controller.inputs.InputPolicy``)
    picks the vehicle state and applies the arm setpoints of t_{k-1} (on the first step there is no
    vehicle state: the joints are held), and its joint law (``uam_sitl.control.joint.JointController``,
-   built as ``arm_controller.law.build_joint_law`` builds it) answers the arm state of t_k; the
+   built as ``arm_controller.law.build_joint_law`` builds it) answers the arm state of t_k (by
+   default :class:`LockstepArmSide`: the same rule on what the loop hands over, without
+   ``InputPolicy``'s buffers); the
    step's vehicle state, and its setpoint when the autopilot's ``ArmLink`` would publish it
    (``autopilot.arm_link.setpoint_due``: changed, or a second old), are handed to it afterwards,
    for the next step;
@@ -49,9 +54,11 @@ import numpy as np
 
 from arm_controller.config import ArmConfig
 from arm_controller.inputs import InputPolicy
-from arm_controller.targets import JointTargets
+from arm_controller.targets import JointTargets, apply_setpoint
 from autopilot.arm_link import setpoint_due
+from autopilot import control_step
 from autopilot.control_step import ControlStep, StateIntake
+from uam_sitl.control import kernels
 from uam_sitl.control.cascade import FlightController, FullyActuatedController
 from uam_sitl.control.config import ControlConfig
 from uam_sitl.control.joint import JointController
@@ -63,7 +70,8 @@ from uam_sitl.scenario import cases, sequence as scenario
 from uam_sitl.model.dynamics import RobotModel
 from uam_sitl.plant import loop as plant_loop
 from uam_sitl.plant.plant import PlantConfig
-from uam_sitl.plant.sensors import SensorNoise, arm_state_from_state, noisy_odometry, odometry_from_state
+from uam_sitl.plant.sensors import (ANGLE_LIMIT_RAD, RATE_LIMIT, TORQUE_LIMIT_NM, SensorNoise, noisy_odometry,
+                                    odometry_from_state)
 
 CHANNEL_NAMES = tuple(name for name, _attr, _kind in scenario.CHANNELS)  # x, y, z, yaw, q1, q2
 
@@ -233,6 +241,28 @@ def estimate_source(noise_seed: int | None):
     return lambda state: estimate_from_odometry(noisy_odometry(odometry_from_state(state), noise, rng))
 
 
+def _bound(v: float, lim: float) -> float:
+    """``v`` as ``sensors.bounded_state`` bounds one value: NaN -> 0, clamped to [-lim, lim]."""
+    if -lim <= v <= lim:
+        return v
+    return 0.0 if v != v else max(-lim, min(lim, v))
+
+
+def arm_state_of(state) -> codec.ArmState:
+    """``sensors.arm_state_from_state(state)`` (no torque stamp), the same values: bounding the
+    state bounds each value on its own, so only the six the arm state carries are looked at."""
+    _x, _y, _z, _phi, _theta, _psi, q1, q2 = state.q.tolist()
+    dq = state.dq.tolist()
+    tau1, tau2 = state.joint_torque.tolist()
+    dq1, dq2 = dq[6], dq[7]
+    a, r, m = ANGLE_LIMIT_RAD, RATE_LIMIT, TORQUE_LIMIT_NM
+    if not (-a <= q1 <= a and -a <= q2 <= a and -r <= dq1 <= r and -r <= dq2 <= r
+            and -m <= tau1 <= m and -m <= tau2 <= m):  # NaN fails here too
+        q1, q2, dq1, dq2 = _bound(q1, a), _bound(q2, a), _bound(dq1, r), _bound(dq2, r)
+        tau1, tau2 = _bound(tau1, m), _bound(tau2, m)
+    return codec.ArmState(state.time_us, q1, q2, dq1, dq2, tau1, tau2, 0)
+
+
 def make_controllers(spec: RunSpec):
     """(the autopilot's ``ControlStep`` on the flight cascade, the arm controller's joint law), each
     with the control config's own internal model and the run's step as the tick of its first call
@@ -303,6 +333,100 @@ class ScenarioAutopilot:
                              self.raw)
 
 
+class InlineAutopilot(ScenarioAutopilot):
+    """:class:`ScenarioAutopilot` with the autopilot's ``StateIntake`` and ``ControlStep`` written
+    out around the compiled tick (``FlightController.commanded_tick``: the tick and ControlStep's
+    check of its output in one call), for a controller that has one.
+
+    The same step, the same results: the estimate taken when finite (else the last finite one, and
+    the step idle: motors off, the controller reset), the joints of the last finite arm state, the
+    motor commands clamped to 0..1 when the tick's output is finite (else counted in
+    ``control.counters``, logged, the controller reset, NaN made 0), the vehicle state with the
+    expected acceleration. ``counters``: ``StateIntake``'s. ``tests/unit/test_plant_loop.py``
+    compares the two, step by step and over flights.
+    """
+
+    def __init__(self, spec: RunSpec, control: ControlStep, initial):
+        super().__init__(spec, control, initial)
+        self.controller = control.controller
+        if not self.controller.compiled:
+            raise ValueError("InlineAutopilot needs a flight controller with a compiled tick")
+        self.counters = {"steps": 0, "bad_estimates": 0, "bad_arm_states": 0}
+        self.estimate = None  # the last finite estimate
+        self.joints = np.zeros(4)  # q1, q2, dq1, dq2 of the last finite arm state
+
+    def step(self, t_us: int, estimate, arm_state: codec.ArmState) -> AutopilotStep:
+        """As :meth:`ScenarioAutopilot.step`."""
+        self._begin(t_us, arm_state)
+        ok = estimate is not None and math.isfinite(sum(estimate.pose.tolist()) + sum(estimate.rates.tolist()))
+        if ok:
+            self.estimate = estimate
+        else:
+            self.counters["bad_estimates"] += 1
+        ref, arm_sp = self.path.references(t_us)
+        out = finite = None
+        if ok:
+            est = self.estimate
+            out, finite = self.controller.commanded_tick(t_us, est.pose, est.rates, self.joints, ref)
+        return self._finish(t_us, ok, out, finite, ref, arm_sp)
+
+    def step_state(self, t_us: int, state, arm_state: codec.ArmState) -> AutopilotStep:
+        """``step(t_us, estimate, arm_state)`` with the estimate of the exact ODOMETRY of the plant's
+        ``state`` (``estimate_source(None)``'s), made in the compiled tick's call
+        (``FlightController.exact_commanded_tick``)."""
+        self._begin(t_us, arm_state)
+        ref, arm_sp = self.path.references(t_us)
+        out, ok, finite = self.controller.exact_commanded_tick(t_us, state.q, state.dq, self.joints, ref)
+        if ok:
+            n = kernels.FLIGHT_OUT
+            self.estimate = Estimate(state.time_us, out[n:n + 6], out[n + 6:n + 12])
+        else:
+            self.counters["bad_estimates"] += 1
+        return self._finish(t_us, ok, out, finite, ref, arm_sp)
+
+    def _begin(self, t_us: int, arm_state: codec.ArmState | None) -> None:
+        """The step's start: the controller reset on the arming tick, the targets due, the joints."""
+        if t_us == self.t0:
+            self.controller.reset()
+        if self._next < len(self.targets):
+            self._switch_targets(t_us)
+        self.counters["steps"] += 1
+        if arm_state is not None:
+            a = arm_state
+            isfinite = math.isfinite
+            if isfinite(a.q1) and isfinite(a.q2) and isfinite(a.dq1) and isfinite(a.dq2):
+                self.joints = np.array([a.q1, a.q2, a.dq1, a.dq2], dtype=float)
+            else:
+                self.counters["bad_arm_states"] += 1
+
+    def _finish(self, t_us: int, ok: bool, out, finite: bool, ref, arm_sp) -> AutopilotStep:
+        """The step's output from the tick's (``ok``: the estimate was usable, else the step idles)."""
+        fc = self.controller
+        if not ok:
+            motors = np.zeros(4)
+            fc.reset()
+            accel = (0.0,) * 6
+            attitude = np.zeros(3)
+        else:
+            if finite:
+                motors = out[0:4]
+                accel = tuple(out[11:17].tolist())
+            else:
+                raw = out[0:4]
+                self.control.counters["controller_nonfinite"] += 1
+                control_step.log.error("flight controller gave non-finite output at %d us: %s", t_us, raw)
+                fc.reset()
+                motors = np.clip(np.nan_to_num(raw, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
+                accel = tuple(np.nan_to_num(out[11:17], nan=0.0, posinf=0.0, neginf=0.0).tolist())
+            attitude = out[8:11]
+        est = self.estimate
+        if est is not None:
+            pose, rates = tuple(est.pose.tolist()), tuple(est.rates.tolist())
+        else:
+            pose, rates = (0.0,) * 6, (0.0,) * 6
+        return AutopilotStep(motors, codec.VehicleState(t_us, pose, rates, accel), arm_sp, ref, attitude, self.raw)
+
+
 class _UncontendedLock(_thread.RLock):
     """The lock of an ``InputPolicy`` only one thread ever calls: re-entrant like the
     ``threading.Condition`` it stands for, with a ``notify_all`` that has nobody to wake (in-process
@@ -344,33 +468,113 @@ class ArmSide:
         return self.law.update(arm_state.time_us, arm_state, chosen.vehicle_state, chosen.setpoint)
 
 
+class LockstepArmSide:
+    """:class:`ArmSide` for inputs that come in lockstep, without the stamp machinery around the rule.
+
+    The same ``push`` / ``answer`` / ``counters``, the same law calls: the rule is the contract's
+    (``lockstep.setpoints_due``, ``lockstep.joint_control_vehicle_state``) and the targets the arm
+    controller's (``arm_controller.targets.apply_setpoint``), applied to what the in-process loop
+    hands over. What it leaves out, ``InputPolicy``'s time-ordered buffers, its refusal of stamps
+    from beyond the next step and its reset on a clock that goes back, has nothing to do when the
+    inputs come as the loop hands them over: each arm state newer than the last, each input pushed
+    after an arm state, in time order, stamped at most one step after it (at it while the step is
+    not known yet), and the newest vehicle state stamped before the arm state it answers (so it is
+    the one the rule picks). Anything else raises ValueError. ``tests/unit/test_plant_loop.py``
+    compares the two: law calls and counters.
+    """
+
+    def __init__(self, law, arm: ArmConfig, joints=(0.0, 0.0)):
+        self.law = law
+        self.config = arm
+        self.counters = collections.Counter()
+        self.targets = JointTargets(float(joints[0]), float(joints[1]))
+        self._max_age_us = arm.max_vehicle_state_age_us
+        self._vehicle_states: tuple = ()  # the newest vehicle state pushed (in a 1-tuple), or none
+        self._setpoints: list = []  # pushed, not yet applied, oldest first
+        self._prev_us: int | None = None  # the last arm state answered (t_{k-1})
+        self._limit_us: int | None = None  # the latest stamp an input may have
+
+    def _check(self, sample, newest) -> None:
+        if self._limit_us is None or sample.time_us > self._limit_us or (
+                newest is not None and sample.time_us <= newest.time_us):
+            raise ValueError(f"input stamped {sample.time_us} us out of lockstep (last arm state "
+                             f"{self._prev_us} us, newest input {None if newest is None else newest.time_us})")
+
+    def push(self, vehicle_state: codec.VehicleState, setpoint: codec.ArmSetpoint | None) -> None:
+        """As :meth:`ArmSide.push`, for inputs in lockstep (class docstring)."""
+        if setpoint is not None:
+            self._check(setpoint, self._setpoints[-1] if self._setpoints else None)
+            self.counters["setpoints"] += 1
+            self._setpoints.append(setpoint)
+        self._check(vehicle_state, self._vehicle_states[0] if self._vehicle_states else None)
+        self.counters["vehicle_states"] += 1
+        self._vehicle_states = (vehicle_state,)
+
+    def answer(self, arm_state: codec.ArmState):
+        """The joint torques (N m) answering the plant's arm state of t_k (newer than the last one)."""
+        t = arm_state.time_us
+        prev = self._prev_us
+        if prev is not None and t <= prev:
+            raise ValueError(f"arm state of {t} us not after the last one answered ({prev} us)")
+        states = self._vehicle_states
+        if states and states[0].time_us >= t:
+            raise ValueError(f"the newest vehicle state ({states[0].time_us} us) is not before the arm state {t} us")
+        counters = self.counters
+        counters["arm_states"] += 1
+        if self._setpoints:
+            due = lockstep.setpoints_due(self._setpoints, t)
+            del self._setpoints[:len(due)]
+            for sp in due:
+                self.targets, clamped = apply_setpoint(self.targets, sp, self.config)
+                if math.isnan(sp.q1) or math.isnan(sp.q2):
+                    counters["nan_targets"] += math.isnan(sp.q1) + math.isnan(sp.q2)
+                if clamped:
+                    counters["clamped_targets"] += len(clamped)
+        vs = lockstep.joint_control_vehicle_state(states, t, self._max_age_us)
+        if vs is None:
+            counters["no_vehicle_state"] += 1
+        elif prev is not None and vs.time_us < prev:
+            counters["older_vehicle_state"] += 1
+        self._prev_us = t
+        self._limit_us = t if prev is None else 2 * t - prev  # one step on (InputPolicy's refusal bound)
+        return self.law.update(t, arm_state, vs, self.targets.as_setpoint(t))
+
+
 class QuadBackend(plant_loop.Backend):
     """The in-process backend of the quad (module docstring, steps 1-3), recording every step.
 
     ``autopilot`` (``step(t_us, estimate, arm_state) -> AutopilotStep``) and ``arm`` (``push``,
-    ``answer``) default to :class:`ScenarioAutopilot` and :class:`ArmSide` on ``make_controllers``."""
+    ``answer``) default to :class:`InlineAutopilot` (:class:`ScenarioAutopilot` for a flight
+    controller without a compiled tick) and :class:`LockstepArmSide` (the rule of :class:`ArmSide`
+    without its buffers) on ``make_controllers``."""
 
     def __init__(self, spec: RunSpec, initial, *, autopilot=None, arm=None):
         if autopilot is None or arm is None:
             control, law = make_controllers(spec)
-            autopilot = autopilot if autopilot is not None else ScenarioAutopilot(spec, control, initial)
-            arm = arm if arm is not None else ArmSide(law, spec.arm, (initial.q[6], initial.q[7]))
+            if autopilot is None:
+                inline = control.controller.compiled
+                autopilot = (InlineAutopilot if inline else ScenarioAutopilot)(spec, control, initial)
+            arm = arm if arm is not None else LockstepArmSide(law, spec.arm, (initial.q[6], initial.q[7]))
         self.autopilot = autopilot
         self.arm = arm
         self.t0 = initial.time_us
         self.rec = _Recorder(spec.duration_us // spec.step_us)
         self._arm_states: tuple = ()  # the plant's arm states the autopilot has (the last one)
         self._estimate = estimate_source(spec.noise_seed)
+        # the exact estimate made in the autopilot's compiled tick (InlineAutopilot.step_state)
+        self._step_state = getattr(autopilot, "step_state", None) if spec.noise_seed is None else None
         self._published: codec.ArmSetpoint | None = None  # the last arm setpoint handed to the arm
 
     def exchange(self, state):
         t = state.time_us
-        est = self._estimate(state)
-        arm_state = arm_state_from_state(state)
+        arm_state = arm_state_of(state)
         used = lockstep.flight_control_arm_state(self._arm_states, t)
         if used is None:  # the run's first step: the one of t_k (at rest, the same state)
             used = arm_state
-        ap = self.autopilot.step(t, est, used)
+        if self._step_state is not None:
+            ap = self._step_state(t, state, used)
+        else:
+            ap = self.autopilot.step(t, self._estimate(state), used)
         self._arm_states = (arm_state,)
         tau = self.arm.answer(arm_state)
         sp = ap.arm_setpoint
