@@ -71,6 +71,9 @@ def compile_all() -> float:
             inprocess.run(spec)
         spec = dataclasses.replace(inprocess.ideal_spec(controller), duration_us=20_000)
         inprocess.run(spec)
+    # case 3's persistent bias (the campaigns' disturbance kernel) and the noisy-odometry path
+    inprocess.run(dataclasses.replace(inprocess.quad_spec("ismc", 3), duration_us=300_000))
+    inprocess.run(dataclasses.replace(inprocess.quad_spec("ismc", 1), duration_us=300_000, noise_seed=0))
     return time.monotonic() - t0
 
 
