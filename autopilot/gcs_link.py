@@ -32,7 +32,7 @@ from uam_sitl.contracts.instance import Endpoints
 from uam_sitl.contracts.logutil import LimitedLog
 from uam_sitl.contracts.mav import COMP_AUTOPILOT, mavlink
 from uam_sitl.contracts.signing import SIGNATURE_REFUSED, SigningKey, new_signing_mavlink
-from uam_sitl.contracts.mavframe import encode
+from uam_sitl.contracts.mavframe import Packed, encode, frame
 
 log = logging.getLogger("autopilot.gcs_link")
 _refusals = LimitedLog(log, first=5, every=1000)
@@ -229,10 +229,20 @@ class UdpLink:
 
     # --- send ---------------------------------------------------------------------------------------
     def pack(self, msg) -> bytes:
-        """Encode ``msg`` as MAVLink 2 from our system/component with this link's sequence number."""
-        self._tx.follow_clock()
-        buf = encode(msg, self._tx)  # pymavlink's pack when the link signs
-        self._tx.seq = (self._tx.seq + 1) % 256
+        """Encode ``msg`` (a message, or a :class:`~uam_sitl.contracts.mavframe.Packed` one: its payload
+        packed once for every link) as MAVLink 2 from our system/component with this link's sequence
+        number."""
+        tx = self._tx
+        if type(msg) is Packed:
+            if tx.signing.sign_outgoing:  # pymavlink's pack: it signs
+                tx.follow_clock()
+                buf = msg.msg.pack(tx)
+            else:
+                buf = frame(msg.plan, msg.body, tx.seq, tx.srcSystem, tx.srcComponent)
+        else:
+            tx.follow_clock()
+            buf = encode(msg, tx)  # pymavlink's pack when the link signs
+        tx.seq = (tx.seq + 1) % 256
         return buf
 
     def send(self, msg, addr: tuple | None = None, *, wall_s: float | None = None) -> None:

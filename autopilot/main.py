@@ -362,16 +362,11 @@ class Autopilot:
         self._forward_events()
 
     def _send_streams(self, time_us: int, wall_s: float) -> None:
-        snap = None
+        due = self.telemetry.stream_messages(time_us, self.snapshot)
         for link in self.links.links:
-            due = self.telemetry.due(link.name, time_us)
-            if not due:
-                continue
-            if snap is None:
-                snap = self.snapshot()
-            msgs = [m for mid in due for m in tm.Telemetry.build(mid, snap)]
-            link.send_many(msgs, wall_s=wall_s)  # one datagram per step and link, as PX4 batches
-            self.telemetry.counters["stream_messages"] += len(msgs)
+            msgs = due.get(link.name)
+            if msgs:
+                link.send_many(msgs, wall_s=wall_s)  # one datagram per step and link, as PX4 batches
 
     def _forward_events(self) -> None:
         """Vehicle events -> STATUSTEXT / MISSION_ITEM_REACHED / MISSION_CURRENT on every link."""

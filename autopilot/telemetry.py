@@ -24,10 +24,10 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
-import numpy as np
 
 from uam_sitl.contracts import frames, geo
 from uam_sitl.contracts.mav import PWM_MAX_US, PWM_MIN_US, mavlink
+from uam_sitl.contracts.mavframe import Packed
 
 M = mavlink
 FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # the PX4 release (1.15.0) whose MAVLink face this mimics
@@ -102,6 +102,17 @@ class Snapshot:
         """The vehicle's status at this snapshot (built once, on first use)."""
         return self.status_source()
 
+    @functools.cached_property
+    def pose(self) -> tuple[list, list, list, list]:
+        """The odometry (not None) as Python floats: position NED, q_ned_frd, velocity NED, rates FRD."""
+        o = self.odometry
+        return o.position_ned.tolist(), o.q_ned_frd.tolist(), o.velocity_ned.tolist(), o.rates_frd.tolist()
+
+    @functools.cached_property
+    def euler_ned(self) -> tuple[float, float, float]:
+        """Roll, pitch, yaw (rad, NED, ZYX) of the odometry's attitude (not None)."""
+        return tuple(frames.euler_from_quaternion(self.pose[1]).tolist())
+
 
 def _ms(time_us: int) -> int:
     return (int(time_us) // 1000) & 0xFFFFFFFF
@@ -131,53 +142,43 @@ def extended_sys_state(s: Snapshot) -> list:
     return [M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, int(s.status.landed_state))]
 
 
-def _euler_ned(odo) -> np.ndarray:
-    return frames.euler_from_quaternion(odo.q_ned_frd)
-
-
 def attitude(s: Snapshot) -> list:
     if s.odometry is None:
         return []
-    e = _euler_ned(s.odometry)
-    r = s.odometry.rates_frd
-    return [M.MAVLink_attitude_message(_ms(s.time_us), float(e[0]), float(e[1]), float(e[2]),
-                                       float(r[0]), float(r[1]), float(r[2]))]
+    roll, pitch, yaw = s.euler_ned
+    r = s.pose[3]
+    return [M.MAVLink_attitude_message(_ms(s.time_us), roll, pitch, yaw, r[0], r[1], r[2])]
 
 
 def attitude_quaternion(s: Snapshot) -> list:
     if s.odometry is None:
         return []
-    q = s.odometry.q_ned_frd
-    r = s.odometry.rates_frd
-    return [M.MAVLink_attitude_quaternion_message(_ms(s.time_us), float(q[0]), float(q[1]), float(q[2]),
-                                                  float(q[3]), float(r[0]), float(r[1]), float(r[2]),
+    _, q, _, r = s.pose
+    return [M.MAVLink_attitude_quaternion_message(_ms(s.time_us), q[0], q[1], q[2], q[3], r[0], r[1], r[2],
                                                   [0.0, 0.0, 0.0, 0.0])]
 
 
 def local_position_ned(s: Snapshot) -> list:
     if s.odometry is None:
         return []
-    p, v = s.odometry.position_ned, s.odometry.velocity_ned
-    return [M.MAVLink_local_position_ned_message(_ms(s.time_us), float(p[0]), float(p[1]), float(p[2]),
-                                                 float(v[0]), float(v[1]), float(v[2]))]
+    p, _, v, _ = s.pose
+    return [M.MAVLink_local_position_ned_message(_ms(s.time_us), p[0], p[1], p[2], v[0], v[1], v[2])]
 
 
-def _heading_cdeg(odo) -> int:
-    yaw = float(_euler_ned(odo)[2])
-    return int(round(math.degrees(yaw) * 100.0)) % 36000
+def _heading_cdeg(s: Snapshot) -> int:
+    return int(round(math.degrees(s.euler_ned[2]) * 100.0)) % 36000
 
 
 def global_position_int(s: Snapshot) -> list:
     if s.odometry is None:
         return []
-    p, v = s.odometry.position_ned, s.odometry.velocity_ned
-    lat, lon, alt = geo.geodetic_from_ned(s.home, float(p[0]), float(p[1]), float(p[2]))
+    p, _, v, _ = s.pose
+    lat, lon, alt = geo.geodetic_from_ned(s.home, p[0], p[1], p[2])
     home_down = float(s.status.home_ned[2]) if s.status.home_ned is not None else 0.0
-    rel_mm = int(round((home_down - float(p[2])) * 1000.0))
+    rel_mm = int(round((home_down - p[2]) * 1000.0))
     return [M.MAVLink_global_position_int_message(
         _ms(s.time_us), geo.to_e7(lat), geo.to_e7(lon), int(round(alt * 1000.0)), rel_mm,
-        int(round(float(v[0]) * 100)), int(round(float(v[1]) * 100)), int(round(float(v[2]) * 100)),
-        _heading_cdeg(s.odometry))]
+        int(round(v[0] * 100)), int(round(v[1] * 100)), int(round(v[2] * 100)), _heading_cdeg(s))]
 
 
 def gps_raw_int(s: Snapshot) -> list:
@@ -268,11 +269,11 @@ def named_value_floats(s: Snapshot) -> list:
 def vfr_hud(s: Snapshot) -> list:
     if s.odometry is None:
         return []
-    p, v = s.odometry.position_ned, s.odometry.velocity_ned
-    ground = math.hypot(float(v[0]), float(v[1]))
+    p, _, v, _ = s.pose
+    ground = math.hypot(v[0], v[1])
     throttle = int(round(100.0 * sum(float(m) for m in s.motors) / max(1, len(s.motors))))
-    return [M.MAVLink_vfr_hud_message(ground, ground, _heading_cdeg(s.odometry) // 100, max(0, min(100, throttle)),
-                                      s.home.alt_m - float(p[2]), -float(v[2]))]
+    return [M.MAVLink_vfr_hud_message(ground, ground, _heading_cdeg(s) // 100, max(0, min(100, throttle)),
+                                      s.home.alt_m - p[2], -v[2])]
 
 
 def servo_output_raw(s: Snapshot) -> list:
@@ -283,16 +284,17 @@ def servo_output_raw(s: Snapshot) -> list:
     return [M.MAVLink_servo_output_raw_message(int(s.time_us) & 0xFFFFFFFF, 0, *pwm)]
 
 
+_NAN_COV = (math.nan,) + (0.0,) * 20  # ODOMETRY covariance "unknown" (first element NaN)
+
+
 def odometry(s: Snapshot) -> list:
     o = s.odometry
     if o is None:
         return []
-    nan_cov = [math.nan] + [0.0] * 20
+    p, q, v, r = s.pose
     return [M.MAVLink_odometry_message(
-        int(s.time_us), M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD, float(o.position_ned[0]),
-        float(o.position_ned[1]), float(o.position_ned[2]), [float(c) for c in o.q_ned_frd],
-        *(float(c) for c in o.velocity_ned), *(float(c) for c in o.rates_frd), nan_cov, nan_cov, 0,
-        M.MAV_ESTIMATOR_TYPE_NAIVE, 100)]
+        int(s.time_us), M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD, p[0], p[1], p[2], q, *v, *r, _NAN_COV,
+        _NAN_COV, 0, M.MAV_ESTIMATOR_TYPE_NAIVE, 100)]
 
 
 BUILDERS = {
@@ -409,6 +411,30 @@ class Telemetry:
     @staticmethod
     def build(msgid: int, snap: Snapshot) -> list:
         return BUILDERS[msgid](snap)
+
+    def stream_messages(self, time_us: int, snapshot: Callable[[], Snapshot]) -> dict[str, list]:
+        """The stream messages due at ``time_us`` on each link (name -> ``mavframe.Packed`` messages,
+        in schedule order; links with none left out). Each message due is built once, from one
+        ``snapshot()`` taken when the first one is due, and its payload is packed once for every link."""
+        out: dict[str, list] = {}
+        built: dict[int, list] = {}
+        snap = None
+        for name, streams in self.streams.items():
+            due = streams.due(time_us)
+            if not due:
+                continue
+            if snap is None:
+                snap = snapshot()
+            msgs = []
+            for mid in due:
+                done = built.get(mid)
+                if done is None:
+                    done = built[mid] = [Packed(m) for m in BUILDERS[mid](snap)]
+                msgs += done
+            if msgs:
+                out[name] = msgs
+            self.counters["stream_messages"] += len(msgs)
+        return out
 
     def set_message_interval(self, link_name: str, msgid: int, interval_us: float) -> int:
         """MAV_CMD_SET_MESSAGE_INTERVAL on ``link_name``: -1 stop, 0 default, > 0 interval (us)."""

@@ -1,21 +1,28 @@
-"""One MAVLink 2 frame encoded in fewer Python steps than pymavlink's ``msg.pack(mav)``; same bytes.
+"""MAVLink 2 frames encoded in fewer Python steps than pymavlink's ``msg.pack(mav)``; same bytes.
 
 pymavlink's ``pack`` builds a header object, a byte array grown three times and a CRC object, and
 stores all of them on the message: ~5 us per message, and every step sends ~15 of them (the plant's
-sensor frames, the autopilot's actuator reply and its telemetry streams). :func:`encode` packs the
-payload with the message's own ``struct`` (fields in wire order, arrays flattened), strips its
-trailing zero bytes as MAVLink 2 does (at least one byte stays), and adds the header and the
-CRC-16/MCRF4XX with the message's CRC extra (``fastcrc``, as pymavlink uses it). Only unsigned
-MAVLink 2 is done here: with signing on (``mav.signing.sign_outgoing``) it is ``msg.pack(mav)``.
+sensor frames, the autopilot's actuator reply and its telemetry streams). Here a frame is made in two
+parts, so that one message sent on several links is packed once:
 
+* :func:`payload`: the message's fields in wire order (one C ``attrgetter`` per message type; arrays
+  flattened; strings as pymavlink keeps their bytes, ``_<name>_raw``) through the message's own
+  ``struct``, trailing zero bytes stripped as MAVLink 2 does (at least one byte stays);
+* :func:`frame`: the header (``seq``, system, component) and the CRC-16/MCRF4XX with the message's
+  CRC extra (``fastcrc``, as pymavlink uses it) around a payload; :class:`Packed` keeps a message
+  with its payload for that.
+
+:func:`encode` is both, for one ``mav`` (its ``seq``, ``srcSystem``, ``srcComponent``). Only unsigned
+MAVLink 2 is done here: with signing on (``mav.signing.sign_outgoing``) it is ``msg.pack(mav)``.
 Like ``pack``, it uses ``mav.seq`` and leaves it (the caller advances it per frame sent); unlike
 ``pack`` it does not store header, payload or CRC on ``msg``.
 """
 
 from __future__ import annotations
 
+import operator
 import struct
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import fastcrc
 
@@ -24,55 +31,78 @@ from .mav import mavlink
 _HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid low 16 + high 8
 _CRC = struct.Struct("<H")
 _crc16 = fastcrc.crc16.mcrf4xx
+_MAGIC = mavlink.PROTOCOL_MARKER_V2
 
 
-class _Plan(NamedTuple):
+class Plan(NamedTuple):
     """How to encode one message type: its id (low 16 bits, high 8 bits), CRC extra (one byte), the
-    payload struct, the fields in wire order with their array length (0: a scalar or a string), and
-    the names of the string fields (pymavlink keeps the bytes of some as ``_<name>_raw``)."""
+    payload struct, ``values``: the message -> its fields in wire order (a tuple), and ``arrays``:
+    (position in those fields, length) of each array field, last first (empty: no array field)."""
 
     id_low: int
     id_high: int
     crc_extra: bytes
     packer: struct.Struct
-    fields: tuple[tuple[str, int], ...]
-    strings: frozenset
+    values: Callable[[object], tuple]
+    arrays: tuple[tuple[int, int], ...]
 
 
-def _plan(cls) -> _Plan:
-    names = cls.ordered_fieldnames
-    kinds = [t.split("[")[0] for t in _wire_types(cls)]
-    arrays = tuple(0 if kind == "char" else n for kind, n in zip(kinds, cls.array_lengths))
-    strings = frozenset(n for n, kind in zip(names, kinds) if kind == "char")
-    return _Plan(cls.id & 0xFFFF, cls.id >> 16, bytes((cls.crc_extra,)), cls.unpacker, tuple(zip(names, arrays)),
-                 strings)
-
-
-def _wire_types(cls) -> list[str]:
-    """The C type of each field in wire order (``fieldtypes`` is in declaration order)."""
+def _plan(cls) -> Plan:
     by_name = dict(zip(cls.fieldnames, cls.fieldtypes))
-    return [by_name[n] for n in cls.ordered_fieldnames]
+    kinds = [by_name[n].split("[")[0] for n in cls.ordered_fieldnames]  # ``fieldtypes`` is in declaration order
+    # pymavlink keeps a string field's bytes as ``_<name>_raw`` (its ``<name>`` is the decoded text)
+    attrs = [f"_{n}_raw" if kind == "char" else n for n, kind in zip(cls.ordered_fieldnames, kinds)]
+    arrays = tuple((i, n) for i, (kind, n) in enumerate(zip(kinds, cls.array_lengths)) if n and kind != "char")
+    getter = operator.attrgetter(*attrs)
+    values = getter if len(attrs) > 1 else (lambda msg: (getter(msg),))
+    return Plan(cls.id & 0xFFFF, cls.id >> 16, bytes((cls.crc_extra,)), cls.unpacker, values, arrays[::-1])
 
 
-_PLANS = {cls: _plan(cls) for cls in mavlink.mavlink_map.values()}
+PLANS: dict[type, Plan] = {cls: _plan(cls) for cls in mavlink.mavlink_map.values()}
+
+
+def payload(msg, plan: Plan | None = None) -> bytes:
+    """The MAVLink 2 payload of ``msg`` (wire order, trailing zeros stripped); ``plan``: its type's
+    (default ``PLANS[type(msg)]``)."""
+    plan = plan or PLANS[type(msg)]
+    fields = plan.values(msg)
+    if plan.arrays:
+        fields = list(fields)
+        for i, n in plan.arrays:  # last first: the positions before stay valid
+            fields[i:i + 1] = fields[i][:n]
+    return plan.packer.pack(*fields).rstrip(b"\x00") or b"\x00"
+
+
+def frame(plan: Plan, body: bytes, seq: int, sysid: int, compid: int) -> bytes:
+    """The unsigned MAVLink 2 frame of ``body`` (a :func:`payload` of ``plan``'s type) with sequence
+    number ``seq`` from ``sysid``/``compid``."""
+    header = _HEADER.pack(_MAGIC, len(body), 0, 0, seq, sysid, compid, plan.id_low, plan.id_high)
+    crc = _crc16(plan.crc_extra, _crc16(body, _crc16(header[1:], 0xFFFF)))
+    return header + body + _CRC.pack(crc)
+
+
+class Packed:
+    """A message whose payload is packed once, when first framed, for all the links it goes out on:
+    ``msg`` (the pymavlink message, for a link that signs), its type's ``plan`` and :attr:`body`."""
+
+    __slots__ = ("msg", "plan", "_body")
+
+    def __init__(self, msg) -> None:
+        self.msg = msg
+        self.plan = PLANS[type(msg)]
+        self._body: bytes | None = None
+
+    @property
+    def body(self) -> bytes:
+        """The message's :func:`payload`."""
+        if self._body is None:
+            self._body = payload(self.msg, self.plan)
+        return self._body
 
 
 def encode(msg, mav) -> bytes:
     """The frame ``msg.pack(mav)`` returns (MAVLink 2, ``mav``'s system, component and ``seq``)."""
-    plan = _PLANS.get(type(msg))
+    plan = PLANS.get(type(msg))
     if plan is None or mav.signing.sign_outgoing:
         return msg.pack(mav)
-    values = []
-    fields = msg.__dict__
-    for name, n in plan.fields:
-        if n:
-            values.extend(fields[name][:n])
-        elif name in plan.strings:
-            values.append(fields.get(f"_{name}_raw", fields[name]))
-        else:
-            values.append(fields[name])
-    payload = plan.packer.pack(*values).rstrip(b"\x00") or b"\x00"
-    header = _HEADER.pack(mavlink.PROTOCOL_MARKER_V2, len(payload), 0, 0, mav.seq, mav.srcSystem,
-                          mav.srcComponent, plan.id_low, plan.id_high)
-    crc = _crc16(plan.crc_extra, _crc16(header[1:] + payload, 0xFFFF))
-    return header + payload + _CRC.pack(crc)
+    return frame(plan, payload(msg, plan), mav.seq, mav.srcSystem, mav.srcComponent)
