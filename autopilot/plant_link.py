@@ -26,10 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from uam_sitl.contracts import geo
+from uam_sitl.contracts import geo, mavframe
 from uam_sitl.contracts.logutil import LimitedLog
 from uam_sitl.contracts.mav import COMP_AUTOPILOT, mavlink, new_mavlink
-from uam_sitl.contracts.mavframe import encode
 from uam_sitl.plant.sensors import Odometry
 
 log = logging.getLogger("autopilot.plant_link")
@@ -91,6 +90,31 @@ _KNOWN = {cls.id: (bytes((cls.crc_extra,)), cls.unpacker.size) for cls in (
     _ODO, _HIL_SENSOR, mavlink.MAVLink_hil_gps_message, mavlink.MAVLink_hil_state_quaternion_message)}
 _FRAME_LOCAL_NED = mavlink.MAV_FRAME_LOCAL_NED
 _FRAME_BODY_FRD = mavlink.MAV_FRAME_BODY_FRD
+_ACT = mavlink.MAVLink_hil_actuator_controls_message
+# HIL_ACTUATOR_CONTROLS in wire order: time_usec, flags, controls[16], mode (checked)
+assert _ACT.unpacker.format == "<QQ16fB", "pymavlink's HIL_ACTUATOR_CONTROLS layout changed"
+_ACT_PLAN = mavframe.PLANS[_ACT]
+_UNUSED_CONTROLS = (0.0,) * (16 - N_MOTORS)
+
+
+def actuator_controls(motors, armed: bool, custom_mode_enabled: bool = True) -> tuple[list, int]:
+    """HIL_ACTUATOR_CONTROLS' controls[0..3] (``motors`` clamped to 0..1, non-finite ones 0) and mode
+    (SAFETY_ARMED when ``armed``, CUSTOM_MODE_ENABLED)."""
+    controls = []
+    for i in range(N_MOTORS):
+        v = float(motors[i])
+        controls.append(min(1.0, max(0.0, v)) if math.isfinite(v) else 0.0)
+    mode = (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0) | (
+        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED if custom_mode_enabled else 0)
+    return controls, mode
+
+
+def actuator_payload(time_us: int, motors, armed: bool) -> bytes:
+    """The MAVLink 2 payload of :meth:`PlantLink.actuator_message` (same fields, trailing zeros
+    stripped), packed without building the message: the reply of every step."""
+    controls, mode = actuator_controls(motors, armed)
+    return _ACT.unpacker.pack(int(time_us), LOCKSTEP_FLAG, *controls, *_UNUSED_CONTROLS, mode).rstrip(b"\x00") \
+        or b"\x00"
 
 
 def odometry_from_payload(payload: bytes) -> Odometry:
@@ -341,13 +365,8 @@ class PlantLink:
     # --- send -------------------------------------------------------------------------------------------
     def actuator_message(self, time_us: int, motors, armed: bool, custom_mode_enabled: bool = True):
         """HIL_ACTUATOR_CONTROLS for step ``time_us``: controls[0..3] = motors (0..1), lockstep flag."""
-        controls = [0.0] * 16
-        for i in range(N_MOTORS):
-            v = float(motors[i])
-            controls[i] = min(1.0, max(0.0, v)) if math.isfinite(v) else 0.0
-        mode = (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0) | (
-            mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED if custom_mode_enabled else 0)
-        return mavlink.MAVLink_hil_actuator_controls_message(int(time_us), controls, mode, LOCKSTEP_FLAG)
+        controls, mode = actuator_controls(motors, armed, custom_mode_enabled)
+        return _ACT(int(time_us), controls + list(_UNUSED_CONTROLS), mode, LOCKSTEP_FLAG)
 
     def send_actuators(self, time_us: int, motors, armed: bool) -> bool:
         """Answer step ``time_us``; motors are forced off when not ``armed``. False if not sent.
@@ -359,8 +378,10 @@ class PlantLink:
             return False
         if not armed:
             motors = (0.0,) * N_MOTORS
-        buf = encode(self.actuator_message(time_us, motors, armed), self._mav)
-        self._mav.seq = (self._mav.seq + 1) % 256
+        mav = self._mav
+        body = actuator_payload(time_us, motors, armed)
+        buf = mavframe.frame(_ACT_PLAN, body, mav.seq, mav.srcSystem, mav.srcComponent)
+        mav.seq = (mav.seq + 1) % 256
         if len(self._tx) > TX_QUEUE_MAX:
             self.counters["tx_dropped"] += 1
             self._tx.clear()

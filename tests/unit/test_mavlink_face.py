@@ -82,6 +82,35 @@ def test_actuator_message_lockstep_flag_and_clamping():
     assert m.controls[:4] == [0.5, 1.0, 0.0, 0.0] and m.mode & M.MAV_MODE_FLAG_SAFETY_ARMED
 
 
+class _Socket:
+    """Takes every byte sent (a plant that reads)."""
+
+    def __init__(self) -> None:
+        self.data = b""
+
+    def send(self, data) -> int:
+        self.data += bytes(data)
+        return len(data)
+
+
+def test_actuator_frames_are_the_bytes_pymavlink_packs():
+    """send_actuators packs HIL_ACTUATOR_CONTROLS without the message object: the same frame as
+    pymavlink's pack of actuator_message, sequence numbers included (zeros: the truncated payload)."""
+    rng = np.random.default_rng(11)
+    link = PlantLink("127.0.0.1", 1, 1)
+    link._sock = _Socket()
+    reference = new_mavlink(1, 1)
+    cases = [((0.0,) * 4, False), ((0.0,) * 4, True), ((0.5, 1.5, -1.0, math.nan), True)]
+    cases += [(tuple(rng.uniform(-0.2, 1.2, 4)), bool(rng.integers(2))) for _ in range(300)]
+    want = b""
+    for k, (motors, armed) in enumerate(cases):
+        t_us = 10_000 * k + int(rng.integers(0, 2**40))
+        assert link.send_actuators(t_us, motors, armed)
+        reference.seq = k % 256
+        want += link.actuator_message(t_us, motors if armed else (0.0,) * 4, armed).pack(reference)
+    assert link._sock.data == want
+
+
 # --- parameters -----------------------------------------------------------------------------------------
 @pytest.mark.parametrize("value", [0, 1, 2, 254, -1, 123456])
 def test_int32_bytewise_roundtrip(value):
