@@ -191,6 +191,8 @@ class ParamStore:
         self.load_error: str | None = None  # why the file was moved aside (one line), None when it was not
         self.load_skipped: list[str] = []  # why entries of a decoded file were skipped
         self.carried_over: dict[str, float] = {}  # non-default values read from the file
+        # grows with every change of a value (set, set_many, load): what depends on values caches on it
+        self.revision = 0
 
     @classmethod
     def for_instance(cls, instance: int, state_dir: str | os.PathLike | None = None) -> "ParamStore":
@@ -293,6 +295,7 @@ class ParamStore:
             self._values[name] = new
         self.counters["set_accepted"] += 1
         if changed:
+            self.revision += 1
             if self._writer is not None:
                 self._writer.request()
             else:
@@ -325,6 +328,7 @@ class ParamStore:
                     d = self._defs[name]
                     self._values[name] = self._canonical(d, d.default)
                     break
+        self.revision += 1
 
     # --- persistence ----------------------------------------------------------------------------------
     def load(self) -> bool:

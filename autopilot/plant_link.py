@@ -126,8 +126,8 @@ def odometry_from_payload(payload: bytes) -> Odometry:
     frame_id, child = f[56], f[57]
     if frame_id != _FRAME_LOCAL_NED:
         raise ValueError(f"ODOMETRY frame_id {frame_id}: only MAV_FRAME_LOCAL_NED is supported")
-    vals = f[1:14]
-    if not all(math.isfinite(v) for v in vals):
+    # 13 float32 values sum to a finite float64 exactly when each is finite (one check, not 13)
+    if not math.isfinite(sum(f[1:14])):
         raise ValueError("ODOMETRY with non-finite fields")
     w, x, y, z = f[4:8]
     n2 = w * w + x * x + y * y + z * z
@@ -143,9 +143,8 @@ def odometry_from_payload(payload: bytes) -> Odometry:
         )
     elif child != _FRAME_LOCAL_NED:
         raise ValueError(f"ODOMETRY child_frame_id {child}: expected BODY_FRD or LOCAL_NED")
-    f32 = np.float32
-    return Odometry(time_us=f[0], position_ned=np.array(f[1:4], dtype=f32), q_ned_frd=np.array(f[4:8], dtype=f32),
-                    velocity_ned=np.array((vx, vy, vz), dtype=f32), rates_frd=np.array(f[11:14], dtype=f32))
+    v = np.array((*f[1:8], vx, vy, vz, *f[11:14]), dtype=np.float32)  # one array; the fields are views of it
+    return Odometry(time_us=f[0], position_ned=v[0:3], q_ned_frd=v[3:7], velocity_ned=v[7:10], rates_frd=v[10:13])
 
 
 def odometry_from_hil_state(msg, home: geo.Home) -> Odometry:

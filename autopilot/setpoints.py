@@ -13,7 +13,10 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from uam_sitl.contracts import frames
 from uam_sitl.contracts.linalg import matvec
+from uam_sitl.control.reference import FlightReference, SetpointPath
 
 
 def _nan3() -> tuple:
@@ -52,8 +55,6 @@ class TargetPath:
 
     def __init__(self, shaping_s: float, initial_ned=(0.0, 0.0, 0.0), initial_yaw_ned: float = 0.0,
                  joints=(0.0, 0.0)) -> None:
-        from uam_sitl.control.reference import SetpointPath
-
         self._path = SetpointPath(shaping_s, self._model4(initial_ned, initial_yaw_ned), joints)
         self._vel_mode = False
         self._vel_ned = np.zeros(3)
@@ -63,8 +64,6 @@ class TargetPath:
 
     @staticmethod
     def _model4(pos_ned, yaw_ned: float) -> np.ndarray:
-        from uam_sitl.contracts import frames
-
         p = frames.vec_model_from_ned(pos_ned)
         return np.array([p[0], p[1], p[2], -yaw_ned])
 
@@ -89,8 +88,6 @@ class TargetPath:
 
     def target_ned(self) -> tuple[np.ndarray, float]:
         """Current raw target: NED position (m) and yaw (rad, NED)."""
-        from uam_sitl.contracts import frames
-
         if self._vel_mode:
             return self._vel_point[:3].copy(), float(self._vel_point[3])
         t = self._path.vehicle.target
@@ -98,8 +95,6 @@ class TargetPath:
 
     def reference_ned(self, t_us: int) -> np.ndarray:
         """Where the shaped position reference is at ``t_us`` (NED m): on its way to the target."""
-        from uam_sitl.contracts import frames
-
         if self._vel_mode:
             return self._vel_point[:3].copy()
         p, _v, _a = self._path.vehicle.sample(t_us)
@@ -124,8 +119,6 @@ class TargetPath:
 
     def set_velocity(self, t_us: int, vel_ned, yaw_ned: float = math.nan, yaw_rate_ned: float = math.nan) -> None:
         """Move at ``vel_ned`` (m/s, NaN axes: 0) from ``t_us`` on, with a yaw or a yaw rate (rad, rad/s)."""
-        from uam_sitl.contracts import frames
-
         if not self._vel_mode:
             p, _v, _a = self._path.vehicle.sample(t_us)
             self._vel_point = np.append(frames.vec_ned_from_model(p[:3]), -p[3])
@@ -157,10 +150,6 @@ class TargetPath:
 
     def flight_reference(self, t_us: int):
         """The model-frame ``FlightReference`` at ``t_us`` (advances a velocity target: once per step)."""
-        from uam_sitl.contracts import frames
-
-        from uam_sitl.control.reference import FlightReference
-
         if not self._vel_mode:
             return self._path.flight_reference(t_us)
         dt = max(0, int(t_us) - (self._last_us if self._last_us is not None else int(t_us))) * 1e-6

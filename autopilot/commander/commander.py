@@ -56,6 +56,7 @@ class Commander:
         self._airborne_since_arming = False
         self.armed_since_us: int | None = None  # sim time of the arming tick
         self.failure = FailureDetector()
+        self._failure_limits: tuple[int, FailureLimits] | None = None  # (params.revision, limits in force)
         self.counters = {"commands_refused": 0, "mode_changes": 0, "failsafes": 0, "crashes_detected": 0}
 
     # --- state ----------------------------------------------------------------------------------------
@@ -235,14 +236,21 @@ class Commander:
             return
         pose = intake.estimate.pose
         # NED roll = phi, NED pitch = -theta (frames.euler_ned_from_model); the limits are symmetric
-        why = self.failure.update(t_us, float(pose[3]), float(pose[4]), intake.vel_ned,
-                                  FailureLimits.from_params(self.params))
+        why = self.failure.update(t_us, float(pose[3]), float(pose[4]), intake.vel_ned, self.failure_limits)
         if why is None:
             return
         self.counters["crashes_detected"] += 1
         self.failure.reset()
         self.failsafe(why)
         self.disarm(t_us, True, "crash detected")
+
+    @property
+    def failure_limits(self) -> FailureLimits:
+        """The failure detector's limits in force (built again only after a parameter changed)."""
+        cached, revision = self._failure_limits, self.params.revision
+        if cached is None or cached[0] != revision:
+            cached = self._failure_limits = (revision, FailureLimits.from_params(self.params))
+        return cached[1]
 
     def check_fence(self, t_us: int) -> None:
         """Judge the geofence at the last step's position (every step, so SYS_STATUS shows it). A new

@@ -321,6 +321,18 @@ def test_failure_detector_checks_off_at_zero_and_limits_from_the_parameters():
     assert lim.roll_rad == pytest.approx(math.pi / 2) and lim.pitch_time_us == 1_000_000
 
 
+def test_the_commander_s_failure_limits_follow_every_parameter_change():
+    """The limits are built once and again after any change: a set, and a set_many (no listeners)."""
+    sim = Sim()
+    cmd = sim.vehicle.commander
+    first = cmd.failure_limits
+    assert first == FailureLimits.from_params(sim.params) and cmd.failure_limits is first
+    assert sim.params.set("FD_FAIL_R", 30.0)[0]
+    assert cmd.failure_limits.roll_rad == pytest.approx(math.radians(30.0))
+    sim.params.set_many({"UAM_FD_IMP_SPD": 9.0})
+    assert cmd.failure_limits == FailureLimits.from_params(sim.params) and cmd.failure_limits.impact_speed_mps == 9.0
+
+
 # --- the flight logic: a flip is detected, a forced disarm is not a detection -----------------------------
 
 def _hovering_sim() -> Sim:
