@@ -11,7 +11,9 @@
   GET_MESSAGE_INTERVAL 510): AUTOPILOT_VERSION, HOME_POSITION, MESSAGE_INTERVAL and any streamed message.
 * TIMESYNC answered (tc1 = our sim time in ns, ts1 echoed); STATUSTEXT split into 50-character chunks.
 
-Every message is built from a :class:`Snapshot` by a pure builder function. Frames: MAVLink's world
+Every stream message is built from a :class:`Snapshot` by a pure builder function, as a
+``mavframe.Packed`` (message type and fields: packed to bytes without a pymavlink message, once for
+every link it goes out on). Frames: MAVLink's world
 NED and body FRD, straight from the plant's ODOMETRY (``uam_sitl.plant.sensors.Odometry``). Time fields:
 ``time_boot_ms``/``time_usec`` are sim time; SYSTEM_TIME.time_unix_usec is wall time.
 """
@@ -124,6 +126,8 @@ def _f(v, default: float = 0.0) -> float:
 
 
 # --- builders: Snapshot -> list of messages --------------------------------------------------------------
+# The stream builders give each message as ``mavframe.Packed`` (type and constructor arguments): its
+# payload is packed from the arguments, the pymavlink message is built only when one is needed.
 def heartbeat(status) -> "M.MAVLink_heartbeat_message":
     base = int(status.base_mode) | M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     base = (base | M.MAV_MODE_FLAG_SAFETY_ARMED) if status.armed else (base & ~M.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -131,15 +135,20 @@ def heartbeat(status) -> "M.MAVLink_heartbeat_message":
                                        int(status.custom_mode) & 0xFFFFFFFF, int(status.system_status), 3)
 
 
+def messages(items: list) -> list:
+    """The pymavlink messages of a builder's ``mavframe.Packed`` items."""
+    return [item.msg for item in items]
+
+
 def sys_status(s: Snapshot) -> list:
     st = s.status
-    return [M.MAVLink_sys_status_message(
+    return [Packed(M.MAVLink_sys_status_message, (
         int(st.sensors_present), int(st.sensors_enabled), int(st.sensors_healthy), 0,
-        0xFFFF, -1, -1, 0, min(int(s.link_errors), 0xFFFF), 0, 0, 0, 0)]
+        0xFFFF, -1, -1, 0, min(int(s.link_errors), 0xFFFF), 0, 0, 0, 0))]
 
 
 def extended_sys_state(s: Snapshot) -> list:
-    return [M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, int(s.status.landed_state))]
+    return [Packed(M.MAVLink_extended_sys_state_message, (M.MAV_VTOL_STATE_UNDEFINED, int(s.status.landed_state)))]
 
 
 def attitude(s: Snapshot) -> list:
@@ -147,22 +156,25 @@ def attitude(s: Snapshot) -> list:
         return []
     roll, pitch, yaw = s.euler_ned
     r = s.pose[3]
-    return [M.MAVLink_attitude_message(_ms(s.time_us), roll, pitch, yaw, r[0], r[1], r[2])]
+    return [Packed(M.MAVLink_attitude_message, (_ms(s.time_us), roll, pitch, yaw, r[0], r[1], r[2]))]
+
+
+_NO_REPR_OFFSET = (0.0, 0.0, 0.0, 0.0)
 
 
 def attitude_quaternion(s: Snapshot) -> list:
     if s.odometry is None:
         return []
     _, q, _, r = s.pose
-    return [M.MAVLink_attitude_quaternion_message(_ms(s.time_us), q[0], q[1], q[2], q[3], r[0], r[1], r[2],
-                                                  [0.0, 0.0, 0.0, 0.0])]
+    return [Packed(M.MAVLink_attitude_quaternion_message,
+                   (_ms(s.time_us), q[0], q[1], q[2], q[3], r[0], r[1], r[2], _NO_REPR_OFFSET))]
 
 
 def local_position_ned(s: Snapshot) -> list:
     if s.odometry is None:
         return []
     p, _, v, _ = s.pose
-    return [M.MAVLink_local_position_ned_message(_ms(s.time_us), p[0], p[1], p[2], v[0], v[1], v[2])]
+    return [Packed(M.MAVLink_local_position_ned_message, (_ms(s.time_us), p[0], p[1], p[2], v[0], v[1], v[2]))]
 
 
 def _heading_cdeg(s: Snapshot) -> int:
@@ -176,27 +188,27 @@ def global_position_int(s: Snapshot) -> list:
     lat, lon, alt = geo.geodetic_from_ned(s.home, p[0], p[1], p[2])
     home_down = float(s.status.home_ned[2]) if s.status.home_ned is not None else 0.0
     rel_mm = int(round((home_down - p[2]) * 1000.0))
-    return [M.MAVLink_global_position_int_message(
+    return [Packed(M.MAVLink_global_position_int_message, (
         _ms(s.time_us), geo.to_e7(lat), geo.to_e7(lon), int(round(alt * 1000.0)), rel_mm,
-        int(round(v[0] * 100)), int(round(v[1] * 100)), int(round(v[2] * 100)), _heading_cdeg(s))]
+        int(round(v[0] * 100)), int(round(v[1] * 100)), int(round(v[2] * 100)), _heading_cdeg(s)))]
 
 
 def gps_raw_int(s: Snapshot) -> list:
     g = s.hil_gps
     if g is None:
-        return [M.MAVLink_gps_raw_int_message(int(s.time_us), M.GPS_FIX_TYPE_NO_GPS, 0, 0, 0, 0xFFFF, 0xFFFF,
-                                              0xFFFF, 0xFFFF, 0)]
-    return [M.MAVLink_gps_raw_int_message(int(s.time_us), int(g.fix_type), int(g.lat), int(g.lon), int(g.alt),
-                                          int(g.eph), int(g.epv), int(g.vel), int(g.cog),
-                                          int(g.satellites_visible))]
+        return [Packed(M.MAVLink_gps_raw_int_message, (int(s.time_us), M.GPS_FIX_TYPE_NO_GPS, 0, 0, 0, 0xFFFF, 0xFFFF,
+                                                       0xFFFF, 0xFFFF, 0))]
+    return [Packed(M.MAVLink_gps_raw_int_message, (int(s.time_us), int(g.fix_type), int(g.lat), int(g.lon),
+                                                   int(g.alt), int(g.eph), int(g.epv), int(g.vel), int(g.cog),
+                                                   int(g.satellites_visible)))]
 
 
 def home_position(s: Snapshot) -> list:
     st = s.status
     h = st.home_ned if st.home_ned is not None else (0.0, 0.0, 0.0)
-    return [M.MAVLink_home_position_message(
+    return [Packed(M.MAVLink_home_position_message, (
         geo.to_e7(st.home_lat_deg), geo.to_e7(st.home_lon_deg), int(round(st.home_alt_m * 1000.0)),
-        float(h[0]), float(h[1]), float(h[2]), [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(s.time_us))]
+        float(h[0]), float(h[1]), float(h[2]), (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, int(s.time_us)))]
 
 
 # POSITION_TARGET_TYPEMASK bits for the NaN (not commanded) parts of a PositionTarget
@@ -213,8 +225,9 @@ def _vector_field(group, bits: int) -> tuple:
     return bits, _f(x), _f(y), _f(z)
 
 
-def position_target_message(time_us: int, target) -> "M.MAVLink_position_target_local_ned_message":
-    """POSITION_TARGET_LOCAL_NED of an ``autopilot.setpoints.PositionTarget`` (NaN parts -> ignore bits)."""
+def position_target_args(time_us: int, target) -> tuple:
+    """POSITION_TARGET_LOCAL_NED's fields (constructor order) of an ``autopilot.setpoints.PositionTarget``
+    (NaN parts -> ignore bits)."""
     mask = 0
     vals = []
     for group, bits in ((target.pos, _IGNORE_POS), (target.vel, _IGNORE_VEL), (target.acc, _IGNORE_ACC)):
@@ -225,27 +238,38 @@ def position_target_message(time_us: int, target) -> "M.MAVLink_position_target_
         mask |= M.POSITION_TARGET_TYPEMASK_YAW_IGNORE
     if not math.isfinite(float(target.yaw_rate)):
         mask |= M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
-    return M.MAVLink_position_target_local_ned_message(_ms(time_us), M.MAV_FRAME_LOCAL_NED, mask, *vals,
-                                                       _f(target.yaw), _f(target.yaw_rate))
+    return (_ms(time_us), M.MAV_FRAME_LOCAL_NED, mask, *vals, _f(target.yaw), _f(target.yaw_rate))
+
+
+def position_target_message(time_us: int, target) -> "M.MAVLink_position_target_local_ned_message":
+    """POSITION_TARGET_LOCAL_NED of an ``autopilot.setpoints.PositionTarget`` (NaN parts -> ignore bits)."""
+    return M.MAVLink_position_target_local_ned_message(*position_target_args(time_us, target))
 
 
 def position_target_local_ned(s: Snapshot) -> list:
     t = s.position_target
-    return [] if t is None else [position_target_message(s.time_us, t)]
+    return [] if t is None else [Packed(M.MAVLink_position_target_local_ned_message,
+                                        position_target_args(s.time_us, t))]
 
 
 def system_time(s: Snapshot) -> list:
-    return [M.MAVLink_system_time_message(int(time.time() * 1e6), _ms(s.time_us))]
+    return [Packed(M.MAVLink_system_time_message, (int(time.time() * 1e6), _ms(s.time_us)))]
+
+
+def _mission_current_args(status) -> tuple:
+    in_mission = 1 if status.mode == "AUTO.MISSION" else 0
+    return max(0, int(status.mission_seq)), int(status.mission_total), int(status.mission_state), in_mission
 
 
 def mission_current_message(status) -> "M.MAVLink_mission_current_message":
-    in_mission = 1 if status.mode == "AUTO.MISSION" else 0
-    return M.MAVLink_mission_current_message(max(0, int(status.mission_seq)), int(status.mission_total),
-                                             int(status.mission_state), in_mission)
+    return M.MAVLink_mission_current_message(*_mission_current_args(status))
 
 
 def mission_current(s: Snapshot) -> list:
-    return [mission_current_message(s.status)]
+    return [Packed(M.MAVLink_mission_current_message, _mission_current_args(s.status))]
+
+
+_NVF = M.MAVLink_named_value_float_message
 
 
 def named_value_floats(s: Snapshot) -> list:
@@ -254,15 +278,15 @@ def named_value_floats(s: Snapshot) -> list:
     out = []
     ms = _ms(s.time_us)
     if s.arm_state is not None:
-        out.append(M.MAVLink_named_value_float_message(ms, b"q1", float(s.arm_state.q1)))
-        out.append(M.MAVLink_named_value_float_message(ms, b"q2", float(s.arm_state.q2)))
+        out.append(Packed(_NVF, (ms, b"q1", float(s.arm_state.q1))))
+        out.append(Packed(_NVF, (ms, b"q2", float(s.arm_state.q2))))
     sp = s.arm_setpoint
     if sp is not None:
         for name, v in ((b"q1_sp", sp.q1), (b"q2_sp", sp.q2)):
             if math.isfinite(float(v)):
-                out.append(M.MAVLink_named_value_float_message(ms, name, float(v)))
+                out.append(Packed(_NVF, (ms, name, float(v))))
     if s.arm_law is not None:
-        out.append(M.MAVLink_named_value_float_message(ms, b"arm_ctrl", float(s.arm_law)))
+        out.append(Packed(_NVF, (ms, b"arm_ctrl", float(s.arm_law))))
     return out
 
 
@@ -272,8 +296,8 @@ def vfr_hud(s: Snapshot) -> list:
     p, _, v, _ = s.pose
     ground = math.hypot(v[0], v[1])
     throttle = int(round(100.0 * sum(float(m) for m in s.motors) / max(1, len(s.motors))))
-    return [M.MAVLink_vfr_hud_message(ground, ground, _heading_cdeg(s) // 100, max(0, min(100, throttle)),
-                                      s.home.alt_m - p[2], -v[2])]
+    return [Packed(M.MAVLink_vfr_hud_message, (ground, ground, _heading_cdeg(s) // 100, max(0, min(100, throttle)),
+                                               s.home.alt_m - p[2], -v[2]))]
 
 
 def servo_output_raw(s: Snapshot) -> list:
@@ -281,7 +305,7 @@ def servo_output_raw(s: Snapshot) -> list:
     (PWM_MAX_US - PWM_MIN_US) microseconds, as PX4 maps its outputs; time_usec is sim time (mod 2^32)."""
     pwm = [int(round(PWM_MIN_US + min(1.0, max(0.0, _f(u))) * (PWM_MAX_US - PWM_MIN_US))) for u in s.motors]
     pwm = (pwm + [0] * 8)[:8]
-    return [M.MAVLink_servo_output_raw_message(int(s.time_us) & 0xFFFFFFFF, 0, *pwm)]
+    return [Packed(M.MAVLink_servo_output_raw_message, (int(s.time_us) & 0xFFFFFFFF, 0, *pwm))]
 
 
 _NAN_COV = (math.nan,) + (0.0,) * 20  # ODOMETRY covariance "unknown" (first element NaN)
@@ -292,9 +316,9 @@ def odometry(s: Snapshot) -> list:
     if o is None:
         return []
     p, q, v, r = s.pose
-    return [M.MAVLink_odometry_message(
+    return [Packed(M.MAVLink_odometry_message, (
         int(s.time_us), M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD, p[0], p[1], p[2], q, *v, *r, _NAN_COV,
-        _NAN_COV, 0, M.MAV_ESTIMATOR_TYPE_NAIVE, 100)]
+        _NAN_COV, 0, M.MAV_ESTIMATOR_TYPE_NAIVE, 100))]
 
 
 BUILDERS = {
@@ -410,6 +434,7 @@ class Telemetry:
 
     @staticmethod
     def build(msgid: int, snap: Snapshot) -> list:
+        """The messages (``mavframe.Packed``) of stream ``msgid`` at ``snap``."""
         return BUILDERS[msgid](snap)
 
     def stream_messages(self, time_us: int, snapshot: Callable[[], Snapshot]) -> dict[str, list]:
@@ -429,7 +454,7 @@ class Telemetry:
             for mid in due:
                 done = built.get(mid)
                 if done is None:
-                    done = built[mid] = [Packed(m) for m in BUILDERS[mid](snap)]
+                    done = built[mid] = BUILDERS[mid](snap)
                 msgs += done
             if msgs:
                 out[name] = msgs
@@ -479,7 +504,7 @@ class Telemetry:
         if msgid == M.MAVLINK_MSG_ID_HEARTBEAT:
             return [heartbeat(snap.status)]
         if msgid in BUILDERS:
-            return BUILDERS[msgid](snap)
+            return messages(BUILDERS[msgid](snap))
         return None
 
     def statustext(self, severity: int, text: str) -> list:

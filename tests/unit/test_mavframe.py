@@ -7,7 +7,7 @@ import pytest
 
 from uam_sitl.contracts.mav import mavlink as M
 from uam_sitl.contracts.mav import new_mavlink
-from uam_sitl.contracts.mavframe import encode
+from uam_sitl.contracts.mavframe import PLANS, Packed, encode, payload, payload_of
 
 
 def _message(cls, rng: random.Random, zero: bool):
@@ -59,3 +59,21 @@ def test_signed_links_are_packed_by_pymavlink():
     msg = M.MAVLink_attitude_message(1, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)
     frame = encode(msg, mav)
     assert frame[2] & M.MAVLINK_IFLAG_SIGNED and len(frame) == len(encode(msg, new_mavlink(1, 1))) + 13
+
+
+@pytest.mark.parametrize("zero", [False, True])
+def test_payloads_packed_from_constructor_arguments_are_the_messages(zero):
+    """payload_of (a message's constructor arguments, no message built) == payload of the message,
+    for every message type of the dialect; omitted extension fields take the constructor's defaults."""
+    rng = random.Random(16)
+    checked = 0
+    for cls in M.mavlink_map.values():
+        msg = _message(cls, rng, zero)
+        if msg.get_type() in ("BAD_DATA",) or msg.get_type().startswith("UNKNOWN"):
+            continue
+        args = tuple(getattr(msg, f"_{name}_raw", getattr(msg, name)) for name in cls.fieldnames)
+        assert payload_of(PLANS[cls], args) == payload(msg), msg.get_type()
+        assert Packed(cls, args).body == payload(msg) and Packed(cls, args).msg.get_type() == msg.get_type()
+        checked += 1
+    assert checked > 200
+    assert Packed(M.MAVLink_mission_current_message, (3,)).body == payload(M.MAVLink_mission_current_message(3))

@@ -78,7 +78,7 @@ def test_motor_commands_round_trip_through_the_autopilots_servo_output_raw():
         motors = (0.0, 0.25, 0.7071, 1.0)
         time_us = 12_345_678
 
-    (msg,) = tm.servo_output_raw(Snap())
+    (msg,) = tm.messages(tm.servo_output_raw(Snap()))
     assert msg.time_usec == Snap.time_us and msg.port == 0
     assert (msg.servo1_raw, msg.servo4_raw) == (PWM_MIN_US, PWM_MAX_US)
     np.testing.assert_allclose(view.motor_commands(msg), Snap.motors, atol=0.5e-3)  # 1 us of PWM

@@ -9,8 +9,11 @@ parts, so that one message sent on several links is packed once:
   flattened; strings as pymavlink keeps their bytes, ``_<name>_raw``) through the message's own
   ``struct``, trailing zero bytes stripped as MAVLink 2 does (at least one byte stays);
 * :func:`frame`: the header (``seq``, system, component) and the CRC-16/MCRF4XX with the message's
-  CRC extra (``fastcrc``, as pymavlink uses it) around a payload; :class:`Packed` keeps a message
-  with its payload for that.
+  CRC extra (``fastcrc``, as pymavlink uses it) around a payload.
+
+:class:`Packed` is a message to send given by its constructor's arguments: its payload is packed
+from them (:func:`payload_of`) without building the pymavlink message, once for all the links it
+goes out on.
 
 :func:`encode` is both, for one ``mav`` (its ``seq``, ``srcSystem``, ``srcComponent``). Only unsigned
 MAVLink 2 is done here: with signing on (``mav.signing.sign_outgoing``) it is ``msg.pack(mav)``.
@@ -36,14 +39,19 @@ _MAGIC = mavlink.PROTOCOL_MARKER_V2
 
 class Plan(NamedTuple):
     """How to encode one message type: its id (low 16 bits, high 8 bits), CRC extra (one byte), the
-    payload struct, ``values``: the message -> its fields in wire order (a tuple), and ``arrays``:
-    (position in those fields, length) of each array field, last first (empty: no array field)."""
+    payload struct, ``values``: the message -> its fields in wire order (a tuple), ``wire``: the
+    constructor's arguments (declaration order, a tuple) -> the same, ``defaults``: the
+    constructor's default of each argument (None: none; the extension fields have one), and
+    ``arrays``: (position in the wire-order fields, length) of each array field, last first (empty:
+    no array field)."""
 
     id_low: int
     id_high: int
     crc_extra: bytes
     packer: struct.Struct
     values: Callable[[object], tuple]
+    wire: Callable[[tuple], tuple]
+    defaults: tuple
     arrays: tuple[tuple[int, int], ...]
 
 
@@ -55,7 +63,13 @@ def _plan(cls) -> Plan:
     arrays = tuple((i, n) for i, (kind, n) in enumerate(zip(kinds, cls.array_lengths)) if n and kind != "char")
     getter = operator.attrgetter(*attrs)
     values = getter if len(attrs) > 1 else (lambda msg: (getter(msg),))
-    return Plan(cls.id & 0xFFFF, cls.id >> 16, bytes((cls.crc_extra,)), cls.unpacker, values, arrays[::-1])
+    # the constructor takes the fields in declaration order (``fieldnames``)
+    wire = operator.itemgetter(*[cls.fieldnames.index(n) for n in cls.ordered_fieldnames])
+    wire = wire if len(attrs) > 1 else (lambda args: args)
+    given = cls.__init__.__defaults__ or ()
+    defaults = (None,) * (len(cls.fieldnames) - len(given)) + tuple(given)
+    return Plan(cls.id & 0xFFFF, cls.id >> 16, bytes((cls.crc_extra,)), cls.unpacker, values, wire, defaults,
+                arrays[::-1])
 
 
 PLANS: dict[type, Plan] = {cls: _plan(cls) for cls in mavlink.mavlink_map.values()}
@@ -65,7 +79,18 @@ def payload(msg, plan: Plan | None = None) -> bytes:
     """The MAVLink 2 payload of ``msg`` (wire order, trailing zeros stripped); ``plan``: its type's
     (default ``PLANS[type(msg)]``)."""
     plan = plan or PLANS[type(msg)]
-    fields = plan.values(msg)
+    return _pack(plan, plan.values(msg))
+
+
+def payload_of(plan: Plan, args: tuple) -> bytes:
+    """The payload of the message ``plan``'s type would be built from with ``args`` (its
+    constructor's arguments; the omitted last ones take their defaults), without building it."""
+    if len(args) < len(plan.defaults):
+        args = args + plan.defaults[len(args):]
+    return _pack(plan, plan.wire(args))
+
+
+def _pack(plan: Plan, fields: tuple) -> bytes:
     if plan.arrays:
         fields = list(fields)
         for i, n in plan.arrays:  # last first: the positions before stay valid
@@ -82,21 +107,32 @@ def frame(plan: Plan, body: bytes, seq: int, sysid: int, compid: int) -> bytes:
 
 
 class Packed:
-    """A message whose payload is packed once, when first framed, for all the links it goes out on:
-    ``msg`` (the pymavlink message, for a link that signs), its type's ``plan`` and :attr:`body`."""
+    """A message to send on one or more links, given by its type ``cls`` and its constructor's
+    ``args``: its :attr:`body` (payload) is packed once, from the arguments, the first time a link
+    frames it; :attr:`msg`, the pymavlink message, is built only when asked for (a link that signs
+    packs it with pymavlink; a caller that reads fields)."""
 
-    __slots__ = ("msg", "plan", "_body")
+    __slots__ = ("cls", "args", "plan", "_msg", "_body")
 
-    def __init__(self, msg) -> None:
-        self.msg = msg
-        self.plan = PLANS[type(msg)]
+    def __init__(self, cls, args: tuple) -> None:
+        self.cls = cls
+        self.args = args
+        self.plan = PLANS[cls]
+        self._msg = None
         self._body: bytes | None = None
 
     @property
+    def msg(self):
+        """The pymavlink message."""
+        if self._msg is None:
+            self._msg = self.cls(*self.args)
+        return self._msg
+
+    @property
     def body(self) -> bytes:
-        """The message's :func:`payload`."""
+        """The MAVLink 2 payload (as :func:`payload` of :attr:`msg`)."""
         if self._body is None:
-            self._body = payload(self.msg, self.plan)
+            self._body = payload_of(self.plan, self.args)
         return self._body
 
 
