@@ -355,7 +355,7 @@ class Autopilot:
         # the plant sent them before this step's HIL_SENSOR, so this rarely waits
         self._arm_of_step = (self.arm_link.arm_state_for(t, self._step_us, ARM_STATE_WAIT_S)
                              if self.arm_link is not None else None)
-        self._motors = tuple(float(m) for m in motors) if armed else (0.0, 0.0, 0.0, 0.0)
+        self._motors = tuple(map(float, motors)) if armed else (0.0, 0.0, 0.0, 0.0)
         self._last_armed = armed
         self.counters["steps"] += 1
         self._send_streams(t, wall_s)

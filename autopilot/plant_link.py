@@ -101,8 +101,9 @@ def actuator_controls(motors, armed: bool, custom_mode_enabled: bool = True) -> 
     """HIL_ACTUATOR_CONTROLS' controls[0..3] (``motors`` clamped to 0..1, non-finite ones 0) and mode
     (SAFETY_ARMED when ``armed``, CUSTOM_MODE_ENABLED)."""
     controls = []
+    values = motors.tolist() if isinstance(motors, np.ndarray) else motors  # Python floats: no numpy scalars
     for i in range(N_MOTORS):
-        v = float(motors[i])
+        v = float(values[i])
         controls.append(min(1.0, max(0.0, v)) if math.isfinite(v) else 0.0)
     mode = (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0) | (
         mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED if custom_mode_enabled else 0)
