@@ -102,7 +102,7 @@ def frame(plan: Plan, body: bytes, seq: int, sysid: int, compid: int) -> bytes:
     """The unsigned MAVLink 2 frame of ``body`` (a :func:`payload` of ``plan``'s type) with sequence
     number ``seq`` from ``sysid``/``compid``."""
     header = _HEADER.pack(_MAGIC, len(body), 0, 0, seq, sysid, compid, plan.id_low, plan.id_high)
-    crc = _crc16(plan.crc_extra, _crc16(body, _crc16(header[1:], 0xFFFF)))
+    crc = _crc16(plan.crc_extra, _crc16(header[1:] + body, 0xFFFF))
     return header + body + _CRC.pack(crc)
 
 
