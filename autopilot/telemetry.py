@@ -13,9 +13,9 @@
 
 Every stream message is built from a :class:`Snapshot` by a pure builder function, as a
 ``mavframe.Packed`` (message type and fields: packed to bytes without a pymavlink message, once for
-every link it goes out on). Frames: MAVLink's world
-NED and body FRD, straight from the plant's ODOMETRY (``uam_sitl.plant.sensors.Odometry``). Time fields:
-``time_boot_ms``/``time_usec`` are sim time; SYSTEM_TIME.time_unix_usec is wall time.
+every link it goes out on). Frames: MAVLink's world NED and body FRD, straight from the plant's
+ODOMETRY (``uam_sitl.plant.sensors.Odometry``). Time fields: ``time_boot_ms``/``time_usec`` are sim
+time; SYSTEM_TIME.time_unix_usec is wall time.
 """
 
 from __future__ import annotations
@@ -25,7 +25,6 @@ import math
 import time
 from dataclasses import dataclass
 from typing import Callable
-
 
 from uam_sitl.contracts import frames, geo
 from uam_sitl.contracts.mav import PWM_MAX_US, PWM_MIN_US, mavlink
