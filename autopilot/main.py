@@ -355,23 +355,18 @@ class Autopilot:
         # the plant sent them before this step's HIL_SENSOR, so this rarely waits
         self._arm_of_step = (self.arm_link.arm_state_for(t, self._step_us, ARM_STATE_WAIT_S)
                              if self.arm_link is not None else None)
-        self._motors = tuple(float(m) for m in motors) if armed else (0.0, 0.0, 0.0, 0.0)
+        self._motors = tuple(map(float, motors)) if armed else (0.0, 0.0, 0.0, 0.0)
         self._last_armed = armed
         self.counters["steps"] += 1
         self._send_streams(t, wall_s)
         self._forward_events()
 
     def _send_streams(self, time_us: int, wall_s: float) -> None:
-        snap = None
+        due = self.telemetry.stream_messages(time_us, self.snapshot)
         for link in self.links.links:
-            due = self.telemetry.due(link.name, time_us)
-            if not due:
-                continue
-            if snap is None:
-                snap = self.snapshot()
-            msgs = [m for mid in due for m in tm.Telemetry.build(mid, snap)]
-            link.send_many(msgs, wall_s=wall_s)  # one datagram per step and link, as PX4 batches
-            self.telemetry.counters["stream_messages"] += len(msgs)
+            msgs = due.get(link.name)
+            if msgs:
+                link.send_many(msgs, wall_s=wall_s)  # one datagram per step and link, as PX4 batches
 
     def _forward_events(self) -> None:
         """Vehicle events -> STATUSTEXT / MISSION_ITEM_REACHED / MISSION_CURRENT on every link."""
