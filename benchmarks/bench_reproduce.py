@@ -1,7 +1,10 @@
 """Benchmark: ``uam-sitl reproduce --plant quad``: controller + plant in-process, the six runs.
 
 The six quad runs (ISMC, SMC, PID x cases 1 and 2; 6 x 50 = 300 sim s) of the reproduction, timed
-after a warm-up (numba compilation, caches) that is reported apart. Figures: ``reproduce.wall_s``
+after a warm-up that is reported apart: numba compilation and caches, then each timed run flown once in
+full, because a kernel's cached code loads on its first call and some are first called late in a
+flight (the first 50 s flight in a process cost up to ~20 % more per step than the next ones here; a
+campaign's workers pay that once). ``reproduce.first_flight_step_cpu_us`` is that first flight's cost. Figures: ``reproduce.wall_s``
 (target <= 6 s), ``reproduce.realtime_ratio`` (sim s per wall s, target >= 50), the per-step cost
 split into controller and plant, and the CPU time (on a shared machine the wall time also counts
 other processes). ``python -m benchmarks.bench_reproduce`` prints them.
@@ -15,6 +18,7 @@ import time
 from uam_sitl.paper import inprocess
 
 RUNS = [(ctrl, case) for case in (1, 2) for ctrl in ("ismc", "smc", "pid")]
+QUICK_RUNS = [("ismc", 1), ("ismc", 2)]  # one run of each case (the disturbance costs ~25 % more per step)
 
 
 def _plant_share(spec) -> float:
@@ -28,11 +32,17 @@ def _plant_share(spec) -> float:
 
 
 def run(quick: bool = False) -> dict:
-    """Figures (see the module docstring); ``quick`` times 1 run and scales to six."""
+    """Figures (see the module docstring); ``quick`` times ISMC in cases 1 and 2 and scales to six."""
     t0 = time.perf_counter()
     inprocess.run_quad(dataclasses.replace(inprocess.quad_spec("ismc", 1), duration_us=200_000))
+    runs = QUICK_RUNS if quick else RUNS
+    first_cpu = first_steps = 0
+    for ctrl, case in runs:  # each run's kernels loaded, its first-call costs paid
+        c0 = time.process_time()
+        res = inprocess.run_quad(inprocess.quad_spec(ctrl, case))
+        first_cpu += time.process_time() - c0
+        first_steps += len(res.t_us)
     warmup = time.perf_counter() - t0
-    runs = RUNS[:1] if quick else RUNS
     wall = cpu = 0.0
     sim_s = 0.0
     steps = 0
@@ -58,8 +68,9 @@ def run(quick: bool = False) -> dict:
         "reproduce.plant_step_cpu_us": {"value": plant_us, "unit": "us"},
         "reproduce.controller_step_cpu_us": {"value": step_us - plant_us, "unit": "us"},
         "reproduce.warmup_s": {"value": warmup, "unit": "s"},
+        "reproduce.first_flight_step_cpu_us": {"value": first_cpu / first_steps * 1e6, "unit": "us"},
         "reproduce.diverged_runs": {"value": diverged, "unit": "", "target": "<= 0"},
-        "reproduce.note": ("quick: one run timed, scaled to six" if quick else "six runs timed"),
+        "reproduce.note": ("quick: ISMC in cases 1 and 2 timed, scaled to six" if quick else "six runs timed"),
     }
 
 
