@@ -13,16 +13,9 @@ from uam_sitl.sim.sim_link import HIL_SENSOR_FIELDS, SensorSetup, encode_step
 
 def _pymavlink_step(mav, state, setup, with_gps):
     """One step's frames through pymavlink's encoders and ``MAVLink.send``'s counting: the reference."""
-    f = sensors.hil_frame_from_state(state, home=setup.home, g=setup.g, with_gps=with_gps, noise=setup.noise,
-                                     rng=setup.rng)
+    f, (p, q, v, w) = sim_link.step_values(state, setup, with_gps=with_gps)
     t = state.time_us
-    p, q, v, w = f.pos_ned, list(f.q_ned_frd), f.vel_frd, f.rates_frd
-    if setup.noise is not None and setup.odometry_rng is not None:
-        odo = sensors.noisy_odometry(sensors.Odometry(t, np.asarray(p, np.float32), np.asarray(q, np.float32),
-                                                      np.asarray(v, np.float32), np.asarray(w, np.float32)),
-                                     setup.noise, setup.odometry_rng)
-        p, q, v, w = (odo.position_ned.tolist(), odo.q_ned_frd.tolist(), odo.velocity_ned.tolist(),
-                      odo.rates_frd.tolist())
+    q = list(q)
     cov = [float("nan")] + [0.0] * 20
     msgs = [mav.odometry_encode(t, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, p[0], p[1], p[2], q,
                                 v[0], v[1], v[2], w[0], w[1], w[2], cov, cov, 0, 6, 100),

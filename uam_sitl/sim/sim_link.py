@@ -133,6 +133,25 @@ def _append_frame(out: bytearray, mav, frame: _Frame, *values) -> None:
     mav.total_bytes_sent += len(out) - n
 
 
+def step_values(state: PlantState, setup: SensorSetup, *, with_gps: bool, bounded: bool = False):
+    """One step's sensor values: the ``sensors.HilFrame`` of ``state`` and ODOMETRY's pose and twist
+    (position NED m, quaternion NED->FRD, velocity FRD m/s, rates FRD rad/s), with the in-process
+    loop's odometry noise on the last four when ``setup`` has it. ``bounded``: ``state`` has been
+    through ``sensors.bounded_state`` already."""
+    frame_of = sensors.hil_frame_from_bounded if bounded else sensors.hil_frame_from_state
+    f = frame_of(state, home=setup.home, g=setup.g, with_gps=with_gps, noise=setup.noise, rng=setup.rng)
+    p, q, v, w = f.pos_ned, f.q_ned_frd, f.vel_frd, f.rates_frd
+    if setup.noise is not None and setup.odometry_rng is not None:
+        # white and isotropic, so the same on the body-frame velocity
+        odo = sensors.noisy_odometry(sensors.Odometry(state.time_us, np.asarray(p, np.float32),
+                                                      np.asarray(q, np.float32), np.asarray(v, np.float32),
+                                                      np.asarray(w, np.float32)),
+                                     setup.noise, setup.odometry_rng)
+        p, q, v, w = (odo.position_ned.tolist(), odo.q_ned_frd.tolist(), odo.velocity_ned.tolist(),
+                      odo.rates_frd.tolist())
+    return f, (p, q, v, w)
+
+
 def encode_step(mav, state: PlantState, setup: SensorSetup, *, with_gps: bool, bounded: bool = False) -> bytes:
     """The bytes of one step's messages, all stamped ``state.time_us``: ODOMETRY, HIL_STATE_QUATERNION,
     HIL_GPS (when ``with_gps``), HIL_SENSOR last. ``mav`` gives the ids and sequence numbers (and counts
@@ -142,16 +161,7 @@ def encode_step(mav, state: PlantState, setup: SensorSetup, *, with_gps: bool, b
 
     ODOMETRY's float32 fields round the float64 values exactly as ``sensors.odometry_from_state`` does."""
     t = state.time_us
-    frame_of = sensors.hil_frame_from_bounded if bounded else sensors.hil_frame_from_state
-    f = frame_of(state, home=setup.home, g=setup.g, with_gps=with_gps, noise=setup.noise, rng=setup.rng)
-    p, q, v, w = f.pos_ned, f.q_ned_frd, f.vel_frd, f.rates_frd
-    if setup.noise is not None and setup.odometry_rng is not None:
-        # the in-process loop's odometry noise (white, isotropic, so the same on the body-frame velocity)
-        odo = sensors.noisy_odometry(sensors.Odometry(t, np.asarray(p, np.float32), np.asarray(q, np.float32),
-                                                      np.asarray(v, np.float32), np.asarray(w, np.float32)),
-                                     setup.noise, setup.odometry_rng)
-        p, q, v, w = (odo.position_ned.tolist(), odo.q_ned_frd.tolist(), odo.velocity_ned.tolist(),
-                      odo.rates_frd.tolist())
+    f, (p, q, v, w) = step_values(state, setup, with_gps=with_gps, bounded=bounded)
     out = bytearray()
     _append_frame(out, mav, _ODOMETRY, t, *p, *q, *v, *w, *_ODOMETRY_TAIL)
     _append_frame(out, mav, _HIL_STATE_QUATERNION, t, *q, *w, f.lat_e7, f.lon_e7, f.alt_mm, *f.vel_ned_cms, 0, 0,
