@@ -236,14 +236,12 @@ class ArmNode:
     # --- inputs (also the entry points of the in-process tests) ------------------------------------------
     def push_vehicle_state(self, vs: VehicleState) -> None:
         with self._cond:
-            self.inputs.push_vehicle_state(vs)
-            self._cond.notify_all()
+            self.inputs.push_vehicle_state(vs)  # a state kept notifies the waiters (StampedBuffer.insert)
         self._answerer.answer_deferred()  # an arm state that waited for it is answered on this thread
 
     def push_setpoint(self, sp: ArmSetpoint) -> None:
         with self._cond:
             self.inputs.push_setpoint(sp)
-            self._cond.notify_all()
 
     def push_control(self, ctl: ArmControl) -> None:
         """A configuration of the joint law: waits for its step, or is refused at once."""

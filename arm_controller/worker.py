@@ -93,14 +93,17 @@ class Answerer:
         """Answer ``st``: here if nothing has to wait, else once its inputs are here (deferred)."""
         with self.cond:
             inline = not self._deferred and not self._busy and self.policy.ready_now(st)
-            if inline:
-                self._busy = True
-            else:
+            if not inline:
                 self._defer(st, time.monotonic() + self.policy.config.input_timeout_s)
-        if not inline:
-            return
+                return
+            self._busy = True
+            try:  # its inputs are here: chosen under this one hold of the lock (no wait)
+                law, chosen, acks = self._inputs_for(st, None)
+            except BaseException:
+                self._busy = False
+                raise
         try:
-            self._answer_and_publish(st)
+            self.publish(self._torque(law, st, chosen), acks)
         finally:
             with self.cond:
                 self._busy = False
@@ -200,19 +203,29 @@ class Answerer:
     def answer_with_acks(self, st: ArmState, deadline: float | None = None) -> tuple[ArmTorque, list[ArmControlAck]]:
         """The torque answering ``st`` and the acks of the configurations that came in force with it;
         late inputs are waited for until ``deadline`` (wall clock; None: ``input_timeout_s`` from now)."""
-        policy = self.policy
         with self.cond:
-            resets = self.counters["time_reset"]
-            may_wait = policy.begin(st)
-            if self.counters["time_reset"] != resets:
-                acks = self.law.flush(st.time_us)
-            else:
-                acks = []
-            if may_wait:
-                self._wait_inputs(deadline)
-                acks += self.law.due(policy.prev_time, st.time_us)
-            chosen = policy.select(st)
-            law = self.law.law
+            law, chosen, acks = self._inputs_for(st, deadline)
+        return self._torque(law, st, chosen), acks
+
+    def _inputs_for(self, st: ArmState, deadline: float | None):
+        """Under ``cond``: count ``st`` in, wait for its late inputs until ``deadline``, put in force the
+        configurations due, select its inputs. Returns (the law in force, the inputs, the acks)."""
+        policy = self.policy
+        resets = self.counters["time_reset"]
+        may_wait = policy.begin(st)
+        if self.counters["time_reset"] != resets:
+            acks = self.law.flush(st.time_us)
+        else:
+            acks = []
+        if may_wait:
+            self._wait_inputs(deadline)
+            acks += self.law.due(policy.prev_time, st.time_us)
+        chosen = policy.select(st)
+        return self.law.law, chosen, acks
+
+    def _torque(self, law, st: ArmState, chosen) -> ArmTorque:
+        """The torque of ``law`` answering ``st`` with its ``chosen`` inputs; zero torque (counted,
+        logged) when the law raises or gives a non-finite one: the plant must get an answer every step."""
         try:
             tau1, tau2 = law.update(st.time_us, st, chosen.vehicle_state, chosen.setpoint)
             tau1, tau2 = float(tau1), float(tau2)
@@ -225,7 +238,7 @@ class Answerer:
             limited(n, "joint law failed at t=%d us (%s): sending zero torque; %d so far", st.time_us, exc, n,
                     level=logging.ERROR)
             tau1 = tau2 = 0.0
-        return ArmTorque(st.time_us, tau1, tau2), acks
+        return ArmTorque(st.time_us, tau1, tau2)
 
     def _wait_inputs(self, deadline: float | None) -> None:
         """Under ``cond``: wait for the vehicle state of t_{k-1} while it is worth it, until ``deadline``

@@ -76,6 +76,22 @@ def test_codec_round_trip(msg):
             assert a == b
 
 
+def test_codec_wire_bytes_are_the_header_and_the_little_endian_fields():
+    """The step payloads' bytes (INTERFACES.md "Onboard bus"): b"UA", kind, schema version, then the
+    fields; a bytearray or memoryview of them decodes as the bytes do."""
+    header = b"UA" + bytes((codec.ArmTorque.KIND, codec.SCHEMA_VERSION))
+    torque = codec.ArmTorque(7, 0.5, -0.25)
+    assert torque.encode() == header + struct.pack("<Q2d", 7, 0.5, -0.25)
+    state = codec.ArmState(123, 0.1, -0.2, 0.3, -0.4, 0.01, -0.02, 113)
+    assert state.encode() == b"UA\x01\x01" + struct.pack("<Q6dQ", 123, 0.1, -0.2, 0.3, -0.4, 0.01, -0.02, 113)
+    sp = codec.ArmSetpoint(10, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
+    assert sp.encode() == b"UA\x03\x01" + struct.pack("<Q6d", 10, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
+    vs = codec.VehicleState(77, (1, 2, 3, 0.1, 0.2, 0.3), (0, 0, 0, 0, 0, 0), (0.1, 0, 0, 0, 0, 0))
+    assert vs.encode() == b"UA\x04\x01" + struct.pack("<Q18d", 77, 1, 2, 3, 0.1, 0.2, 0.3, *[0] * 6, 0.1, *[0] * 5)
+    for buf in (bytearray(torque.encode()), memoryview(torque.encode())):
+        assert codec.ArmTorque.decode(buf) == torque
+
+
 def test_codec_rejects_garbage_wrong_kind_version_and_nonfinite():
     good = codec.ArmTorque(5, 0.1, 0.2).encode()
     with pytest.raises(codec.CodecError):

@@ -31,7 +31,20 @@ def _header(kind: int) -> bytes:
     return _MAGIC + bytes((kind, SCHEMA_VERSION))
 
 
+_HEADERS = {kind: _header(kind) for kind in range(1, 7)}  # the header of each payload kind (KIND 1..6)
+
+
+def _framed(body: str) -> struct.Struct:
+    """The struct of a whole payload, header (4 bytes) and ``body`` (little-endian ``struct`` codes):
+    a step's payload is packed in one call."""
+    return struct.Struct("<4s" + body.lstrip("<"))
+
+
 def _check(payload: bytes, kind: int, body: struct.Struct, name: str) -> tuple:
+    """The fields of a ``kind`` payload; :class:`CodecError` saying what is wrong with any other."""
+    # the usual case first: the bytes of a well-formed payload (header and size checked in one go)
+    if type(payload) is bytes and len(payload) == 4 + body.size and payload[:4] == _HEADERS[kind]:
+        return body.unpack_from(payload, 4)
     if not isinstance(payload, (bytes, bytearray, memoryview)):
         raise CodecError(f"{name}: payload is {type(payload).__name__}, not bytes")
     payload = bytes(payload)
@@ -54,6 +67,7 @@ def _finite(name: str, values) -> None:
 
 # --- uam/S/arm/state: plant -> arm controller, autopilot -------------------------------------------
 _ARM_STATE = struct.Struct("<Q6dQ")
+_ARM_STATE_FRAME = _framed("<Q6dQ")
 
 
 class ArmState(NamedTuple):
@@ -76,8 +90,8 @@ class ArmState(NamedTuple):
     KIND = 1
 
     def encode(self) -> bytes:
-        return _header(self.KIND) + _ARM_STATE.pack(self.time_us, self.q1, self.q2, self.dq1, self.dq2,
-                                                    self.tau1, self.tau2, self.torque_time_us)
+        return _ARM_STATE_FRAME.pack(_HEADERS[self.KIND], self.time_us, self.q1, self.q2, self.dq1, self.dq2,
+                                     self.tau1, self.tau2, self.torque_time_us)
 
     @classmethod
     def decode(cls, payload: bytes) -> "ArmState":
@@ -88,6 +102,7 @@ class ArmState(NamedTuple):
 
 # --- uam/S/arm/torque: arm controller -> plant -------------------------------------------------------
 _ARM_TORQUE = struct.Struct("<Q2d")
+_ARM_TORQUE_FRAME = _framed("<Q2d")
 
 
 class ArmTorque(NamedTuple):
@@ -100,7 +115,7 @@ class ArmTorque(NamedTuple):
     KIND = 2
 
     def encode(self) -> bytes:
-        return _header(self.KIND) + _ARM_TORQUE.pack(self.time_us, self.tau1, self.tau2)
+        return _ARM_TORQUE_FRAME.pack(_HEADERS[self.KIND], self.time_us, self.tau1, self.tau2)
 
     @classmethod
     def decode(cls, payload: bytes) -> "ArmTorque":
@@ -111,6 +126,7 @@ class ArmTorque(NamedTuple):
 
 # --- uam/S/arm/setpoint: autopilot -> arm controller ---------------------------------------------------
 _ARM_SETPOINT = struct.Struct("<Q6d")
+_ARM_SETPOINT_FRAME = _framed("<Q6d")
 
 
 class ArmSetpoint(NamedTuple):
@@ -131,8 +147,8 @@ class ArmSetpoint(NamedTuple):
     KIND = 3
 
     def encode(self) -> bytes:
-        return _header(self.KIND) + _ARM_SETPOINT.pack(self.time_us, self.q1, self.q2, self.dq1, self.dq2,
-                                                       self.ddq1, self.ddq2)
+        return _ARM_SETPOINT_FRAME.pack(_HEADERS[self.KIND], self.time_us, self.q1, self.q2, self.dq1, self.dq2,
+                                        self.ddq1, self.ddq2)
 
     @classmethod
     def decode(cls, payload: bytes) -> "ArmSetpoint":
@@ -146,6 +162,7 @@ class ArmSetpoint(NamedTuple):
 
 # --- uam/S/vehicle/state: autopilot -> arm controller ----------------------------------------------------
 _VEHICLE_STATE = struct.Struct("<Q18d")
+_VEHICLE_STATE_FRAME = _framed("<Q18d")
 
 
 class VehicleState(NamedTuple):
@@ -164,7 +181,7 @@ class VehicleState(NamedTuple):
     KIND = 4
 
     def encode(self) -> bytes:
-        return _header(self.KIND) + _VEHICLE_STATE.pack(self.time_us, *self.pose, *self.rates, *self.accel)
+        return _VEHICLE_STATE_FRAME.pack(_HEADERS[self.KIND], self.time_us, *self.pose, *self.rates, *self.accel)
 
     @classmethod
     def decode(cls, payload: bytes) -> "VehicleState":

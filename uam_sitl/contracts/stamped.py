@@ -102,6 +102,9 @@ class StampedBuffer(Generic[T]):
     def drop_after(self, t_us: int) -> int:
         """Remove the samples stamped after ``t_us`` (ones a consumer refuses once it knows its step,
         ``uam_sitl.contracts.lockstep.beyond_next_step``); returns how many."""
+        samples = self._samples
+        if not samples or samples[-1].time_us <= t_us:
+            return 0  # the usual case, seen without the lock: an insert racing with it comes after it
         with self.cond:
             n = 0
             while self._samples and self._samples[-1].time_us > t_us:
