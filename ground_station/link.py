@@ -80,9 +80,12 @@ def missing_health(msg) -> list[str]:
     return out
 
 
+_TLOG_STAMP = struct.Struct(">Q")  # a .tlog record's wall time (us), before its frame
+
+
 def tlog_record(wall_time_us: int, msgbuf: bytes) -> bytes:
     """One .tlog record as MAVProxy writes it: big-endian uint64 wall time (us) + the raw frame."""
-    return struct.pack(">Q", wall_time_us) + bytes(msgbuf)
+    return _TLOG_STAMP.pack(wall_time_us) + bytes(msgbuf)
 
 
 class VehicleLink:
@@ -169,38 +172,45 @@ class VehicleLink:
 
     def _accept(self, data: bytes, addr) -> list:
         out = []
-        wall_us = time.time_ns() // 1000  # one datagram: its messages arrived together
+        tlog = self._tlog
+        # one datagram: its messages arrived together, one wall stamp for all their .tlog records
+        stamp = _TLOG_STAMP.pack(time.time_ns() // 1000) if tlog is not None else b""
+        sysid = self.sysid
+        counters = self.counters
         for msg in decode_datagram(self._mav, data, self._wanted):
             if type(msg) is SkippedFrame:
-                if msg.get_srcSystem() == self.sysid:
-                    self.counters["rx"] += 1
-                    if self._tlog is not None:
-                        self._tlog.write(tlog_record(wall_us, msg.get_msgbuf()))
+                if msg.get_srcSystem() == sysid:
+                    counters["rx"] += 1
+                    if tlog is not None:
+                        tlog.write(stamp)
+                        tlog.write(msg.get_msgbuf())
                     if msg.get_srcComponent() == COMP_AUTOPILOT:
                         self._peer = addr
                 else:
                     self._other_system(msg)
                 continue
-            if msg.get_type() == "BAD_DATA":
-                self.counters["bad_data"] += 1
-                _limited(self.counters["bad_data"], "dropped undecodable bytes from %s (%d so far)", addr,
-                         self.counters["bad_data"])
+            kind = msg.get_type()
+            if kind == "BAD_DATA":
+                counters["bad_data"] += 1
+                _limited(counters["bad_data"], "dropped undecodable bytes from %s (%d so far)", addr,
+                         counters["bad_data"])
                 continue
-            if msg.get_srcSystem() != self.sysid:
+            if msg.get_srcSystem() != sysid:
                 self._other_system(msg)
                 continue
-            self.counters["rx"] += 1
-            if self._tlog is not None:
-                self._tlog.write(tlog_record(wall_us, msg.get_msgbuf()))
+            counters["rx"] += 1
+            if tlog is not None:
+                tlog.write(stamp)
+                tlog.write(msg.get_msgbuf())
             if msg.get_srcComponent() == COMP_AUTOPILOT:
                 if self._peer is None:
-                    log.info("vehicle %d talks from %s:%d", self.sysid, *addr)
+                    log.info("vehicle %d talks from %s:%d", sysid, *addr)
                 self._peer = addr
-                if msg.get_type() == "HEARTBEAT":
+                if kind == "HEARTBEAT":
                     self.last_heartbeat = msg
-                elif msg.get_type() == "STATUSTEXT":
+                elif kind == "STATUSTEXT":
                     self.statustexts.append(msg.text)
-                    log.info("vehicle %d says: %s", self.sysid, msg.text)
+                    log.info("vehicle %d says: %s", sysid, msg.text)
             for listener in self.listeners:
                 listener(msg)
             out.append(msg)

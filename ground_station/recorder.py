@@ -89,14 +89,9 @@ class Recorder:
                     self.latest_time_us = t
             return
         self.counters["messages"] += 1
-        if kind == "LOCAL_POSITION_NED":
-            self._put(self.position, msg.time_boot_ms * 1000, (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz))
-        elif kind == "ATTITUDE":
-            self._put(self.attitude, msg.time_boot_ms * 1000, (msg.roll, msg.pitch, msg.yaw))
-        elif kind == "POSITION_TARGET_LOCAL_NED":
-            self._put(self.target, msg.time_boot_ms * 1000, (msg.x, msg.y, msg.z, msg.yaw))
-        elif kind == "NAMED_VALUE_FLOAT":
-            column = JOINT_NAMES.get(_name(msg.name))
+        if kind == "NAMED_VALUE_FLOAT":  # four of the recorded messages of a step
+            name = msg.name  # pymavlink's text, already cut at its first NUL
+            column = JOINT_NAMES.get(name if type(name) is str and "\x00" not in name else _name(name))
             if column is not None:
                 if not math.isfinite(msg.value):
                     self.counters["nonfinite"] += 1
@@ -104,6 +99,12 @@ class Recorder:
                         log.warning("non-finite %s = %r at sim t = %d ms (kept as NaN; counted)", column,
                                     msg.value, msg.time_boot_ms)
                 self._put(self.joints[column], msg.time_boot_ms * 1000, msg.value)
+        elif kind == "LOCAL_POSITION_NED":
+            self._put(self.position, msg.time_boot_ms * 1000, (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz))
+        elif kind == "ATTITUDE":
+            self._put(self.attitude, msg.time_boot_ms * 1000, (msg.roll, msg.pitch, msg.yaw))
+        elif kind == "POSITION_TARGET_LOCAL_NED":
+            self._put(self.target, msg.time_boot_ms * 1000, (msg.x, msg.y, msg.z, msg.yaw))
 
     def mission_complete(self) -> bool:
         return self.mission_current is not None and self.mission_current[1] == mavlink.MISSION_STATE_COMPLETE
