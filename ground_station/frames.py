@@ -19,8 +19,9 @@ datagram, through ``parse_buffer`` itself, so errors are reported and counted ex
 
 from __future__ import annotations
 
+import operator
 import struct
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import fastcrc
 
@@ -35,13 +36,14 @@ _Header = mavlink.MAVLink_header
 
 
 class _Plan(NamedTuple):
-    """How to decode one message type: its class, CRC extra (one byte), payload struct, the field
-    order (None when it is the wire order) and the indices of its string fields."""
+    """How to decode one message type: its class, CRC extra (one byte), payload struct, the fields
+    in declaration order from the wire's (an ``itemgetter``; None when the orders are the same) and
+    the indices of its string fields."""
 
     cls: type
     crc_extra: bytes
     unpacker: struct.Struct
-    orders: tuple[int, ...] | None
+    orders: Callable[[tuple], tuple] | None
     strings: tuple[int, ...]
 
 
@@ -56,7 +58,7 @@ def _plans() -> dict[int, _Plan]:
         kinds = _wire_kinds(cls.unpacker.format)
         strings = tuple(i for i, o in enumerate(orders) if kinds[o] == "s")
         plans[msg_id] = _Plan(cls, bytes((cls.crc_extra,)), cls.unpacker,
-                              None if orders == tuple(range(len(orders))) else orders, strings)
+                              None if orders == tuple(range(len(orders))) else operator.itemgetter(*orders), strings)
     return plans
 
 
@@ -105,12 +107,12 @@ def _decode_v2(frame: bytes, msg_id: int, plan: _Plan, mlen: int, compat: int, s
     if _crc16(plan.crc_extra, _crc16(frame[1:_HEADER_V2 + mlen], 0xFFFF)) != crc:
         return None
     unpacker = plan.unpacker
-    payload = frame[_HEADER_V2:_HEADER_V2 + mlen]
-    if mlen < unpacker.size:
-        payload += bytes(unpacker.size - mlen)  # MAVLink 2 truncates trailing zero bytes
-    fields = unpacker.unpack_from(payload)
+    if mlen >= unpacker.size:
+        fields = unpacker.unpack_from(frame, _HEADER_V2)
+    else:  # MAVLink 2 truncates trailing zero bytes
+        fields = unpacker.unpack(frame[_HEADER_V2:_HEADER_V2 + mlen] + bytes(unpacker.size - mlen))
     if plan.orders is not None:
-        fields = [fields[o] for o in plan.orders]
+        fields = plan.orders(fields)
     if plan.strings:
         fields = list(fields)
         for i in plan.strings:
