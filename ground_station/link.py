@@ -110,6 +110,7 @@ class VehicleLink:
         self.last_rx_wall = None
         self.statustexts: collections.deque = collections.deque(maxlen=20)  # latest operator messages
         self._sock: socket.socket | None = None
+        self._poller = None  # select.poll of the socket: one syscall per wait, no fd set built
         self._peer = None
         self._tlog = None
         self._mav = None
@@ -128,6 +129,8 @@ class VehicleLink:
             raise LinkError(f"cannot listen on udp {self.host}:{self.port}: {exc}") from exc
         sock.setblocking(False)
         self._sock = sock
+        self._poller = select.poll()
+        self._poller.register(sock, select.POLLIN)
         self._mav = new_signing_mavlink(GCS_SYSID, GCS_COMPID, self.signing_key)
         if self.tlog_path is not None:
             self._tlog = open(self.tlog_path, "wb")
@@ -137,7 +140,7 @@ class VehicleLink:
     def close(self) -> None:
         if self._sock is not None:
             self._sock.close()
-            self._sock = None
+            self._sock = self._poller = None
         if self._tlog is not None:
             self._tlog.close()
             self._tlog = None
@@ -225,8 +228,8 @@ class VehicleLink:
         """Messages received within ``timeout_s`` (wall): waits for the first datagram, then drains."""
         if self._sock is None:
             raise LinkError("link not open")
-        ready, _, _ = select.select([self._sock], [], [], max(0.0, timeout_s))
-        if not ready:
+        poller = self._poller
+        if not poller.poll(max(0.0, timeout_s) * 1000.0):
             return []
         out = []
         for _ in range(10_000):
@@ -236,6 +239,8 @@ class VehicleLink:
                 break
             self.last_rx_wall = time.monotonic()
             out.extend(self._accept(data, addr))
+            if not poller.poll(0):  # nothing more queued (asked without the exception of an empty read)
+                break
         return out
 
     def next_messages(self, timeout_s: float) -> list:
