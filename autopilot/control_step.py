@@ -96,7 +96,7 @@ class StateIntake:
         self.time_us = 0
         self.estimate = None
         self.ok = False
-        self._ned = (np.zeros(3), np.zeros(3), 0.0)  # of ``estimate``; None: not computed yet
+        self._ned = (np.zeros(3), np.zeros(3), 0.0)  # of ``estimate``; (pose, rates) lists: not made yet
         self.joints = np.zeros(4)
         self.arm_state_seen = False
         self.counters = {"steps": 0, "bad_estimates": 0, "bad_arm_states": 0}
@@ -113,22 +113,27 @@ class StateIntake:
         self.ok = False
 
     def _take_estimate(self, estimate) -> None:
+        pose = estimate.pose.tolist() if estimate is not None else None
+        rates = estimate.rates.tolist() if estimate is not None else None
         # the sum of finite values is finite; one NaN or inf makes it not (one check instead of twelve)
-        ok = estimate is not None and math.isfinite(sum(estimate.pose.tolist()) + sum(estimate.rates.tolist()))
-        if not ok:
+        if pose is None or not math.isfinite(sum(pose) + sum(rates)):
             self.counters["bad_estimates"] += 1
             self.ok = False
             return
         self.estimate = estimate
         self.ok = True
-        self._ned = None  # the NED view is computed when the flight logic first reads it
+        self._ned = (pose, rates)  # the NED view is made from these floats when the flight logic reads it
 
     def _ned_view(self) -> tuple:
-        if self._ned is None:
-            est = self.estimate
-            self._ned = (frames.vec_ned_from_model(est.pose[0:3]), frames.vec_ned_from_model(est.rates[0:3]),
-                         float(frames.euler_ned_from_model(est.pose[3:6])[2]))
-        return self._ned
+        ned = self._ned
+        if len(ned) == 2:
+            pose, rates = ned
+            # frames.vec_ned_from_model / yaw_ned_from_model on the floats: the same bits, without numpy's
+            # per-call cost
+            self._ned = ned = (np.array(frames.ned_from_model_floats(pose[0], pose[1], pose[2])),
+                               np.array(frames.ned_from_model_floats(rates[0], rates[1], rates[2])),
+                               frames.yaw_ned_from_model(pose[5]))
+        return ned
 
     @property
     def pos_ned(self) -> np.ndarray:
@@ -168,6 +173,7 @@ class ControlStep:
         self._config = control_config
         self._factory = controller_factory or default_controller_factory
         self.controller = self._factory(control_config)
+        self._last_out = None  # the compiled tick's output array of the last step (None: not compiled or idle)
         self.last_output = None
         self.counters = {"param_apply_errors": 0, "controller_nonfinite": 0}
 
@@ -203,13 +209,24 @@ class ControlStep:
         ``estimate``: the last finite estimate (None: none yet; pose and rates are then zeros);
         ``joints``: q1, q2, dq1, dq2 of t_{k-1}; ``reference``: the model-frame ``FlightReference``;
         ``idle``: motors off and the controller reset (disarmed, no usable state, resting on the ground).
+        A controller with a compiled tick (``FlightController.compiled``) runs it and the check of its
+        output as one call (``FlightController.commanded_tick``); any other runs ``update``.
         """
         accel = (0.0,) * 6
         if idle:
             motors = np.zeros(4)
             self.controller.reset()
-            self.last_output = None
+            self._last_out = self.last_output = None
+        elif getattr(self.controller, "compiled", False):
+            out, finite = self.controller.commanded_tick(t_us, estimate.pose, estimate.rates, joints, reference)
+            self._last_out, self.last_output = out, None  # last_output built from ``out`` when read
+            if finite:
+                motors = out[0:4]  # clamped to 0..1 in the same call
+                accel = tuple(out[11:17].tolist())
+            else:
+                motors, accel = self._nonfinite(t_us, out[0:4], out[11:17])
         else:
+            self._last_out = None
             self.last_output = out = self.controller.update(t_us, estimate, joints, reference)
             raw = np.asarray(out.motor_commands, dtype=float)
             accel_arr = np.asarray(out.expected_accel, dtype=float)
@@ -219,11 +236,7 @@ class ControlStep:
                 motors = np.minimum(np.maximum(raw, 0.0), 1.0)  # np.clip, at a quarter of its cost
                 accel = tuple(accel_list)
             else:
-                self.counters["controller_nonfinite"] += 1
-                log.error("flight controller gave non-finite output at %d us: %s", t_us, raw)
-                self.controller.reset()
-                motors = np.clip(np.nan_to_num(raw, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
-                accel = tuple(np.nan_to_num(accel_arr, nan=0.0, posinf=0.0, neginf=0.0).tolist())
+                motors, accel = self._nonfinite(t_us, raw, accel_arr)
         if estimate is not None:
             pose = tuple(estimate.pose.tolist())
             rates = tuple(estimate.rates.tolist())
@@ -231,10 +244,37 @@ class ControlStep:
             pose, rates = (0.0,) * 6, (0.0,) * 6
         return motors, codec.VehicleState(t_us, pose, rates, accel)
 
+    def _nonfinite(self, t_us: int, raw, accel_arr) -> tuple[np.ndarray, tuple]:
+        """A non-finite controller output: counted, logged, the controller reset; motors and expected
+        acceleration with NaN made 0 (an infinite command 1 or 0)."""
+        self.counters["controller_nonfinite"] += 1
+        log.error("flight controller gave non-finite output at %d us: %s", t_us, raw)
+        self.controller.reset()
+        motors = np.clip(np.nan_to_num(raw, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
+        return motors, tuple(np.nan_to_num(accel_arr, nan=0.0, posinf=0.0, neginf=0.0).tolist())
+
+    @property
+    def last_output(self):
+        """The controller's ``FlightOutput`` of the last step (None when it was idle); after a
+        compiled tick its motor commands are the clamped ones when they were finite."""
+        if self._last_output is None and self._last_out is not None:
+            from uam_sitl.control.cascade import FlightOutput
+
+            out = self._last_out
+            self._last_output = FlightOutput(out[0:4], float(out[4]), out[5:8], out[8:11], out[11:17],
+                                             out[17:21] != 0.0)
+        return self._last_output
+
+    @last_output.setter
+    def last_output(self, value) -> None:
+        self._last_output = value
 
 def position_target(path, reference) -> PositionTarget:
     """The raw target in force (NED) of ``path`` (a ``TargetPath``), with the velocity of the
     ``reference`` sampled from it this step, for POSITION_TARGET_LOCAL_NED."""
-    tgt, yaw = path.target_ned()
-    vel = tuple(frames.vec_ned_from_model(reference.vel).tolist())
-    return PositionTarget(tuple(float(v) for v in tgt), vel, (math.nan,) * 3, float(yaw), math.nan)
+    tgt, yaw = path.target_ned_floats()
+    vx, vy, vz = reference.vel.tolist()
+    return PositionTarget(tgt, frames.ned_from_model_floats(vx, vy, vz), _NAN3, yaw, math.nan)
+
+
+_NAN3 = (math.nan,) * 3

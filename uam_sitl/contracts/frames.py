@@ -24,6 +24,12 @@ def vec_ned_from_model(v) -> np.ndarray:
     return np.asarray(v, dtype=float) * _T
 
 
+def ned_from_model_floats(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """:func:`vec_ned_from_model` of one vector given as three Python floats, as a tuple: the same
+    products by T (so the same bits, NaN included), at a fraction of a numpy call's cost."""
+    return (x * 1.0, y * -1.0, z * -1.0)
+
+
 def vec_model_from_ned(v) -> np.ndarray:
     """World vector NED -> NWU (also body FRD -> FLU). T is its own inverse."""
     return np.asarray(v, dtype=float) * _T
