@@ -112,7 +112,8 @@ class Snapshot:
     @functools.cached_property
     def euler_ned(self) -> tuple[float, float, float]:
         """Roll, pitch, yaw (rad, NED, ZYX) of the odometry's attitude (not None)."""
-        return tuple(frames.euler_from_quaternion(self.pose[1]).tolist())
+        w, x, y, z = self.pose[1]
+        return frames.euler_from_quaternion_floats(w, x, y, z)
 
 
 def _ms(time_us: int) -> int:
@@ -373,6 +374,7 @@ class LinkStreams:
         self.step_us = step_us
         self.interval_us: dict[int, int | None] = {}
         self.next_due_us: dict[int, int] = {}
+        self._earliest_us = 0  # no message is due before this sim time (0: look at every one)
         for mid in DEFAULT_RATES_HZ:
             self.reset(mid)
 
@@ -382,16 +384,19 @@ class LinkStreams:
         return round(1e6 / hz) if hz > 0 else None
 
     def reset(self, msgid: int) -> None:
-        self.interval_us[msgid] = self.default_interval_us(msgid)
-        self.next_due_us[msgid] = 0
+        self.set_interval(msgid, self.default_interval_us(msgid))
 
     def set_interval(self, msgid: int, interval_us: int | None) -> None:
         self.interval_us[msgid] = interval_us
         self.next_due_us[msgid] = 0
+        self._earliest_us = 0
 
     def due(self, time_us: int) -> list[int]:
         """Messages due at ``time_us``; advances their schedule."""
         out = []
+        if time_us < self._earliest_us:  # most plant steps: nothing due, no look at each message
+            return out
+        earliest = None
         for mid, interval in self.interval_us.items():
             if interval is None:
                 continue
@@ -399,7 +404,10 @@ class LinkStreams:
             if time_us >= due:
                 out.append(mid)
                 due += interval
-                self.next_due_us[mid] = due if due > time_us else time_us + interval
+                due = self.next_due_us[mid] = due if due > time_us else time_us + interval
+            if earliest is None or due < earliest:
+                earliest = due
+        self._earliest_us = earliest if earliest is not None else 1 << 62
         return out
 
 

@@ -86,12 +86,17 @@ def quaternion_from_euler(phi: float, theta: float, psi: float) -> np.ndarray:
 def euler_from_quaternion(q) -> np.ndarray:
     """[phi, theta, psi] (ZYX) of the unit quaternion [w, x, y, z]."""
     w, x, y, z = (float(c) for c in q)
+    return np.array(euler_from_quaternion_floats(w, x, y, z))
+
+
+def euler_from_quaternion_floats(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """:func:`euler_from_quaternion` of a quaternion given as four Python floats, as a tuple (rad)."""
     n = math.sqrt(w * w + x * x + y * y + z * z)
     w, x, y, z = w / n, x / n, y / n, z / n
     phi = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     theta = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
     psi = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return np.array([phi, theta, psi])
+    return phi, theta, psi
 
 
 def euler_rates_to_body_rates_matrix(phi: float, theta: float) -> np.ndarray:
