@@ -83,7 +83,8 @@ class Snapshot:
     None. arm_state: ``codec.ArmState`` or None. arm_setpoint: the last ``codec.ArmSetpoint`` sent or None.
     motors: last motor commands (0..1). home: ``uam_sitl.contracts.geo.Home`` of local NED. link_errors: bad frames
     counted on every link. arm_law: the UAM_CTRL index of the joint law the arm controller acknowledged
-    (None: not known).
+    (None: not known). home_down_m: home's down coordinate (m, local NED), which GLOBAL_POSITION_INT
+    reads at 10 Hz without building the status (None: taken from :attr:`status`).
     """
 
     time_us: int
@@ -97,6 +98,7 @@ class Snapshot:
     home: geo.Home
     link_errors: int = 0
     arm_law: int | None = None
+    home_down_m: float | None = None
 
     @functools.cached_property
     def status(self):
@@ -186,7 +188,10 @@ def global_position_int(s: Snapshot) -> list:
         return []
     p, _, v, _ = s.pose
     lat, lon, alt = geo.geodetic_from_ned(s.home, p[0], p[1], p[2])
-    home_down = float(s.status.home_ned[2]) if s.status.home_ned is not None else 0.0
+    if s.home_down_m is not None:
+        home_down = s.home_down_m
+    else:
+        home_down = float(s.status.home_ned[2]) if s.status.home_ned is not None else 0.0
     rel_mm = int(round((home_down - p[2]) * 1000.0))
     return [Packed(M.MAVLink_global_position_int_message, (
         _ms(s.time_us), geo.to_e7(lat), geo.to_e7(lon), int(round(alt * 1000.0)), rel_mm,
