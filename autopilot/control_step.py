@@ -88,7 +88,8 @@ class StateIntake:
 
     time_us: sim time of the last step; estimate: the last finite estimate (model frame; None before
     the first); ok: the last step's estimate was usable (and the plant link is up); pos_ned (m),
-    vel_ned (m/s): world NED, yaw_ned (rad, NED) of ``estimate``; joints: q1, q2 (rad), dq1, dq2
+    vel_ned (m/s): world NED, yaw_ned (rad, NED) of ``estimate`` (``ned_floats``: the same as Python
+    floats; ``pose_floats``: the estimate's pose as a list of floats); joints: q1, q2 (rad), dq1, dq2
     (rad/s) of the last finite arm state (zeros before the first).
     """
 
@@ -96,7 +97,10 @@ class StateIntake:
         self.time_us = 0
         self.estimate = None
         self.ok = False
-        self._ned = (np.zeros(3), np.zeros(3), 0.0)  # of ``estimate``; (pose, rates) lists: not made yet
+        self.pose_floats = [0.0] * 6  # ``estimate.pose`` as Python floats
+        self._rates_floats = [0.0] * 6
+        self._ned = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)  # ``ned_floats``; None: not made yet
+        self._ned_arrays = (np.zeros(3), np.zeros(3))  # pos_ned, vel_ned; None: not made yet
         self.joints = np.zeros(4)
         self.arm_state_seen = False
         self.counters = {"steps": 0, "bad_estimates": 0, "bad_arm_states": 0}
@@ -122,30 +126,39 @@ class StateIntake:
             return
         self.estimate = estimate
         self.ok = True
-        self._ned = (pose, rates)  # the NED view is made from these floats when the flight logic reads it
+        self.pose_floats = pose
+        self._ned = self._ned_arrays = None  # made from ``pose`` and ``rates`` when the flight logic reads them
+        self._rates_floats = rates
 
-    def _ned_view(self) -> tuple:
+    @property
+    def ned_floats(self) -> tuple:
+        """((north, east, down) m, (v_n, v_e, v_d) m/s, yaw rad) of ``estimate`` as Python floats:
+        ``frames.ned_from_model_floats`` / ``yaw_ned_from_model``, the same bits as the arrays."""
         ned = self._ned
-        if len(ned) == 2:
-            pose, rates = ned
-            # frames.vec_ned_from_model / yaw_ned_from_model on the floats: the same bits, without numpy's
-            # per-call cost
-            self._ned = ned = (np.array(frames.ned_from_model_floats(pose[0], pose[1], pose[2])),
-                               np.array(frames.ned_from_model_floats(rates[0], rates[1], rates[2])),
-                               frames.yaw_ned_from_model(pose[5]))
+        if ned is None:
+            p, r = self.pose_floats, self._rates_floats
+            ned = self._ned = (frames.ned_from_model_floats(p[0], p[1], p[2]),
+                               frames.ned_from_model_floats(r[0], r[1], r[2]), frames.yaw_ned_from_model(p[5]))
         return ned
+
+    def _arrays(self) -> tuple:
+        arrays = self._ned_arrays
+        if arrays is None:
+            pos, vel, _yaw = self.ned_floats
+            arrays = self._ned_arrays = (np.array(pos), np.array(vel))
+        return arrays
 
     @property
     def pos_ned(self) -> np.ndarray:
-        return self._ned_view()[0]
+        return self._arrays()[0]
 
     @property
     def vel_ned(self) -> np.ndarray:
-        return self._ned_view()[1]
+        return self._arrays()[1]
 
     @property
     def yaw_ned(self) -> float:
-        return self._ned_view()[2]
+        return self.ned_floats[2]
 
     def _take_arm(self, arm) -> None:
         if arm is None:
