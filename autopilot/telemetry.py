@@ -72,9 +72,11 @@ DATA_STREAMS: dict[int, tuple[int, ...]] = {
 }
 
 
-@dataclass(frozen=True)
+@dataclass
 class Snapshot:
-    """Everything the builders read, at sim time ``time_us``.
+    """Everything the builders read, at sim time ``time_us`` (read, never written: not frozen because
+    one is built at every step with telemetry due, and a frozen dataclass's constructor costs three
+    times as much).
 
     status_source: a function giving the ``autopilot.vehicle.VehicleStatus``, read as :attr:`status`
     the first time a builder needs it (most steps' streams do not: it is not built per step for them).
