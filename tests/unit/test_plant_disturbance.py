@@ -66,3 +66,17 @@ def test_plot_and_command_line(tmp_path):
     out = tmp_path / "fig8.png"
     assert dist.main(["--plot", str(out), "--duration", "5"]) == 0
     assert out.stat().st_size > 1000
+
+
+def test_the_compiled_paper_disturbance_is_the_python_one_bit_for_bit():
+    """``paper_generalised`` (the plant's step in case 2) gives ``generalised_disturbance``'s numbers
+    bit for bit: before lift-off, through the ramp, inside and at the edges of every gust, at any
+    attitude."""
+    rng = np.random.default_rng(7)
+    edges = [t for _ch, t0, dur, _g in dist.GUSTS for t in (t0, t0 + dur, t0 + dur / 2)]
+    times = [-1.0, 0.0, 1e-9, dist.T_RAMP_S, *edges, *np.arange(0.0, 50.0, 0.0137), *rng.uniform(0.0, 60.0, 2000)]
+    for t_s in times:
+        q = rng.normal(0.0, 0.7, 8)
+        ours = dist.paper_generalised(float(t_s), q[3], q[4])
+        theirs = dist.generalised_disturbance("paper", float(t_s), q)
+        assert ours.tobytes() == theirs.tobytes(), t_s

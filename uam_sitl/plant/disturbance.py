@@ -33,6 +33,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from uam_sitl.contracts import frames
 from uam_sitl.contracts.linalg import matvec
@@ -118,6 +119,49 @@ def generalised_disturbance(kind: str, t_s: float, q, bias: Bias | None = None) 
     out[3:6] = matvec(np.ascontiguousarray(W.T), np.array(c[3:6], dtype=float))
     out[6:8] = c[6:8]
     return out
+
+
+_SINES = np.array(SINES, dtype=float)  # the kernels' copies: rows (channel, amplitude, Hz, phase rad)
+_GUSTS = np.array(GUSTS, dtype=float)  # rows (channel, start s, duration s, peak)
+
+
+@njit(cache=True)
+def to_generalised(c, phi, theta):
+    """The 8 channels ``c`` (N, N m) as the generalised force [F_world, W(phi, theta)^T tau_body,
+    tau_joint] (``frames.euler_rates_to_body_rates_matrix``, ``matvec``), in one compiled call with
+    :func:`generalised_disturbance`'s arithmetic."""
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    wt = np.empty((3, 3))  # W^T, W = [[1, 0, -st], [0, cf, sf ct], [0, -sf, cf ct]]
+    wt[0, 0], wt[0, 1], wt[0, 2] = 1.0, 0.0, 0.0
+    wt[1, 0], wt[1, 1], wt[1, 2] = 0.0, cf, -sf
+    wt[2, 0], wt[2, 1], wt[2, 2] = -st, sf * ct, cf * ct
+    out = np.zeros(8)
+    out[0:3] = c[0:3]
+    out[3:6] = matvec(wt, c[3:6].copy())
+    out[6:8] = c[6:8]
+    return out
+
+
+@njit(cache=True)
+def _paper_kernel(t_s, phi, theta, sines, gusts):
+    c = np.zeros(8)
+    if t_s > 0.0:  # the same operations in the same order as _channels
+        r = 0.5 * (1.0 - math.cos(math.pi * t_s / T_RAMP_S)) if t_s < T_RAMP_S else 1.0
+        two_pi = 2.0 * math.pi
+        for i in range(sines.shape[0]):
+            c[int(sines[i, 0])] += r * sines[i, 1] * math.sin(two_pi * sines[i, 2] * t_s + sines[i, 3])
+        for i in range(gusts.shape[0]):
+            t0, dur, g = gusts[i, 1], gusts[i, 2], gusts[i, 3]
+            if t0 <= t_s < t0 + dur:
+                c[int(gusts[i, 0])] += g * 0.5 * (1.0 - math.cos(two_pi * (t_s - t0) / dur))
+    return to_generalised(c, phi, theta)
+
+
+def paper_generalised(t_s: float, phi: float, theta: float) -> np.ndarray:
+    """``generalised_disturbance("paper", t_s, q)`` in one compiled call (the plant's step, case 2):
+    the same numbers bit for bit; ``phi``, ``theta`` = q[3], q[4] (rad)."""
+    return _paper_kernel(float(t_s), float(phi), float(theta), _SINES, _GUSTS)
 
 
 def disturbance(kind: str, t_since_liftoff_s: float, q=None, bias: Bias | None = None) -> np.ndarray:

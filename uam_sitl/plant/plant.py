@@ -52,7 +52,6 @@ from uam_sitl.model.dynamics import mass_and_bias, model_id, solve_spd
 from uam_sitl.model.params import preset, UAMParams
 from uam_sitl.model.rotors import RotorConfig, rotor_config_vector
 from uam_sitl.plant.state import PlantState
-from uam_sitl.contracts.linalg import matvec
 from uam_sitl.plant.uncertainty import BIAS_KINDS, Bias, Uncertainty, bias_factor, plant_params, plant_rotors
 
 log = logging.getLogger(__name__)
@@ -292,17 +291,7 @@ def bias_disturbance(active, f, channels, phi, theta):
     if active:
         for i in range(8):
             c[i] = f * channels[i]
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
-    wt = np.empty((3, 3))  # W^T, W = [[1, 0, -st], [0, cf, sf ct], [0, -sf, cf ct]]
-    wt[0, 0], wt[0, 1], wt[0, 2] = 1.0, 0.0, 0.0
-    wt[1, 0], wt[1, 1], wt[1, 2] = 0.0, cf, -sf
-    wt[2, 0], wt[2, 1], wt[2, 2] = -st, sf * ct, cf * ct
-    out = np.zeros(8)
-    out[0:3] = c[0:3]
-    out[3:6] = matvec(wt, c[3:6].copy())
-    out[6:8] = c[6:8]
-    return out
+    return dist_mod.to_generalised(c, phi, theta)
 
 
 N_PACKED = 42  # [x (20), ddq (8), rotor thrust (4), joint torque (2), disturbance (8)]
@@ -408,6 +397,8 @@ class Plant:
         self._bias_channels = np.array(cfg.bias.channels(), dtype=float)
         if self._dist_kind in BIAS_KINDS:  # its kernel loaded (or compiled) now, not on the first airborne step
             bias_disturbance(False, 0.0, self._bias_channels, 0.0, 0.0)
+        elif self._dist_kind == "paper":
+            dist_mod.paper_generalised(0.0, 0.0, 0.0)
         self._crash_speed = cfg.crash_impact_speed_mps
         self._crash_cos_tilt = math.cos(cfg.crash_tilt_rad)
         self.counters: dict[str, int] = {k: 0 for k in self.COUNTER_NAMES}
@@ -501,6 +492,8 @@ class Plant:
             if self._dist_kind in BIAS_KINDS:  # the campaigns' kinds: compiled, the same numbers
                 self._dist = bias_disturbance(t_s > 0.0, bias_factor(self._dist_kind, self._bias, t_s),
                                               self._bias_channels, float(self._x[3]), float(self._x[4]))
+            elif self._dist_kind == "paper":  # case 2: compiled, the same numbers
+                self._dist = dist_mod.paper_generalised(t_s, self._x[3], self._x[4])
             else:
                 self._dist = dist_mod.generalised_disturbance(self._dist_kind, t_s, self._x[0:8], self._bias)
         out, on_ground, liftoff, n_lift, n_touch, finite, counts, n_cleaned = _step_commanded(
