@@ -23,14 +23,19 @@ def _message(cls, rng: random.Random, zero: bool):
     return msg
 
 
-@pytest.mark.parametrize("zero", [False, True])
-def test_every_message_encodes_as_pymavlink_packs_it(zero):
-    rng = random.Random(15)
-    checked = 0
+def _every_message(seed: int, zero: bool):
+    """(class, random message) for every message type of the dialect, drawn from ``random.Random(seed)``."""
+    rng = random.Random(seed)
     for cls in M.mavlink_map.values():
         msg = _message(cls, rng, zero)
-        if msg.get_type() in ("BAD_DATA",) or msg.get_type().startswith("UNKNOWN"):
-            continue
+        if msg.get_type() != "BAD_DATA" and not msg.get_type().startswith("UNKNOWN"):
+            yield cls, msg
+
+
+@pytest.mark.parametrize("zero", [False, True])
+def test_every_message_encodes_as_pymavlink_packs_it(zero):
+    checked = 0
+    for _cls, msg in _every_message(15, zero):
         for seq in (0, 201):
             mav = new_mavlink(3, 1)
             mav.seq = seq
@@ -65,12 +70,8 @@ def test_signed_links_are_packed_by_pymavlink():
 def test_payloads_packed_from_constructor_arguments_are_the_messages(zero):
     """payload_of (a message's constructor arguments, no message built) == payload of the message,
     for every message type of the dialect; omitted extension fields take the constructor's defaults."""
-    rng = random.Random(16)
     checked = 0
-    for cls in M.mavlink_map.values():
-        msg = _message(cls, rng, zero)
-        if msg.get_type() in ("BAD_DATA",) or msg.get_type().startswith("UNKNOWN"):
-            continue
+    for cls, msg in _every_message(16, zero):
         args = tuple(getattr(msg, f"_{name}_raw", getattr(msg, name)) for name in cls.fieldnames)
         assert payload_of(PLANS[cls], args) == payload(msg), msg.get_type()
         assert Packed(cls, args).body == payload(msg) and Packed(cls, args).msg.get_type() == msg.get_type()
