@@ -17,6 +17,7 @@ from uam_sitl.contracts.codec import ArmControl, ArmControlAck, ArmSetpoint, Arm
 from uam_sitl.contracts.instance import endpoints
 from uam_sitl.control.config import ControlConfig, PidGains, joint_gains
 from uam_sitl.control.registry import config_with_params
+from uam_sitl.testing import BusSample
 
 STEP = 10_000
 PAPER = ((5.0, 0.3, 20.0, 0.6, 0.4), (35.0, 15.0, 4.5))
@@ -175,14 +176,10 @@ def test_a_forged_control_is_refused_at_once_and_the_law_stays():
 def test_garbled_control_payloads_are_dropped_counted_and_the_node_keeps_answering():
     node, acks = _node()
 
-    class _Sample:
-        def __init__(self, data):
-            self.payload = type("P", (), {"to_bytes": lambda _self: data})()
-
     raw = bytearray(_control(1, 0).encode())
     struct.pack_into("<d", raw, 4 + 4 + 8 + 1 + 8, math.nan)
     for data in (b"junk", bytes(raw)):
-        node._on_control(_Sample(data))
+        node._on_control(BusSample(data))
     assert node.counters["garbled_control"] == 2 and node.counters["controls"] == 0 and acks == []
     assert node.answer(_arm(0)).tau1 == 0.0
 

@@ -10,21 +10,9 @@ import pytest
 from autopilot.arm_link import SETPOINT_REFRESH_US, ArmLink, setpoint_due
 from uam_sitl.contracts import codec
 from uam_sitl.contracts.instance import endpoints
+from uam_sitl.testing import BusSample
 
 STEP = 10_000
-
-
-class _Payload:
-    def __init__(self, data: bytes) -> None:
-        self._data = data
-
-    def to_bytes(self) -> bytes:
-        return self._data
-
-
-class _Sample:
-    def __init__(self, data: bytes) -> None:
-        self.payload = _Payload(data)
 
 
 def _state(t_us: int, q1: float = 0.0) -> codec.ArmState:
@@ -32,7 +20,7 @@ def _state(t_us: int, q1: float = 0.0) -> codec.ArmState:
 
 
 def _deliver(link: ArmLink, st: codec.ArmState) -> None:
-    link._on_arm_state(_Sample(st.encode()))
+    link._on_arm_state(BusSample(st.encode()))
 
 
 def test_the_state_of_the_asked_step_not_the_newest():
@@ -92,7 +80,7 @@ def test_a_plant_restart_starts_the_history_over_and_garbage_is_counted():
         _deliver(link, _state(k * STEP))
     _deliver(link, _state(STEP, q1=0.7))  # sim time went back past everything kept: a new run
     assert link.arm_state_for(6 * STEP, STEP, 0.01).q1 == 0.7  # only the new run's states count
-    link._on_arm_state(_Sample(b"\x00garbage"))
+    link._on_arm_state(BusSample(b"\x00garbage"))
     assert link.counters["bad_arm_state"] == 1
     assert link.arm_state.q1 == 0.7
 

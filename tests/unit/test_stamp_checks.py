@@ -21,26 +21,12 @@ from uam_sitl.sim import arm_bus as arm_bus_mod
 from uam_sitl.sim.arm_bus import GIVE_UP_STEPS, TORQUE_WINDOW, ArmBus, torque_refusal
 from uam_sitl.sim.main import SimConfig, SimServer
 from tests.unit.test_sim_server import STEP_US, Autopilot, StandInPlant, running_server
+from uam_sitl.testing import BusSample
 
 pytestmark = pytest.mark.timeout(30)
 
 STEP = 10_000
 FAR_FUTURE = 2**64 - 1
-
-
-class _Payload:
-    def __init__(self, data: bytes) -> None:
-        self._data = data
-
-    def to_bytes(self) -> bytes:
-        return self._data
-
-
-class _Sample:
-    def __init__(self, data: bytes, kind=None) -> None:
-        self.payload = _Payload(data)
-        self.kind = kind
-        self.key_expr = "test"
 
 
 class _Publisher:
@@ -119,7 +105,7 @@ def _plant_bus():
 
 
 def _torque(bus, t_us, tau=(0.5, -0.5)):
-    bus._on_torque(_Sample(codec.ArmTorque(t_us, *tau).encode()))
+    bus._on_torque(BusSample(codec.ArmTorque(t_us, *tau).encode()))
 
 
 def test_a_future_torque_never_stands_in_for_a_later_step():
@@ -224,14 +210,14 @@ def test_before_the_step_is_known_what_is_beyond_is_dropped_as_soon_as_it_is():
 # --- the autopilot's arm states and its judgement of the arm controller ------------------------------------------
 
 def _deliver(link, st):
-    link._on_arm_state(_Sample(st.encode()))
+    link._on_arm_state(BusSample(st.encode()))
 
 
 def _token(link, declared=True):
     import zenoh
 
     link._put_kind = zenoh.SampleKind.PUT
-    link._on_arm_alive(_Sample(b"", zenoh.SampleKind.PUT if declared else zenoh.SampleKind.DELETE))
+    link._on_arm_alive(BusSample(b"", zenoh.SampleKind.PUT if declared else zenoh.SampleKind.DELETE))
 
 
 def test_the_autopilot_refuses_arm_states_beyond_the_next_step():

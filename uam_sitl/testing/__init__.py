@@ -41,6 +41,23 @@ HEARTBEAT_TIMEOUT_S = 30.0
 READY_TIMEOUT_S = 60.0
 
 
+class BusSample:
+    """A stand-in for a received ``zenoh.Sample`` (``payload.to_bytes()``, ``kind``, ``key_expr``), to
+    drive a subscriber callback with chosen bytes in a unit test, without a session."""
+
+    class _Payload:
+        def __init__(self, data: bytes) -> None:
+            self._data = data
+
+        def to_bytes(self) -> bytes:
+            return self._data
+
+    def __init__(self, data: bytes, kind=None, key_expr: str = "test") -> None:
+        self.payload = self._Payload(data)
+        self.kind = kind
+        self.key_expr = key_expr
+
+
 def stack_options(**options) -> StackOptions:
     """StackOptions with free ports unless ``port_offset``/``zenoh_port`` are given."""
     if "port_offset" not in options or "zenoh_port" not in options:
