@@ -111,6 +111,20 @@ def test_a_non_finite_integration_is_a_crash_never_a_nan():
     assert _base_at_rest(states[-1]) and states[-1].time_us == 500_000
 
 
+def test_a_tumble_into_gimbal_lock_is_a_crash_before_the_euler_rates_blow_up():
+    """Pitching through 90 deg: the Euler roll/yaw rates grow as 1 / cos(theta) and the integrator
+    gives huge finite values past it (1e46 m in a flight once); the plant stops at 89 deg, a crash."""
+    for pitch_rate in (-2.0, -6.0):
+        plant = Plant(PlantConfig(initial_q=(0.0, 0.0, 2.3, -0.02, -1.31, 0.0, 0.0, 0.0),
+                                  initial_dq=(-2.0, 0.0, -1.0, -0.1, pitch_rate, 0.0, 0.0, 0.0)))
+        states = [plant.step((0.3, 0.0, 0.3, 0.0), (0.0, 0.0)) for _ in range(30)]
+        assert plant.counters["state_nonfinite"] == 1 and plant.counters["crashes"] == 1
+        for s in states:
+            assert np.abs(s.q).max() < 10.0 and np.abs(s.dq).max() < 200.0  # no gimbal-lock rates
+            assert abs(s.q[4]) <= math.radians(89.0)
+        assert states[-1].crashed and _base_at_rest(states[-1])
+
+
 def test_a_nan_that_got_through_to_the_integrator_is_a_crash(monkeypatch):
     """Should a NaN ever reach the integrator past the command checks (here through the generalised
     disturbance, which enters the compiled step unchecked), the plant does not propagate it."""
@@ -351,10 +365,13 @@ def _critical(sim) -> list[str]:
 
 def test_a_flip_is_detected_the_vehicle_disarms_and_the_plant_goes_on():
     """Attitude gains near their lower bound and a reposition flip the vehicle: "crash detected", critical,
-    a disarm in the air; the plant comes to rest on the ground and keeps stepping."""
+    a disarm in the air; the plant comes to rest on the ground and keeps stepping. The trigger times
+    are short: the plant's Euler angles end a pitch flip at 90 deg (a crash), ~0.1 s after 60 deg."""
     sim = _hovering_sim()
     for name in ("ATT_ISMC_K1", "ATT_ISMC_K2", "ATT_ISMC_W"):
         assert sim.params.set(name, 0.001)[0]
+    for name in ("FD_FAIL_R_TTRI", "FD_FAIL_P_TTRI"):
+        assert sim.params.set(name, 0.05)[0]
     sim.command(M.MAV_CMD_DO_REPOSITION, -1, 1, 0, NAN, 47.3977 + 0.0002, 8.5456, 490.0)
     assert sim.run(5.0, until=lambda s: not s.vehicle.armed), "the flipped vehicle did not disarm"
     texts = _critical(sim)

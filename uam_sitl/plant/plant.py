@@ -22,8 +22,9 @@ accelerometer reads then), and the joint torques and disturbance that acted over
 there (the disturbance is evaluated at the start of each step and held, like the commands).
 
 Crash (``PlantState.crashed``): a touchdown faster than ``crash_impact_speed_mps`` or more tilted
-than ``crash_tilt_rad``, or an integration that became non-finite (the Euler angles' gimbal lock at
-|theta| = 90 deg in a tumble), ends in the crash state: the vehicle rests on the ground where it came
+than ``crash_tilt_rad``, or an integration that diverged (non-finite, or past the Euler angles'
+gimbal lock at |theta| = 90 deg in a tumble: |theta| beyond 89 deg, or any value beyond 1e6), ends in
+the crash state: the vehicle rests on the ground where it came
 down (for a non-finite integration: below where the step began) with z = 0, level, yaw and joint
 angles kept, every rate zero, its rotors and the arm's motors stopped. While crashed the plant keeps stepping and holds that rest state (sim time
 advances, every value finite) and ignores the commands, until a step whose motor commands are all
@@ -295,6 +296,12 @@ def bias_disturbance(active, f, channels, phi, theta):
 
 
 N_PACKED = 42  # [x (20), ddq (8), rotor thrust (4), joint torque (2), disturbance (8)]
+# no state value of a flight comes near this (m, rad, m/s, rad/s; rotor speeds ~1e3 rad/s): beyond it
+# the integration has diverged
+STATE_BOUND = 1e6
+# the Euler angles' range: at the gimbal lock (|theta| = 90 deg) roll and yaw rates grow without bound
+# (1 / cos theta: 57 times the body rates at 89 deg) and the integration diverges soon after
+PITCH_LIMIT_RAD = math.radians(89.0)
 
 
 @njit(cache=True)
@@ -302,14 +309,17 @@ def _step_packed(mid, x0, on_ground, contact, w_cmd, tau_j, dist, p, rp, dt, sub
     """``plant_step_kernel`` with its results packed in one fresh array (one allocation per step).
 
     Returns (packed (42,), on_ground, first lift-off sub-step or -1, n lift-offs, n touchdowns, finite).
+    ``finite``: every state value finite and the step inside the model's range: pitch within
+    :data:`PITCH_LIMIT_RAD` (short of the Euler angles' gimbal lock, past which the integration
+    diverges to huge but finite values) and no value beyond :data:`STATE_BOUND`.
     """
     x, on_ground, ddq, liftoff, n_lift, n_touch = plant_step_kernel(
         mid, x0, on_ground, contact, w_cmd, tau_j, dist, p, rp, dt, substeps)
     out = np.empty(N_PACKED)
-    finite = True
+    finite = abs(x[4]) < PITCH_LIMIT_RAD
     for i in range(20):
         out[i] = x[i]
-        if not np.isfinite(x[i]):
+        if not (abs(x[i]) <= STATE_BOUND):  # NaN fails too
             finite = False
     out[20:28] = ddq
     for i in range(4):
@@ -507,8 +517,8 @@ class Plant:
             # a NaN or inf in the integrator (in a tumble: the Euler angles' gimbal lock at
             # |theta| = 90 deg) is never propagated: the vehicle has crashed
             self._count("state_nonfinite", f"integration diverged at t = {self._time_us} us "
-                        f"(theta = {self._x[4]:.3f} rad, gimbal lock at +-pi/2)")
-            return self._crash(self._x, "the integration became non-finite")  # where the step began
+                        f"(theta = {self._x[4]:.3f} rad at the step's start, gimbal lock at +-pi/2)")
+            return self._crash(self._x, "the integration diverged")  # where the step began
         if n_lift or n_touch:
             self.counters["liftoffs"] += n_lift
             self.counters["touchdowns"] += n_touch
