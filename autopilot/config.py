@@ -35,8 +35,10 @@ class AutopilotConfig:
         (in-process runs without a separate arm controller set this True).
     rtl_land_radius_m: AUTO.RTL starts landing within this horizontal distance of home (and below
         ``settled_speed_mps`` horizontally); also the approach radius of a mission NAV_LAND.
-    cruise_speed_mps: speed at which AUTO.RTL flies home (the reference moves at this speed until
-        ``cruise_capture_m`` from home, then a shaped step finishes the move).
+    cruise_speed_mps: speed at which AUTO.RTL flies home (the reference moves at this speed until a
+        shaped transition that starts at this speed comes to rest on home).
+    cruise_capture_m: with raw steps (``shaping_s`` 0) the distance from a cruise's end at which the
+        reference steps onto it; with shaping the transition starts at its stopping distance.
     signing_key_file: MAVLink 2 signing key file (``uam-sitl keygen``; "" = unsigned links): the GCS
         and API links sign what they send and accept only frames signed with it (INTERFACES.md,
         "MAVLink signing and rate limits"); ``uam-autopilot --mavlink-key`` overrides it.

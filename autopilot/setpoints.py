@@ -43,21 +43,38 @@ class PositionTarget:
 
 # --- the setpoint path: the shaped path plus velocity targets -------------------------------------------
 
+# how fast a velocity reference may change (m/s^2): a step in the reference's velocity would ask the
+# position loop for its whole authority at once (the tilt and motor limits) for no reason
+VELOCITY_SLEW_MPS2 = 1.0
+
+
+def slew(change, max_step: float) -> np.ndarray:
+    """``change`` (a vector) shortened to at most ``max_step`` in length (pure)."""
+    change = np.asarray(change, dtype=float)
+    n = float(np.linalg.norm(change))
+    return change * (max_step / n) if n > max_step else change
+
+
 class TargetPath:
     """Raw targets -> the controllers' references, around ``uam_sitl.control.reference.SetpointPath``.
 
     Position/yaw targets (NED) and joint targets go through the control package's setpoint path (the
     same minimum-jerk path ``uam-sitl reproduce`` runs), so SITL and in-process fly the same references.
-    A velocity target (offboard velocity, landing descent) moves the position reference at that
-    velocity on each sample instead (no shaping; NaN axes hold). Yaw is unwrapped next to the current
-    target so the vehicle turns the short way.
+    A velocity target (offboard velocity, a cruise, an orbit, the landing descent) moves the position
+    reference instead (NaN axes hold). The reference's velocity goes to the target's at most
+    :data:`VELOCITY_SLEW_MPS2` fast and starts from the shaped reference's velocity, so neither a
+    velocity target nor the switch to one steps the reference's velocity; its acceleration is the
+    reference's acceleration feed-forward. :meth:`stop_at` hands a moving reference back to the shaper
+    with its velocity. Yaw is unwrapped next to the current target so the vehicle turns the short way.
     """
 
     def __init__(self, shaping_s: float, initial_ned=(0.0, 0.0, 0.0), initial_yaw_ned: float = 0.0,
                  joints=(0.0, 0.0)) -> None:
         self._path = SetpointPath(shaping_s, self._model4(initial_ned, initial_yaw_ned), joints)
         self._vel_mode = False
-        self._vel_ned = np.zeros(3)
+        self._vel_ned = np.zeros(3)  # the velocity target (NED m/s)
+        self._ref_vel_ned = np.zeros(3)  # the reference's velocity, slewing towards the target's
+        self._ref_acc_ned = np.zeros(3)  # and its acceleration over the last sample (NED m/s^2)
         self._yaw_rate_ned = 0.0
         self._vel_point = np.zeros(4)  # NED [n, e, d, yaw] of the moving point
         self._last_us: int | None = None
@@ -80,6 +97,23 @@ class TargetPath:
     def velocity_ned(self) -> np.ndarray:
         """The velocity target (NED m/s) of velocity mode; zeros otherwise."""
         return self._vel_ned.copy() if self._vel_mode else np.zeros(3)
+
+    def reference_velocity_ned(self, t_us: int) -> np.ndarray:
+        """The reference's velocity (NED m/s) at ``t_us``: in velocity mode the slewed one of the last
+        sample, else the shaped reference's."""
+        if self._vel_mode:
+            return self._ref_vel_ned.copy()
+        _p, v, _a = self._path.vehicle.sample(t_us)
+        return frames.vec_ned_from_model(v[:3])
+
+    def at_rest(self, t_us: int) -> bool:
+        """Whether the reference rests on its target at ``t_us`` (no transition running, no velocity target)."""
+        return not self._vel_mode and t_us >= self._path.vehicle.idle_from_us
+
+    @property
+    def shaping_s(self) -> float:
+        """The shaper's transition time (s); 0: raw steps."""
+        return self._path.vehicle.duration_s
 
     @property
     def yaw_rate_ned(self) -> float:
@@ -111,6 +145,21 @@ class TargetPath:
             self._path.vehicle.reset(self._model4(self._vel_point[:3], self._vel_point[3]))
             self._vel_mode = False
 
+    def stop_at(self, t_us: int, pos_ned, yaw_ned: float = math.nan) -> None:
+        """Bring the reference to rest at ``pos_ned`` (NED m; yaw ``yaw_ned`` rad, NaN: keep) in one shaped
+        transition that starts with the reference's velocity: a moving velocity reference hands over
+        without a step (see ``uam_sitl.control.shaping.Shaper.move_from``). At rest it is
+        :meth:`set_position`."""
+        if not self._vel_mode:
+            self.set_position(t_us, pos_ned, yaw_ned)
+            return
+        yaw = self._vel_point[3]
+        target_yaw = yaw + frames.wrap_pi(yaw_ned - yaw) if math.isfinite(yaw_ned) else yaw
+        start = self._model4(self._vel_point[:3], yaw)
+        vel = self._model4(self._ref_vel_ned, 0.0)
+        self._vel_mode = False
+        self._path.vehicle.move_from(t_us, start, vel, self._model4(pos_ned, target_yaw))
+
     def set_position(self, t_us: int, pos_ned=None, yaw_ned: float = math.nan) -> None:
         """Position/yaw target (NED m, rad) from ``t_us``; NaN entries keep their target."""
         self._leave_velocity_mode()
@@ -120,8 +169,10 @@ class TargetPath:
     def set_velocity(self, t_us: int, vel_ned, yaw_ned: float = math.nan, yaw_rate_ned: float = math.nan) -> None:
         """Move at ``vel_ned`` (m/s, NaN axes: 0) from ``t_us`` on, with a yaw or a yaw rate (rad, rad/s)."""
         if not self._vel_mode:
-            p, _v, _a = self._path.vehicle.sample(t_us)
+            p, v, _a = self._path.vehicle.sample(t_us)
             self._vel_point = np.append(frames.vec_ned_from_model(p[:3]), -p[3])
+            self._ref_vel_ned = frames.vec_ned_from_model(v[:3])
+            self._ref_acc_ned = np.zeros(3)
             self._vel_mode = True
             self._last_us = int(t_us)
         v = np.asarray(vel_ned, dtype=float).reshape(3)
@@ -154,11 +205,16 @@ class TargetPath:
             return self._path.flight_reference(t_us)
         dt = max(0, int(t_us) - (self._last_us if self._last_us is not None else int(t_us))) * 1e-6
         self._last_us = int(t_us)
-        self._vel_point[:3] += self._vel_ned * dt
+        before = self._ref_vel_ned
+        change = slew(self._vel_ned - before, VELOCITY_SLEW_MPS2 * dt)
+        self._ref_vel_ned = before + change
+        self._ref_acc_ned = change / dt if dt > 0.0 else np.zeros(3)
+        self._vel_point[:3] += 0.5 * (before + self._ref_vel_ned) * dt
         self._vel_point[3] += self._yaw_rate_ned * dt
         _q, _dq, ddqj = self._path.joints.sample(t_us)
         return FlightReference(frames.vec_model_from_ned(self._vel_point[:3]),
-                               frames.vec_model_from_ned(self._vel_ned), np.zeros(3),
+                               frames.vec_model_from_ned(self._ref_vel_ned),
+                               frames.vec_model_from_ned(self._ref_acc_ned),
                                float(-self._vel_point[3]), float(-self._yaw_rate_ned), 0.0, ddqj)
 
     def arm_setpoint(self, t_us: int):

@@ -194,7 +194,7 @@ class RequestHandler:
             cmd.failsafe("Reposition is outside geofence")
             return result
         yaw = math.radians(req.yaw_deg) if math.isfinite(req.yaw_deg) else math.nan
-        nav.reposition.start(t_us, target, yaw, cruise_speed(nav.ctx, req.speed_mps))
+        nav.start_reposition(t_us, target, yaw, cruise_speed(nav.ctx, req.speed_mps))
         return result
 
     def _orbit(self, req: OrbitRequest, t_us: int) -> CommandResult:

@@ -86,6 +86,13 @@ class Navigator:
         elif mode == "POSCTL.ORBIT":
             self.orbit.enter(t_us)
 
+    def start_reposition(self, t_us: int, target_ned, yaw_ned: float, speed_mps: float) -> None:
+        """Fly to ``target_ned`` (NED m; yaw ``yaw_ned`` rad, NaN: keep) at ``speed_mps`` in AUTO.LOITER: at
+        once, or once a moving reference is braked (the cruise must not overwrite the brake's velocity)."""
+        self.reposition.start(t_us, target_ned, yaw_ned, speed_mps)
+        if not self.brake.active:
+            self.reposition.tick(t_us)
+
     def tick(self, mode: str, t_us: int) -> None:
         """One step of ``mode``'s behaviour (hold, takeoff and offboard need none)."""
         if self.brake.active:

@@ -1,8 +1,8 @@
 """Reposition (MAV_CMD_DO_REPOSITION, in AUTO.LOITER): cruise to a point, then hold there.
 
 The reference moves towards the point at the cruise speed (the request's ground speed, else the one
-DO_CHANGE_SPEED set, else ``cruise_speed_mps``), then takes a shaped step onto it, as the return of
-RTL does; the yaw target (NaN: keep) is taken on the point, as a shaped turn in hover (turning while
+DO_CHANGE_SPEED set, else ``cruise_speed_mps``), then a shaped transition that starts at that speed
+brings it to rest on the point, as the return of RTL does; the yaw target (NaN: keep) is taken on the point, as a shaped turn in hover (turning while
 the unshaped reference moves upsets the vehicle and its arm). Points are world NED (m).
 
 :class:`Brake` brings such a moving reference (a cruise, an orbit) to rest before the next mode's
@@ -30,18 +30,28 @@ def cruise_speed(ctx, requested_mps: float = math.nan) -> float:
 
 
 def cruise_to(ctx, t_us: int, target_ned, speed_mps: float, yaw_ned: float = math.nan) -> bool:
-    """Move the reference towards ``target_ned`` at ``speed_mps``, then a shaped step onto it (with
-    ``yaw_ned``, NaN: keep); True once the reference is on the target."""
-    tgt, _ = ctx.path.target_ned()
+    """Move the reference towards ``target_ned`` at ``speed_mps``, then a shaped transition onto it
+    (with ``yaw_ned``, NaN: keep); True once the reference is on the target.
+
+    The transition takes over where the shaper, starting at the reference's speed, comes to rest on
+    the target (its stopping distance, speed x shaping time / 2), so the reference's velocity has no
+    step; with raw steps (no shaping) at ``cruise_capture_m``."""
+    path = ctx.path
+    tgt, _ = path.target_ned()
     target = np.asarray(target_ned, dtype=float)
     delta = target - tgt
     dist = float(np.linalg.norm(delta))
     if dist <= 1e-9:
         return True
-    if dist > ctx.config.cruise_capture_m:
-        ctx.path.set_velocity(t_us, delta / dist * speed_mps, yaw_ned)
+    if path.shaping_s > 0.0:
+        speed = float(np.linalg.norm(path.reference_velocity_ned(t_us)))
+        capture_m = 0.5 * speed * path.shaping_s
+    else:
+        capture_m = ctx.config.cruise_capture_m
+    if dist > capture_m:
+        path.set_velocity(t_us, delta / dist * speed_mps, yaw_ned)
         return False
-    ctx.path.set_position(t_us, target, yaw_ned)
+    path.stop_at(t_us, target, yaw_ned)
     return True
 
 
@@ -60,13 +70,13 @@ class RepositionMode:
         self.active = False
 
     def start(self, t_us: int, target_ned, yaw_ned: float, speed_mps: float) -> None:
-        """Fly to ``target_ned`` (NED m) with yaw ``yaw_ned`` (rad, NaN: keep) at ``speed_mps``."""
+        """Fly to ``target_ned`` (NED m) with yaw ``yaw_ned`` (rad, NaN: keep) at ``speed_mps``, from the
+        navigator's next tick (:meth:`autopilot.navigator.navigator.Navigator.start_reposition`)."""
         self.target_ned = tuple(float(v) for v in target_ned)
         self._yaw_ned = yaw_ned
         self._speed_mps = speed_mps
         self._last_us = t_us
         self.active = True
-        self.tick(t_us)
 
     def tick(self, t_us: int) -> None:
         if not self.active:
@@ -74,7 +84,7 @@ class RepositionMode:
         if cruise_to(self._ctx, t_us, self.target_ned, self._speed_mps):
             if math.isfinite(self._yaw_ned):  # turn on the point, a shaped yaw step in hover
                 self._ctx.path.set_position(t_us, self.target_ned, self._yaw_ned)
-            self.active = False  # on the point: the shaped step holds it
+            self.active = False  # on the point: the shaped transition ends there
 
 
 class Brake:
@@ -102,6 +112,7 @@ class Brake:
         vel = vel * (slower / speed) if speed > 1e-9 else vel
         rate = math.copysign(max(0.0, abs(rate) - BRAKE_YAW_DECEL_RAD_S2 * dt), rate)
         path.set_velocity(t_us, vel, math.nan, rate)
-        if slower == 0.0 and rate == 0.0:
+        at_rest = float(np.linalg.norm(path.reference_velocity_ned(t_us))) <= 1e-6
+        if slower == 0.0 and rate == 0.0 and at_rest:
             self.active = False
         return not self.active

@@ -2,7 +2,7 @@
 destination, land. The destination is PX4's closest safe point: home, or a rally point
 (``autopilot.geofence.RallyStore``) when one is closer to the vehicle (horizontally) than home.
 
-Phases: ``climb``, ``return`` (cruise at ``cruise_speed_mps``, then a shaped step onto home),
+Phases: ``climb``, ``return`` (cruise at ``cruise_speed_mps``, then a shaped transition onto home),
 ``landing`` (the land behaviour, from home itself), ``on_ground`` (started landed: nothing to do).
 """
 
@@ -46,7 +46,10 @@ class RtlMode:
 
     def tick(self, t_us: int) -> None:
         ctx = self._ctx
-        if self.phase == CLIMB and abs(ctx.alt - self._alt_m) <= ctx.config.takeoff_tolerance_m * 2:
+        # the return starts once the climb's reference has arrived: starting it while the reference
+        # still climbs would carry that climb into the cruise (its velocity has no step) past the altitude
+        if (self.phase == CLIMB and abs(ctx.alt - self._alt_m) <= ctx.config.takeoff_tolerance_m * 2
+                and ctx.path.at_rest(t_us)):
             self.phase = RETURN
         if self.phase == RETURN:
             home = (self.destination_ne[0], self.destination_ne[1], ctx.home_ned[2] - self._alt_m)
@@ -71,6 +74,6 @@ class RtlMode:
         return best
 
     def _cruise_to(self, t_us: int, target_ned) -> bool:
-        """Move the reference towards ``target_ned`` at the configured cruise speed, then a shaped step
+        """Move the reference towards ``target_ned`` at the configured cruise speed, then a shaped transition
         onto it; True once the reference is on the target."""
         return cruise_to(self._ctx, t_us, target_ned, self._ctx.config.cruise_speed_mps)

@@ -7,10 +7,14 @@ autopilot's own rotor configuration: ``wrench = A @ f`` maps the rotor thrusts f
 Priorities when the rotors cannot give everything (each rotor thrust in [0, f_max]):
 1. roll/pitch moments: scaled down together (direction kept) only if they alone do not fit;
 2. total thrust: moved to the nearest value that leaves room for the roll/pitch part (and for some
-   fraction of the yaw moment, when yaw can help: it never costs thrust);
+   fraction of the yaw moment, when yaw can help: it never costs thrust; found exactly, on the
+   vertices of the feasible set of thrust and yaw fraction);
 3. yaw moment: scaled down to what is left.
 Rotor bounds may differ per rotor (the lag-compensated cascade passes what each rotor can reach in
-one step).
+one step). Rotors that a yaw moment has spun apart may leave no thrust that fits every rotor without
+a yaw moment (the slow pair cannot speed up, nor the fast one slow down, enough in one step); the
+same priorities then hold with the yaw moment free in steps 1 and 2 (it is what the rotors force),
+and the yaw moment nearest the demand last.
 ``allocate`` reports what it had to give up (``Allocation.saturated``) so the controllers can stop
 integrating (anti-windup).
 """
@@ -40,7 +44,71 @@ class Allocation:
     saturated: np.ndarray
 
 
-N_YAW_FRACTIONS = 21  # yaw fractions k = 0, 0.05, ..., 1 tried when the thrust has to be limited
+@njit(cache=True)
+def _thrust_range(b_t, r, g, lo, hi, y):
+    """(t_lo, t_hi): the total thrusts for which every rotor fits its bounds with the roll/pitch thrusts
+    ``r`` and the yaw thrusts ``y * g`` (an empty range when t_lo > t_hi)."""
+    t_lo = -math.inf
+    t_hi = math.inf
+    for i in range(4):
+        t_lo = max(t_lo, (lo[i] - r[i] - g[i] * y) / b_t[i])
+        t_hi = min(t_hi, (hi[i] - r[i] - g[i] * y) / b_t[i])
+    return t_lo, t_hi
+
+
+@njit(cache=True)
+def _thrust_extent(b_t, r, g, lo, hi, y_lo, y_hi):
+    """(T_min, T_max, feasible): the total thrusts reachable with some yaw ``y`` in [y_lo, y_hi] (bounds
+    may be infinite). The feasible (y, T) set is a convex polygon; its extreme T lie on its vertices,
+    which are among the y bounds and the crossings of any two of the eight rotor-bound lines."""
+    t_min = math.inf
+    t_max = -math.inf
+    found = False
+    ys = np.empty(2 + 28)
+    n = 0
+    if math.isfinite(y_lo):
+        ys[n] = y_lo
+        n += 1
+    if math.isfinite(y_hi):
+        ys[n] = y_hi
+        n += 1
+    # line k (0..7): T = (c_k - g_i y) / b_i, c_k = lo_i - r_i (k < 4) or hi_i - r_i
+    for a in range(8):
+        ia = a % 4
+        ca = (lo[ia] if a < 4 else hi[ia]) - r[ia]
+        for b in range(a + 1, 8):
+            ib = b % 4
+            cb = (lo[ib] if b < 4 else hi[ib]) - r[ib]
+            slope = g[ib] / b_t[ib] - g[ia] / b_t[ia]
+            if abs(slope) < 1e-15:
+                continue
+            y = (cb / b_t[ib] - ca / b_t[ia]) / slope
+            if y_lo <= y <= y_hi:
+                ys[n] = y
+                n += 1
+    for m in range(n):
+        t_lo, t_hi = _thrust_range(b_t, r, g, lo, hi, ys[m])
+        if t_lo <= t_hi + 1e-9 * max(1.0, abs(t_hi)):
+            found = True
+            t_min = min(t_min, t_lo)
+            t_max = max(t_max, max(t_lo, t_hi))
+    return t_min, t_max, found
+
+
+@njit(cache=True)
+def _yaw_at(b_t, r, g, lo, hi, T, y_lo, y_hi, y_want):
+    """The yaw ``y`` in [y_lo, y_hi] nearest ``y_want`` with which every rotor fits at total thrust T."""
+    for i in range(4):
+        base = r[i] + b_t[i] * T
+        if g[i] > 0.0:
+            y_lo = max(y_lo, (lo[i] - base) / g[i])
+            y_hi = min(y_hi, (hi[i] - base) / g[i])
+        elif g[i] < 0.0:
+            y_lo = max(y_lo, (hi[i] - base) / g[i])
+            y_hi = min(y_hi, (lo[i] - base) / g[i])
+    if y_lo > y_hi:  # empty by rounding only: T came from the feasible set
+        return 0.5 * (y_lo + y_hi)
+    return min(max(y_want, y_lo), y_hi)
 
 
 @njit(cache=True)
@@ -56,6 +124,12 @@ def _allocate_kernel(B, T, tx, ty, tz, lo, hi):
         return f, sat
     b_t = B[:, 0]
     f_rp = B[:, 1] * tx + B[:, 2] * ty
+    # the rotors' bounds leave no common thrust at all without a yaw moment (per-step bounds of rotors
+    # a yaw moment has spun apart): roll/pitch, then thrust, then yaw, each with any yaw moment
+    for i in range(4):
+        for j in range(4):
+            if hi[j] / b_t[j] < lo[i] / b_t[i]:
+                return _allocate_forced_yaw(B, T, tx, ty, tz, lo, hi)
     # roll/pitch: the largest fraction k of them for which some thrust fits every rotor:
     # for every pair (i, j): (lo_i - k f_i) / b_i <= (hi_j - k f_j) / b_j
     k = 1.0
@@ -66,47 +140,61 @@ def _allocate_kernel(B, T, tx, ty, tz, lo, hi):
             if need > 1e-15:
                 if k * need > room:
                     k = max(0.0, room / need)
-            elif room < 0.0:
-                k = 0.0
     if k < 1.0:
         f_rp = f_rp * k
         sat[1] = True
         sat[2] = True
     # thrust (before yaw): the nearest value to T for which some fraction ky in [0, 1] of the yaw
-    # moment fits as well (ky = 0 always tried): yaw may help, it never costs thrust
+    # moment fits as well (ky = 0 fits): yaw may help, it never costs thrust
     f_y = B[:, 3] * tz
-    best = math.nan
-    t_lo0 = -math.inf
-    t_hi0 = math.inf
-    for m in range(N_YAW_FRACTIONS):
-        ky = m / (N_YAW_FRACTIONS - 1)
-        t_lo = -math.inf
-        t_hi = math.inf
-        for i in range(4):
-            t_lo = max(t_lo, (lo[i] - f_rp[i] - ky * f_y[i]) / b_t[i])
-            t_hi = min(t_hi, (hi[i] - f_rp[i] - ky * f_y[i]) / b_t[i])
-        if m == 0:
-            t_lo0, t_hi0 = t_lo, t_hi
-        if t_hi >= t_lo:
-            c = min(max(T, t_lo), t_hi)
-            if math.isnan(best) or abs(c - T) < abs(best - T):
-                best = c
-    Tc = 0.5 * (t_lo0 + t_hi0) if math.isnan(best) else best  # nothing fits: split, clip below
+    t_min, t_max, _found = _thrust_extent(b_t, f_rp, f_y, lo, hi, 0.0, 1.0)
+    Tc = min(max(T, t_min), t_max)
     if abs(Tc - T) > 1e-9 * max(1.0, abs(T)):
         sat[0] = True
-    f = f_rp + b_t * Tc
     # yaw: the largest fraction ky in [0, 1] of it that fits with that thrust
-    ky = 1.0
-    for i in range(4):
-        if f_y[i] > 0.0:
-            ky = min(ky, (hi[i] - f[i]) / f_y[i])
-        elif f_y[i] < 0.0:
-            ky = min(ky, (lo[i] - f[i]) / f_y[i])
-    ky = max(0.0, ky)
+    ky = _yaw_at(b_t, f_rp, f_y, lo, hi, Tc, 0.0, 1.0, 1.0)
     if ky < 1.0 - 1e-12:
         sat[3] = True
     for i in range(4):
-        f[i] = min(max(f[i] + ky * f_y[i], lo[i]), hi[i])
+        f[i] = min(max(f_rp[i] + b_t[i] * Tc + ky * f_y[i], lo[i]), hi[i])
+    return f, sat
+
+
+@njit(cache=True)
+def _allocate_forced_yaw(B, T, tx, ty, tz, lo, hi):
+    """``_allocate_kernel`` when no thrust fits every rotor without a yaw moment: the largest fraction
+    of roll/pitch for which some thrust and some yaw moment fit (bisection), the thrust nearest T,
+    the yaw moment nearest tz (N m), each with the freedom of the next."""
+    b_t = B[:, 0]
+    g = B[:, 3].copy()  # thrusts of a unit yaw moment
+    f_rp1 = B[:, 1] * tx + B[:, 2] * ty
+    sat = np.zeros(4, dtype=np.bool_)
+    inf = math.inf
+    _a, _b, ok = _thrust_extent(b_t, f_rp1, g, lo, hi, -inf, inf)
+    k = 1.0
+    if not ok:
+        k_ok, k_bad = 0.0, 1.0
+        for _ in range(40):
+            mid = 0.5 * (k_ok + k_bad)
+            _a, _b, ok_mid = _thrust_extent(b_t, f_rp1 * mid, g, lo, hi, -inf, inf)
+            if ok_mid:
+                k_ok = mid
+            else:
+                k_bad = mid
+        k = k_ok
+        sat[1] = True
+        sat[2] = True
+    f_rp = f_rp1 * k
+    t_min, t_max, found = _thrust_extent(b_t, f_rp, g, lo, hi, -inf, inf)
+    Tc = min(max(T, t_min), t_max) if found else T
+    if abs(Tc - T) > 1e-9 * max(1.0, abs(T)):
+        sat[0] = True
+    y = _yaw_at(b_t, f_rp, g, lo, hi, Tc, -inf, inf, tz)
+    if abs(y - tz) > 1e-12 * max(1.0, abs(tz)):
+        sat[3] = True
+    f = np.empty(4)
+    for i in range(4):
+        f[i] = min(max(f_rp[i] + b_t[i] * Tc + y * g[i], lo[i]), hi[i])
     return f, sat
 
 

@@ -96,6 +96,28 @@ class Shaper:
                 self._coef[i] = quintic_coefficients(pos[i], vel[i], acc[i], target[i], self.duration_s)
         self._idle_from_us = int(np.max(self._start_us + np.ceil(self._T * 1e6).astype(np.int64)))
 
+    def move_from(self, t_us: int, position, velocity, target) -> None:
+        """Every channel from ``position`` moving at ``velocity`` (zero acceleration) at sim time
+        ``t_us`` to ``target`` at rest, one minimum-jerk transition of ``duration_s`` (at ``target`` at
+        once with ``duration_s == 0``): what takes over a reference that was moving, without a step in
+        its velocity. All entries finite."""
+        p, v, tgt = (np.asarray(x, dtype=float) for x in (position, velocity, target))
+        for name, x in (("position", p), ("velocity", v), ("target", tgt)):
+            if x.shape != (self.n,) or not np.all(np.isfinite(x)):
+                raise ValueError(f"{name} must be {self.n} finite values, got {x!r}")
+        self.changes += 1
+        self.target = tgt.copy()
+        self._start_us[:] = t_us
+        if self.duration_s == 0.0:
+            self._T[:] = 0.0
+            self._coef[:] = 0.0
+            self._coef[:, 0] = tgt
+        else:
+            self._T[:] = self.duration_s
+            for i in range(self.n):
+                self._coef[i] = quintic_coefficients(p[i], v[i], 0.0, tgt[i], self.duration_s)
+        self._idle_from_us = int(t_us) + math.ceil(float(np.max(self._T)) * 1e6)
+
     def sample(self, t_us: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(position, velocity, acceleration) of every channel at sim time ``t_us``."""
         if t_us >= self._idle_from_us:  # every transition over: the targets at rest (fast path)
