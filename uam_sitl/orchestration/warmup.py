@@ -50,6 +50,28 @@ def _stamp_path() -> Path:
     return base / f"warmup-{digest.hexdigest()[:16]}.stamp"
 
 
+def clear_kernel_caches() -> int:
+    """Delete the numba cache files of :data:`KERNEL_MODULES`; returns how many. numba checks a cached
+    kernel against its own source file only: a kernel that calls a kernel of another module (the
+    cascade calls the allocation) keeps the callee's old code compiled in after the callee changes.
+    So a new stamp starts from an empty cache."""
+    dirs = {(_ROOT / rel).parent / "__pycache__" for rel in KERNEL_MODULES}
+    cache_dir = os.environ.get("NUMBA_CACHE_DIR")
+    stems = {Path(rel).stem for rel in KERNEL_MODULES}
+    removed = 0
+    candidates = [p for d in dirs if d.is_dir() for p in d.iterdir()]
+    if cache_dir and Path(cache_dir).is_dir():
+        candidates += [p for p in Path(cache_dir).rglob("*") if "uam_sitl" in p.parts]
+    for p in candidates:
+        if p.suffix in (".nbi", ".nbc") and p.name.split(".", 1)[0] in stems:
+            try:
+                p.unlink()
+                removed += 1
+            except OSError:  # another process's file in use or gone: compiling overwrites it anyway
+                pass
+    return removed
+
+
 def compile_all() -> float:
     """Call every kernel once (both models, every controller, both plants). Returns wall seconds."""
     t0 = time.monotonic()
@@ -101,6 +123,7 @@ def run(args) -> int:
     if stamp.exists() and not getattr(args, "force", False):
         print(f"kernels already compiled ({stamp.name})")
         return 0
+    clear_kernel_caches()
     seconds = compile_all()
     stamp.parent.mkdir(parents=True, exist_ok=True)
     stamp.write_text(f"compiled in {seconds:.1f} s\n")
