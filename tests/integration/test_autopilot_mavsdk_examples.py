@@ -133,8 +133,8 @@ async def _examples_v4(api_port: int) -> dict:
 
 
 def assert_landed_at_the_rally_point(north_east) -> None:
-    """Landed by the rally point (3 m north), not at home."""
-    assert math.hypot(north_east[0] - 3.0, north_east[1]) < 0.8
+    """Landed on the rally point (3 m north), not at home (1 cm off in process with every law)."""
+    assert math.hypot(north_east[0] - 3.0, north_east[1]) < 0.3
     assert math.hypot(*north_east) > 2.2
 
 
@@ -144,7 +144,7 @@ def test_mavsdk4_examples_mission_rtl_goto_orbit_geofence_rally(tmp_path):
         seen = asyncio.run(asyncio.wait_for(_examples_v4(st.endpoints(0).api_port), 360))
     assert math.hypot(*seen["after_mission"]) < 0.3  # returned and landed at home
     assert seen["goto"][0] == pytest.approx(2.0, abs=0.2)
-    assert seen["orbit_radius"] == pytest.approx(1.5, abs=0.3)
+    assert seen["orbit_radius"] == pytest.approx(1.5, abs=0.15)
     assert_landed_at_the_rally_point(seen["rally_landing"])
 
 
@@ -181,6 +181,6 @@ def test_mavsdk3_examples_in_their_own_venv(tmp_path):
     assert seen["version"].startswith("3.")
     assert seen["rtl_seen"] and math.hypot(*seen["after_mission"]) < 0.3
     assert seen["goto"][0] == pytest.approx(2.0, abs=0.2)
-    assert seen["orbit_radius"] == pytest.approx(1.5, abs=0.3)
+    assert seen["orbit_radius"] == pytest.approx(1.5, abs=0.15)
     assert seen["breach_mode"] == "HOLD"
     assert_landed_at_the_rally_point(seen["rally_landing"])
