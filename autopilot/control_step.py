@@ -88,7 +88,8 @@ class StateIntake:
 
     time_us: sim time of the last step; estimate: the last finite estimate (model frame; None before
     the first); ok: the last step's estimate was usable (and the plant link is up); pos_ned (m),
-    vel_ned (m/s): world NED, yaw_ned (rad, NED) of ``estimate``; joints: q1, q2 (rad), dq1, dq2
+    vel_ned (m/s): world NED, yaw_ned (rad, NED) of ``estimate`` (``ned_floats``: the same as Python
+    floats; ``pose_floats``: the estimate's pose as a list of floats); joints: q1, q2 (rad), dq1, dq2
     (rad/s) of the last finite arm state (zeros before the first).
     """
 
@@ -96,7 +97,10 @@ class StateIntake:
         self.time_us = 0
         self.estimate = None
         self.ok = False
-        self._ned = (np.zeros(3), np.zeros(3), 0.0)  # of ``estimate``; None: not computed yet
+        self.pose_floats = [0.0] * 6  # ``estimate.pose`` as Python floats
+        self._rates_floats = [0.0] * 6
+        self._ned = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)  # ``ned_floats``; None: not made yet
+        self._ned_arrays = (np.zeros(3), np.zeros(3))  # pos_ned, vel_ned; None: not made yet
         self.joints = np.zeros(4)
         self.arm_state_seen = False
         self.counters = {"steps": 0, "bad_estimates": 0, "bad_arm_states": 0}
@@ -113,34 +117,48 @@ class StateIntake:
         self.ok = False
 
     def _take_estimate(self, estimate) -> None:
+        pose = estimate.pose.tolist() if estimate is not None else None
+        rates = estimate.rates.tolist() if estimate is not None else None
         # the sum of finite values is finite; one NaN or inf makes it not (one check instead of twelve)
-        ok = estimate is not None and math.isfinite(sum(estimate.pose.tolist()) + sum(estimate.rates.tolist()))
-        if not ok:
+        if pose is None or not math.isfinite(sum(pose) + sum(rates)):
             self.counters["bad_estimates"] += 1
             self.ok = False
             return
         self.estimate = estimate
         self.ok = True
-        self._ned = None  # the NED view is computed when the flight logic first reads it
+        self.pose_floats = pose
+        self._ned = self._ned_arrays = None  # made from ``pose`` and ``rates`` when the flight logic reads them
+        self._rates_floats = rates
 
-    def _ned_view(self) -> tuple:
-        if self._ned is None:
-            est = self.estimate
-            self._ned = (frames.vec_ned_from_model(est.pose[0:3]), frames.vec_ned_from_model(est.rates[0:3]),
-                         float(frames.euler_ned_from_model(est.pose[3:6])[2]))
-        return self._ned
+    @property
+    def ned_floats(self) -> tuple:
+        """((north, east, down) m, (v_n, v_e, v_d) m/s, yaw rad) of ``estimate`` as Python floats:
+        ``frames.ned_from_model_floats`` / ``yaw_ned_from_model``, the same bits as the arrays."""
+        ned = self._ned
+        if ned is None:
+            p, r = self.pose_floats, self._rates_floats
+            ned = self._ned = (frames.ned_from_model_floats(p[0], p[1], p[2]),
+                               frames.ned_from_model_floats(r[0], r[1], r[2]), frames.yaw_ned_from_model(p[5]))
+        return ned
+
+    def _arrays(self) -> tuple:
+        arrays = self._ned_arrays
+        if arrays is None:
+            pos, vel, _yaw = self.ned_floats
+            arrays = self._ned_arrays = (np.array(pos), np.array(vel))
+        return arrays
 
     @property
     def pos_ned(self) -> np.ndarray:
-        return self._ned_view()[0]
+        return self._arrays()[0]
 
     @property
     def vel_ned(self) -> np.ndarray:
-        return self._ned_view()[1]
+        return self._arrays()[1]
 
     @property
     def yaw_ned(self) -> float:
-        return self._ned_view()[2]
+        return self.ned_floats[2]
 
     def _take_arm(self, arm) -> None:
         if arm is None:
@@ -168,6 +186,7 @@ class ControlStep:
         self._config = control_config
         self._factory = controller_factory or default_controller_factory
         self.controller = self._factory(control_config)
+        self._last_out = None  # the compiled tick's output array of the last step (None: not compiled or idle)
         self.last_output = None
         self.counters = {"param_apply_errors": 0, "controller_nonfinite": 0}
 
@@ -203,13 +222,24 @@ class ControlStep:
         ``estimate``: the last finite estimate (None: none yet; pose and rates are then zeros);
         ``joints``: q1, q2, dq1, dq2 of t_{k-1}; ``reference``: the model-frame ``FlightReference``;
         ``idle``: motors off and the controller reset (disarmed, no usable state, resting on the ground).
+        A controller with a compiled tick (``FlightController.compiled``) runs it and the check of its
+        output as one call (``FlightController.commanded_tick``); any other runs ``update``.
         """
         accel = (0.0,) * 6
         if idle:
             motors = np.zeros(4)
             self.controller.reset()
-            self.last_output = None
+            self._last_out = self.last_output = None
+        elif getattr(self.controller, "compiled", False):
+            out, finite = self.controller.commanded_tick(t_us, estimate.pose, estimate.rates, joints, reference)
+            self._last_out, self.last_output = out, None  # last_output built from ``out`` when read
+            if finite:
+                motors = out[0:4]  # clamped to 0..1 in the same call
+                accel = tuple(out[11:17].tolist())
+            else:
+                motors, accel = self._nonfinite(t_us, out[0:4], out[11:17])
         else:
+            self._last_out = None
             self.last_output = out = self.controller.update(t_us, estimate, joints, reference)
             raw = np.asarray(out.motor_commands, dtype=float)
             accel_arr = np.asarray(out.expected_accel, dtype=float)
@@ -219,11 +249,7 @@ class ControlStep:
                 motors = np.minimum(np.maximum(raw, 0.0), 1.0)  # np.clip, at a quarter of its cost
                 accel = tuple(accel_list)
             else:
-                self.counters["controller_nonfinite"] += 1
-                log.error("flight controller gave non-finite output at %d us: %s", t_us, raw)
-                self.controller.reset()
-                motors = np.clip(np.nan_to_num(raw, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
-                accel = tuple(np.nan_to_num(accel_arr, nan=0.0, posinf=0.0, neginf=0.0).tolist())
+                motors, accel = self._nonfinite(t_us, raw, accel_arr)
         if estimate is not None:
             pose = tuple(estimate.pose.tolist())
             rates = tuple(estimate.rates.tolist())
@@ -231,10 +257,37 @@ class ControlStep:
             pose, rates = (0.0,) * 6, (0.0,) * 6
         return motors, codec.VehicleState(t_us, pose, rates, accel)
 
+    def _nonfinite(self, t_us: int, raw, accel_arr) -> tuple[np.ndarray, tuple]:
+        """A non-finite controller output: counted, logged, the controller reset; motors and expected
+        acceleration with NaN made 0 (an infinite command 1 or 0)."""
+        self.counters["controller_nonfinite"] += 1
+        log.error("flight controller gave non-finite output at %d us: %s", t_us, raw)
+        self.controller.reset()
+        motors = np.clip(np.nan_to_num(raw, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
+        return motors, tuple(np.nan_to_num(accel_arr, nan=0.0, posinf=0.0, neginf=0.0).tolist())
+
+    @property
+    def last_output(self):
+        """The controller's ``FlightOutput`` of the last step (None when it was idle); after a
+        compiled tick its motor commands are the clamped ones when they were finite."""
+        if self._last_output is None and self._last_out is not None:
+            from uam_sitl.control.cascade import FlightOutput
+
+            out = self._last_out
+            self._last_output = FlightOutput(out[0:4], float(out[4]), out[5:8], out[8:11], out[11:17],
+                                             out[17:21] != 0.0)
+        return self._last_output
+
+    @last_output.setter
+    def last_output(self, value) -> None:
+        self._last_output = value
 
 def position_target(path, reference) -> PositionTarget:
     """The raw target in force (NED) of ``path`` (a ``TargetPath``), with the velocity of the
     ``reference`` sampled from it this step, for POSITION_TARGET_LOCAL_NED."""
-    tgt, yaw = path.target_ned()
-    vel = tuple(frames.vec_ned_from_model(reference.vel).tolist())
-    return PositionTarget(tuple(float(v) for v in tgt), vel, (math.nan,) * 3, float(yaw), math.nan)
+    tgt, yaw = path.target_ned_floats()
+    vx, vy, vz = reference.vel.tolist()
+    return PositionTarget(tgt, frames.ned_from_model_floats(vx, vy, vz), _NAN3, yaw, math.nan)
+
+
+_NAN3 = (math.nan,) * 3

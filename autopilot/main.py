@@ -250,7 +250,7 @@ class Autopilot:
             position_target=self.vehicle.position_target, odometry=self._odometry, hil_gps=self.plant.hil_gps,
             arm_state=self._arm_of_step,
             arm_setpoint=self._arm_setpoint, motors=self._motors, home=self.config.home, link_errors=errors,
-            arm_law=self.arm_law.in_force_index)
+            arm_law=self.arm_law.in_force_index, home_down_m=float(self.vehicle.home_ned[2]))
 
     # --- one joint law for the vehicle and the arm -----------------------------------------------------------
     def _on_param(self, name: str, value) -> None:

@@ -221,6 +221,22 @@ class TargetPath:
         """``codec.ArmSetpoint`` of the joints' shaped reference at ``t_us``."""
         return self._path.arm_setpoint(t_us)
 
+    def references(self, t_us: int) -> tuple:
+        """``flight_reference(t_us)`` and ``arm_setpoint(t_us)`` of one step (advances a velocity
+        target: once per step); off velocity mode each shaper is sampled once
+        (``SetpointPath.references``, the in-process loop's call)."""
+        if not self._vel_mode:
+            return self._path.references(t_us)
+        return self.flight_reference(t_us), self._path.arm_setpoint(t_us)
+
+    def target_ned_floats(self) -> tuple[tuple[float, float, float], float]:
+        """:meth:`target_ned` as Python floats: ((north, east, down) m, yaw rad NED), the same values."""
+        if self._vel_mode:
+            n, e, d, yaw = self._vel_point.tolist()
+            return (n, e, d), yaw
+        x, y, z, yaw = self._path.vehicle.target.tolist()
+        return frames.ned_from_model_floats(x, y, z), -yaw
+
 
 # --- offboard setpoints (SET_POSITION_TARGET_LOCAL_NED) ----------------------------------------------
 

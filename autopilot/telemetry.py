@@ -72,9 +72,11 @@ DATA_STREAMS: dict[int, tuple[int, ...]] = {
 }
 
 
-@dataclass(frozen=True)
+@dataclass
 class Snapshot:
-    """Everything the builders read, at sim time ``time_us``.
+    """Everything the builders read, at sim time ``time_us`` (read, never written: not frozen because
+    one is built at every step with telemetry due, and a frozen dataclass's constructor costs three
+    times as much).
 
     status_source: a function giving the ``autopilot.vehicle.VehicleStatus``, read as :attr:`status`
     the first time a builder needs it (most steps' streams do not: it is not built per step for them).
@@ -83,7 +85,8 @@ class Snapshot:
     None. arm_state: ``codec.ArmState`` or None. arm_setpoint: the last ``codec.ArmSetpoint`` sent or None.
     motors: last motor commands (0..1). home: ``uam_sitl.contracts.geo.Home`` of local NED. link_errors: bad frames
     counted on every link. arm_law: the UAM_CTRL index of the joint law the arm controller acknowledged
-    (None: not known).
+    (None: not known). home_down_m: home's down coordinate (m, local NED), which GLOBAL_POSITION_INT
+    reads at 10 Hz without building the status (None: taken from :attr:`status`).
     """
 
     time_us: int
@@ -97,6 +100,7 @@ class Snapshot:
     home: geo.Home
     link_errors: int = 0
     arm_law: int | None = None
+    home_down_m: float | None = None
 
     @functools.cached_property
     def status(self):
@@ -112,7 +116,8 @@ class Snapshot:
     @functools.cached_property
     def euler_ned(self) -> tuple[float, float, float]:
         """Roll, pitch, yaw (rad, NED, ZYX) of the odometry's attitude (not None)."""
-        return tuple(frames.euler_from_quaternion(self.pose[1]).tolist())
+        w, x, y, z = self.pose[1]
+        return frames.euler_from_quaternion_floats(w, x, y, z)
 
 
 def _ms(time_us: int) -> int:
@@ -185,7 +190,10 @@ def global_position_int(s: Snapshot) -> list:
         return []
     p, _, v, _ = s.pose
     lat, lon, alt = geo.geodetic_from_ned(s.home, p[0], p[1], p[2])
-    home_down = float(s.status.home_ned[2]) if s.status.home_ned is not None else 0.0
+    if s.home_down_m is not None:
+        home_down = s.home_down_m
+    else:
+        home_down = float(s.status.home_ned[2]) if s.status.home_ned is not None else 0.0
     rel_mm = int(round((home_down - p[2]) * 1000.0))
     return [Packed(M.MAVLink_global_position_int_message, (
         _ms(s.time_us), geo.to_e7(lat), geo.to_e7(lon), int(round(alt * 1000.0)), rel_mm,
@@ -373,6 +381,7 @@ class LinkStreams:
         self.step_us = step_us
         self.interval_us: dict[int, int | None] = {}
         self.next_due_us: dict[int, int] = {}
+        self._earliest_us = 0  # no message is due before this sim time (0: look at every one)
         for mid in DEFAULT_RATES_HZ:
             self.reset(mid)
 
@@ -382,16 +391,19 @@ class LinkStreams:
         return round(1e6 / hz) if hz > 0 else None
 
     def reset(self, msgid: int) -> None:
-        self.interval_us[msgid] = self.default_interval_us(msgid)
-        self.next_due_us[msgid] = 0
+        self.set_interval(msgid, self.default_interval_us(msgid))
 
     def set_interval(self, msgid: int, interval_us: int | None) -> None:
         self.interval_us[msgid] = interval_us
         self.next_due_us[msgid] = 0
+        self._earliest_us = 0
 
     def due(self, time_us: int) -> list[int]:
         """Messages due at ``time_us``; advances their schedule."""
         out = []
+        if time_us < self._earliest_us:  # most plant steps: nothing due, no look at each message
+            return out
+        earliest = None
         for mid, interval in self.interval_us.items():
             if interval is None:
                 continue
@@ -399,7 +411,10 @@ class LinkStreams:
             if time_us >= due:
                 out.append(mid)
                 due += interval
-                self.next_due_us[mid] = due if due > time_us else time_us + interval
+                due = self.next_due_us[mid] = due if due > time_us else time_us + interval
+            if earliest is None or due < earliest:
+                earliest = due
+        self._earliest_us = earliest if earliest is not None else 1 << 62
         return out
 
 

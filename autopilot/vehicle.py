@@ -154,8 +154,7 @@ class Vehicle:
         elif cmd.armed:
             cmd.tick(t_us)
         cmd.check_fence(t_us)
-        ref = self.path.flight_reference(t_us)  # advances a velocity target: once per step
-        arm_sp = self.path.arm_setpoint(t_us)
+        ref, arm_sp = self.path.references(t_us)  # advances a velocity target: once per step
         motors, vehicle_state = self.control.step(t_us, self.intake.estimate, self.intake.joints, ref,
                                                   idle=self._idle())
         self._last_output = StepOutput(motors, vehicle_state, arm_sp, position_target(self.path, ref))

@@ -193,7 +193,7 @@ class Commander:
     # --- once per step --------------------------------------------------------------------------------
     def update_landed(self, t_us: int) -> None:
         """Feed the land detector the last step's height above ground and vertical speed."""
-        pos, vel = self._intake.pos_ned, self._intake.vel_ned
+        pos, vel, _yaw = self._intake.ned_floats
         change = self.land.update(t_us, -pos[2] - self.config.ground_z_m, -vel[2])
         if change == "takeoff" and self._armed:
             self._airborne_since_arming = True
@@ -234,9 +234,9 @@ class Commander:
         if not (self._armed and intake.ok):
             self.failure.reset()
             return
-        pose = intake.estimate.pose
+        pose = intake.pose_floats
         # NED roll = phi, NED pitch = -theta (frames.euler_ned_from_model); the limits are symmetric
-        why = self.failure.update(t_us, float(pose[3]), float(pose[4]), intake.vel_ned, self.failure_limits)
+        why = self.failure.update(t_us, pose[3], pose[4], intake.ned_floats[1], self.failure_limits)
         if why is None:
             return
         self.counters["crashes_detected"] += 1

@@ -64,3 +64,52 @@ def test_intake_keeps_the_last_finite_estimate_and_joints():
     assert np.allclose(intake.pos_ned, (1.0, -2.0, -3.0))  # the NED view is still the last finite one's
     intake.take(30_000, Estimate(30_000, np.array([4.0, 0.0, 1.0, 0.0, 0.0, 0.0]), np.zeros(6)), None)
     assert intake.ok and np.allclose(intake.pos_ned, (4.0, 0.0, -1.0)) and intake.yaw_ned == 0.0
+
+
+class _UpdateOnly:
+    """A flight controller seen without its compiled tick: ``ControlStep`` then calls ``update``."""
+
+    def __init__(self, controller):
+        self._c = controller
+
+    def reset(self):
+        self._c.reset()
+
+    def update(self, *args):
+        return self._c.update(*args)
+
+
+def test_compiled_step_gives_the_bits_of_the_update_path():
+    from autopilot.control_step import default_controller_factory
+
+    fused = ControlStep(ControlConfig())
+    plain = ControlStep(ControlConfig(), lambda cfg: _UpdateOnly(default_controller_factory(cfg)))
+    assert fused.controller.compiled
+    path = TargetPath(ControlConfig().shaping_s)
+    path.set_position(0, (0.5, -0.3, -1.0), 0.4)
+    plant = Plant(PlantConfig(step_us=STEP_US))
+    state = plant.state
+    for _ in range(300):
+        t = state.time_us
+        est = estimate_from_odometry(odometry_from_state(state))
+        joints = np.array([state.q[6], state.q[7], state.dq[6], state.dq[7]])
+        ref = path.flight_reference(t)
+        m1, vs1 = fused.step(t, est, joints, ref, idle=False)
+        m2, vs2 = plain.step(t, est, joints, ref, idle=False)
+        assert m1.tobytes() == m2.tobytes() and vs1 == vs2
+        assert fused.last_output.attitude_target.tobytes() == plain.last_output.attitude_target.tobytes()
+        state = plant.step(m1, np.zeros(2))
+    assert state.q[2] > 0.5  # it flew
+
+
+def test_intake_ned_floats_are_the_frames_arrays_bits():
+    from uam_sitl.contracts import frames
+
+    intake = StateIntake()
+    est = Estimate(0, np.array([1.5, -0.0, 2.25, 0.1, -0.2, 0.3]), np.array([-0.0, 0.7, -1.1, 0.0, 0.0, 0.0]))
+    intake.take(0, est, None)
+    pos, vel, yaw = intake.ned_floats
+    assert np.array(pos).tobytes() == frames.vec_ned_from_model(est.pose[0:3]).tobytes()
+    assert np.array(vel).tobytes() == frames.vec_ned_from_model(est.rates[0:3]).tobytes()
+    assert yaw == float(frames.euler_ned_from_model(est.pose[3:6])[2])
+    assert intake.pos_ned.tobytes() == frames.vec_ned_from_model(est.pose[0:3]).tobytes()

@@ -24,6 +24,12 @@ def vec_ned_from_model(v) -> np.ndarray:
     return np.asarray(v, dtype=float) * _T
 
 
+def ned_from_model_floats(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """:func:`vec_ned_from_model` of one vector given as three Python floats, as a tuple: the same
+    products by T (so the same bits, NaN included), at a fraction of a numpy call's cost."""
+    return (x * 1.0, y * -1.0, z * -1.0)
+
+
 def vec_model_from_ned(v) -> np.ndarray:
     """World vector NED -> NWU (also body FRD -> FLU). T is its own inverse."""
     return np.asarray(v, dtype=float) * _T
@@ -80,12 +86,17 @@ def quaternion_from_euler(phi: float, theta: float, psi: float) -> np.ndarray:
 def euler_from_quaternion(q) -> np.ndarray:
     """[phi, theta, psi] (ZYX) of the unit quaternion [w, x, y, z]."""
     w, x, y, z = (float(c) for c in q)
+    return np.array(euler_from_quaternion_floats(w, x, y, z))
+
+
+def euler_from_quaternion_floats(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """:func:`euler_from_quaternion` of a quaternion given as four Python floats, as a tuple (rad)."""
     n = math.sqrt(w * w + x * x + y * y + z * z)
     w, x, y, z = w / n, x / n, y / n, z / n
     phi = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     theta = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
     psi = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return np.array([phi, theta, psi])
+    return phi, theta, psi
 
 
 def euler_rates_to_body_rates_matrix(phi: float, theta: float) -> np.ndarray:
