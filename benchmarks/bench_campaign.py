@@ -2,8 +2,8 @@
 
 A campaign of ``SAMPLES`` plant samples x ``CONTROLLERS`` (the full 50 s sequence each; ``quick``: 2
 samples, 10 s) is flown on a ``LocalCluster`` of one worker process per core, after the cluster's
-start-up and one warm-up flight per worker, as long as the timed ones (numba caches, and the cached
-kernels first called late in a flight), that are reported apart. The same flights are
+start-up and one warm-up flight per worker and controller, as long as the timed ones (numba caches,
+and the cached kernels first called late in a flight: each law has its own), that are reported apart. The same flights are
 also flown serially in this process, which gives the cost of one flight without Dask. Figures:
 ``campaign.flights_per_s`` and ``campaign.flights_per_s_per_core`` (the campaign's throughput),
 ``campaign.sim_per_wall`` (simulated seconds per wall second over the whole cluster) and
@@ -36,6 +36,11 @@ def _jobs(samples: int, duration_us: int) -> list:
     return runner.make_jobs(drawn, CONTROLLERS, runner.Sweep(), PlantConfig(), ControlConfig(), duration_us)
 
 
+def _fly_all(jobs: list) -> None:
+    for job in jobs:
+        runner.fly(job)
+
+
 def run(quick: bool = False) -> dict:
     from distributed import Client, LocalCluster
 
@@ -47,8 +52,8 @@ def run(quick: bool = False) -> dict:
                            silence_logs=logging.ERROR)
     client = Client(cluster)
     try:
-        warm = _jobs(1, duration_us)[0]
-        client.run(lambda: runner.fly(warm))  # every worker compiles / loads its kernels once
+        warm = _jobs(1, duration_us)  # one flight of each controller
+        client.run(_fly_all, warm)  # every worker loads every law's kernels once
         startup = time.perf_counter() - t0
         with tempfile.TemporaryDirectory() as tmp:
             store = storage.ResultStore(Path(tmp))
@@ -62,7 +67,7 @@ def run(quick: bool = False) -> dict:
         cluster.close()
     ok = sum(1 for r in rows if r["status"] == "ok")
     sim_s = sum(r["sim_s"] for r in rows)
-    runner.fly(warm)  # this process's kernels loaded too, as the workers' were
+    _fly_all(warm)  # this process's kernels loaded too, as the workers' were
     t2 = time.perf_counter()
     for job in jobs[:2]:
         runner.fly(job)
