@@ -6,6 +6,8 @@ One stack (real processes on loopback), in order:
    vehicle rests on the ground, disarmed, and the plant logs the crash.
 2. Attitude gains near their lower bound (in range) and a reposition flip it: STATUSTEXT CRITICAL
    "crash detected" and a disarm; the plant keeps stepping (sim time advances), every process runs.
+   The failure detector's trigger times are short: the plant ends a pitch flip at 89 deg (a crash,
+   its Euler angles' gimbal lock), about 0.1 s after 60 deg, before PX4's default 0.3 s.
 """
 
 from __future__ import annotations
@@ -93,6 +95,8 @@ def test_a_flip_says_crash_detected_disarms_and_the_plant_steps_on(stack_link):
     _take_off(link)
     for name in ("ATT_ISMC_K1", "ATT_ISMC_K2", "ATT_ISMC_W"):
         link.set_param(name, 0.001, M.MAV_PARAM_TYPE_REAL32)  # in range, near the lower bound
+    for name in ("FD_FAIL_R_TTRI", "FD_FAIL_P_TTRI"):
+        link.set_param(name, 0.05, M.MAV_PARAM_TYPE_REAL32)
     # 2 m up and ~20 m north of home (47.397742, 8.545594, 488 m): the tilt towards it flips the vehicle
     link.command(M.MAV_CMD_DO_REPOSITION, -1, 1, 0, NAN, 47.3979, 8.5456, 490.0, name="DO_REPOSITION")
     text = link.wait_for(lambda m: m.get_type() == "STATUSTEXT" and "crash detected" in m.text, FLIGHT_S,
@@ -105,5 +109,6 @@ def test_a_flip_says_crash_detected_disarms_and_the_plant_steps_on(stack_link):
     assert _finite_position(later)
     _all_alive(stack)
     _arm_states_finite_and_advancing(ztap, stack.endpoints(0).key_arm_state)
-    for name, value in (("ATT_ISMC_K1", 8.0), ("ATT_ISMC_K2", 0.3), ("ATT_ISMC_W", 25.0)):
+    for name, value in (("ATT_ISMC_K1", 8.0), ("ATT_ISMC_K2", 0.3), ("ATT_ISMC_W", 25.0),
+                        ("FD_FAIL_R_TTRI", 0.3), ("FD_FAIL_P_TTRI", 0.3)):
         link.set_param(name, value, M.MAV_PARAM_TYPE_REAL32)
