@@ -11,7 +11,7 @@ Figures (targets in ``benchmarks.common.TARGETS``):
   ``paper_one_land_s`` (to the disarm), ``paper_one_figures_after_table_s`` (figures still being
   drawn once the table is printed) and ``paper_one_rest_s`` (the wall time outside the four timed
   phases: imports before the stack, series, outputs, exit);
-- ``paper_six_wall_s``: ``uam-gcs paper --spawn`` (both cases, three controllers; target <= 40 s),
+- ``paper_six_wall_s``: ``uam-gcs paper --spawn`` (its defaults: every case and every law; target <= 40 s),
   not run with ``quick``;
 - ``gcs_cpu_s``: CPU seconds the ground station itself used for the one-flight command
   (``paper_one_cpu_s.gcs_workers``: those of its figure-drawing worker processes);
