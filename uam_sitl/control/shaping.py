@@ -86,14 +86,7 @@ class Shaper:
         pos, vel, acc = self.sample(t_us)
         self.changes += 1
         for i in np.flatnonzero(changed):
-            self.target[i] = target[i]
-            self._start_us[i] = t_us
-            if self.duration_s == 0.0:
-                self._T[i] = 0.0
-                self._coef[i] = (target[i], 0.0, 0.0, 0.0, 0.0, 0.0)
-            else:
-                self._T[i] = self.duration_s
-                self._coef[i] = quintic_coefficients(pos[i], vel[i], acc[i], target[i], self.duration_s)
+            self._start_channel(i, t_us, pos[i], vel[i], acc[i], target[i])
         self._idle_from_us = int(np.max(self._start_us + np.ceil(self._T * 1e6).astype(np.int64)))
 
     def move_from(self, t_us: int, position, velocity, target) -> None:
@@ -106,17 +99,21 @@ class Shaper:
             if x.shape != (self.n,) or not np.all(np.isfinite(x)):
                 raise ValueError(f"{name} must be {self.n} finite values, got {x!r}")
         self.changes += 1
-        self.target = tgt.copy()
-        self._start_us[:] = t_us
+        for i in range(self.n):
+            self._start_channel(i, t_us, p[i], v[i], 0.0, tgt[i])
+        self._idle_from_us = int(np.max(self._start_us + np.ceil(self._T * 1e6).astype(np.int64)))
+
+    def _start_channel(self, i: int, t_us: int, pos: float, vel: float, acc: float, target: float) -> None:
+        """Channel ``i``'s transition from (pos, vel, acc) at ``t_us`` to ``target`` at rest (a step
+        with ``duration_s == 0``)."""
+        self.target[i] = target
+        self._start_us[i] = t_us
         if self.duration_s == 0.0:
-            self._T[:] = 0.0
-            self._coef[:] = 0.0
-            self._coef[:, 0] = tgt
+            self._T[i] = 0.0
+            self._coef[i] = (target, 0.0, 0.0, 0.0, 0.0, 0.0)
         else:
-            self._T[:] = self.duration_s
-            for i in range(self.n):
-                self._coef[i] = quintic_coefficients(p[i], v[i], 0.0, tgt[i], self.duration_s)
-        self._idle_from_us = int(t_us) + math.ceil(float(np.max(self._T)) * 1e6)
+            self._T[i] = self.duration_s
+            self._coef[i] = quintic_coefficients(pos, vel, acc, target, self.duration_s)
 
     def sample(self, t_us: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(position, velocity, acceleration) of every channel at sim time ``t_us``."""
