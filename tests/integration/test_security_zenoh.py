@@ -95,6 +95,28 @@ def test_a_session_without_credentials_gets_and_puts_nothing(sitl_stack, tmp_pat
     assert stack.alive()
 
 
+class _Answering:
+    """An attacker's subscriber callback: answers each arm state at once with forged torques, until
+    :meth:`stop`. A callback still inside ``session.put`` while the session closes makes
+    zenoh-python's close raise ("Already borrowed"), and undeclaring the subscriber does not wait
+    for it: ``stop`` does."""
+
+    def __init__(self, session, key: str) -> None:
+        self._session, self._key = session, key
+        self._lock = threading.Lock()
+        self._stopped = False
+
+    def __call__(self, sample) -> None:
+        torque = codec.ArmTorque(codec.ArmState.decode(sample.payload.to_bytes()).time_us, *FORGED).encode()
+        with self._lock:
+            if not self._stopped:
+                self._session.put(self._key, torque)
+
+    def stop(self) -> None:
+        with self._lock:
+            self._stopped = True
+
+
 def _write(path, data) -> str:
     path.write_text(json.dumps(data))
     return str(path)
@@ -121,13 +143,12 @@ def test_another_roles_credentials_cannot_put_the_arms_torque_or_its_token(sitl_
         }
         for what, attacker in attackers.items():
             with attacker as session:
-                answer = lambda s, session=session: session.put(  # noqa: E731 - answer each state at once
-                    ep.key_arm_torque, codec.ArmTorque(codec.ArmState.decode(s.payload.to_bytes()).time_us,
-                                                       *FORGED).encode())
-                sub = session.declare_subscriber(ep.key_arm_state, answer)
+                answering = _Answering(session, ep.key_arm_torque)
+                sub = session.declare_subscriber(ep.key_arm_state, answering)
                 session.liveliness().declare_token(OTHER_ALIVE_ARM)  # uam/2/alive/arm
                 observed.wait_more(25)
                 sub.undeclare()
+                answering.stop()  # no put in flight when the session closes
             assert tokens == [], f"{what}: its token uam/2/alive/arm was accepted"
             with observed.cond:
                 forged = [s.time_us for s in observed.states if (s.tau1, s.tau2) == FORGED]
