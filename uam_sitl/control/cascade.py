@@ -216,12 +216,31 @@ class FlightController:
     def _kernel_args(self, t_us: int, pose, rates, joints, ref: FlightReference) -> tuple:
         """The arguments of ``kernels.flight_kernel`` for the tick at ``t_us`` (advances ``_dt``)."""
         dt = self._dt(t_us)
+        return (*self.kernel_state(), dt, pose, rates, np.asarray(joints, dtype=np.float64), ref.pos, ref.vel,
+                ref.acc, float(ref.yaw), float(ref.yaw_rate), float(ref.yaw_acc),
+                self._zeros2 if ref.joint_acc is None else ref.joint_acc)
+
+    def kernel_state(self) -> tuple:
+        """The first 21 arguments of ``kernels.flight_kernel`` (``compiled`` only): the internal
+        model, both laws' kinds, gains, state arrays (updated in place by a tick) and limits, the
+        cascade's memory and constants, the allocation matrices. A reset replaces the state arrays:
+        take them again after one."""
         pl, al = self.pos_law, self.att_law
         return (self.model.id, self.model.p, pl.KIND, pl._g, pl.integral, pl._last_v, pl.last_clipped, pl.last_s,
                 pl.integral_limit, self._accel_limit, al.KIND, al._g, al.integral, al._last_v, al.last_clipped,
-                al.last_s, al.integral_limit, self._mem, self._kcfg, self.allocator.B, self.allocator.A, dt,
-                pose, rates, np.asarray(joints, dtype=np.float64), ref.pos, ref.vel, ref.acc, float(ref.yaw),
-                float(ref.yaw_rate), float(ref.yaw_acc), self._zeros2 if ref.joint_acc is None else ref.joint_acc)
+                al.last_s, al.integral_limit, self._mem, self._kcfg, self.allocator.B, self.allocator.A)
+
+    @property
+    def last_tick_us(self) -> int | None:
+        """Sim time (us) of the last tick, None before the first one (after a reset)."""
+        return self._last_t
+
+    def took_ticks(self, last_tick_us: int, alpha) -> None:
+        """Ticks were made on ``kernel_state()``'s arrays elsewhere (a compiled loop), the last one
+        at ``last_tick_us`` with the attitude acceleration ``alpha`` (3,): the controller goes on
+        from there as if it had made them."""
+        self._last_t = int(last_tick_us)
+        self._alpha = alpha
 
     def update_python(self, t_us: int, estimate, joints, ref: FlightReference) -> FlightOutput:
         """``update`` in plain Python and numpy, for any ``ControlLaw`` (the reference of the compiled tick)."""

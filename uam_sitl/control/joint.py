@@ -85,7 +85,7 @@ class JointController:
         ``update_python`` (the same arithmetic in Python).
         """
         law = self.law
-        if not (isinstance(law, _Law) and isinstance(self.model, RobotModel)):
+        if not self.compiled:
             return self.update_python(t_us, arm_state, vehicle_state, arm_setpoint)
         dt = self._dt(t_us)
         arm, sp, z = self._arm, self._sp, self._zeros6
@@ -107,6 +107,30 @@ class JointController:
                              accel, arm, sp, self._tmax, out)
         tau1, tau2 = out.tolist()
         return tau1, tau2
+
+    @property
+    def compiled(self) -> bool:
+        """The tick is one compiled call (a built-in law on a ``RobotModel``): ``kernel_state`` holds."""
+        return isinstance(self.law, _Law) and isinstance(self.model, RobotModel)
+
+    def kernel_state(self) -> tuple:
+        """``kernels.joint_kernel``'s arguments that are not the tick's (``compiled`` only): model id
+        and vector, the law's kind, gains, state arrays (updated in place by a tick) and integral
+        limit, then the feed-forward kind and the torque limit (N m). A reset or a new law replaces
+        the state arrays: take them again after one."""
+        law = self.law
+        return (self.model.id, self.model.p, law.KIND, law._g, law.integral, law._last_v, law.last_clipped,
+                law.last_s, law.integral_limit, self._ff, self._tmax)
+
+    @property
+    def last_tick_us(self) -> int | None:
+        """Sim time (us) of the last tick, None before the first one (after a reset)."""
+        return self._last_t
+
+    def took_ticks(self, last_tick_us: int) -> None:
+        """Ticks were made on ``kernel_state()``'s arrays elsewhere (a compiled loop), the last one
+        at ``last_tick_us``: the controller goes on from there as if it had made them."""
+        self._last_t = int(last_tick_us)
 
     def update_python(self, t_us: int, arm_state, vehicle_state, arm_setpoint) -> tuple[float, float]:
         """``update`` in plain Python and numpy, for any ``ControlLaw`` (the reference of the compiled tick)."""

@@ -115,6 +115,11 @@ class Shaper:
             self._T[i] = self.duration_s
             self._coef[i] = quintic_coefficients(pos, vel, acc, target, self.duration_s)
 
+    def kernel_state(self) -> tuple:
+        """(coefficients (n, 6), starts (n,) us, durations (n,) s, targets (n,), idle-from time us):
+        what ``sample`` reads, for a compiled caller that samples as it does (read only)."""
+        return self._coef, self._start_us, self._T, self.target, self._idle_from_us
+
     def sample(self, t_us: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(position, velocity, acceleration) of every channel at sim time ``t_us``."""
         if t_us >= self._idle_from_us:  # every transition over: the targets at rest (fast path)

@@ -27,7 +27,7 @@ KERNEL_MODULES = (
     "uam_sitl/contracts/linalg.py", "uam_sitl/control/laws.py", "uam_sitl/control/allocation.py",
     "uam_sitl/control/shaping.py", "uam_sitl/control/cascade.py", "uam_sitl/control/joint.py",
     "uam_sitl/control/kernels.py", "uam_sitl/control/estimator.py", "uam_sitl/plant/sensors.py",
-    "uam_sitl/plant/disturbance.py",
+    "uam_sitl/plant/disturbance.py", "uam_sitl/paper/compiled_loop.py",
 )
 
 

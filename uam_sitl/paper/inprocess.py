@@ -598,12 +598,20 @@ class QuadBackend(plant_loop.Backend):
         return ap.motor_commands, tau
 
 
-def run_quad(spec: RunSpec, plant=None) -> RunResult:
+def run_quad(spec: RunSpec, plant=None, compiled_steps: bool = True) -> RunResult:
     """The reference loop on the underactuated quad (module docstring); ``plant`` defaults to
-    ``make_plant(spec)``, initially on the ground at rest."""
+    ``make_plant(spec)``, initially on the ground at rest. ``compiled_steps``: the ordinary steps as
+    one compiled call (``uam_sitl.paper.compiled_loop``: the same flight, bit for bit) where the
+    backend's parts allow it; False: every step through the backend."""
     plant = make_plant(spec) if plant is None else plant
     backend = QuadBackend(spec, plant.state)
-    end = plant_loop.run(plant, backend, steps=spec.duration_us // spec.step_us, diverged=_diverged)
+    fast = None
+    if compiled_steps:
+        from uam_sitl.paper.compiled_loop import CompiledSteps
+
+        fast = CompiledSteps.for_backend(plant, backend)
+    end = plant_loop.run(plant, backend, steps=spec.duration_us // spec.step_us, diverged=_diverged,
+                         fast_forward=None if fast is None else fast.advance)
     rec = backend.rec
     k = rec.n
     rec.actual[:k] = _ned_rows(rec.q[:k])

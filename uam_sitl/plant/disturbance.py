@@ -121,8 +121,8 @@ def generalised_disturbance(kind: str, t_s: float, q, bias: Bias | None = None) 
     return out
 
 
-_SINES = np.array(SINES, dtype=float)  # the kernels' copies: rows (channel, amplitude, Hz, phase rad)
-_GUSTS = np.array(GUSTS, dtype=float)  # rows (channel, start s, duration s, peak)
+PAPER_SINES = np.array(SINES, dtype=float)  # the kernels' copies: rows (channel, amplitude, Hz, phase rad)
+PAPER_GUSTS = np.array(GUSTS, dtype=float)  # rows (channel, start s, duration s, peak)
 
 
 @njit(cache=True)
@@ -144,7 +144,7 @@ def to_generalised(c, phi, theta):
 
 
 @njit(cache=True)
-def _paper_kernel(t_s, phi, theta, sines, gusts):
+def paper_kernel(t_s, phi, theta, sines, gusts):
     c = np.zeros(8)
     if t_s > 0.0:  # the same operations in the same order as _channels
         r = 0.5 * (1.0 - math.cos(math.pi * t_s / T_RAMP_S)) if t_s < T_RAMP_S else 1.0
@@ -161,7 +161,7 @@ def _paper_kernel(t_s, phi, theta, sines, gusts):
 def paper_generalised(t_s: float, phi: float, theta: float) -> np.ndarray:
     """``generalised_disturbance("paper", t_s, q)`` in one compiled call (the plant's step, case 2):
     the same numbers bit for bit; ``phi``, ``theta`` = q[3], q[4] (rad)."""
-    return _paper_kernel(float(t_s), float(phi), float(theta), _SINES, _GUSTS)
+    return paper_kernel(float(t_s), float(phi), float(theta), PAPER_SINES, PAPER_GUSTS)
 
 
 def disturbance(kind: str, t_since_liftoff_s: float, q=None, bias: Bias | None = None) -> np.ndarray:

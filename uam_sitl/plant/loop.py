@@ -31,6 +31,7 @@ from uam_sitl.plant.state import PlantState
 END_STOPPED = "stopped"
 END_STEPS = "steps"
 END_DIVERGED = "diverged"
+FAST_FORWARD_MAX_STEPS = 1000  # steps one fast-forward call may make in a run without a step count
 
 
 class Backend:
@@ -67,10 +68,16 @@ class LoopEnd:
 
 
 def run(plant, backend: Backend, *, stop=None, steps: int | None = None,
-        diverged: Callable[[PlantState], bool] | None = None) -> LoopEnd:
+        diverged: Callable[[PlantState], bool] | None = None, fast_forward=None) -> LoopEnd:
     """Step ``plant`` (``.state``, ``.step(*commands)``, ``.reset()``) with ``backend`` until ``stop``
     (anything with ``is_set()``; None: never) is set, ``steps`` steps are done (None: no limit) or the
-    run diverged (module docstring)."""
+    run diverged (module docstring).
+
+    ``fast_forward(state, max_steps) -> (n, state, diverged)``, when given, is asked before each
+    step to make up to ``max_steps`` steps itself, as exchange and step would (the in-process loop's
+    compiled steps, ``uam_sitl.paper.compiled_loop``; ``stepped`` is not called for them): n steps
+    made, the plant's state after them, and whether the last one ended in the ``diverged`` state.
+    With n = 0 the loop makes the step. ``stop`` is looked at between its calls."""
     exchange, step, stepped = backend.exchange, plant.step, backend.stepped  # bound once: the hot loop
     state = plant.state
     k = 0
@@ -79,6 +86,13 @@ def run(plant, backend: Backend, *, stop=None, steps: int | None = None,
             return LoopEnd(END_STOPPED, k, state)
         if steps is not None and k >= steps:
             return LoopEnd(END_STEPS, k, state)
+        if fast_forward is not None:
+            n, state, ended = fast_forward(state, FAST_FORWARD_MAX_STEPS if steps is None else steps - k)
+            if n:
+                k += n
+                if ended:
+                    return LoopEnd(END_DIVERGED, k, state)
+                continue
         commands = exchange(state)
         if commands is None:
             return LoopEnd(END_STOPPED, k, state)

@@ -44,6 +44,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -53,7 +54,7 @@ from uam_sitl.model.dynamics import mass_and_bias, model_id, solve_spd
 from uam_sitl.model.params import preset, UAMParams
 from uam_sitl.model.rotors import RotorConfig, rotor_config_vector
 from uam_sitl.plant.state import PlantState
-from uam_sitl.plant.uncertainty import BIAS_KINDS, Bias, Uncertainty, bias_factor, plant_params, plant_rotors
+from uam_sitl.plant.uncertainty import Bias, Uncertainty, plant_params, plant_rotors
 
 log = logging.getLogger(__name__)
 
@@ -295,6 +296,68 @@ def bias_disturbance(active, f, channels, phi, theta):
     return dist_mod.to_generalised(c, phi, theta)
 
 
+# the disturbance kinds ``step_disturbance`` computes (the paper's case 2 and the campaigns' biases);
+# the others take ``disturbance.generalised_disturbance`` in Python
+DISTURBANCE_CODES = {"none": 0, "paper": 1, "bias": 2, "step": 3, "slow": 4}
+
+
+@njit(cache=True)
+def step_disturbance(code, t_s, phi, theta, channels, onset_s, period_s, phase_rad, sines, gusts):
+    """The generalised disturbance (8,: N, N m) held over a step that starts ``t_s`` seconds after
+    lift-off at roll, pitch ``phi``, ``theta`` (rad), of the kind ``DISTURBANCE_CODES`` numbers
+    (code > 0), in one compiled call with ``disturbance.generalised_disturbance``'s numbers: "paper"
+    (``sines``, ``gusts``: ``disturbance.PAPER_SINES``, ``PAPER_GUSTS``) or a bias kind, the 8
+    ``channels`` times ``uncertainty.bias_factor`` (``onset_s``, ``period_s``, ``phase_rad``: the
+    ``Bias``'s)."""
+    if code == 1:
+        return dist_mod.paper_kernel(t_s, phi, theta, sines, gusts)
+    if not t_s > 0.0:
+        f = 0.0
+    elif code == 2:
+        f = 1.0
+    elif code == 3:
+        f = 1.0 if t_s >= onset_s else 0.0
+    else:
+        f = 0.5 * (1.0 - math.cos(2.0 * math.pi * t_s / period_s + phase_rad))
+    return bias_disturbance(t_s > 0.0, f, channels, phi, theta)
+
+
+class KernelInputs(NamedTuple):
+    """A quad plant's constants as its compiled step takes them: model id and vector, rotor vector,
+    step (s), RK4 sub-steps, joint torque limit (N m), largest rotor speed (rad/s), the disturbance's
+    ``DISTURBANCE_CODES`` code (-1: no compiled form) and ``step_disturbance``'s tables."""
+
+    mid: int
+    p: np.ndarray
+    rp: np.ndarray
+    dt: float
+    substeps: int
+    tau_lim: float
+    omega_max: float
+    dist_code: int
+    bias_channels: np.ndarray
+    bias_onset_s: float
+    bias_period_s: float
+    bias_phase_rad: float
+    sines: np.ndarray
+    gusts: np.ndarray
+
+
+class LoopState(NamedTuple):
+    """``Plant.loop_state``: the integrated state x (20,), on the ground, the last clean motor
+    commands (4,) and joint torques (2,), the disturbance held (8,), sim time (us), first lift-off
+    (us; -1: none yet) and the plant's ``KernelInputs``."""
+
+    x: np.ndarray
+    on_ground: bool
+    motor: np.ndarray
+    tau: np.ndarray
+    dist: np.ndarray
+    time_us: int
+    airborne_since_us: int
+    inputs: KernelInputs
+
+
 N_PACKED = 42  # [x (20), ddq (8), rotor thrust (4), joint torque (2), disturbance (8)]
 # no state value of a flight comes near this (m, rad, m/s, rad/s; rotor speeds ~1e3 rad/s): beyond it
 # the integration has diverged
@@ -405,10 +468,15 @@ class Plant:
         self._dist_kind = cfg.disturbance
         self._bias = cfg.bias
         self._bias_channels = np.array(cfg.bias.channels(), dtype=float)
-        if self._dist_kind in BIAS_KINDS:  # its kernel loaded (or compiled) now, not on the first airborne step
-            bias_disturbance(False, 0.0, self._bias_channels, 0.0, 0.0)
-        elif self._dist_kind == "paper":
-            dist_mod.paper_generalised(0.0, 0.0, 0.0)
+        b = cfg.bias
+        self.kernel_inputs = KernelInputs(
+            self._mid, self._p, self._rp, self._dt, self._substeps, float(self._tau_lim), float(self._omega_max),
+            DISTURBANCE_CODES.get(self._dist_kind, -1), self._bias_channels, float(b.onset_s), float(b.period_s),
+            float(b.phase_rad), dist_mod.PAPER_SINES, dist_mod.PAPER_GUSTS)
+        if self.kernel_inputs.dist_code > 0:  # its kernel loaded (or compiled) now, not on the first airborne step
+            k = self.kernel_inputs
+            step_disturbance(k.dist_code, 0.0, 0.0, 0.0, k.bias_channels, k.bias_onset_s, k.bias_period_s,
+                             k.bias_phase_rad, k.sines, k.gusts)
         self._crash_speed = cfg.crash_impact_speed_mps
         self._crash_cos_tilt = math.cos(cfg.crash_tilt_rad)
         self.counters: dict[str, int] = {k: 0 for k in self.COUNTER_NAMES}
@@ -499,11 +567,10 @@ class Plant:
             return self._step_crashed()
         if self._dist_kind != "none" and self._airborne_since_us is not None:
             t_s = (self._time_us - self._airborne_since_us) * 1e-6
-            if self._dist_kind in BIAS_KINDS:  # the campaigns' kinds: compiled, the same numbers
-                self._dist = bias_disturbance(t_s > 0.0, bias_factor(self._dist_kind, self._bias, t_s),
-                                              self._bias_channels, float(self._x[3]), float(self._x[4]))
-            elif self._dist_kind == "paper":  # case 2: compiled, the same numbers
-                self._dist = dist_mod.paper_generalised(t_s, self._x[3], self._x[4])
+            k = self.kernel_inputs
+            if k.dist_code > 0:  # case 2 and the campaigns' kinds: compiled, the same numbers
+                self._dist = step_disturbance(k.dist_code, t_s, float(self._x[3]), float(self._x[4]), k.bias_channels,
+                                              k.bias_onset_s, k.bias_period_s, k.bias_phase_rad, k.sines, k.gusts)
             else:
                 self._dist = dist_mod.generalised_disturbance(self._dist_kind, t_s, self._x[0:8], self._bias)
         out, on_ground, liftoff, n_lift, n_touch, finite, counts, n_cleaned = _step_commanded(
@@ -533,8 +600,39 @@ class Plant:
         self._on_ground = on_ground
         self._time_us += self._step_us
         self.counters["steps"] += 1
-        self._state = PlantState(self._time_us, out[0:8], out[8:16], out[20:28], out[16:20], out[28:32],
-                                 out[32:34], out[34:42], on_ground, self._airborne_since_us)
+        self._state = self._state_of_packed(out, on_ground)
+        return self._state
+
+    def _state_of_packed(self, out: np.ndarray, on_ground: bool) -> PlantState:
+        """The state at the current time from a ``_step_commanded`` result ``out`` (views into it)."""
+        return PlantState(self._time_us, out[0:8], out[8:16], out[20:28], out[16:20], out[28:32],
+                          out[32:34], out[34:42], on_ground, self._airborne_since_us)
+
+    # -- a compiled loop's steps (uam_sitl.paper.compiled_loop)
+
+    def loop_state(self) -> LoopState | None:
+        """What a compiled loop needs to make this plant's next steps as ``step`` makes them while a
+        step is only the integration (no command cleaned, no lift-off, touchdown or divergence): the
+        state to start from (copies) and ``kernel_inputs``. None while ``step`` takes more than that:
+        crashed, or a disturbance kind without a compiled form (``DISTURBANCE_CODES``)."""
+        k = self.kernel_inputs
+        if self._crashed or k.dist_code < 0:
+            return None
+        since = self._airborne_since_us
+        return LoopState(self._x.copy(), self._on_ground, self._motor.copy(), self._tau.copy(), self._dist.copy(),
+                         self._time_us, -1 if since is None else since, k)
+
+    def take_steps(self, n: int, out: np.ndarray, dist: np.ndarray) -> PlantState:
+        """Take over after ``n`` steps that a compiled loop made from ``loop_state()`` as ``step``
+        makes them: ``out`` the last step's ``_step_commanded`` result, ``dist`` the disturbance it
+        held. Returns the new state."""
+        self._x = out[0:20].copy()
+        self._motor = out[N_PACKED:N_PACKED + 4]
+        self._tau = out[32:34].copy()
+        self._dist = dist.copy()
+        self._time_us += n * self._step_us
+        self.counters["steps"] += n
+        self._state = self._state_of_packed(out, self._on_ground)
         return self._state
 
     # -- the crash state (module docstring, "Crash")
