@@ -6,8 +6,11 @@ full, because a kernel's cached code loads on its first call and some are first 
 flight (the first 50 s flight in a process cost up to ~20 % more per step than the next ones here; a
 campaign's workers pay that once). ``reproduce.first_flight_step_cpu_us`` is that first flight's cost. Figures: ``reproduce.wall_s``
 (target <= 6 s), ``reproduce.realtime_ratio`` (sim s per wall s, target >= 50), the per-step cost
-split into controller and plant, and the CPU time (on a shared machine the wall time also counts
-other processes). ``python -m benchmarks.bench_reproduce`` prints them.
+and the CPU time (on a shared machine the wall time also counts other processes). The split of a
+step: ``reproduce.plant_step_cpu_us`` is the plant's step through ``Plant.step`` alone (the run's
+commands replayed, its Python wrapper included) and ``reproduce.controller_step_cpu_us`` the rest
+of a step; the loop makes its ordinary steps in one compiled call without that wrapper
+(``uam_sitl.paper.compiled_loop``), so the rest is smaller than the controllers' own cost. ``python -m benchmarks.bench_reproduce`` prints them.
 """
 
 from __future__ import annotations

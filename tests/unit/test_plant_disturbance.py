@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from uam_sitl.plant import disturbance as dist
+from uam_sitl.plant.plant import DISTURBANCE_CODES, step_disturbance
 from uam_sitl.contracts.frames import euler_rates_to_body_rates_matrix
 
 
@@ -69,7 +70,8 @@ def test_plot_and_command_line(tmp_path):
 
 
 def test_the_compiled_paper_disturbance_is_the_python_one_bit_for_bit():
-    """``paper_generalised`` (the plant's step in case 2) gives ``generalised_disturbance``'s numbers
+    """``plant.step_disturbance`` of the paper's kind (the plant's step in case 2) gives
+    ``generalised_disturbance``'s numbers
     bit for bit: before lift-off, through the ramp, inside and at the edges of every gust, at any
     attitude."""
     rng = np.random.default_rng(7)
@@ -77,6 +79,7 @@ def test_the_compiled_paper_disturbance_is_the_python_one_bit_for_bit():
     times = [-1.0, 0.0, 1e-9, dist.T_RAMP_S, *edges, *np.arange(0.0, 50.0, 0.0137), *rng.uniform(0.0, 60.0, 2000)]
     for t_s in times:
         q = rng.normal(0.0, 0.7, 8)
-        ours = dist.paper_generalised(float(t_s), q[3], q[4])
+        ours = step_disturbance(DISTURBANCE_CODES["paper"], float(t_s), float(q[3]), float(q[4]), np.zeros(8),
+                                0.0, 1.0, 0.0, dist.PAPER_SINES, dist.PAPER_GUSTS)
         theirs = dist.generalised_disturbance("paper", float(t_s), q)
         assert ours.tobytes() == theirs.tobytes(), t_s

@@ -70,19 +70,22 @@ def test_body_torque_enters_through_the_euler_rate_map():
 
 @pytest.mark.parametrize("kind", ["bias", "step", "slow"])
 def test_the_plants_compiled_bias_is_the_disturbance_modules(kind):
-    """``plant.bias_disturbance`` (the plant's step) gives ``generalised_disturbance``'s numbers, bit
-    for bit, before and after lift-off and at any attitude."""
-    from uam_sitl.plant.plant import bias_disturbance
-    from uam_sitl.plant.uncertainty import bias_factor
+    """``plant.step_disturbance`` (the plant's step, and the in-process loop's compiled steps) gives
+    ``generalised_disturbance``'s numbers, bit for bit, before and after lift-off, around a step's
+    onset, over a slow bias's period and at any attitude."""
+    from uam_sitl.plant.plant import DISTURBANCE_CODES, step_disturbance
 
+    bias = dataclasses.replace(BIAS, onset_s=2.0, period_s=7.0, phase_rad=0.3)
     rng = np.random.default_rng(4)
-    channels = np.array(BIAS.channels())
-    for k in range(300):
-        t_s = -0.5 + 0.05 * k if k % 7 else 0.0
+    channels = np.array(bias.channels())
+    times = [-0.5 + 0.05 * k if k % 7 else 0.0 for k in range(300)] + [2.0, np.nextafter(2.0, 0.0)]
+    times += list(rng.uniform(0.0, 60.0, 500))
+    for t_s in times:
         q = rng.normal(0.0, 0.7, 8)
-        ours = bias_disturbance(t_s > 0.0, bias_factor(kind, BIAS, t_s), channels, float(q[3]), float(q[4]))
-        theirs = dist.generalised_disturbance(kind, t_s, q, BIAS)
-        assert ours.tobytes() == theirs.tobytes()
+        ours = step_disturbance(DISTURBANCE_CODES[kind], float(t_s), float(q[3]), float(q[4]), channels,
+                                bias.onset_s, bias.period_s, bias.phase_rad, dist.PAPER_SINES, dist.PAPER_GUSTS)
+        theirs = dist.generalised_disturbance(kind, float(t_s), q, bias)
+        assert ours.tobytes() == theirs.tobytes(), t_s
 
 
 def test_the_plant_applies_the_bias_only_after_lift_off():

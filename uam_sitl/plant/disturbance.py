@@ -158,12 +158,6 @@ def paper_kernel(t_s, phi, theta, sines, gusts):
     return to_generalised(c, phi, theta)
 
 
-def paper_generalised(t_s: float, phi: float, theta: float) -> np.ndarray:
-    """``generalised_disturbance("paper", t_s, q)`` in one compiled call (the plant's step, case 2):
-    the same numbers bit for bit; ``phi``, ``theta`` = q[3], q[4] (rad)."""
-    return paper_kernel(float(t_s), float(phi), float(theta), PAPER_SINES, PAPER_GUSTS)
-
-
 def disturbance(kind: str, t_since_liftoff_s: float, q=None, bias: Bias | None = None) -> np.ndarray:
     """ARCHITECTURE.md's name: the generalised 8-vector (q defaults to level attitude)."""
     return generalised_disturbance(kind, t_since_liftoff_s, np.zeros(8) if q is None else q, bias)
