@@ -87,33 +87,16 @@ def _copy_into(dst, src):
 
 
 @njit(cache=True)
-def _save(floats, bools, f_buf, b_buf):
-    """Copy the state arrays a step updates in place (both flight laws', the cascade's memory, the
-    joint law's: float ones ``floats``, flags ``bools``) into the buffers."""
+def _keep(arrays, buf, save):
+    """The state arrays a step updates in place, one after the other, into ``buf`` (``save``) or
+    back from it (one dtype per call: the float arrays, then the flags)."""
     k = 0
-    for a in floats:
+    for a in arrays:
         for i in range(a.shape[0]):
-            f_buf[k] = a[i]
-            k += 1
-    k = 0
-    for a in bools:
-        for i in range(a.shape[0]):
-            b_buf[k] = a[i]
-            k += 1
-
-
-@njit(cache=True)
-def _restore(floats, bools, f_buf, b_buf):
-    """``_save`` undone: every state array back to what the buffers hold."""
-    k = 0
-    for a in floats:
-        for i in range(a.shape[0]):
-            a[i] = f_buf[k]
-            k += 1
-    k = 0
-    for a in bools:
-        for i in range(a.shape[0]):
-            a[i] = b_buf[k]
+            if save:
+                buf[k] = a[i]
+            else:
+                a[i] = buf[k]
             k += 1
 
 
@@ -178,7 +161,8 @@ def run_steps(n_max, t_us, step_us, t0_us,
                 new_targets[j] = qj
                 new_targets[2 + j] = pending[2 + j]
                 new_targets[4 + j] = pending[4 + j]
-        _save(floats, bools, f_buf, b_buf)
+        _keep(floats, f_buf, True)  # both flight laws', the cascade's memory, the joint law's
+        _keep(bools, b_buf, True)
 
         # 2. the autopilot: references, then the tick on the exact estimate and the joints of t_{k-1}
         for i in range(4):
@@ -195,7 +179,8 @@ def run_steps(n_max, t_us, step_us, t0_us,
             fc[14], fc[15], fc[16], fc[17], fc[18], fc[19], fc[20], dt, x[0:8], x[8:16], joints, ref_pos,
             ref_vel, ref_acc, pva[0, 3], pva[1, 3], pva[2, 3], ref_jacc)
         if not (ok and finite):
-            _restore(floats, bools, f_buf, b_buf)
+            _keep(floats, f_buf, False)
+            _keep(bools, b_buf, False)
             return n, EVENT, n_pub
 
         # 3. the arm side answers the arm state of t_k with the vehicle state of t_{k-1}
@@ -217,7 +202,8 @@ def run_steps(n_max, t_us, step_us, t0_us,
             pk.mid, x, on_ground, motors, motor, tau_cmd.copy(), tau, pk.tau_lim, pk.omega_max, new_dist, pk.p,
             pk.rp, pk.dt, pk.substeps)
         if n_cleaned or not state_finite or n_lift or n_touch or on_ground_after != on_ground:
-            _restore(floats, bools, f_buf, b_buf)
+            _keep(floats, f_buf, False)
+            _keep(bools, b_buf, False)
             return n, EVENT, n_pub
 
         # the step is ordinary: record it and hand its outputs over
