@@ -71,15 +71,20 @@ def _parts(plant, backend) -> dict:
         "joint": {"state": law.kernel_state(), "last_t": law.last_tick_us},
         "arm": {"counters": dict(arm.counters), "targets": arm.targets, "setpoints": arm._setpoints,
                 "vehicle_states": arm._vehicle_states, "prev": arm._prev_us, "limit": arm._limit_us},
-        "backend": {"arm_states": backend._arm_states, "published": backend._published},
+        "backend": {"arm_states": backend._arm_states, "published": backend._published,
+                    "noise_generator": (backend._estimate.rng.bit_generator.state
+                                        if isinstance(backend._estimate, inprocess.NoisyEstimates) else None)},
         "records": {name: getattr(backend.rec, name)[:backend.rec.n] for name in RECORDS} | {"n": backend.rec.n},
     }
 
 
-@pytest.mark.parametrize("controller,case", [("ismc", 1), ("smc", 2), ("pid", 3), ("pid-matched", 2)])
-def test_compiled_steps_fly_the_backends_flight_bit_for_bit(controller, case):
-    """The whole 50 s flight: the same records, counters and onset, and almost every step compiled."""
-    spec = inprocess.quad_spec(controller, case)
+@pytest.mark.parametrize("controller,case,noise_seed", [("ismc", 1, None), ("smc", 2, None), ("pid", 3, None),
+                                                         ("pid-matched", 2, None), ("pid", 2, 7), ("ismc", 3, 5)])
+def test_compiled_steps_fly_the_backends_flight_bit_for_bit(controller, case, noise_seed):
+    """The whole 50 s flight, with exact or noisy sensors: the same records, counters and onset, and
+    most steps compiled (a noisy ISMC's thrust chatters on the ground before lift-off: those
+    lift-offs and touchdowns are the backend's steps)."""
+    spec = dataclasses.replace(inprocess.quad_spec(controller, case), noise_seed=noise_seed)
     python = inprocess.run_quad(spec, compiled_steps=False)
     compiled = inprocess.run_quad(spec)
     for name in ("t_us", "actual", "shaped", "raw", "q", "motor", "torque", "att_target"):
@@ -87,15 +92,18 @@ def test_compiled_steps_fly_the_backends_flight_bit_for_bit(controller, case):
     assert (compiled.counters, compiled.diverged, compiled.disturbance_onset_us) == \
         (python.counters, python.diverged, python.disturbance_onset_us)
     _plant, _backend, fast = _fly(spec, spec.duration_us // spec.step_us, compiled=True)
-    assert fast.steps_made > 0.99 * (spec.duration_us // spec.step_us)
+    assert fast.steps_made > (0.99 if controller != "ismc" or noise_seed is None else 0.8) * 5000
 
 
-@pytest.mark.parametrize("steps", [1, 2, 3, 150, 151, 1234, 2999, 3001, 3050, 4100])
-def test_every_part_is_left_as_the_backend_leaves_it(steps):
+@pytest.mark.parametrize("steps,noise_seed", [(1, None), (2, None), (3, None), (150, None), (151, None),
+                                              (1234, None), (2999, None), (3001, None), (3050, None), (4100, None),
+                                              (2, 3), (151, 3), (1234, 3), (3050, 3)])
+def test_every_part_is_left_as_the_backend_leaves_it(steps, noise_seed):
     """Stopped after any number of steps (before, at and after lift-off, inside a target's
-    transition, in the joints' transitions, at rest): the plant, the autopilot, both controllers, the arm side and the backend
-    hold exactly what the Python steps leave, so the next step is the same wherever it is made."""
-    spec = inprocess.quad_spec("ismc", 2)
+    transition, in the joints' transitions, at rest): the plant, the autopilot, both controllers,
+    the arm side, the backend and the noise's generator hold exactly what the Python steps leave,
+    so the next step is the same wherever it is made."""
+    spec = dataclasses.replace(inprocess.quad_spec("ismc", 2), noise_seed=noise_seed)
     a = _parts(*_fly(spec, steps, compiled=False)[:2])
     b = _parts(*_fly(spec, steps, compiled=True)[:2])
     _same(b, a)
@@ -133,12 +141,16 @@ def test_a_flight_that_diverges_ends_at_the_same_step():
 
 
 def test_parts_it_does_not_know_take_the_backends_steps():
-    """Sensor noise (a Python random generator), the scenario autopilot, the ideal experiment's
-    plant: no compiled steps, the loop is the backend's."""
-    spec = dataclasses.replace(inprocess.quad_spec("ismc", 1), noise_seed=3)
-    plant = inprocess.make_plant(spec)
-    assert CompiledSteps.for_backend(plant, inprocess.QuadBackend(spec, plant.state)) is None
+    """The scenario autopilot, an estimate source of the caller's, the ideal experiment's plant: no
+    compiled steps, the loop is the backend's."""
     spec = inprocess.quad_spec("ismc", 1)
+    plant = inprocess.make_plant(spec)
+    assert CompiledSteps.for_backend(plant, inprocess.QuadBackend(spec, plant.state)) is not None
+    noisy = dataclasses.replace(spec, noise_seed=3)
+    backend = inprocess.QuadBackend(noisy, plant.state)
+    assert CompiledSteps.for_backend(plant, backend) is not None
+    backend._estimate = lambda state: inprocess.NoisyEstimates(3)(state)
+    assert CompiledSteps.for_backend(plant, backend) is None
     control, _law = inprocess.make_controllers(spec)
     ap = inprocess.ScenarioAutopilot(spec, control, plant.state)
     assert CompiledSteps.for_backend(plant, inprocess.QuadBackend(spec, plant.state, autopilot=ap)) is None

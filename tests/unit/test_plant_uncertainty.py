@@ -5,6 +5,7 @@ plant's objects only), the options (TOML, flags, bad values), odometry noise, ca
 from __future__ import annotations
 
 import argparse
+import math
 import dataclasses
 
 import numpy as np
@@ -264,6 +265,39 @@ def test_odometry_noise_is_seeded_and_of_the_stated_size():
     assert pos.std(axis=0) == pytest.approx([sensors.SensorNoise().odom_pos_m] * 3, rel=0.1)
     q = sensors.noisy_odometry(exact, sensors.SensorNoise(), rng).q_ned_frd
     assert q.dtype == np.float32 and abs(float(np.linalg.norm(q)) - 1.0) < 1e-6 and not np.array_equal(q, exact.q_ned_frd)
+
+
+def _noisy_odometry_in_numpy(odo, noise, rng):
+    """The noise of ``sensors.noisy_odometry`` written out with numpy and Python floats, drawn as
+    ``Generator.normal`` draws it: the reference of its compiled kernel."""
+    pos = odo.position_ned.astype(float) + rng.normal(0.0, noise.odom_pos_m, size=3)
+    vel = odo.velocity_ned.astype(float) + rng.normal(0.0, noise.odom_vel_mps, size=3)
+    a, b, c = (float(v) for v in 0.5 * rng.normal(0.0, noise.odom_att_rad, size=3))
+    rates = odo.rates_frd.astype(float) + rng.normal(0.0, noise.gyro_radps, size=3)
+    w, x, y, z = (float(v) for v in odo.q_ned_frd)
+    q = np.array([w - x * a - y * b - z * c, x + w * a + y * c - z * b,
+                  y + w * b + z * a - x * c, z + w * c + x * b - y * a])
+    q /= math.sqrt(float(q @ q))
+    return [v.astype(np.float32) for v in (pos, q, vel, rates)]
+
+
+def test_the_compiled_odometry_noise_is_the_numpy_one_bit_for_bit():
+    """``noisy_odometry`` (one compiled call, also the in-process loop's compiled steps') gives the
+    numpy arithmetic's values bit for bit, at any attitude and speed, and leaves the generator where
+    the numpy draws leave it."""
+    rng = np.random.default_rng(3)
+    noise = sensors.SensorNoise()
+    for k in range(3000):
+        q = rng.normal(0.0, 1.0, 8) * 10.0 ** rng.uniform(-3.0, 1.0)
+        packed = sensors.odometry_kernel(q, rng.normal(0.0, 2.0, 8))
+        odo = sensors.Odometry(k, packed[0:3], packed[3:7], packed[7:10], packed[10:13])
+        ours_rng, ref_rng = np.random.default_rng(k), np.random.default_rng(k)
+        ours = sensors.noisy_odometry(odo, noise, ours_rng)
+        ref = _noisy_odometry_in_numpy(odo, noise, ref_rng)
+        for field, want in zip(("position_ned", "q_ned_frd", "velocity_ned", "rates_frd"), ref):
+            got = getattr(ours, field)
+            assert got.dtype == np.float32 and got.tobytes() == want.tobytes(), (k, field)
+        assert ours_rng.bit_generator.state == ref_rng.bit_generator.state
 
 
 def test_case_3_is_a_payload_and_a_constant_bias():

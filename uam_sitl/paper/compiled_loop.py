@@ -18,7 +18,8 @@ is ordinary when, at t_k (module docstring of ``inprocess``, steps 1-4):
 * the plant's arm state needs no bounding and the pending arm setpoint (the one published at
   t_{k-1}) is applied as it is (no NaN, inside the joint range); the vehicle state of t_{k-1} is
   young enough for the joint controller;
-* the estimate is finite and the flight controller's output is finite;
+* the estimate is finite (with sensor noise, ``inprocess.NoisyEstimates``: the state also needs no
+  bounding before its ODOMETRY is made) and the flight controller's output is finite;
 * the plant cleans no command, does not lift off, touch down or diverge, and is not crashed.
 
 Target switches are Python's too: a run ends before the step at which the next target is due.
@@ -35,13 +36,20 @@ from uam_sitl.control import kernels
 from uam_sitl.control.shaping import _compiled_sample_kernel
 from uam_sitl.contracts import codec
 from uam_sitl.plant.plant import N_PACKED, _step_commanded, step_disturbance
-from uam_sitl.plant.sensors import ANGLE_LIMIT_RAD, RATE_LIMIT, TORQUE_LIMIT_NM
+from uam_sitl.control.estimator import estimate_kernel
+from uam_sitl.plant.sensors import (ANGLE_LIMIT_RAD, ODOMETRY_NOISE_DRAWS, RATE_LIMIT, STATE_LIMITS, TORQUE_LIMIT_NM,
+                                    noisy_odometry_kernel, odometry_kernel, odometry_noise_stds)
 
 from arm_controller.targets import JointTargets
 from autopilot.arm_link import SETPOINT_REFRESH_US
 from uam_sitl.control.estimator import Estimate
 
 _sample_kernel = _compiled_sample_kernel()
+
+# with sensor noise, the steps of one call: their draws are made before it and those of the steps
+# not made are drawn again after it (an event ends a call early: lift-offs and touchdowns can come
+# every few steps while a noisy vehicle settles on the ground)
+NOISY_STEPS_PER_CALL = 250
 
 # why run_steps returned
 DONE = 0  # the steps asked for are made
@@ -110,7 +118,8 @@ def run_steps(n_max, t_us, step_us, t0_us,
               x, on_ground, motor, tau, dist, plant_out, airborne_us, pk,
               fc, ctrl_step_us, jc, joint_step_us, joint_range, max_vs_age_us,
               veh, jts, arm_prev, times, targets, published, pending, vs,
-              rec_t, rec_shaped, rec_raw, rec_q, rec_motor, rec_torque, rec_att, rec_i, raw, joints_used, alpha):
+              rec_t, rec_shaped, rec_raw, rec_q, rec_motor, rec_torque, rec_att, rec_i, raw, joints_used, alpha,
+              noisy, z, stds, ddq, state_limits):
     """Up to ``n_max`` ordinary steps from sim time ``t_us`` (module docstring): (steps made, DONE |
     EVENT | DIVERGED, arm setpoints published).
 
@@ -126,7 +135,10 @@ def run_steps(n_max, t_us, step_us, t0_us,
     setpoint published last, and the one not yet applied; vs (18,): the vehicle state of t_{k-1}
     (pose, rates, accel). Records (``inprocess._Recorder``'s arrays) from row ``rec_i``, the raw
     targets ``raw`` (6,) in every row. Out: joints_used (4,), alpha (3,): the last tick's joints
-    and attitude acceleration.
+    and attitude acceleration. The estimate: exact (``noisy`` False: ``InlineAutopilot.step_state``)
+    or ``inprocess.NoisyEstimates``' (``InlineAutopilot.step``): ``ODOMETRY_NOISE_DRAWS`` of the
+    standard normals ``z`` per step, ``stds`` (``sensors.odometry_noise_stds``), the state's ddq
+    (8,; updated) and ``sensors.STATE_LIMITS`` for the bounds ``sensors.bounded_state`` checks.
     """
     a_lim, r_lim, m_lim = ANGLE_LIMIT_RAD, RATE_LIMIT, TORQUE_LIMIT_NM
     floats = (fc[4], fc[5], fc[7], fc[12], fc[13], fc[15], fc[17], jc[4], jc[5], jc[7])
@@ -174,11 +186,38 @@ def run_steps(n_max, t_us, step_us, t0_us,
         ref_acc = pva[2, 0:3].copy()
         ref_jacc = jva[2].copy()
         dt = _dt(t, times[T_FLIGHT_TICK], ctrl_step_us)
-        out, ok, finite = kernels.exact_commanded_flight_kernel(
-            fc[0], fc[1], fc[2], fc[3], fc[4], fc[5], fc[6], fc[7], fc[8], fc[9], fc[10], fc[11], fc[12], fc[13],
-            fc[14], fc[15], fc[16], fc[17], fc[18], fc[19], fc[20], dt, x[0:8], x[8:16], joints, ref_pos,
-            ref_vel, ref_acc, pva[0, 3], pva[1, 3], pva[2, 3], ref_jacc)
-        if not (ok and finite):
+        if noisy:
+            # NoisyEstimates: the ODOMETRY of the state (bounding it would change nothing), its noise
+            # from this step's draws, the estimate of it, ``InlineAutopilot.step``'s test of it
+            for j in range(26):
+                v = x[j] if j < 16 else (ddq[j - 16] if j < 24 else tau[j - 24])
+                if not (-state_limits[j] <= v <= state_limits[j]):
+                    return n, EVENT, n_pub
+            odo = noisy_odometry_kernel(odometry_kernel(x[0:8], x[8:16]).astype(np.float64),
+                                        z[ODOMETRY_NOISE_DRAWS * n:ODOMETRY_NOISE_DRAWS * (n + 1)], stds)
+            pose, rates = estimate_kernel(odo)
+            s_pose = 0.0
+            s_rates = 0.0
+            for j in range(6):
+                s_pose += pose[j]
+            for j in range(6):
+                s_rates += rates[j]
+            if not math.isfinite(s_pose + s_rates):
+                return n, EVENT, n_pub
+            out, finite = kernels.commanded_flight_kernel(
+                fc[0], fc[1], fc[2], fc[3], fc[4], fc[5], fc[6], fc[7], fc[8], fc[9], fc[10], fc[11], fc[12],
+                fc[13], fc[14], fc[15], fc[16], fc[17], fc[18], fc[19], fc[20], dt, pose, rates, joints, ref_pos,
+                ref_vel, ref_acc, pva[0, 3], pva[1, 3], pva[2, 3], ref_jacc)
+        else:
+            out, ok, finite = kernels.exact_commanded_flight_kernel(
+                fc[0], fc[1], fc[2], fc[3], fc[4], fc[5], fc[6], fc[7], fc[8], fc[9], fc[10], fc[11], fc[12],
+                fc[13], fc[14], fc[15], fc[16], fc[17], fc[18], fc[19], fc[20], dt, x[0:8], x[8:16], joints, ref_pos,
+                ref_vel, ref_acc, pva[0, 3], pva[1, 3], pva[2, 3], ref_jacc)
+            if not ok:
+                return n, EVENT, n_pub
+            pose = out[kernels.FLIGHT_OUT:kernels.FLIGHT_OUT + 6]
+            rates = out[kernels.FLIGHT_OUT + 6:kernels.FLIGHT_OUT + 12]
+        if not finite:
             _keep(floats, f_buf, False)
             _keep(bools, b_buf, False)
             return n, EVENT, n_pub
@@ -245,9 +284,9 @@ def run_steps(n_max, t_us, step_us, t0_us,
             times[T_PUBLISHED] = t
             times[T_PENDING] = t
             n_pub += 1
-        for j in range(12):
-            vs[j] = out[kernels.FLIGHT_OUT + j]
         for j in range(6):
+            vs[j] = pose[j]
+            vs[6 + j] = rates[j]
             vs[12 + j] = out[11 + j]
         times[T_VEHICLE_STATE] = t
         arm_prev[0], arm_prev[1], arm_prev[2], arm_prev[3], arm_prev[4], arm_prev[5] = q1, q2, dq1, dq2, tau1, tau2
@@ -256,6 +295,8 @@ def run_steps(n_max, t_us, step_us, t0_us,
         for j in range(4):
             motor[j] = packed[N_PACKED + j]
         tau[0], tau[1] = packed[32], packed[33]
+        for j in range(8):
+            ddq[j] = packed[20 + j]
         if not dist_held:
             for j in range(8):
                 dist[j] = new_dist[j]
@@ -274,7 +315,8 @@ class CompiledSteps:
     :func:`run_steps` and hands every part its state back.
 
     ``for_backend`` builds one when the backend's parts are the ones it knows: ``InlineAutopilot`` with
-    the exact estimate, ``LockstepArmSide`` on a compiled joint controller, a quad ``Plant``.
+    the exact estimate or ``NoisyEstimates``, ``LockstepArmSide`` on a compiled joint controller, a
+    quad ``Plant``.
     """
 
     def __init__(self, plant, backend):
@@ -285,6 +327,8 @@ class CompiledSteps:
         self.steps_made = 0  # steps this made, over the run (the rest were the backend's)
         arm_cfg = self.arm.config
         self._joint_range = np.array([arm_cfg.q1_min, arm_cfg.q1_max, arm_cfg.q2_min, arm_cfg.q2_max], dtype=float)
+        self._state_limits = np.array(STATE_LIMITS, dtype=float)
+        self._no_draws = np.zeros(4)
 
     @classmethod
     def for_backend(cls, plant, backend):
@@ -294,7 +338,8 @@ class CompiledSteps:
         from uam_sitl.plant.plant import Plant
 
         ap, arm = backend.autopilot, backend.arm
-        if not (type(plant) is Plant and type(ap) is inprocess.InlineAutopilot and backend._step_state is not None
+        estimates = backend._step_state is not None or type(backend._estimate) is inprocess.NoisyEstimates
+        if not (type(plant) is Plant and type(ap) is inprocess.InlineAutopilot and estimates
                 and type(arm) is inprocess.LockstepArmSide and getattr(arm.law, "compiled", False)
                 and plant.kernel_inputs.dist_code >= 0):
             return None
@@ -341,12 +386,24 @@ class CompiledSteps:
         veh = path.vehicle.kernel_state()
         jts = path.joints.kernel_state()
         plant_out = np.empty(N_PACKED + 4)
+        noisy = backend._step_state is None  # NoisyEstimates (for_backend)
+        if noisy:
+            n_max = min(n_max, NOISY_STEPS_PER_CALL)
+            rng = backend._estimate.rng
+            drawn_from = rng.bit_generator.state
+            z = rng.standard_normal(ODOMETRY_NOISE_DRAWS * n_max)
+            stds = odometry_noise_stds(backend._estimate.noise)
+        else:
+            z, stds = self._no_draws, self._no_draws
         n, why, n_pub = run_steps(
             n_max, t, step_us, ap.t0, ls.x, ls.on_ground, ls.motor, ls.tau, ls.dist, plant_out,
             ls.airborne_since_us, ls.inputs, fc.kernel_state(), fc.step_us, law.kernel_state(), law.step_us,
             self._joint_range, arm._max_age_us, veh, jts, arm_prev, times, targets, published, pending, vs,
             rec.t, rec.shaped, rec.raw, rec.q, rec.motor, rec.torque, rec.att_target, rec.n, np.asarray(ap.raw, dtype=float),
-            joints_used, alpha)
+            joints_used, alpha, noisy, z, stds, state.ddq.astype(np.float64), self._state_limits)
+        if noisy:  # the generator as if the n steps had drawn from it: the next step's draws are its own
+            rng.bit_generator.state = drawn_from
+            rng.standard_normal(ODOMETRY_NOISE_DRAWS * n)
         if n == 0:
             return 0, state, False
         last_t = t + (n - 1) * step_us

@@ -236,9 +236,20 @@ def estimate_source(noise_seed: int | None):
             return Estimate(state.time_us, pose, rates)
 
         return exact
-    rng = np.random.default_rng(noise_seed)
-    noise = SensorNoise()
-    return lambda state: estimate_from_odometry(noisy_odometry(odometry_from_state(state), noise, rng))
+    return NoisyEstimates(noise_seed)
+
+
+class NoisyEstimates:
+    """state -> the autopilot's estimate of the ODOMETRY it receives with seeded white noise on it
+    (``sensors.noisy_odometry``, ``SensorNoise`` defaults: ``noise``), drawn from its own generator
+    ``rng`` (12 draws per call)."""
+
+    def __init__(self, seed: int):
+        self.rng = np.random.default_rng(seed)
+        self.noise = SensorNoise()
+
+    def __call__(self, state) -> Estimate:
+        return estimate_from_odometry(noisy_odometry(odometry_from_state(state), self.noise, self.rng))
 
 
 def _bound(v: float, lim: float) -> float:

@@ -249,21 +249,46 @@ def _use_noise(noise, rng) -> bool:
     return noise is not None and rng is not None
 
 
+ODOMETRY_NOISE_DRAWS = 12  # standard normals per noisy ODOMETRY: position, velocity, attitude, rates (3 each)
+
+
+def odometry_noise_stds(noise: SensorNoise) -> np.ndarray:
+    """[position m, velocity m/s, attitude rad, rates rad/s]: the stds ``noisy_odometry_kernel`` takes."""
+    return np.array([noise.odom_pos_m, noise.odom_vel_mps, noise.odom_att_rad, noise.gyro_radps])
+
+
 def noisy_odometry(odo: Odometry, noise: SensorNoise, rng: np.random.Generator) -> Odometry:
     """``odo`` with white Gaussian noise of ``noise``'s odom_* stds (rates: gyro_radps), drawn from
-    ``rng`` (10 draws per call, in a fixed order), still float32: position and velocity (NED) per
-    axis, attitude as a small body rotation q (x) [1, dtheta / 2] (normalised)."""
-    f32 = np.float32
-    pos = _noisy(odo.position_ned.astype(float), noise.odom_pos_m, rng)
-    vel = _noisy(odo.velocity_ned.astype(float), noise.odom_vel_mps, rng)
-    half = 0.5 * rng.normal(0.0, noise.odom_att_rad, size=3)
-    rates = _noisy(odo.rates_frd.astype(float), noise.gyro_radps, rng)
-    w, x, y, z = (float(v) for v in odo.q_ned_frd)
-    a, b, c = (float(v) for v in half)
-    q = np.array([w - x * a - y * b - z * c, x + w * a + y * c - z * b,
-                  y + w * b + z * a - x * c, z + w * c + x * b - y * a])
-    q /= math.sqrt(float(q @ q))
-    return Odometry(odo.time_us, pos.astype(f32), q.astype(f32), vel.astype(f32), rates.astype(f32))
+    ``rng`` (``ODOMETRY_NOISE_DRAWS`` standard normals per call, in a fixed order), still float32:
+    position and velocity (NED) per axis, attitude as a small body rotation q (x) [1, dtheta / 2]
+    (normalised). One compiled call (``noisy_odometry_kernel``)."""
+    packed = np.concatenate((odo.position_ned, odo.q_ned_frd, odo.velocity_ned, odo.rates_frd)).astype(np.float64)
+    out = noisy_odometry_kernel(packed, rng.standard_normal(ODOMETRY_NOISE_DRAWS), odometry_noise_stds(noise))
+    return Odometry(odo.time_us, out[0:3], out[3:7], out[7:10], out[10:13])
+
+
+@njit(cache=True)
+def noisy_odometry_kernel(odo, z, stds):
+    """``noisy_odometry`` of ODOMETRY packed as ``odometry_kernel`` packs it (float64 values), with
+    the standard normals ``z`` (12,: position, velocity, attitude, rates) and ``stds``
+    (``odometry_noise_stds``): the packed noisy ODOMETRY, float32. Each noise value is
+    ``0.0 + std * z`` (``Generator.normal(0.0, std)`` of the same draws)."""
+    out = np.empty(ODOMETRY_FIELDS, dtype=np.float32)
+    for i in range(3):
+        out[i] = odo[i] + (0.0 + stds[0] * z[i])
+        out[7 + i] = odo[7 + i] + (0.0 + stds[1] * z[3 + i])
+        out[10 + i] = odo[10 + i] + (0.0 + stds[3] * z[9 + i])
+    a = 0.5 * (0.0 + stds[2] * z[6])
+    b = 0.5 * (0.0 + stds[2] * z[7])
+    c = 0.5 * (0.0 + stds[2] * z[8])
+    w, x, y, zq = odo[3], odo[4], odo[5], odo[6]
+    q0 = w - x * a - y * b - zq * c
+    q1 = x + w * a + y * c - zq * b
+    q2 = y + w * b + zq * a - x * c
+    q3 = zq + w * c + x * b - y * a
+    n = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+    out[3], out[4], out[5], out[6] = q0 / n, q1 / n, q2 / n, q3 / n
+    return out
 
 
 def specific_force_frd(state: PlantState, g: float = G0) -> np.ndarray:
