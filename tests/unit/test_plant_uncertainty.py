@@ -20,7 +20,7 @@ from uam_sitl.paper import inprocess, reproduce
 from uam_sitl.plant import disturbance as dist, sensors
 from uam_sitl.plant.plant import Plant, PlantConfig
 from uam_sitl.plant.uncertainty import (SCALABLE_PARAMS, Bias, Uncertainty, add_plant_arguments, link2_tip_m,
-                                        parse_plant_flags, plant_flags, plant_options_from_args, with_payload)
+                                        parse_plant_flags, plant_flags, with_payload)
 from uam_sitl.scenario import cases
 from uam_sitl.sim import main as sim_main
 

@@ -32,17 +32,15 @@ import math
 import numpy as np
 from numba import njit
 
-from uam_sitl.control import kernels
-from uam_sitl.control.shaping import _compiled_sample_kernel
-from uam_sitl.contracts import codec
-from uam_sitl.plant.plant import N_PACKED, _step_commanded, step_disturbance
-from uam_sitl.control.estimator import estimate_kernel
-from uam_sitl.plant.sensors import (ANGLE_LIMIT_RAD, ODOMETRY_NOISE_DRAWS, RATE_LIMIT, STATE_LIMITS, TORQUE_LIMIT_NM,
-                                    noisy_odometry_kernel, odometry_kernel, odometry_noise_stds)
-
 from arm_controller.targets import JointTargets
 from autopilot.arm_link import SETPOINT_REFRESH_US
-from uam_sitl.control.estimator import Estimate
+from uam_sitl.contracts import codec
+from uam_sitl.control import kernels
+from uam_sitl.control.estimator import Estimate, estimate_kernel
+from uam_sitl.control.shaping import _compiled_sample_kernel
+from uam_sitl.plant.plant import N_PACKED, _step_commanded, step_disturbance
+from uam_sitl.plant.sensors import (ANGLE_LIMIT_RAD, ODOMETRY_NOISE_DRAWS, RATE_LIMIT, STATE_LIMITS, TORQUE_LIMIT_NM,
+                                    noisy_odometry_kernel, odometry_kernel, odometry_noise_stds)
 
 _sample_kernel = _compiled_sample_kernel()
 
@@ -54,7 +52,7 @@ NOISY_STEPS_PER_CALL = 250
 # why run_steps returned
 DONE = 0  # the steps asked for are made
 EVENT = 1  # the next step is not ordinary: the caller makes it
-DIVERGED = 2  # the last step made ended in a runaway state (inprocess._runaway)
+DIVERGED = 2  # the last step made ended in a runaway state (runaway)
 
 # int64 times[] of run_steps, sim time us (-1: none)
 # (the flight and joint controllers' last ticks, the last arm setpoint published, the one pending, the
@@ -73,8 +71,9 @@ def _sample(coef, start_us, T, target, idle_from_us, t_us):
 
 
 @njit(cache=True)
-def _runaway(q):
-    """``inprocess._runaway``: non-finite, 50 m away, or roll / pitch beyond 1.5 rad."""
+def runaway(q):
+    """Non-finite model-frame q (8,), 50 m away, or roll / pitch beyond 1.5 rad: the run has diverged
+    (``inprocess._diverged``, and the compiled steps' test after each step)."""
     if not math.isfinite(q[0] + q[1] + q[2] + q[3] + q[4] + q[5] + q[6] + q[7]):
         return True
     return abs(q[0]) > 50.0 or abs(q[1]) > 50.0 or abs(q[2]) > 50.0 or abs(q[3]) > 1.5 or abs(q[4]) > 1.5
@@ -304,7 +303,7 @@ def run_steps(n_max, t_us, step_us, t0_us,
             plant_out[j] = packed[j]
         n += 1
         t += step_us
-        if _runaway(x[0:8]):
+        if runaway(x[0:8]):
             return n, DIVERGED, n_pub
     return n, DONE, n_pub
 

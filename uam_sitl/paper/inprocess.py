@@ -68,6 +68,7 @@ from uam_sitl.control.estimator import Estimate, estimate_from_odometry, exact_e
 from uam_sitl.contracts import codec, frames, lockstep
 from uam_sitl.scenario import cases, sequence as scenario
 from uam_sitl.model.dynamics import RobotModel
+from uam_sitl.paper.compiled_loop import CompiledSteps, runaway
 from uam_sitl.plant import loop as plant_loop
 from uam_sitl.plant.plant import PlantConfig
 from uam_sitl.plant.sensors import (ANGLE_LIMIT_RAD, RATE_LIMIT, TORQUE_LIMIT_NM, SensorNoise, noisy_odometry,
@@ -200,17 +201,10 @@ class _Recorder:
                          self.motor[:k], self.torque[:k], self.att_target[:k], diverged, dict(counters or {}))
 
 
-def _runaway(q: np.ndarray) -> bool:
-    """Non-finite state, 50 m away, or roll/pitch beyond 1.5 rad: the run has diverged."""
-    x, y, z, phi, theta, psi, q1, q2 = q.tolist()  # Python floats: one call, not eight indexings
-    if not math.isfinite(x + y + z + phi + theta + psi + q1 + q2):
-        return True
-    return abs(x) > 50.0 or abs(y) > 50.0 or abs(z) > 50.0 or abs(phi) > 1.5 or abs(theta) > 1.5
-
-
 def _diverged(state) -> bool:
-    """The loop's divergence test of a run (``_runaway`` of the state's q)."""
-    return _runaway(state.q)
+    """The loop's divergence test of a run (``compiled_loop.runaway`` of the state's q: non-finite,
+    50 m away, or roll / pitch beyond 1.5 rad)."""
+    return runaway(state.q)
 
 
 def make_plant(spec: RunSpec):
@@ -618,8 +612,6 @@ def run_quad(spec: RunSpec, plant=None, compiled_steps: bool = True) -> RunResul
     backend = QuadBackend(spec, plant.state)
     fast = None
     if compiled_steps:
-        from uam_sitl.paper.compiled_loop import CompiledSteps
-
         fast = CompiledSteps.for_backend(plant, backend)
     end = plant_loop.run(plant, backend, steps=spec.duration_us // spec.step_us, diverged=_diverged,
                          fast_forward=None if fast is None else fast.advance)
