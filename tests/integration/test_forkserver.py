@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
 import time
 from pathlib import Path
 
@@ -58,6 +59,26 @@ def test_stack_comes_up_logs_into_its_files_and_stops_with_exit_code_0(tmp_path,
         codes = stack.stop()
     assert codes == {"router": 0, "sim-1": 0, "autopilot-1": 0, "arm-1": 0}
     assert all(_gone(pid) for pid in pids.values())
+
+
+def test_the_router_is_forked_once_the_template_has_forked(tmp_path, monkeypatch):
+    """The first stack's router is a fresh interpreter, listening while the template loads; once the
+    template has forked a process, the next stack's router is forked from it too, and both stacks
+    come up and stop cleanly."""
+    monkeypatch.setattr(forkserver, "_forked", False)  # as in a fresh starter
+    first, second = _stack(tmp_path / "a"), _stack(tmp_path / "b")
+    try:
+        first.start()
+        assert isinstance(first.children["router"].popen, subprocess.Popen)
+        assert isinstance(first.children["sim-1"].popen, forkserver.ForkedProcess) and forkserver.loaded()
+        first.wait_ready(60)
+        second.start()
+        assert isinstance(second.children["router"].popen, forkserver.ForkedProcess)
+        assert Path(f"/proc/{second.children['router'].pid}/comm").read_text().strip() == "uam-router"
+        second.wait_ready(60)
+    finally:
+        codes = [second.stop(), first.stop()]
+    assert codes == [{"router": 0, "sim-1": 0, "autopilot-1": 0, "arm-1": 0}] * 2
 
 
 def test_a_killed_forked_process_is_reported_with_its_exit_code_and_log(tmp_path):

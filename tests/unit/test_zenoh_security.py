@@ -98,6 +98,10 @@ def test_a_session_config_keeps_the_topology_and_adds_the_file():
     tool = bus.session_config_dict("tcp/127.0.0.1:7447", security={"mode": "client"})
     assert tool["mode"] == "client" and "listen" not in tool
     assert tool["connect"]["timeout_ms"] == bus.CLIENT_TIMEOUT_MS and tool["connect"]["exit_on_failure"]
+    # a router has nothing to scout: no scouting delay before its open() returns
+    router = bus.session_config_dict("tcp/127.0.0.1:7447", mode="router")
+    assert router["scouting"]["delay"] == 0 and router["listen"]["endpoints"] == ["tcp/127.0.0.1:7447"]
+    assert "delay" not in plain["scouting"]
     # across hosts a peer is a client of the router, with or without a file
     assert bus.session_config_dict("tcp/10.0.0.1:7447", security=security)["mode"] == "client"
 

@@ -70,6 +70,9 @@ def session_config_dict(router: str, *, mode: str = "peer", listen: list[str] | 
     proto = router.partition("/")[0]
     if mode == "router":
         out["listen"] = {"endpoints": [router] + list(listen or [])}
+        # nothing to scout (multicast off, no endpoint to connect to): without this, open() waits
+        # Zenoh's scouting delay (500 ms) before it returns, nearly all of a stack's router start-up
+        out["scouting"]["delay"] = 0
     else:
         # keep retrying the router instead of failing to open while it is not up yet; a tool (a
         # client by its file) gives up after CLIENT_TIMEOUT_MS and says why (open_session)

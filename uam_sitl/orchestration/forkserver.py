@@ -41,6 +41,7 @@ PR_SET_NAME = 15
 
 _lock = threading.Lock()
 _context = None
+_forked = False  # a process was forked from the template: it has loaded
 
 
 def available() -> bool:
@@ -60,6 +61,12 @@ def prestart() -> None:
     ensure_compiled(echo=lambda text: log.warning("%s", text))
     _ctx()
     multiprocessing.forkserver.ensure_running()
+
+
+def loaded() -> bool:
+    """A process has been forked from the template already: it has loaded, and a fork now starts in
+    ~0.05 s (before that, the first fork waits for the template's ~1 s of loading)."""
+    return _forked
 
 
 def server_pid() -> int | None:
@@ -137,6 +144,8 @@ class ForkedProcess:
                                     name=title, daemon=True)
         self._proc.start()
         self.pid = self._proc.pid
+        global _forked
+        _forked = True
 
     @property
     def returncode(self) -> int | None:

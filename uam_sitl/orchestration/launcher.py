@@ -525,10 +525,12 @@ class Stack:
         log_path = self.run_dir / f"{name}.log"
         log_start = log_path.stat().st_size if log_path.exists() else 0
         env = dict(os.environ, PYTHONUNBUFFERED="1", MAVLINK20="1")
-        # The router is a fresh interpreter even with the fork server: it needs none of the template's
-        # programs or kernels, and so it listens before the template has loaded, which the vehicle
-        # processes then start from at once.
-        if self.options.fork_server and forkserver.available() and kind != "router":
+        # The router is a fresh interpreter while the fork server's template has not forked yet (the
+        # first stack): it needs none of the template's programs or kernels, and so it listens while
+        # the template loads, which the vehicle processes then start from at once. Once the template
+        # has loaded, the router is forked from it too: ~0.05 s to listen instead of ~0.6 s.
+        forked = kind != "router" or forkserver.loaded()
+        if self.options.fork_server and forkserver.available() and forked:
             popen = forkserver.ForkedProcess(module, args, log_path, env, title=f"uam-{name}")
             argv = popen.args
         else:
@@ -605,7 +607,7 @@ class Stack:
                         raise StackError(self.describe_death(child, "a process exited while the stack started"))
                 try:
                     for reply in session.liveliness().get(f"{self.endpoints(0).key_prefix}/*/alive/*",
-                                                          timeout=0.5):
+                                                          timeout=0.2):
                         if reply.ok is not None:
                             seen.add(str(reply.ok.key_expr))
                 except Exception as exc:  # noqa: BLE001 - not connected yet: retry
