@@ -185,37 +185,29 @@ def run_steps(n_max, t_us, step_us, t0_us,
         ref_acc = pva[2, 0:3].copy()
         ref_jacc = jva[2].copy()
         dt = _dt(t, times[T_FLIGHT_TICK], ctrl_step_us)
+        # the estimate as ``InlineAutopilot`` makes it: of the state's ODOMETRY, exact
+        # (``estimator.exact_estimate_kernel``) or with this step's draws of ``NoisyEstimates``
+        # (bounding the state first would change nothing), then its test and the tick
+        odo = odometry_kernel(x[0:8], x[8:16])
         if noisy:
-            # NoisyEstimates: the ODOMETRY of the state (bounding it would change nothing), its noise
-            # from this step's draws, the estimate of it, ``InlineAutopilot.step``'s test of it
             for j in range(26):
                 v = x[j] if j < 16 else (ddq[j - 16] if j < 24 else tau[j - 24])
                 if not (-state_limits[j] <= v <= state_limits[j]):
                     return n, EVENT, n_pub
-            odo = noisy_odometry_kernel(odometry_kernel(x[0:8], x[8:16]).astype(np.float64),
+            odo = noisy_odometry_kernel(odo.astype(np.float64),
                                         z[ODOMETRY_NOISE_DRAWS * n:ODOMETRY_NOISE_DRAWS * (n + 1)], stds)
-            pose, rates = estimate_kernel(odo)
-            s_pose = 0.0
-            s_rates = 0.0
-            for j in range(6):
-                s_pose += pose[j]
-            for j in range(6):
-                s_rates += rates[j]
-            if not math.isfinite(s_pose + s_rates):
-                return n, EVENT, n_pub
-            out, finite = kernels.commanded_flight_kernel(
-                fc[0], fc[1], fc[2], fc[3], fc[4], fc[5], fc[6], fc[7], fc[8], fc[9], fc[10], fc[11], fc[12],
-                fc[13], fc[14], fc[15], fc[16], fc[17], fc[18], fc[19], fc[20], dt, pose, rates, joints, ref_pos,
-                ref_vel, ref_acc, pva[0, 3], pva[1, 3], pva[2, 3], ref_jacc)
-        else:
-            out, ok, finite = kernels.exact_commanded_flight_kernel(
-                fc[0], fc[1], fc[2], fc[3], fc[4], fc[5], fc[6], fc[7], fc[8], fc[9], fc[10], fc[11], fc[12],
-                fc[13], fc[14], fc[15], fc[16], fc[17], fc[18], fc[19], fc[20], dt, x[0:8], x[8:16], joints, ref_pos,
-                ref_vel, ref_acc, pva[0, 3], pva[1, 3], pva[2, 3], ref_jacc)
-            if not ok:
-                return n, EVENT, n_pub
-            pose = out[kernels.FLIGHT_OUT:kernels.FLIGHT_OUT + 6]
-            rates = out[kernels.FLIGHT_OUT + 6:kernels.FLIGHT_OUT + 12]
+        pose, rates = estimate_kernel(odo)
+        s_pose = 0.0
+        s_rates = 0.0
+        for j in range(6):
+            s_pose += pose[j]
+            s_rates += rates[j]
+        if not math.isfinite(s_pose + s_rates):
+            return n, EVENT, n_pub
+        out, finite = kernels.commanded_flight_kernel(
+            fc[0], fc[1], fc[2], fc[3], fc[4], fc[5], fc[6], fc[7], fc[8], fc[9], fc[10], fc[11], fc[12], fc[13],
+            fc[14], fc[15], fc[16], fc[17], fc[18], fc[19], fc[20], dt, pose, rates, joints, ref_pos, ref_vel,
+            ref_acc, pva[0, 3], pva[1, 3], pva[2, 3], ref_jacc)
         if not finite:
             _keep(floats, f_buf, False)
             _keep(bools, b_buf, False)
